@@ -1,0 +1,24 @@
+"""Configuration: the packaged `robot3.toml`, typed frozen config objects, `--set` overrides.
+
+    cfg = load_config(None, ["llc.pulse_scheme=predicted"])
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from config.errors import ConfigError
+from config.loader import build, load_tree
+from config.schema import Robot3Config
+from config.slots import SlotPlan, build_slot_plan
+
+__all__ = ["ConfigError", "Robot3Config", "SlotPlan", "build_slot_plan", "load_config"]
+
+
+def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Robot3Config:
+    """Load, override and fully validate a config (the slot table included)."""
+    tree, source = load_tree(path, overrides)
+    cfg = build(Robot3Config, tree, source)
+    build_slot_plan(cfg, source)  # rejects a slot table that cannot work, naming the key
+    return cfg

@@ -1,0 +1,201 @@
+"""Turn TOML text into the typed, frozen config objects of `config.schema`.
+
+The loader walks the dataclass fields and checks each value's type as it goes, so a
+wrong value is reported with its dotted key and the file it came from. Unknown keys are
+an error (a typo must never silently fall back to a default). `--set a.b=c` overrides are
+applied to the raw TOML tree before validation, so they are checked exactly like the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any, TypeVar
+
+from config.errors import ConfigError
+
+T = TypeVar("T")
+
+PACKAGED_CONFIG = "robot3.toml"
+
+
+def packaged_config_text() -> str:
+    """The text of the packaged `config/robot3.toml`."""
+    return resources.files("config").joinpath(PACKAGED_CONFIG).read_text(encoding="utf-8")
+
+
+def parse_override(item: str, source: str = "--set") -> tuple[list[str], Any]:
+    """Split `a.b.c=value` into its key path and a TOML-typed value.
+
+    The value is read as a TOML value (`3`, `1.5`, `true`, `"x"`, `[1, 2]`); anything that
+    does not parse as TOML is taken as a bare string, so `--set llc.pulse_scheme=pfm` works.
+    """
+    if "=" not in item:
+        raise ConfigError(source, item, "an override must look like dotted.key=value")
+    key, _, text = item.partition("=")
+    key = key.strip()
+    path = key.split(".")
+    if not key or any(not part for part in path):
+        raise ConfigError(source, key or item, "empty key or empty part in the dotted key")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    return path, value
+
+
+def apply_override(tree: dict[str, Any], path: list[str], value: Any, source: str) -> None:
+    """Set `value` at `path` inside a raw TOML tree; list elements are addressed by index."""
+    node: Any = tree
+    dotted = ".".join(path)
+    for depth, part in enumerate(path[:-1]):
+        node = _child(node, part, dotted, source, depth)
+    last = path[-1]
+    if isinstance(node, list):
+        index = _index(node, last, dotted, source)
+        node[index] = value
+    elif isinstance(node, dict):
+        node[last] = value
+    else:
+        raise ConfigError(source, dotted, f"'{'.'.join(path[:-1])}' is not a table")
+
+
+def _child(node: Any, part: str, dotted: str, source: str, depth: int) -> Any:
+    if isinstance(node, list):
+        return node[_index(node, part, dotted, source)]
+    if not isinstance(node, dict):
+        raise ConfigError(source, dotted, f"'{part}' is below a value that is not a table")
+    if part not in node:
+        node[part] = {}
+    return node[part]
+
+
+def _index(node: list[Any], part: str, dotted: str, source: str) -> int:
+    try:
+        index = int(part)
+    except ValueError:
+        raise ConfigError(source, dotted, f"'{part}' must be a list index here") from None
+    if not 0 <= index < len(node):
+        raise ConfigError(source, dotted, f"index {index} is outside 0..{len(node) - 1}")
+    return index
+
+
+def build(cls: type[T], data: Any, source: str, key: str = "") -> T:
+    """Build the frozen dataclass `cls` from a raw TOML table, checking every field."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(source, key or "(top)", f"expected a table, got {_kind(data)}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        where = _join(key, unknown[0])
+        raise ConfigError(source, where, f"unknown key (known here: {', '.join(sorted(fields))})")
+    values: dict[str, Any] = {}
+    for name, field in fields.items():
+        sub = _join(key, name)
+        if name in data:
+            values[name] = _convert(hints[name], data[name], source, sub)
+        elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
+            raise ConfigError(source, sub, "missing required key")
+    try:
+        return cls(**values)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(source, key or "(top)", str(exc)) from None
+
+
+def _convert(hint: Any, value: Any, source: str, key: str) -> Any:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+        return build(hint, value, source, key)
+    if origin is typing.Literal:
+        if value not in args:
+            choices = ", ".join(repr(a) for a in args)
+            raise ConfigError(source, key, f"{value!r} is not one of {choices}")
+        return value
+    if origin in (types.UnionType, typing.Union):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arm in args:
+            if arm is type(None):
+                continue
+            try:
+                return _convert(arm, value, source, key)
+            except ConfigError as exc:
+                errors.append(exc.reason)
+        raise ConfigError(source, key, " / ".join(errors))
+    if origin is tuple:
+        if not isinstance(value, Sequence) or isinstance(value, str):
+            raise ConfigError(source, key, f"expected a list, got {_kind(value)}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(
+                _convert(args[0], item, source, f"{key}.{i}") for i, item in enumerate(value)
+            )
+        if len(value) != len(args):
+            raise ConfigError(source, key, f"expected {len(args)} items, got {len(value)}")
+        return tuple(_convert(a, v, source, f"{key}.{i}") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(source, key, f"expected true or false, got {_kind(value)}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(source, key, f"expected an integer, got {_kind(value)}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(source, key, f"expected a number, got {_kind(value)}")
+        result = float(value)
+        if result != result or result in (float("inf"), float("-inf")):
+            raise ConfigError(source, key, "expected a finite number")
+        return result
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(source, key, f"expected a string, got {_kind(value)}")
+        return value
+    raise ConfigError(source, key, f"the loader cannot read type {hint!r}")  # a schema bug
+
+
+def _kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if isinstance(value, Mapping):
+        return "a table"
+    if isinstance(value, list):
+        return "a list"
+    return f"{type(value).__name__} {value!r}"
+
+
+def _join(key: str, name: str) -> str:
+    return f"{key}.{name}" if key else name
+
+
+def read_toml(text: str, source: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(source, "(syntax)", str(exc)) from None
+
+
+def load_tree(path: str | Path | None, overrides: Sequence[str]) -> tuple[dict[str, Any], str]:
+    """The raw TOML tree of a file (or the packaged default) with overrides applied."""
+    if path is None:
+        source = f"<packaged {PACKAGED_CONFIG}>"
+        text = packaged_config_text()
+    else:
+        source = str(path)
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(source, "(file)", f"cannot read: {exc.strerror}") from None
+    tree = read_toml(text, source)
+    for item in overrides:
+        key_path, value = parse_override(item)
+        apply_override(tree, key_path, value, f"{source} (--set {item})")
+    return tree, source

@@ -1,0 +1,279 @@
+"""Typed, frozen config objects: the robot description and every tunable of the stack.
+
+Units are SI (m, rad, Pa gauge, s). Each class checks its own ranges in `__post_init__`;
+`Robot3Config` checks what spans sections (the valve map, the channel map, tick/PWM rates).
+A `ValueError` raised here is reported by the loader with the file and the dotted key.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+PulseScheme = Literal["simple", "predicted", "continuous", "pfm"]
+PULSE_SCHEMES: tuple[str, ...] = ("simple", "predicted", "continuous", "pfm")
+
+
+def _require(ok: bool, reason: str) -> None:
+    if not ok:
+        raise ValueError(reason)
+
+
+@dataclass(frozen=True)
+class AdcConfig:
+    channels: int = 42
+    bits: int = 12
+
+    def __post_init__(self) -> None:
+        _require(1 <= self.channels <= 64, f"adc.channels must be 1..64, got {self.channels}")
+        _require(8 <= self.bits <= 24, f"adc.bits must be 8..24, got {self.bits}")
+
+    @property
+    def max_count(self) -> int:
+        return (1 << self.bits) - 1
+
+
+@dataclass(frozen=True)
+class CylinderConfig:
+    """A double-acting cylinder; `count` identical ones in parallel act on the joint."""
+
+    bore_m: float
+    rod_m: float
+    stroke_m: float
+    count: int = 1
+
+    def __post_init__(self) -> None:
+        _require(0.003 <= self.bore_m <= 0.2, f"bore_m {self.bore_m} is not 3 mm..200 mm")
+        _require(0.0 <= self.rod_m < self.bore_m, "rod_m must be >= 0 and below bore_m")
+        _require(0.002 <= self.stroke_m <= 0.5, f"stroke_m {self.stroke_m} is not 2 mm..0.5 m")
+        _require(1 <= self.count <= 4, f"count must be 1..4, got {self.count}")
+
+    @property
+    def extensor_area_m2(self) -> float:
+        """Cap-side piston area (pressure here extends the cylinder)."""
+        return self.count * math.pi * self.bore_m**2 / 4.0
+
+    @property
+    def flexor_area_m2(self) -> float:
+        """Rod-side annulus area (pressure here retracts the cylinder)."""
+        return self.count * math.pi * (self.bore_m**2 - self.rod_m**2) / 4.0
+
+
+@dataclass(frozen=True)
+class LegConfig:
+    name: str
+    strain_channels: tuple[int, int, int]  # IPF, IPT, OPT (seed Figure 2)
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    name: str
+    leg: str
+    pot_channel: int
+    extensor_valve: int
+    flexor_valve: int
+    min_rad: float
+    max_rad: float
+    cylinder: CylinderConfig
+    uses_leg_strain: bool = True  # the joint's law needs its leg's three strain gages
+
+    def __post_init__(self) -> None:
+        _require(self.min_rad < self.max_rad, f"joint {self.name}: min_rad must be < max_rad")
+        _require(
+            -math.pi <= self.min_rad and self.max_rad <= math.pi,
+            f"joint {self.name}: range must lie within -pi..pi",
+        )
+        _require(
+            self.extensor_valve != self.flexor_valve,
+            f"joint {self.name}: extensor and flexor valves must differ",
+        )
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    name: str = "Robot 3"
+    valves: int = 48
+    adc: AdcConfig = field(default_factory=AdcConfig)
+    legs: tuple[LegConfig, ...] = ()
+    joints: tuple[JointConfig, ...] = ()
+
+    def __post_init__(self) -> None:
+        _require(1 <= self.valves <= 64, f"valves must be 1..64 (one output mask), got {self.valves}")
+        _require(len(self.joints) >= 1, "at least one joint is needed")
+        leg_names = [leg.name for leg in self.legs]
+        _require(len(set(leg_names)) == len(leg_names), "leg names must be unique")
+        names = [j.name for j in self.joints]
+        _require(len(set(names)) == len(names), "joint names must be unique")
+        used_valves: dict[int, str] = {}
+        used_channels: dict[int, str] = {}
+        for leg in self.legs:
+            for ch in leg.strain_channels:
+                _claim(used_channels, ch, f"leg {leg.name} strain", self.adc.channels, "channel")
+        for joint in self.joints:
+            _require(joint.leg in leg_names, f"joint {joint.name}: unknown leg {joint.leg!r}")
+            _claim(used_channels, joint.pot_channel, f"joint {joint.name} pot", self.adc.channels, "channel")
+            for valve in (joint.extensor_valve, joint.flexor_valve):
+                _claim(used_valves, valve, f"joint {joint.name}", self.valves, "valve")
+
+    def leg(self, name: str) -> LegConfig:
+        for leg in self.legs:
+            if leg.name == name:
+                return leg
+        raise KeyError(name)
+
+    def joint_channels(self, index: int) -> tuple[int, ...]:
+        """The analog channels joint `index`'s control law needs, pot first."""
+        joint = self.joints[index]
+        strain = self.leg(joint.leg).strain_channels if joint.uses_leg_strain else ()
+        return (joint.pot_channel, *strain)
+
+
+def _claim(used: dict[int, str], number: int, owner: str, limit: int, what: str) -> None:
+    _require(0 <= number < limit, f"{owner}: {what} {number} is outside 0..{limit - 1}")
+    _require(number not in used, f"{owner}: {what} {number} is already used by {used.get(number)}")
+    used[number] = owner
+
+
+@dataclass(frozen=True)
+class SlotConfig:
+    """Which analog channels each tick of the frame samples.
+
+    By default the channels are laid out leg by leg (a leg's three strain gages, then its
+    pots), `per_tick` channels on every `spacing`-th tick from `first_tick`: the seed's
+    4 kHz peak / 3360 Hz mean sampling (section 6.2). `table`, when given, replaces that:
+    one row per sampled tick, `[tick, channel, channel, ...]`.
+    """
+
+    spacing: int = 2
+    first_tick: int = 0
+    per_tick: int = 1
+    table: tuple[tuple[int, ...], ...] = ()
+
+    def __post_init__(self) -> None:
+        _require(self.spacing >= 1, f"spacing must be >= 1, got {self.spacing}")
+        _require(self.first_tick >= 0, f"first_tick must be >= 0, got {self.first_tick}")
+        _require(self.per_tick >= 1, f"per_tick must be >= 1, got {self.per_tick}")
+        for row in self.table:
+            _require(len(row) >= 2, f"table row {list(row)} needs a tick and at least one channel")
+
+
+@dataclass(frozen=True)
+class LlcConfig:
+    tick_hz: int = 8000
+    pwm_hz: int = 80
+    pulse_scheme: PulseScheme = "simple"
+    open_delay_s: float = 0.004  # predicted PWM: energize this long before the period
+    pfm_pulse_s: float = 0.010  # PFM: the fixed pulse width
+    hal: str = "bench"
+    frame_queue: int = 64  # completed frames buffered for the logger / link; more are dropped
+    slots: SlotConfig = field(default_factory=SlotConfig)
+
+    def __post_init__(self) -> None:
+        _require(1000 <= self.tick_hz <= 50_000, f"tick_hz must be 1000..50000, got {self.tick_hz}")
+        _require(50 <= self.pwm_hz <= 100, f"pwm_hz must be 50..100 (valve limits), got {self.pwm_hz}")
+        _require(
+            self.tick_hz % self.pwm_hz == 0,
+            f"tick_hz {self.tick_hz} is not a multiple of pwm_hz {self.pwm_hz}",
+        )
+        _require(self.ticks_per_period >= 100, (
+            f"tick_hz/pwm_hz = {self.ticks_per_period} ticks per period gives less than 1 % "
+            "duty resolution; need >= 100"
+        ))
+        _require(
+            0 <= self.open_delay_ticks < self.ticks_per_period,
+            f"open_delay_s {self.open_delay_s} must be >= 0 and shorter than one PWM period",
+        )
+        _require(
+            1 <= self.pfm_pulse_ticks <= self.ticks_per_period,
+            f"pfm_pulse_s {self.pfm_pulse_s} must be at least one tick and at most one period",
+        )
+        _require(2 <= self.frame_queue <= 100_000, f"frame_queue must be 2..100000, got {self.frame_queue}")
+
+    @property
+    def ticks_per_period(self) -> int:
+        return self.tick_hz // self.pwm_hz
+
+    @property
+    def tick_ns(self) -> int:
+        return 1_000_000_000 // self.tick_hz
+
+    @property
+    def open_delay_ticks(self) -> int:
+        return round(self.open_delay_s * self.tick_hz)
+
+    @property
+    def pfm_pulse_ticks(self) -> int:
+        return round(self.pfm_pulse_s * self.tick_hz)
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """How the real-time clock waits for each tick (the LLC shell, not the core)."""
+
+    spin_s: float = 40e-6  # busy-wait this last stretch before each deadline
+    cpu: int = -1  # pin the tick thread to this CPU; -1 leaves it unpinned
+    gc_freeze: bool = True  # freeze start-up objects and disable the cyclic GC while ticking
+    fifo_priority: int = 0  # SCHED_FIFO priority 1..99; 0 keeps SCHED_OTHER
+    timer_slack_ns: int = 1  # prctl(PR_SET_TIMERSLACK): the kernel's default 50 us wrecks sleeps
+
+    def __post_init__(self) -> None:
+        _require(0.0 <= self.spin_s <= 0.01, f"spin_s must be 0..0.01 s, got {self.spin_s}")
+        _require(self.cpu >= -1, f"cpu must be -1 or a CPU number, got {self.cpu}")
+        _require(0 <= self.fifo_priority <= 99, f"fifo_priority must be 0..99, got {self.fifo_priority}")
+        _require(self.timer_slack_ns >= 0, "timer_slack_ns must be >= 0")
+
+
+@dataclass(frozen=True)
+class ValveModelConfig:
+    """The seed's electromechanical valve model (Figure 36), shared by every simulated plant."""
+
+    open_delay_cold_s: float = 0.004  # energized from cold -> opens (at 100 psig)
+    close_delay_full_s: float = 0.001  # de-energized from fully charged -> closes
+    threshold: float = 0.75  # fraction of full 'current' at which the valve opens
+
+    def __post_init__(self) -> None:
+        _require(0.0 < self.open_delay_cold_s < 0.05, "open_delay_cold_s must be in (0, 0.05) s")
+        _require(0.0 < self.close_delay_full_s < 0.05, "close_delay_full_s must be in (0, 0.05) s")
+        _require(0.0 < self.threshold < 1.0, "threshold must be in (0, 1)")
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """The seed's Figure 37 test bench, one per joint: two antagonistic simplified cylinders
+    (inflate 50/(s+50), exhaust 30/(s+30), 0..supply gauge) moving a lightly damped mass."""
+
+    supply_pa: float = 689_476.0  # 100 psig
+    inflate_rate: float = 50.0  # 1/s, first-order pole of a filling chamber
+    exhaust_rate: float = 30.0  # 1/s, first-order pole of a venting chamber
+    cutoff_hz: float = 10.0  # -3 dB cutoff of the damped mass
+    damping_ratio: float = 0.3
+    travel_m: float = 0.05  # full-scale travel of the mass seen by the pot (+-travel/2)
+    noise_counts: float = 0.0  # ADC noise, standard deviation in counts
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        _require(self.supply_pa > 0, "supply_pa must be > 0")
+        _require(self.inflate_rate > 0 and self.exhaust_rate > 0, "rates must be > 0")
+        _require(0.1 <= self.cutoff_hz <= 1000, "cutoff_hz must be 0.1..1000")
+        _require(0.0 < self.damping_ratio < 2.0, "damping_ratio must be in (0, 2)")
+        _require(self.travel_m > 0, "travel_m must be > 0")
+        _require(self.noise_counts >= 0, "noise_counts must be >= 0")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    valve_variability: float = 0.0  # pinned: spread of valve gain and delay, 0..1
+
+    def __post_init__(self) -> None:
+        _require(0.0 <= self.valve_variability <= 1.0, "valve_variability must be 0..1")
+
+
+@dataclass(frozen=True)
+class Robot3Config:
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    llc: LlcConfig = field(default_factory=LlcConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    valve_model: ValveModelConfig = field(default_factory=ValveModelConfig)
+    bench: BenchConfig = field(default_factory=BenchConfig)
+    sim: SimConfig = field(default_factory=SimConfig)

@@ -1,0 +1,1 @@
+"""Command-line tools: the `robot3` console script and its subcommands."""

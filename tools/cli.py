@@ -1,0 +1,86 @@
+"""`robot3`: the one console script. Each subcommand lives in its own module with
+`add_arguments(parser)` and `run(args) -> int`; this file only wires them up and turns
+errors into one readable line (exit 2 for usage/config errors, 1 for runtime failures;
+a traceback only with -v)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import traceback
+from collections.abc import Sequence
+from typing import Protocol, cast
+
+from config.errors import ConfigError
+from hal.errors import HalCapabilityError, HalUnavailableError
+from tools.errors import UsageError
+
+# name -> (module, one-line help). Modules are imported only when their command runs.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("tools.sim_cmd", "run the LLC against a simulated plant"),
+    "llc": ("tools.later_cmd", "the LLC daemon"),
+    "hlc": ("tools.later_cmd", "the HLC daemon"),
+    "latency-test": ("tools.latency_cmd", "measure the real-time scheduler's tick lateness"),
+    "bench": ("tools.bench_cmd", "benchmarks (sim, protocol, logger, hlc, all)"),
+    "study": ("tools.later_cmd", "reproductions of the seed's studies"),
+    "log": ("tools.later_cmd", "inspect MCAP logs"),
+    "replay": ("tools.later_cmd", "replay a recorded log"),
+    "calibrate": ("tools.later_cmd", "calibrate per-valve curves"),
+    "ik": ("tools.later_cmd", "inverse kinematics tables and network"),
+    "hal": ("tools.later_cmd", "probe and exercise a HAL backend"),
+}
+
+
+class CommandModule(Protocol):
+    def add_arguments(self, parser: argparse.ArgumentParser, name: str) -> None: ...
+
+    def run(self, args: argparse.Namespace) -> int: ...
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="PATH", default=None,
+                        help="config file (default: the packaged config/robot3.toml)")
+    parser.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                        dest="overrides", help="override a config key (repeatable)")
+    parser.add_argument("-v", "--verbose", action="store_true", help="tracebacks on errors")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="robot3", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module_name, help_text) in COMMANDS.items():
+        cmd = sub.add_parser(name, help=help_text, description=help_text)
+        _common(cmd)
+        cmd.set_defaults(module=module_name)
+        _load(module_name).add_arguments(cmd, name)
+    return parser
+
+
+def _load(module_name: str) -> CommandModule:
+    return cast(CommandModule, importlib.import_module(module_name))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    verbose = bool(getattr(args, "verbose", False))
+    try:
+        return _load(args.module).run(args)
+    except KeyboardInterrupt:
+        print("robot3: interrupted", file=sys.stderr)
+        return 130
+    except (ConfigError, UsageError, HalCapabilityError, HalUnavailableError) as exc:
+        if verbose:
+            traceback.print_exc()
+        print(f"robot3 {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        if verbose:
+            traceback.print_exc()
+        print(f"robot3 {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

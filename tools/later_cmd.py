@@ -1,0 +1,26 @@
+"""Subcommands whose issue has not landed yet: they say which issue owns them and exit 2."""
+
+from __future__ import annotations
+
+import argparse
+
+from tools.errors import UsageError
+
+OWNERS: dict[str, str] = {
+    "llc": "issue 3 (the HLC-LLC serial protocol and the two daemons)",
+    "hlc": "issue 3 (the HLC-LLC serial protocol and the two daemons)",
+    "study": "issue 4 (the virtual Robot 3 and the seed's studies)",
+    "log": "issue 5 (MCAP logging and replay)",
+    "replay": "issue 5 (MCAP logging and replay)",
+    "calibrate": "issue 6 (the LLC's local control and valve curves)",
+    "ik": "issue 7 (the HLC: posture, inverse kinematics, gait)",
+    "hal": "issue 8 (real DAQ and digital-I/O drivers)",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+
+
+def run(args: argparse.Namespace) -> int:
+    raise UsageError(f"not available yet: it arrives with {OWNERS[args.command]}")
