@@ -176,10 +176,6 @@ class LlcConfig:
             self.tick_hz % self.pwm_hz == 0,
             f"tick_hz {self.tick_hz} is not a multiple of pwm_hz {self.pwm_hz}",
         )
-        _require(self.ticks_per_period >= 100, (
-            f"tick_hz/pwm_hz = {self.ticks_per_period} ticks per period gives less than 1 % "
-            "duty resolution; need >= 100"
-        ))
         _require(
             0 <= self.open_delay_ticks < self.ticks_per_period,
             f"open_delay_s {self.open_delay_s} must be >= 0 and shorter than one PWM period",

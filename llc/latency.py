@@ -2,7 +2,8 @@
 
 Lateness is how long after its absolute deadline a tick started. It is binned at 100 ns up
 to `span_ns`; later ticks land in one overflow bin but still count toward `max_ns` and, past
-one tick period, toward the overruns.
+one tick period, toward the overruns. `record` is the only real-time method: one division,
+a list increment and two comparisons; everything that reads the bins runs after the loop.
 """
 
 from __future__ import annotations
@@ -30,16 +31,43 @@ class LatencyHistogram:
         self.count = 0
         self.max_ns = 0
         self.overruns = 0
+        self.total_ns = 0
 
     def record(self, late_ns: int) -> None:
-        """Real-time."""
+        """Count one tick that started `late_ns` after its deadline. Real-time."""
         index = late_ns // 100
         self._bins[index if index < self._last else self._last] += 1
         self.count += 1
+        self.total_ns += late_ns
         if late_ns > self.max_ns:
             self.max_ns = late_ns
         if late_ns > self.tick_ns:
             self.overruns += 1
+
+    def reset(self) -> None:
+        """Forget every tick counted so far (e.g. after a warm-up). Not real-time."""
+        for index in range(len(self._bins)):
+            self._bins[index] = 0
+        self.count = self.max_ns = self.overruns = self.total_ns = 0
+
+    def merge(self, other: LatencyHistogram) -> None:
+        """Add another histogram's ticks (same bin width and span) to this one."""
+        if len(other._bins) != len(self._bins):
+            raise ValueError("histograms of different spans cannot be merged")
+        for index, n in enumerate(other._bins):
+            self._bins[index] += n
+        self.count += other.count
+        self.total_ns += other.total_ns
+        self.overruns += other.overruns
+        self.max_ns = max(self.max_ns, other.max_ns)
+
+    @property
+    def span_ns(self) -> int:
+        """Lateness up to this is binned exactly; beyond it only `max_ns` is exact."""
+        return self._last * self.BIN_NS
+
+    def mean_ns(self) -> float:
+        return self.total_ns / self.count if self.count else 0.0
 
     def percentile_ns(self, fraction: float) -> int:
         """The smallest bin edge below which at least `fraction` of the ticks lie."""
@@ -50,7 +78,9 @@ class LatencyHistogram:
         for index, n in enumerate(self._bins):
             seen += n
             if seen >= target:
-                return min((index + 1) * self.BIN_NS, self.max_ns) if index < self._last else self.max_ns
+                if index == self._last:
+                    return self.max_ns
+                return min((index + 1) * self.BIN_NS, self.max_ns)
         return self.max_ns
 
     def summary(self) -> LatencySummary:
@@ -65,7 +95,10 @@ class LatencyHistogram:
         )
 
     def buckets_us(self, edges_us: tuple[float, ...]) -> list[int]:
-        """Tick counts in [0, e0), [e0, e1), ... [e_last, inf) for a printed histogram."""
+        """Tick counts in [0, e0), [e0, e1), ... [e_last, inf) for a printed histogram.
+
+        Exact for edges that are multiples of the 0.1 µs bin width and lie within the span;
+        the overflow bin counts toward the first range that starts at or below the span."""
         out = [0] * (len(edges_us) + 1)
         for index, n in enumerate(self._bins):
             if not n:

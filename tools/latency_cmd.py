@@ -1,0 +1,149 @@
+"""`robot3 latency-test`: run the real scheduler on the real-time clock and report lateness.
+
+The loop is the one the LLC runs: `TickLoop` with the full 48-valve frame (every valve at
+50 % duty, so every valve switches twice per PWM period) against the HAL named by `--hal`,
+on `RealTimeClock` with the `[realtime]` settings applied by `llc.rtsetup`. Lateness is how
+long after its absolute deadline each tick started; the person-readable output is a
+histogram in the manner of LinuxCNC's latency-test, `--json` gives one object with the
+contract keys. Ctrl-C ends the run at the next frame boundary, outputs safe; the ticks run
+so far are reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import time
+from types import FrameType
+from typing import Any
+
+from hal import create_hal
+from llc.frames import FrameRecord
+from llc.latency import LatencyHistogram
+from llc.laws import ConstantDuty
+from llc.rtclock import RealTimeClock
+from llc.rtsetup import RealtimeSetup, StepResult
+from llc.runner import RunResult, TickLoop
+from llc.scheduler import TickScheduler
+from tools.common import config_from, emit_json, machine
+from tools.errors import UsageError
+
+EDGES_US: tuple[float, ...] = (1, 2, 5, 10, 20, 50, 100, 125, 250, 500, 1000, 2000)
+DUTY_PERCENT = 50.0
+
+
+def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("--seconds", type=float, default=10.0, metavar="N",
+                        help="how long to run (default 10)")
+    parser.add_argument("--hal", default="null", metavar="NAME",
+                        help="the I/O backend to tick against (default null)")
+    parser.add_argument("--mlock", action="store_true",
+                        help="also mlockall() the process (needs CAP_IPC_LOCK)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _discard(frame: FrameRecord) -> None:
+    """The frame consumer: nothing to do, the loop releases the record right after."""
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (args.seconds > 0 and math.isfinite(args.seconds)):
+        raise UsageError(f"--seconds must be > 0, got {args.seconds}")
+    cfg = config_from(args)
+    tick_hz = cfg.llc.tick_hz
+    ticks = max(1, round(args.seconds * tick_hz))
+    law = ConstantDuty.uniform(len(cfg.robot.joints), DUTY_PERCENT, DUTY_PERCENT)
+    sched = TickScheduler.from_config(cfg, law)
+    hal = create_hal(args.hal, cfg)
+    hal.check(tick_hz, sched.max_channels_per_slot, sched.samples_every_tick)
+    clock = RealTimeClock(tick_hz, cfg.realtime.spin_s)
+    loop = TickLoop(sched, hal, clock)
+    setup = RealtimeSetup(cfg.realtime, clock.tick_ns, mlock=args.mlock)
+
+    def on_sigint(signum: int, frame: FrameType | None) -> None:
+        loop.request_stop()
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # a second Ctrl-C aborts
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    hal.open(clock)
+    try:
+        steps = setup.apply()
+        try:
+            clock.start()
+            wall = time.perf_counter()
+            result = loop.run(ticks, consume=_discard)
+            wall = time.perf_counter() - wall
+        finally:
+            setup.restore()
+    finally:
+        try:
+            hal.close()
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+    report = _report(args.hal, cfg.llc.pulse_scheme, result, clock, steps, wall, sched)
+    if args.json:
+        emit_json(report)
+    else:
+        _print_human(report, result.histogram, steps)
+    return 130 if result.stopped_early else 0
+
+
+def _report(hal_name: str, scheme: str, result: RunResult, clock: RealTimeClock,
+            steps: list[StepResult], wall_s: float, sched: TickScheduler) -> dict[str, Any]:
+    s = result.histogram.summary()
+    return {
+        "tick_hz": clock.tick_hz,
+        "ticks": s.ticks,
+        "late_p50_us": round(s.late_p50_us, 3),
+        "late_p99_us": round(s.late_p99_us, 3),
+        "late_p999_us": round(s.late_p999_us, 3),
+        "late_max_us": round(s.late_max_us, 3),
+        "overruns": s.overruns,
+        "late_mean_us": round(result.histogram.mean_ns() * 1e-3, 3),
+        "late_ticks": clock.late_ticks,
+        "seconds": round(wall_s, 3),
+        "stopped_early": result.stopped_early,
+        "hal": hal_name,
+        "pulse_scheme": scheme,
+        "spin_us": round(clock.spin_ns * 1e-3, 3),
+        "rt": {step.name: step.as_dict() for step in steps},
+        "frames_dropped": sched.frames.dropped,
+        "machine": machine(),
+    }
+
+
+def _print_human(report: dict[str, Any], hist: LatencyHistogram, steps: list[StepResult]) -> None:
+    out = sys.stdout
+    tick_us = 1e6 / report["tick_hz"]
+    out.write(
+        f"robot3 latency-test: {report['ticks']} ticks at {report['tick_hz']} Hz "
+        f"({tick_us:g} us), hal {report['hal']}, {report['seconds']:.2f} s"
+        f"{' (stopped by Ctrl-C)' if report['stopped_early'] else ''}\n\n"
+    )
+    out.write("real-time settings:\n")
+    for step in steps:
+        mark = "yes" if step.applied else "no "
+        out.write(f"  {mark} {step.name:<13} {step.detail}\n")
+    out.write(f"      spin          last {report['spin_us']:g} us before each deadline\n\n")
+
+    out.write("tick lateness (start after the absolute deadline):\n")
+    counts = hist.buckets_us(EDGES_US)
+    total = max(1, hist.count)
+    lows = (0.0, *EDGES_US)
+    peak = max(counts) or 1
+    for index, n in enumerate(counts):
+        low = lows[index]
+        label = f">= {low:g} us" if index == len(EDGES_US) else f"{low:g} .. {EDGES_US[index]:g} us"
+        bar = "#" * (0 if n == 0 else max(1, round(40 * math.log1p(n) / math.log1p(peak))))
+        out.write(f"  {label:>16} {n:>10} {100.0 * n / total:8.4f} %  {bar}\n")
+    out.write(
+        f"\n  p50 {report['late_p50_us']:.1f} us   p99 {report['late_p99_us']:.1f} us   "
+        f"p99.9 {report['late_p999_us']:.1f} us   max {report['late_max_us']:.1f} us   "
+        f"mean {report['late_mean_us']:.2f} us\n"
+        f"  overruns (> {tick_us:g} us late): {report['overruns']}"
+        f" ({report['overruns'] / total:.1e} of ticks)\n"
+    )
+    out.flush()
