@@ -92,3 +92,27 @@ class DutySchedule:
         row = self._rows[index]
         ext, flex = self._valves[joint]
         return float(row[ext]), float(row[flex])
+
+
+class TriangleSweep:
+    """A demonstration open-loop pattern: each joint's extensor and flexor duties follow
+    antiphase triangle waves between `low` and `high`, staggered from joint to joint, so
+    that every valve's duty changes period by period and every plant moves."""
+
+    def __init__(self, joints: int, pwm_hz: int, sweep_s: float = 2.0,
+                 low: float = 20.0, high: float = 80.0) -> None:
+        periods = max(2, round(sweep_s * pwm_hz))
+        span = high - low
+        wave = []
+        for k in range(periods):
+            phase = k / periods
+            tri = 2 * phase if phase < 0.5 else 2 * (1 - phase)
+            wave.append(low + span * tri)
+        self._wave = tuple(wave)
+        self._offset = tuple(j * periods // max(joints, 1) for j in range(joints))
+        self._half = periods // 2
+
+    def duty(self, joint: int, tick: int, period: int, raw: Sequence[int]) -> Duty:
+        wave = self._wave
+        k = (period + self._offset[joint]) % len(wave)
+        return wave[k], wave[(k + self._half) % len(wave)]

@@ -1,0 +1,101 @@
+"""`robot3 bench NAME`: benchmarks that print figures (never pass/fail tests).
+
+Figures are medians of repeated runs in one process, with the machine named, because these
+machines are noisy. `--json` prints one object: the figures by name.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+from typing import Any
+
+from config import Robot3Config
+from hal import create_hal
+from llc.clock import VirtualClock
+from llc.laws import TriangleSweep
+from llc.runner import TickLoop
+from llc.scheduler import TickScheduler
+from tools.common import config_from, emit_json, machine
+from tools.errors import UsageError
+
+LATER = {
+    "protocol": "issue 3 (the serial protocol)",
+    "logger": "issue 5 (MCAP logging)",
+    "hlc": "issue 7 (the HLC)",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("name", choices=["sim", "protocol", "logger", "hlc", "all"])
+    parser.add_argument("--seconds", type=float, default=5.0,
+                        help="simulated seconds per repeat (bench sim; default 5)")
+    parser.add_argument("--repeats", type=int, default=3, help="repeats; the median is reported")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def bench_sim(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str, Any]:
+    """The whole LLC in lockstep on the virtual clock: scheduler, pulse engine, HAL plant,
+    frames consumed every period. Real-time factor = simulated seconds per wall second."""
+    factors = []
+    ticks = round(seconds * cfg.llc.tick_hz)
+    for _ in range(repeats):
+        law = TriangleSweep(len(cfg.robot.joints), cfg.llc.pwm_hz)
+        sched = TickScheduler.from_config(cfg, law)
+        hal = create_hal(cfg.llc.hal, cfg)
+        hal.check(cfg.llc.tick_hz, sched.max_channels_per_slot, sched.samples_every_tick)
+        clock = VirtualClock(cfg.llc.tick_hz)
+        hal.open(clock)
+        try:
+            loop = TickLoop(sched, hal, clock)
+            start = time.perf_counter()
+            loop.run(ticks, consume=_discard)
+            wall = time.perf_counter() - start
+        finally:
+            hal.close()
+        factors.append(seconds / wall)
+    median = statistics.median(factors)
+    return {
+        "realtime_factor": median,
+        "realtime_factors": factors,
+        "us_per_tick": 1e6 / (median * cfg.llc.tick_hz),
+        "ticks_per_run": ticks,
+        "hal": cfg.llc.hal,
+        "pulse_scheme": cfg.llc.pulse_scheme,
+        "valves": cfg.robot.valves,
+        "tick_hz": cfg.llc.tick_hz,
+        "logging": False,  # MCAP logging arrives with issue 5
+    }
+
+
+def _discard(frame: object) -> None:
+    pass
+
+
+BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]] = {
+    "sim": lambda cfg, args: bench_sim(cfg, args.seconds, args.repeats),
+}
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.repeats < 1 or not args.seconds > 0:
+        raise UsageError("--repeats must be >= 1 and --seconds > 0")
+    cfg = config_from(args)
+    if args.name in LATER:
+        raise UsageError(f"bench {args.name} arrives with {LATER[args.name]}")
+    names = sorted(BENCHES) if args.name == "all" else [args.name]
+    figures: dict[str, Any] = {}
+    for name in names:
+        result = BENCHES[name](cfg, args)
+        figures.update(result if len(names) == 1 else {f"{name}.{k}": v for k, v in result.items()})
+    figures["machine"] = machine()
+    if args.name == "all":
+        figures["not_yet"] = sorted(LATER)
+    if args.json:
+        emit_json(figures)
+    else:
+        for key, value in figures.items():
+            print(f"{key:28s} {value}")
+    return 0
