@@ -196,6 +196,7 @@ def load_tree(path: str | Path | None, overrides: Sequence[str]) -> tuple[dict[s
             raise ConfigError(source, "(file)", f"cannot read: {exc.strerror}") from None
     tree = read_toml(text, source)
     for item in overrides:
-        key_path, value = parse_override(item)
-        apply_override(tree, key_path, value, f"{source} (--set {item})")
+        where = f"{source} (--set {item})"
+        key_path, value = parse_override(item, where)
+        apply_override(tree, key_path, value, where)
     return tree, source
