@@ -139,7 +139,8 @@ def _convert(hint: Any, value: Any, source: str, key: str) -> Any:
             )
         if len(value) != len(args):
             raise ConfigError(source, key, f"expected {len(args)} items, got {len(value)}")
-        return tuple(_convert(a, v, source, f"{key}.{i}") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+        pairs = enumerate(zip(args, value, strict=True))
+        return tuple(_convert(a, v, source, f"{key}.{i}") for i, (a, v) in pairs)
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(source, key, f"expected true or false, got {_kind(value)}")

@@ -75,8 +75,8 @@ def build_slot_plan(cfg: Robot3Config, source: str = "config") -> SlotPlan:
             table[tick] = order[i : i + slots_cfg.per_tick]
 
     sample_slot: dict[int, int] = {}
-    for tick, channels in enumerate(table):
-        for ch in channels:
+    for tick, sampled in enumerate(table):
+        for ch in sampled:
             if not 0 <= ch < cfg.robot.adc.channels:
                 raise ConfigError(source, "llc.slots.table", f"channel {ch} does not exist")
             if ch in sample_slot:

@@ -15,13 +15,13 @@ plant in lockstep with the scheduler; timestamps come from the injected clock.
 
 from __future__ import annotations
 
+import contextlib
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol, Self
 
 from hal.errors import HalCapabilityError, HalError
-
 
 if TYPE_CHECKING:
     from config.schema import Robot3Config
@@ -166,16 +166,12 @@ class Hal(ABC):
 
     # ---- internals --------------------------------------------------------------------
     def _fault(self, what: str, exc: Exception) -> None:
-        try:
+        with contextlib.suppress(Exception):  # the original fault is the one to report
             self.safe_state()
-        except Exception:  # the original fault is the one to report
-            pass
         if isinstance(exc, HalError):
             raise exc
         raise HalError(f"{self.name}: {what} failed: {exc}") from exc
 
     def _best_effort_close(self) -> None:
-        try:
+        with contextlib.suppress(Exception):
             self._do_close()
-        except Exception:
-            pass

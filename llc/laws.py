@@ -74,7 +74,8 @@ class DutySchedule:
     """Duties by period index from a table of rows (period, duty of every valve), as in the
     `--duty-file` CSV of the contracts: a row holds from its period until the next row."""
 
-    def __init__(self, rows: Sequence[tuple[int, Sequence[int]]], valve_of_joint: Sequence[tuple[int, int]]) -> None:
+    def __init__(self, rows: Sequence[tuple[int, Sequence[int]]],
+                 valve_of_joint: Sequence[tuple[int, int]]) -> None:
         ordered = sorted(rows, key=lambda row: row[0])
         self._starts = [row[0] for row in ordered]
         self._rows = [tuple(row[1]) for row in ordered]

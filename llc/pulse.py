@@ -27,7 +27,7 @@ class PulseEngine(ABC):
         # on-ticks of each whole-percent duty, so the tick path does no arithmetic for it
         self.on_ticks = [(d * ticks_per_period + 50) // 100 for d in range(101)]
 
-    def begin_tick(self, tick: int) -> None:
+    def begin_tick(self, tick: int) -> None:  # noqa: B027 - optional hook, default no work
         """Called first in every tick, before any control law runs."""
 
     @abstractmethod

@@ -37,7 +37,8 @@ def test_unknown_override_key_exit_2(capsys: pytest.CaptureFixture[str]) -> None
                                   ["replay"], ["calibrate", "valves"], ["ik", "eval"], ["hal", "probe"],
                                   ["bench", "protocol"], ["sim", "--scenario", "walk"],
                                   ["sim", "--log", "runs/x"]])
-def test_commands_of_later_issues_say_so_and_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+def test_commands_of_later_issues_say_so_and_exit_2(argv: list[str],
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 2
     assert "issue" in capsys.readouterr().err
 

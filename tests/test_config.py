@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections import Counter
 from pathlib import Path
@@ -118,7 +119,5 @@ def test_an_explicit_slot_table_sets_the_phases() -> None:
 
 @given(st.text(min_size=1, max_size=20))
 def test_any_override_text_either_loads_or_is_a_config_error(text: str) -> None:
-    try:
+    with contextlib.suppress(ConfigError):
         load_config(None, [f"llc.pwm_hz={text}"])
-    except ConfigError:
-        pass
