@@ -80,7 +80,7 @@ class Hal(ABC):
         self._all_valves = (1 << self.capabilities.digital_outputs) - 1
         try:
             self._do_open()
-            self._do_write(0, 0)
+            self._do_write(-1, 0)
         except HalError:
             self._best_effort_close()
             raise
