@@ -130,7 +130,7 @@ def test_capability_checks_refuse_what_the_backend_cannot_do() -> None:
 
 def test_registry_names_unknown_backends_and_missing_packages(monkeypatch: pytest.MonkeyPatch) -> None:
     cfg = load_config()
-    with pytest.raises(HalUnavailableError, match="unknown HAL backend 'nope'.*known: .*null"):
+    with pytest.raises(HalUnavailableError, match=r"unknown HAL backend 'nope'.*known: .*null"):
         create_hal("nope", cfg)
     monkeypatch.setitem(BACKENDS, "fancy", ("robot3_missing_driver_pkg.fancy", "Fancy"))
     with pytest.raises(HalUnavailableError, match="needs the package 'robot3_missing_driver_pkg'"):
