@@ -28,6 +28,9 @@ class RunResult:
 
 class TickLoop:
     def __init__(self, scheduler: TickScheduler, hal: Hal, clock: Clock) -> None:
+        """Refuses (HalCapabilityError) a schedule the HAL cannot run: too fast a tick, too
+        many channels in one slot, or every-tick sampling it cannot do."""
+        hal.check(scheduler.tick_hz, scheduler.max_channels_per_slot, scheduler.samples_every_tick)
         self.scheduler = scheduler
         self.hal = hal
         self.clock = clock

@@ -45,7 +45,6 @@ def bench_sim(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str, Any]
         law = TriangleSweep(len(cfg.robot.joints), cfg.llc.pwm_hz)
         sched = TickScheduler.from_config(cfg, law)
         hal = create_hal(cfg.llc.hal, cfg)
-        hal.check(cfg.llc.tick_hz, sched.max_channels_per_slot, sched.samples_every_tick)
         clock = VirtualClock(cfg.llc.tick_hz)
         hal.open(clock)
         try:

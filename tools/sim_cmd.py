@@ -122,7 +122,6 @@ def run(args: argparse.Namespace) -> int:
     law = build_law(args, cfg)
     sched = TickScheduler.from_config(cfg, law)
     hal = create_hal(cfg.llc.hal, cfg)
-    hal.check(cfg.llc.tick_hz, sched.max_channels_per_slot, sched.samples_every_tick)
     clock: Clock
     if speed.realtime:
         clock = RealTimeClock(cfg.llc.tick_hz, cfg.realtime.spin_s)
