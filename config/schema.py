@@ -207,10 +207,10 @@ class LlcConfig:
 class RealtimeConfig:
     """How the real-time clock waits for each tick (the LLC shell, not the core)."""
 
-    spin_s: float = 40e-6  # busy-wait this last stretch before each deadline
-    cpu: int = -1  # pin the tick thread to this CPU; -1 leaves it unpinned
+    spin_s: float = 50e-6  # busy-wait this last stretch before each deadline
+    cpu: int = 1  # pin the tick thread to this CPU; -1 leaves it unpinned
     gc_freeze: bool = True  # freeze start-up objects and disable the cyclic GC while ticking
-    fifo_priority: int = 0  # SCHED_FIFO priority 1..99; 0 keeps SCHED_OTHER
+    fifo_priority: int = 80  # SCHED_FIFO priority 1..99; 0 keeps SCHED_OTHER (refused: reported)
     timer_slack_ns: int = 1  # prctl(PR_SET_TIMERSLACK): the kernel's default 50 us wrecks sleeps
 
     def __post_init__(self) -> None:
@@ -222,11 +222,15 @@ class RealtimeConfig:
 
 @dataclass(frozen=True)
 class ValveModelConfig:
-    """The seed's electromechanical valve model (Figure 36), shared by every simulated plant."""
+    """The seed's electromechanical valve model (Figure 36), shared by every simulated plant.
+
+    `sim_backend.valve` derives the charge time constant and discharge rate from the two
+    delays and documents why the threshold is 0.7 (98 % at 80 Hz then stays open).
+    """
 
     open_delay_cold_s: float = 0.004  # energized from cold -> opens (at 100 psig)
     close_delay_full_s: float = 0.001  # de-energized from fully charged -> closes
-    threshold: float = 0.75  # fraction of full 'current' at which the valve opens
+    threshold: float = 0.7  # fraction of full 'current' at which the valve opens
 
     def __post_init__(self) -> None:
         _require(0.0 < self.open_delay_cold_s < 0.05, "open_delay_cold_s must be in (0, 0.05) s")
@@ -237,7 +241,8 @@ class ValveModelConfig:
 @dataclass(frozen=True)
 class BenchConfig:
     """The seed's Figure 37 test bench, one per joint: two antagonistic simplified cylinders
-    (inflate 50/(s+50), exhaust 30/(s+30), 0..supply gauge) moving a lightly damped mass."""
+    (inflate 50/(s+50), exhaust 30/(s+30), 0..supply gauge) moving a lightly damped mass.
+    `sim_backend.bench_plant` documents how mass and stiffness follow from these."""
 
     supply_pa: float = 689_476.0  # 100 psig
     inflate_rate: float = 50.0  # 1/s, first-order pole of a filling chamber
@@ -245,16 +250,24 @@ class BenchConfig:
     cutoff_hz: float = 10.0  # -3 dB cutoff of the damped mass
     damping_ratio: float = 0.3
     travel_m: float = 0.05  # full-scale travel of the mass seen by the pot (+-travel/2)
+    full_force_deflection: float = 0.5  # static deflection under full extensor supply / (travel/2)
     noise_counts: float = 0.0  # ADC noise, standard deviation in counts
     seed: int = 1
 
     def __post_init__(self) -> None:
-        _require(self.supply_pa > 0, "supply_pa must be > 0")
-        _require(self.inflate_rate > 0 and self.exhaust_rate > 0, "rates must be > 0")
+        _require(0.0 < self.supply_pa <= 5e6, "supply_pa must be in (0, 5e6] Pa")
+        _require(0.0 < self.inflate_rate <= 1e4, "inflate_rate must be in (0, 1e4] 1/s")
+        _require(0.0 < self.exhaust_rate <= 1e4, "exhaust_rate must be in (0, 1e4] 1/s")
         _require(0.1 <= self.cutoff_hz <= 1000, "cutoff_hz must be 0.1..1000")
-        _require(0.0 < self.damping_ratio < 2.0, "damping_ratio must be in (0, 2)")
-        _require(self.travel_m > 0, "travel_m must be > 0")
-        _require(self.noise_counts >= 0, "noise_counts must be >= 0")
+        _require(  # the bench keeps the mass in its complex modal coordinate
+            0.0 < self.damping_ratio <= 0.95, "damping_ratio must be in (0, 0.95] (under-damped)"
+        )
+        _require(0.0 < self.travel_m <= 1.0, "travel_m must be in (0, 1] m")
+        _require(
+            0.0 < self.full_force_deflection <= 1.0, "full_force_deflection must be in (0, 1]"
+        )
+        _require(0.0 <= self.noise_counts <= 1000.0, "noise_counts must be 0..1000")
+        _require(0 <= self.seed < 2**63, "seed must be 0..2**63-1")
 
 
 @dataclass(frozen=True)

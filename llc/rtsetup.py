@@ -21,6 +21,11 @@ the last. What each step buys the loop (figures for this project's 8 kHz loop ar
 
 Every step records whether it was applied and why not (missing permission, missing
 platform call, not requested); `restore()` undoes what was applied, best effort.
+
+The affinity and the policy are the calling thread's, and threads it starts afterwards
+inherit both: start helper threads (link, logger) before `apply()`. Such threads also
+share the GIL with the tick: a woken tick waits for the GIL up to the interpreter's switch
+interval (`sys.getswitchinterval()`, 5 ms by default) if another thread holds it.
 """
 
 from __future__ import annotations
@@ -94,9 +99,9 @@ def _thaw(enable: bool) -> None:
         gc.enable()
 
 
-def _reason(exc: BaseException) -> str:
+def _reason(exc: BaseException, capability: str = "CAP_SYS_NICE") -> str:
     if isinstance(exc, PermissionError):
-        return f"not permitted ({exc.strerror or exc}); needs root or CAP_SYS_NICE / CAP_IPC_LOCK"
+        return f"not permitted ({exc.strerror or exc}); needs root or {capability}"
     if isinstance(exc, OSError) and exc.strerror:
         return exc.strerror
     return f"{type(exc).__name__}: {exc}"
@@ -153,7 +158,7 @@ class RealtimeSetup:
         try:
             mlockall(MCL_CURRENT | MCL_FUTURE)
         except Exception as exc:
-            return StepResult(name, False, _reason(exc))
+            return StepResult(name, False, _reason(exc, "CAP_IPC_LOCK"))
         self._undo.append(munlockall)
         return StepResult(name, True, "current and future pages locked")
 

@@ -25,39 +25,45 @@ Per joint (areas from the joint's `CylinderConfig`):
   cylinder force, mid-scale at 0 and +-supply A_ext full scale. Optional Gaussian noise
   (`noise_counts`, seeded): the same config and inputs give bit-identical counts.
 
-Why it is fast: nothing is done per tick. State is normalised (chamber pressure as a
-fraction of supply, position as a fraction of the static full-force deflection), so the
-per-joint system is the linear 4-state (p_ext, p_flex, x, v) with one of four valve
-combinations, and its exact transition over n ticks is a table look-up (`TABLE_TICKS`
-entries per combination, shared by joints with the same rod/bore ratio). A joint is
-advanced only when one of its channels is read or one of its valves is switched, jumping
-from one APT change to the next. APT changes are tick-quantised (`valve.effective_tick`):
-the APT is held over each tick at its value at the tick's midpoint. The valve currents and
-their change times themselves are exact.
+Why it is fast: nothing is done per tick. The state is normalised (chamber pressure as a
+fraction of supply, position as a fraction of the static full-force deflection) and the
+mass is kept in its modal coordinate, one complex number xi with x = Re(xi) (possible as
+the mass is under-damped, damping_ratio < 1). Under each of the four valve combinations
+the system is linear, and its exact transition over n ticks is a table row:
+
+    xi <- L xi + g_ext p_ext + g_flex p_flex + g_0      (complex coefficients)
+    p  <- target + (p - target) e                       (each chamber; stays in [0, 1])
+
+(`Transitions`; `TABLE_TICKS` rows per combination, shared by joints with the same
+flexor/extensor area ratio). A CPT edge only reschedules the valve's APT changes; a joint
+is advanced when one of its channels is read, jumping from one APT change to the next.
+APT changes are tick-quantised (`valve.effective_tick`): the APT is held over each tick at
+its value at the tick's midpoint. The valve currents and change times themselves are exact.
 """
 
 from __future__ import annotations
 
 import math
 import random
+from bisect import insort
 from collections.abc import Callable
 from dataclasses import dataclass
+from math import ceil as _ceil
 
 import numpy as np
 import numpy.typing as npt
 
 from config.schema import BenchConfig, JointConfig, Robot3Config
-from sim_backend.valve import NEVER, Valve, ValveParams, effective_tick
+from sim_backend.valve import NEVER, Valve, ValveParams
 
 TABLE_TICKS = 256  # longest jump taken from the table; longer ones are chained
-NEVER_TICK = 1 << 62  # no pending APT change
+NEVER_TICK = 1 << 60  # no pending APT change
+_END = NEVER_TICK << 2  # ends every joint's schedule of APT changes
+_MAX_SCHEDULED = 64  # a joint nobody reads is advanced when its schedule gets this long
 
-# Coefficients of one n-tick transition under one valve combination:
-# (e_ext, target_ext, e_flex, target_flex, x row (5), v row (5)); the rows act on
-# (p_ext, p_flex, x, v, 1) and the pressures go p <- target + (p - target) e.
-Row = tuple[float, float, float, float, float, float, float, float, float, float, float, float, float, float]
-Tables = tuple[list[Row], list[Row], list[Row], list[Row]]  # by combo = 2 * ext_open + flex_open
-
+# One n-tick transition under one valve combination (see the module docstring):
+# (e_ext, target_ext, e_flex, target_flex, L, g_ext, g_flex, g_0).
+Row = tuple[float, float, float, float, complex, complex, complex, complex]
 Matrix = npt.NDArray[np.float64]
 
 
@@ -125,37 +131,54 @@ def expm(a: Matrix) -> Matrix:
     return result
 
 
-def transition_tables(
-    bench: BenchConfig, flex_to_ext_area: float, tick_hz: int, ticks: int = TABLE_TICKS
-) -> Tables:
-    """Exact n-tick transitions, n = 0..ticks, of the normalised joint system for each valve
-    combination (index 2 * ext_open + flex_open)."""
-    h = 1.0 / tick_hz
-    wn = 2.0 * math.pi * natural_frequency_hz(bench.cutoff_hz, bench.damping_ratio)
-    tables: list[list[Row]] = []
-    for combo in range(4):
-        ext_open, flex_open = bool(combo & 2), bool(combo & 1)
-        a_ext = bench.inflate_rate if ext_open else bench.exhaust_rate
-        a_flex = bench.inflate_rate if flex_open else bench.exhaust_rate
-        t_ext, t_flex = float(ext_open), float(flex_open)
-        a = np.zeros((5, 5))
-        a[0, 0], a[0, 4] = -a_ext, a_ext * t_ext
-        a[1, 1], a[1, 4] = -a_flex, a_flex * t_flex
-        a[2, 3] = 1.0
-        a[3, :4] = (wn * wn, -flex_to_ext_area * wn * wn, -wn * wn, -2.0 * bench.damping_ratio * wn)
-        step = expm(a * h)
-        phi = np.eye(5)
-        rows: list[Row] = []
-        for n in range(ticks + 1):
-            x, v = phi[2], phi[3]
-            rows.append((
-                math.exp(-a_ext * h * n), t_ext, math.exp(-a_flex * h * n), t_flex,
-                float(x[0]), float(x[1]), float(x[2]), float(x[3]), float(x[4]),
-                float(v[0]), float(v[1]), float(v[2]), float(v[3]), float(v[4]),
-            ))
-            phi = step @ phi
-        tables.append(rows)
-    return tables[0], tables[1], tables[2], tables[3]
+@dataclass(frozen=True)
+class Transitions:
+    """Exact n-tick transitions (n = 0..ticks) of the normalised joint system, per valve
+    combination (index 2 * ext_open + flex_open), and the modal coordinate's definition."""
+
+    rows: tuple[list[Row], list[Row], list[Row], list[Row]]
+    to_modal: tuple[complex, complex]  # xi = w . (x, v)
+    velocity: complex  # v = 2 Re(velocity * xi); x = Re(xi)
+
+    @classmethod
+    def build(cls, bench: BenchConfig, flex_to_ext_area: float, tick_hz: int,
+              ticks: int = TABLE_TICKS) -> Transitions:
+        h = 1.0 / tick_hz
+        wn = 2.0 * math.pi * natural_frequency_hz(bench.cutoff_hz, bench.damping_ratio)
+        mass = np.array([[0.0, 1.0], [-wn * wn, -2.0 * bench.damping_ratio * wn]])
+        eigenvalues, vectors = np.linalg.eig(mass)
+        k = int(np.argmax(eigenvalues.imag))  # the pair is complex as damping_ratio < 1
+        right = vectors[:, k] * (0.5 / vectors[0, k])  # so that x = r_x xi + conj = Re(xi)
+        basis = np.column_stack([right, right.conj()])
+        w = np.linalg.inv(basis)[0]  # xi = w . (x, v)
+        rows: list[list[Row]] = []
+        for combo in range(4):
+            ext_open, flex_open = bool(combo & 2), bool(combo & 1)
+            a_ext = bench.inflate_rate if ext_open else bench.exhaust_rate
+            a_flex = bench.inflate_rate if flex_open else bench.exhaust_rate
+            t_ext, t_flex = float(ext_open), float(flex_open)
+            a = np.zeros((5, 5))  # on (p_ext, p_flex, x, v, 1)
+            a[0, 0], a[0, 4] = -a_ext, a_ext * t_ext
+            a[1, 1], a[1, 4] = -a_flex, a_flex * t_flex
+            a[2:4, 2:4] = mass
+            a[3, 0], a[3, 1] = wn * wn, -flex_to_ext_area * wn * wn
+            step = expm(a * h)
+            phi = np.eye(5)
+            table: list[Row] = []
+            for n in range(ticks + 1):
+                xi_row = w @ phi[2:4]  # xi after n ticks, as a function of the state before
+                table.append((
+                    math.exp(-a_ext * h * n), t_ext, math.exp(-a_flex * h * n), t_flex,
+                    complex(xi_row[2:4] @ right), complex(xi_row[0]), complex(xi_row[1]),
+                    complex(xi_row[4]),
+                ))
+                phi = step @ phi
+            rows.append(table)
+        return cls(
+            rows=(rows[0], rows[1], rows[2], rows[3]),
+            to_modal=(complex(w[0]), complex(w[1])),
+            velocity=complex(right[1]),
+        )
 
 
 class Adc:
@@ -185,17 +208,65 @@ class Adc:
         return self.counts(self.half_span)
 
 
+class BenchValve(Valve):
+    """A valve of a joint's bench: the valve model plus its share of the joint's schedule of
+    tick-quantised APT changes (`JointBench.changes`)."""
+
+    __slots__ = ("bit", "changes", "joint", "pending")
+
+    def __init__(self, params: ValveParams, joint: JointBench, bit: int) -> None:
+        super().__init__(params)
+        self.joint = joint
+        self.bit = bit  # this valve's bit in the joint's valve combination
+        self.changes = joint.changes  # the same list object for the joint's whole life
+        self.pending = -1  # this valve's last scheduled change (-1: none)
+
+    def reset(self, t: float = 0.0) -> None:
+        super().reset(t)
+        self.pending = -1
+
+    def edge(self, tick: int, energized: bool) -> None:
+        """A CPT edge at the start of `tick`: reschedule this valve's APT changes.
+
+        The APT of tick m is the model's APT at m + 1/2 (`valve.effective_tick`). The
+        joint's state is not touched; it is advanced by reads, or here when its schedule
+        grows long."""
+        if energized == self.energized:
+            return
+        joint = self.joint
+        if tick < joint.t:
+            raise ValueError(f"joint {joint.config.name}: edge at tick {tick} is before tick {joint.t}")
+        half = tick + 0.5
+        was_open = self.open_at_edge != (half >= self.change_time)  # is_open(half), inline
+        self.switch(tick, energized)
+        changes = self.changes
+        if self.pending > (tick << 2 | 3):  # the old phase's change, after this tick: void
+            changes.remove(self.pending)
+        self.pending = -1
+        is_open = self.open_at_edge
+        change = self.change_time
+        if change <= half:  # the new phase changes the APT within this tick's first half
+            is_open = not is_open
+        elif change != NEVER:
+            self.pending = _ceil(change - 0.5) << 2 | self.bit  # effective_tick, inline
+            insort(changes, self.pending)
+        if is_open != was_open:
+            insort(changes, tick << 2 | self.bit)
+        if len(changes) > _MAX_SCHEDULED:
+            joint.advance(tick)
+
+
 class JointBench:
-    """One joint's bench. Times are integer ticks; state is kept at tick `t` only."""
+    """One joint's bench. Times are integer ticks; the state is kept at tick `t` only."""
 
     __slots__ = (
-        "_tables", "adc", "combo", "config", "flex_valve", "ext_valve", "full_deflection_m",
-        "flex_to_ext_area", "full_force_n", "mass", "pend_ext", "pend_flex", "pot_scale",
-        "p_ext", "p_flex", "strain_scale", "supply_pa", "t", "v", "x",
+        "_counts", "_rows", "changes", "combo", "config", "ext_valve", "flex_to_ext_area",
+        "flex_valve", "full_deflection_m", "full_force_n", "mass", "p_ext", "p_flex",
+        "pot_offset", "pot_scale", "strain_scale", "supply_pa", "t", "transitions", "xi",
     )
 
     def __init__(self, joint: JointConfig, bench: BenchConfig, valve: ValveParams,
-                 tables: Tables, adc: Adc) -> None:
+                 transitions: Transitions, adc: Adc) -> None:
         self.config = joint
         self.supply_pa = bench.supply_pa
         self.flex_to_ext_area = joint.cylinder.flexor_area_m2 / joint.cylinder.extensor_area_m2
@@ -204,91 +275,66 @@ class JointBench:
         self.mass = MassSpring.design(
             bench.cutoff_hz, bench.damping_ratio, self.full_force_n / self.full_deflection_m
         )
-        self.adc = adc
+        self.transitions = transitions
+        self._rows = transitions.rows
+        self._counts = adc.counts
+        self.pot_offset = adc.half_span
         self.pot_scale = adc.half_span * bench.full_force_deflection  # counts per unit x
         self.strain_scale = adc.half_span  # counts per unit force (full_force_n)
-        self._tables = tables
-        self.ext_valve = Valve(valve)
-        self.flex_valve = Valve(valve)
+        self.changes: list[int] = []
+        self.ext_valve = BenchValve(valve, self, 2)
+        self.flex_valve = BenchValve(valve, self, 1)
         self.reset()
 
     def reset(self) -> None:
         """At rest at tick 0: chambers vented, valves cold and shut."""
         self.t = 0
-        self.p_ext = self.p_flex = self.x = self.v = 0.0  # normalised, see `truth`
-        self.combo = 0
-        self.pend_ext = self.pend_flex = NEVER_TICK
+        self.p_ext = self.p_flex = 0.0  # fractions of supply
+        self.xi = 0j  # modal coordinate of the mass; Re(xi) = x / full deflection
+        self.combo = 0  # APT of both valves over tick t: 2 * ext_open + flex_open
+        self.changes[:] = [_END]  # scheduled APT changes, `tick << 2 | valve bit`, sorted
         self.ext_valve.reset()
         self.flex_valve.reset()
 
     # ---- the tick path ------------------------------------------------------------------
     def advance(self, tick: int) -> None:
-        """Bring the state to `tick`, applying the APT changes due on the way."""
+        """Bring the state to `tick`: exact jumps from one scheduled APT change to the next."""
+        while tick - self.t > TABLE_TICKS:  # rare: keep every jump within the table
+            self.advance(self.t + TABLE_TICKS)
         t = self.t
         if tick <= t:
             if tick < t:
                 raise ValueError(f"joint {self.config.name}: tick {tick} is before tick {t}")
             return
+        pe, pf, xi = self.p_ext, self.p_flex, self.xi
+        combo, rows, changes = self.combo, self._rows, self.changes
+        i = 0
         while True:
-            if self.pend_ext <= self.pend_flex:
-                due, bit = self.pend_ext, 2
-            else:
-                due, bit = self.pend_flex, 1
+            change = changes[i]  # the list ends with _END, so this always exists
+            due = change >> 2
+            stop = due if due < tick else tick
+            if stop > t:
+                ee, te, ef, tf, lam, g_ext, g_flex, g_0 = rows[combo][stop - t]
+                xi = lam * xi + g_ext * pe + g_flex * pf + g_0
+                pe = te + (pe - te) * ee
+                pf = tf + (pf - tf) * ef
+                t = stop
             if due > tick:
                 break
-            if due > t:
-                self._run(due - t)
-                t = due
-            self.combo ^= bit
-            if bit == 2:
-                self.pend_ext = NEVER_TICK
-            else:
-                self.pend_flex = NEVER_TICK
-        if tick > t:
-            self._run(tick - t)
-        self.t = tick
-
-    def _run(self, n: int) -> None:
-        """n ticks under the current valve combination (exact)."""
-        rows = self._tables[self.combo]
-        pe, pf, x, v = self.p_ext, self.p_flex, self.x, self.v
-        while n > 0:
-            jump = n if n < TABLE_TICKS else TABLE_TICKS
-            n -= jump
-            ee, te, ef, tf, a0, a1, a2, a3, a4, b0, b1, b2, b3, b4 = rows[jump]
-            x, v = a0 * pe + a1 * pf + a2 * x + a3 * v + a4, b0 * pe + b1 * pf + b2 * x + b3 * v + b4
-            pe = te + (pe - te) * ee
-            pf = tf + (pf - tf) * ef
-        self.p_ext, self.p_flex, self.x, self.v = pe, pf, x, v
-
-    def switch(self, tick: int, flexor: bool, energized: bool) -> None:
-        """A CPT edge of one of this joint's valves at the start of `tick`."""
-        self.advance(tick)
-        valve = self.flex_valve if flexor else self.ext_valve
-        valve.switch(tick, energized)
-        is_open = valve.open_at_edge
-        due = NEVER_TICK
-        if valve.change_time != NEVER:
-            due = effective_tick(valve.change_time)
-            if due <= tick:
-                is_open = not is_open
-                due = NEVER_TICK
-        bit = 1 if flexor else 2
-        self.combo = self.combo | bit if is_open else self.combo & ~bit
-        if flexor:
-            self.pend_flex = due
-        else:
-            self.pend_ext = due
+            combo ^= change & 3
+            i += 1
+        if i:
+            del changes[:i]
+        self.p_ext, self.p_flex, self.xi, self.combo, self.t = pe, pf, xi, combo, tick
 
     def read_pot(self, tick: int) -> int:
         self.advance(tick)
-        adc = self.adc
-        return adc.counts(adc.half_span + self.pot_scale * self.x)
+        return self._counts(self.pot_offset + self.pot_scale * self.xi.real)
 
     def read_strain(self, tick: int) -> int:
         self.advance(tick)
-        adc = self.adc
-        return adc.counts(adc.half_span + self.strain_scale * (self.p_ext - self.flex_to_ext_area * self.p_flex))
+        force = self.p_ext - self.flex_to_ext_area * self.p_flex  # / full_force_n
+        return self._counts(self.pot_offset + self.strain_scale * force)
 
     # ---- not the tick path ----------------------------------------------------------------
     def truth(self, tick: int) -> JointTruth:
@@ -298,8 +344,8 @@ class JointBench:
         return JointTruth(
             name=self.config.name,
             tick=tick,
-            position_m=self.x * self.full_deflection_m,
-            velocity_m_s=self.v * self.full_deflection_m,
+            position_m=self.xi.real * self.full_deflection_m,
+            velocity_m_s=2.0 * (self.transitions.velocity * self.xi).real * self.full_deflection_m,
             p_ext_pa=self.p_ext * ps,
             p_flex_pa=self.p_flex * ps,
             force_n=(self.p_ext - self.flex_to_ext_area * self.p_flex) * self.full_force_n,
@@ -312,34 +358,44 @@ class JointBench:
         )
 
 
+def _unwired(tick: int, energized: bool) -> None:
+    """The edge handler of a valve no joint uses."""
+
+
 class BenchPlant:
-    """Every joint's bench, the valve-number and channel-number maps onto them."""
+    """Every joint's bench, and the valve-number and channel-number maps onto them."""
 
     def __init__(self, cfg: Robot3Config) -> None:
         bench = cfg.bench
         self.tick_hz = cfg.llc.tick_hz
         self.valve_params = ValveParams.from_config(cfg.valve_model).in_ticks(self.tick_hz)
         self.adc = Adc(cfg.robot.adc.bits, bench.noise_counts, bench.seed)
-        shared: dict[float, Tables] = {}  # joints with the same area ratio share one table
+        shared: dict[float, Transitions] = {}  # joints with the same area ratio share one
         joints: list[JointBench] = []
         for jc in cfg.robot.joints:
             ratio = jc.cylinder.flexor_area_m2 / jc.cylinder.extensor_area_m2
             if ratio not in shared:
-                shared[ratio] = transition_tables(bench, ratio, self.tick_hz)
+                shared[ratio] = Transitions.build(bench, ratio, self.tick_hz)
             joints.append(JointBench(jc, bench, self.valve_params, shared[ratio], self.adc))
         self.joints = tuple(joints)
 
-        self._valve_sides: list[tuple[JointBench, bool] | None] = [None] * cfg.robot.valves
+        edges: list[Callable[[int, bool], None]] = [_unwired] * cfg.robot.valves
         readers: list[Callable[[int], int]] = [self.adc.mid_scale] * cfg.robot.adc.channels
         for joint in self.joints:
-            self._valve_sides[joint.config.extensor_valve] = (joint, False)
-            self._valve_sides[joint.config.flexor_valve] = (joint, True)
+            edges[joint.config.extensor_valve] = joint.ext_valve.edge
+            edges[joint.config.flexor_valve] = joint.flex_valve.edge
             readers[joint.config.pot_channel] = joint.read_pot
         for leg in cfg.robot.legs:
             on_leg = [j for j in self.joints if j.config.leg == leg.name]
             for channel, joint in zip(leg.strain_channels, on_leg, strict=False):
                 readers[channel] = joint.read_strain
+        self._edges = edges
         self._readers = readers
+
+    @property
+    def now(self) -> int:
+        """The latest tick any joint has been advanced to."""
+        return max(joint.t for joint in self.joints)
 
     def reset(self) -> None:
         self.adc.reset()
@@ -348,13 +404,11 @@ class BenchPlant:
 
     def switch_valves(self, tick: int, changed: int, mask: int) -> None:
         """CPT edges at the start of `tick` of the valves whose bits are set in `changed`."""
-        sides = self._valve_sides
+        edges = self._edges
         while changed:
             low = changed & -changed
             changed ^= low
-            target = sides[low.bit_length() - 1]
-            if target is not None:
-                target[0].switch(tick, target[1], mask & low != 0)
+            edges[low.bit_length() - 1](tick, mask & low != 0)
 
     @property
     def readers(self) -> list[Callable[[int], int]]:

@@ -64,6 +64,7 @@ from dataclasses import dataclass
 from config.schema import ValveModelConfig
 
 NEVER = math.inf  # `Valve.change_time` when the current phase holds no APT change
+_exp, _log = math.exp, math.log
 
 
 @dataclass(frozen=True)
@@ -87,15 +88,6 @@ class ValveParams:
         """The same model with time measured in ticks of `tick_hz` (for tick-driven plants)."""
         return ValveParams(self.tau * tick_hz, self.discharge_rate / tick_hz, self.threshold)
 
-    def charged(self, i0: float, t: float) -> float:
-        """Current after charging for t from i0."""
-        return 1.0 - (1.0 - i0) * math.exp(-t / self.tau)
-
-    def discharged(self, i0: float, t: float) -> float:
-        """Current after discharging for t from i0."""
-        i = i0 - t * self.discharge_rate
-        return i if i > 0.0 else 0.0
-
     def time_to_open(self, i0: float) -> float:
         """Charging time from i0 until the valve opens (0 if i0 is already at threshold)."""
         if i0 >= self.threshold:
@@ -114,10 +106,17 @@ class Valve:
     `change_time` (NEVER if the phase holds no change). Edges must come in time order.
     """
 
-    __slots__ = ("change_time", "edge_current", "edge_time", "energized", "open_at_edge", "params")
+    __slots__ = (
+        "_log_shut", "_rate", "_tau", "_threshold", "change_time", "edge_current", "edge_time",
+        "energized", "open_at_edge", "params",
+    )
 
     def __init__(self, params: ValveParams, t: float = 0.0) -> None:
         self.params = params
+        self._tau = params.tau
+        self._rate = params.discharge_rate
+        self._threshold = params.threshold
+        self._log_shut = math.log1p(-params.threshold)  # charge time from i: tau (this - ln(1-i))
         self.reset(t)
 
     def reset(self, t: float = 0.0) -> None:
@@ -132,27 +131,37 @@ class Valve:
         """The model's current at time t (t at or after the last edge)."""
         dt = t - self.edge_time
         if self.energized:
-            return self.params.charged(self.edge_current, dt)
-        return self.params.discharged(self.edge_current, dt)
+            return 1.0 - (1.0 - self.edge_current) * _exp(-dt / self._tau)
+        i = self.edge_current - dt * self._rate
+        return i if i > 0.0 else 0.0
 
     def is_open(self, t: float) -> bool:
         """The APT at time t (t at or after the last edge)."""
         return self.open_at_edge != (t >= self.change_time)
 
     def switch(self, t: float, energized: bool) -> None:
-        """A CPT edge at time t. Setting the CPT it already has changes nothing."""
+        """A CPT edge at time t. Setting the CPT it already has changes nothing.
+
+        On a plant's tick path, so `current` and `is_open` are written out inline here.
+        """
         if energized == self.energized:
             return
-        if t < self.edge_time:
+        dt = t - self.edge_time
+        if dt < 0.0:
             raise ValueError(f"valve edge at {t} is before the previous edge at {self.edge_time}")
-        params = self.params
-        i = self.current(t)
-        if energized:
-            is_open = i >= params.threshold
-            change = NEVER if is_open else t + params.time_to_open(i)
-        else:
-            is_open = self.is_open(t)
-            change = t + params.time_to_empty(i) if is_open else NEVER
+        if energized:  # was discharging; the charge phase takes over, shut below threshold
+            i = self.edge_current - dt * self._rate
+            if i >= self._threshold:
+                is_open, change = True, NEVER
+            else:
+                if i < 0.0:
+                    i = 0.0
+                is_open = False
+                change = t + self._tau * (_log(1.0 - i) - self._log_shut)
+        else:  # was charging; an open valve now stays open until the current is gone
+            i = 1.0 - (1.0 - self.edge_current) * _exp(-dt / self._tau)
+            is_open = self.open_at_edge or t >= self.change_time
+            change = t + i / self._rate if is_open else NEVER
         self.edge_time = t
         self.edge_current = i
         self.energized = energized
@@ -209,14 +218,15 @@ class SteppedValve:
         self.is_open = False
 
     def step(self, energized: bool, dt: float) -> None:
-        """Hold the CPT at `energized` for dt; afterwards `current`/`is_open` are at the end."""
+        """Hold the CPT at `energized` for dt; afterwards `current`/`is_open` are at the end.
+
+        Each block is updated by its exact solution over the step: the charge block is the
+        lag di/dt = (1 - i)/tau, the discharge block the ramp di/dt = -r stopped at 0."""
         p = self.params
-        if energized and not self.energized:
-            self.is_open = self.current >= p.threshold  # the charge phase takes over
         self.energized = energized
         if energized:
-            self.current = p.charged(self.current, dt)
+            self.current += (1.0 - self.current) * -math.expm1(-dt / p.tau)
             self.is_open = self.current >= p.threshold
         else:
-            self.current = p.discharged(self.current, dt)
+            self.current = max(0.0, self.current - p.discharge_rate * dt)
             self.is_open = self.is_open and self.current > 0.0

@@ -57,9 +57,8 @@ def run(args: argparse.Namespace) -> int:
     law = ConstantDuty.uniform(len(cfg.robot.joints), DUTY_PERCENT, DUTY_PERCENT)
     sched = TickScheduler.from_config(cfg, law)
     hal = create_hal(args.hal, cfg)
-    hal.check(tick_hz, sched.max_channels_per_slot, sched.samples_every_tick)
     clock = RealTimeClock(tick_hz, cfg.realtime.spin_s)
-    loop = TickLoop(sched, hal, clock)
+    loop = TickLoop(sched, hal, clock)  # refuses a schedule the HAL cannot run
     setup = RealtimeSetup(cfg.realtime, clock.tick_ns, mlock=args.mlock)
 
     def on_sigint(signum: int, frame: FrameType | None) -> None:

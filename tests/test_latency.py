@@ -1,0 +1,150 @@
+"""`LatencyHistogram` on known data, and `robot3 latency-test` end to end (very short runs;
+nothing here asserts anything about the machine's speed)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from collections.abc import Sequence
+
+import pytest
+
+from config.schema import Robot3Config
+from hal.null import NullHal
+from llc.latency import LatencyHistogram
+from tools import latency_cmd
+from tools.cli import main
+
+CONTRACT_KEYS = ("tick_hz", "ticks", "late_p50_us", "late_p99_us", "late_p999_us",
+                 "late_max_us", "overruns")
+
+
+def filled(values: Sequence[int], tick_ns: int = 125_000) -> LatencyHistogram:
+    hist = LatencyHistogram(tick_ns)
+    for v in values:
+        hist.record(v)
+    return hist
+
+
+# ---- LatencyHistogram ------------------------------------------------------------------
+def test_percentiles_are_bin_upper_edges_on_known_data() -> None:
+    # 1000 ticks: 900 at 0.05 us, 90 at 9.95 us, 9 at 49.95 us, 1 at 300 us
+    hist = filled([50] * 900 + [9_950] * 90 + [49_950] * 9 + [300_000])
+    assert hist.percentile_ns(0.5) == 100
+    assert hist.percentile_ns(0.9) == 100
+    assert hist.percentile_ns(0.99) == 10_000
+    assert hist.percentile_ns(0.999) == 50_000
+    assert hist.percentile_ns(1.0) == 300_000
+    s = hist.summary()
+    assert (s.ticks, s.late_p50_us, s.late_p99_us, s.late_p999_us) == (1000, 0.1, 10.0, 50.0)
+    assert s.late_max_us == 300.0 and s.overruns == 1
+
+
+def test_a_percentile_never_exceeds_the_largest_lateness() -> None:
+    hist = filled([1_234] * 10)
+    assert hist.percentile_ns(0.5) == 1_234  # the bin's upper edge would be 1300
+
+
+def test_lateness_past_the_span_lands_in_the_overflow_bin() -> None:
+    hist = LatencyHistogram(125_000, span_ns=1_000_000)
+    for v in [0] * 98 + [5_000_000, 7_000_000]:
+        hist.record(v)
+    assert hist.span_ns == 1_000_000
+    assert hist.percentile_ns(0.99) == 7_000_000  # only the max is exact past the span
+    assert hist.max_ns == 7_000_000 and hist.overruns == 2
+
+
+def test_overruns_are_ticks_more_than_one_period_late() -> None:
+    hist = filled([125_000, 125_001, 250_000, 0])
+    assert hist.overruns == 2
+
+
+def test_empty_histogram() -> None:
+    s = LatencyHistogram(125_000).summary()
+    assert s.ticks == 0 and s.late_p99_us == 0.0 and s.late_max_us == 0.0
+    assert LatencyHistogram(125_000).mean_ns() == 0.0
+
+
+def test_mean_reset_and_merge() -> None:
+    a = filled([1_000, 3_000])
+    assert a.mean_ns() == 2_000.0
+    b = filled([200_000])
+    a.merge(b)
+    assert (a.count, a.max_ns, a.overruns) == (3, 200_000, 1)
+    assert a.mean_ns() == pytest.approx(204_000 / 3)
+    assert a.percentile_ns(1.0) == 200_000
+    a.reset()
+    assert (a.count, a.max_ns, a.overruns, a.total_ns) == (0, 0, 0, 0)
+    assert a.buckets_us((1.0,)) == [0, 0]
+    with pytest.raises(ValueError):
+        a.merge(LatencyHistogram(125_000, span_ns=1_000))
+
+
+def test_buckets_for_the_printed_histogram() -> None:
+    hist = filled([500, 999, 1_000, 19_999, 20_000, 130_000])
+    assert hist.buckets_us((1.0, 20.0, 125.0)) == [2, 2, 1, 1]
+
+
+# ---- robot3 latency-test ---------------------------------------------------------------
+def one_json(capsys: pytest.CaptureFixture[str]) -> dict[str, object]:
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1, lines
+    payload = json.loads(lines[0])
+    assert isinstance(payload, dict)
+    return payload
+
+
+def test_json_has_the_contract_keys(capsys: pytest.CaptureFixture[str]) -> None:
+    sigint_before = signal.getsignal(signal.SIGINT)
+    assert main(["latency-test", "--seconds", "0.05", "--json"]) == 0
+    report = one_json(capsys)
+    for key in CONTRACT_KEYS:
+        assert key in report, key
+    assert report["tick_hz"] == 8000 and report["ticks"] == 400
+    for key in CONTRACT_KEYS[2:6]:
+        value = report[key]
+        assert isinstance(value, float) and value >= 0.0
+    assert isinstance(report["overruns"], int)
+    assert report["hal"] == "null" and report["stopped_early"] is False
+    rt = report["rt"]
+    assert isinstance(rt, dict)
+    assert set(rt) == {"mlockall", "cpu_affinity", "timer_slack", "sched_fifo", "gc_freeze"}
+    assert signal.getsignal(signal.SIGINT) is sigint_before
+
+
+def test_human_output_has_the_histogram_and_the_settings(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["latency-test", "--seconds", "0.02", "--set", "realtime.fifo_priority=0"]) == 0
+    out = capsys.readouterr().out
+    assert "tick lateness" in out and "overruns" in out and "p99.9" in out
+    assert "sched_fifo" in out and "not requested" in out
+
+
+def test_ctrl_c_ends_at_a_frame_boundary_with_valves_safe(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    made: list[NullHal] = []
+
+    class InterruptedHal(NullHal):
+        def _do_write(self, tick: int, mask: int) -> None:
+            if tick == 120:
+                os.kill(os.getpid(), signal.SIGINT)
+
+    def create(name: str, cfg: Robot3Config) -> NullHal:
+        hal = InterruptedHal.from_config(cfg)
+        made.append(hal)
+        return hal
+
+    monkeypatch.setattr(latency_cmd, "create_hal", create)
+    assert main(["latency-test", "--seconds", "10", "--json"]) == 130
+    report = one_json(capsys)
+    assert report["stopped_early"] is True
+    ticks = report["ticks"]
+    assert isinstance(ticks, int) and 120 < ticks < 80_000 and ticks % 100 == 0
+    hal = made[0]
+    assert not hal.is_open and hal.last_mask == 0
+
+
+@pytest.mark.parametrize("argv", [["--seconds", "0"], ["--seconds", "nan"], ["--hal", "nope"]])
+def test_bad_arguments_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["latency-test", "--seconds", "0.01", *argv]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
