@@ -96,7 +96,10 @@ class BenchHal(Hal):
             self.plant.switch_valves(tick, changed, mask)
 
     def _do_read(self, tick: int, channels: Sequence[int], out: list[int]) -> None:
-        readers = self._readers  # each joint checks that its ticks never go backwards
+        if tick < self._tick:  # a later write would otherwise land in a joint's past
+            raise HalError(f"bench: read at tick {tick} after tick {self._tick}")
+        self._tick = tick
+        readers = self._readers
         for ch in channels:
             out[ch] = readers[ch](tick)
 

@@ -30,8 +30,8 @@ by this module; `tests/test_valve_model.py` checks them):
     threshold 0.75: tau = 2.885 ms, 50 % closes at 0.571, 93..97 % open at 0.293 .. 0.097,
         but 98 % does NOT quite stay open: the charge only reaches i = 0.9964 in 12.25 ms,
         so the 0.25 ms off-time leaves i = 0.7464 < 0.75 and the valve shuts for 41 us
-        each period. 98 % staying open needs (1 - th)(1 - e^(-12.25 ms/tau)) >= 0.25, and
-        97 % not staying open needs the same below 0.375: th in about (0.63, 0.749).
+        each period. In steady state 98 % stays open for th <= 0.746 and 97 % for
+        th <= 0.600, so "open from 98 %, not from 97 %" needs th in about (0.600, 0.746].
         0.70 sits inside that window with margin on both sides, so it is the default.
 
 The seed's 0.58 for the 50 % close is 0.5 + 1 ms, i.e. a close delay of exactly 1 ms; with
@@ -64,7 +64,7 @@ from dataclasses import dataclass
 from config.schema import ValveModelConfig
 
 NEVER = math.inf  # `Valve.change_time` when the current phase holds no APT change
-_exp, _log = math.exp, math.log
+_exp, _log, _ulp = math.exp, math.log, math.ulp
 
 
 @dataclass(frozen=True)
@@ -107,7 +107,7 @@ class Valve:
     """
 
     __slots__ = (
-        "_log_shut", "_rate", "_tau", "_threshold", "change_time", "edge_current", "edge_time",
+        "_log_shut", "_rate", "_tau", "_threshold", "_tie", "change_time", "edge_current", "edge_time",
         "energized", "open_at_edge", "params",
     )
 
@@ -117,6 +117,7 @@ class Valve:
         self._rate = params.discharge_rate
         self._threshold = params.threshold
         self._log_shut = math.log1p(-params.threshold)  # charge time from i: tau (this - ln(1-i))
+        self._tie = 1e-9 * params.tau  # edges this close to the open instant count as after it
         self.reset(t)
 
     def reset(self, t: float = 0.0) -> None:
@@ -160,7 +161,9 @@ class Valve:
                 change = t + self._tau * (_log(1.0 - i) - self._log_shut)
         else:  # was charging; an open valve now stays open until the current is gone
             i = 1.0 - (1.0 - self.edge_current) * _exp(-dt / self._tau)
-            is_open = self.open_at_edge or t >= self.change_time
+            # A pulse exactly as long as the open delay is a tie in the model; it opens,
+            # whatever the rounding of tau * ln(...) (hence the tolerance, ~1e-9 tau).
+            is_open = self.open_at_edge or t >= self.change_time - self._tie - 4.0 * _ulp(t)
             change = t + i / self._rate if is_open else NEVER
         self.edge_time = t
         self.edge_current = i

@@ -113,6 +113,16 @@ def test_json_has_the_contract_keys(capsys: pytest.CaptureFixture[str]) -> None:
     assert signal.getsignal(signal.SIGINT) is sigint_before
 
 
+def test_baseline_runs_the_bare_clock_as_long(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["latency-test", "--seconds", "0.02", "--baseline", "--json"]) == 0
+    report = one_json(capsys)
+    baseline = report["baseline"]
+    assert isinstance(baseline, dict)
+    assert baseline["ticks"] == report["ticks"] == 160
+    assert set(baseline) == {"ticks", *CONTRACT_KEYS[2:]}
+    assert "baseline" not in (main(["latency-test", "--seconds", "0.01", "--json"]) or one_json(capsys))
+
+
 def test_human_output_has_the_histogram_and_the_settings(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["latency-test", "--seconds", "0.02", "--set", "realtime.fifo_priority=0"]) == 0
     out = capsys.readouterr().out

@@ -41,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help="the I/O backend to tick against (default null)")
     parser.add_argument("--mlock", action="store_true",
                         help="also mlockall() the process (needs CAP_IPC_LOCK)")
+    parser.add_argument("--baseline", action="store_true",
+                        help="also run the bare clock (no scheduler, no HAL) as long, under the "
+                        "same settings: the machine's own lateness, for comparison")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -74,6 +77,9 @@ def run(args: argparse.Namespace) -> int:
             wall = time.perf_counter()
             result = loop.run(ticks, consume=_discard)
             wall = time.perf_counter() - wall
+            baseline = None
+            if args.baseline and not result.stopped_early:
+                baseline = bare_clock(RealTimeClock(tick_hz, cfg.realtime.spin_s), ticks, loop)
         finally:
             setup.restore()
     finally:
@@ -83,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGINT, previous)
 
     report = _report(args.hal, cfg.llc.pulse_scheme, result, clock, steps, wall, sched)
+    if baseline is not None:
+        report["baseline"] = _lateness(baseline)
     if args.json:
         emit_json(report)
     else:
@@ -90,17 +98,36 @@ def run(args: argparse.Namespace) -> int:
     return 130 if result.stopped_early else 0
 
 
-def _report(hal_name: str, scheme: str, result: RunResult, clock: RealTimeClock,
-            steps: list[StepResult], wall_s: float, sched: TickScheduler) -> dict[str, Any]:
-    s = result.histogram.summary()
+def bare_clock(clock: RealTimeClock, ticks: int, loop: TickLoop) -> LatencyHistogram:
+    """The same clock with nothing to do per tick: what the machine alone costs the loop
+    (host preemption, interrupts). Stops early, like the loop, on `loop.request_stop()`."""
+    hist = LatencyHistogram(clock.tick_ns)
+    record, wait = hist.record, clock.wait
+    clock.start()
+    for tick in range(ticks):
+        record(wait(tick))
+        if loop.stop_requested:
+            break
+    return hist
+
+
+def _lateness(hist: LatencyHistogram) -> dict[str, Any]:
+    s = hist.summary()
     return {
-        "tick_hz": clock.tick_hz,
         "ticks": s.ticks,
         "late_p50_us": round(s.late_p50_us, 3),
         "late_p99_us": round(s.late_p99_us, 3),
         "late_p999_us": round(s.late_p999_us, 3),
         "late_max_us": round(s.late_max_us, 3),
         "overruns": s.overruns,
+    }
+
+
+def _report(hal_name: str, scheme: str, result: RunResult, clock: RealTimeClock,
+            steps: list[StepResult], wall_s: float, sched: TickScheduler) -> dict[str, Any]:
+    return {
+        "tick_hz": clock.tick_hz,
+        **_lateness(result.histogram),
         "late_mean_us": round(result.histogram.mean_ns() * 1e-3, 3),
         "late_ticks": clock.late_ticks,
         "seconds": round(wall_s, 3),
@@ -145,4 +172,11 @@ def _print_human(report: dict[str, Any], hist: LatencyHistogram, steps: list[Ste
         f"  overruns (> {tick_us:g} us late): {report['overruns']}"
         f" ({report['overruns'] / total:.1e} of ticks)\n"
     )
+    if "baseline" in report:
+        b = report["baseline"]
+        out.write(
+            f"\n  bare clock, same settings, nothing per tick ({b['ticks']} ticks): p99 "
+            f"{b['late_p99_us']:.1f} us   p99.9 {b['late_p999_us']:.1f} us   max "
+            f"{b['late_max_us']:.1f} us   overruns {b['overruns']}\n"
+        )
     out.flush()

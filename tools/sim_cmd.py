@@ -23,6 +23,7 @@ from llc.dutyfile import DutyFileError, read_duty_file
 from llc.frames import FrameRecord
 from llc.laws import ControlLaw, DutySchedule, TriangleSweep
 from llc.rtclock import RealTimeClock
+from llc.rtsetup import RealtimeSetup, StepResult
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
 from tools.common import config_from, emit_json
@@ -137,9 +138,14 @@ def run(args: argparse.Namespace) -> int:
         loop.request_stop()
 
     previous = signal.signal(signal.SIGINT, on_sigint)
+    # On the real-time clock the sim is the LLC's tick loop, so it gets the LLC's setup.
+    setup = RealtimeSetup(cfg.realtime, clock.tick_ns) if speed.realtime else None
+    steps: list[StepResult] = []
     hal.open(clock)
     wall0 = time.perf_counter()
     try:
+        if setup is not None:
+            steps = setup.apply()
         clock.start()
         chunk = n * cfg.llc.pwm_hz  # one simulated second per chunk
         done = 0
@@ -156,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
                                  f"valve edges {tally.edges}  ")
                 sys.stderr.flush()
     finally:
+        if setup is not None:
+            setup.restore()
         hal.close()
         signal.signal(signal.SIGINT, previous)
         if status:
@@ -183,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
         "overruns": loop.histogram.overruns,
         "late_max_us": loop.histogram.max_ns / 1000.0,
         "valves_safe_at_end": hal.last_mask == 0,
+        "rt": {step.name: step.applied for step in steps},
     }
     if args.json:
         emit_json(summary)
