@@ -279,6 +279,33 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
+class LinkConfig:
+    """The HLC<->LLC serial link (protocol/session.py): timing is counted in PWM periods."""
+
+    port: str = "loop://"  # pyserial URL or device path; the daemons' --port overrides it
+    baud: int = 115200
+    watchdog_periods: int = 4  # LLC goes safe after this many periods without a valid command
+    silence_periods: int = 4  # HLC declares the link lost after this many without a sensor frame
+    hello_periods: int = 8  # an unanswered HELLO is repeated this often
+    credit_window: int = 8  # command frames the LLC can hold between two periods (<= 15)
+    retransmit_periods: int = 3  # an unacknowledged transaction is sent again after this many
+    max_retries: int = 5  # then it fails (reported, never blocks the control loop)
+    status_periods: int = 8  # LLC_STATUS every this many periods (10 Hz at 80 Hz PWM)
+    auth_key_file: str = ""  # HMAC key for links that cross a network; "" = no authentication
+
+    def __post_init__(self) -> None:
+        _require(1200 <= self.baud <= 12_000_000, f"link.baud must be 1200..12000000, got {self.baud}")
+        _require(1 <= self.watchdog_periods <= 1000, "link.watchdog_periods must be 1..1000")
+        _require(1 <= self.silence_periods <= 1000, "link.silence_periods must be 1..1000")
+        _require(1 <= self.hello_periods <= 1000, "link.hello_periods must be 1..1000")
+        _require(1 <= self.credit_window <= 15, "link.credit_window must be 1..15 (a 4-bit field)")
+        _require(1 <= self.retransmit_periods <= 1000, "link.retransmit_periods must be 1..1000")
+        _require(0 <= self.max_retries <= 100, "link.max_retries must be 0..100")
+        _require(1 <= self.status_periods <= 10_000, "link.status_periods must be 1..10000")
+        _require(bool(self.port), "link.port must not be empty")
+
+
+@dataclass(frozen=True)
 class Robot3Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
     llc: LlcConfig = field(default_factory=LlcConfig)
@@ -286,3 +313,4 @@ class Robot3Config:
     valve_model: ValveModelConfig = field(default_factory=ValveModelConfig)
     bench: BenchConfig = field(default_factory=BenchConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
