@@ -35,7 +35,7 @@ def test_unknown_override_key_exit_2(capsys: pytest.CaptureFixture[str]) -> None
 
 @pytest.mark.parametrize("argv", [["llc"], ["hlc"], ["study", "valve-timing"], ["log", "info", "x"],
                                   ["replay"], ["calibrate", "valves"], ["ik", "eval"], ["hal", "probe"],
-                                  ["bench", "protocol"], ["sim", "--scenario", "walk"],
+                                  ["bench", "logger"], ["sim", "--scenario", "walk"],
                                   ["sim", "--log", "runs/x"]])
 def test_commands_of_later_issues_say_so_and_exit_2(argv: list[str],
                                                    capsys: pytest.CaptureFixture[str]) -> None:

@@ -22,7 +22,6 @@ from tools.common import config_from, emit_json, machine
 from tools.errors import UsageError
 
 LATER = {
-    "protocol": "issue 3 (the serial protocol)",
     "logger": "issue 5 (MCAP logging)",
     "hlc": "issue 7 (the HLC)",
 }
@@ -31,7 +30,8 @@ LATER = {
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("name", choices=["sim", "protocol", "logger", "hlc", "all"])
     parser.add_argument("--seconds", type=float, default=5.0,
-                        help="simulated seconds per repeat (bench sim; default 5)")
+                        help="simulated seconds per repeat (bench sim; default 5; bench protocol "
+                        "runs the posture loop for at least 10)")
     parser.add_argument("--repeats", type=int, default=3, help="repeats; the median is reported")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -75,7 +75,14 @@ def _discard(frame: object) -> None:
 
 BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]] = {
     "sim": lambda cfg, args: bench_sim(cfg, args.seconds, args.repeats),
+    "protocol": lambda cfg, args: _bench_protocol(cfg, args),
 }
+
+
+def _bench_protocol(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
+    from tools.bench_protocol import bench_protocol  # imports the codec only when asked
+
+    return bench_protocol(cfg, max(args.seconds, 10.0), args.repeats)
 
 
 def run(args: argparse.Namespace) -> int:

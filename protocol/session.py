@@ -1,0 +1,468 @@
+"""The link's session layer: handshake, supervision, latest-value state, transactions, credit.
+
+Two pure state machines, `LlcSession` and `HlcSession`, each stepped once per PWM period with
+the frames that arrived since the last step; each returns the frames to send. No I/O and no
+clock inside: time is the period index, so the same code runs in the lockstep simulator (in
+virtual time, through the link emulator) and in the daemons (on a serial port).
+
+Handshake. The HLC opens a session: it sends HELLO (protocol version, schema hash, robot-config
+hash, counts, rates, a random session id) every `hello_periods` until the LLC answers with its
+own HELLO. The LLC answers every acceptable HELLO and never sends one unasked (so the two can
+never ping-pong). A HELLO whose version, schema hash, config hash or counts differ is refused:
+counted, and answered by the LLC with a TEXT error naming the mismatch. While the LLC has no
+session it says so every `hello_periods` with a HEARTBEAT carrying its state; an HLC that
+believes it is in a session and hears that (the LLC restarted, or its watchdog fired) opens a
+new one at once. Each side resets its sequence tracking, transactions and commanded state
+when a session starts.
+
+Supervision, counted in periods. The LLC is RUNNING only inside a session; when no valid
+command frame (any frame from the HLC, heartbeats included) has arrived for
+`watchdog_periods` it goes to LINK_LOST: it forgets every commanded value (`safe` is True, so
+the shell de-energizes every valve) and recovers only by a fresh handshake, never by itself.
+The HLC sends at least one frame every period (a HEARTBEAT when it has nothing else), and
+declares the link lost after `silence_periods` without a frame from the LLC.
+
+Sequence numbers. Each direction numbers its frames mod 256. A receiver counts a jump forward
+of d as d − 1 lost frames (`seq_gaps`) and drops a frame from behind (a replay or a duplicate,
+`stale`).
+
+Two kinds of command.
+- Latest-value state (FOOT_FORCES, JOINT_SETPOINTS, DUTY_CYCLES): the HLC keeps only the
+  newest value of each; the LLC keeps the newest it received. Nothing is ever queued behind
+  an older value, and a lost one is simply superseded.
+- Transactions (ENABLE, GAINS, PARAM_SET, PARAM_GET): stop-and-wait, one outstanding at a
+  time, each with a transaction id (`txn`, mod 256). The LLC executes a txn once, answers with
+  TXN_RESULT (or PARAM_VALUE), and echoes the low 4 bits of the last txn it processed in the
+  ack field of every frame it sends, so a lost answer is recovered from the next frame. The HLC
+  retransmits after `retransmit_periods` without either, and reports the txn failed after
+  `max_retries`; a retransmitted txn that the LLC already executed is answered again, not
+  executed twice. The control loop never waits on any of this.
+
+Credit. The LLC advertises in every frame how many command frames it can still buffer until
+its next period boundary (`credit_window` minus those queued); the HLC never sends more
+frames than the newest advertisement allows (`credit_stalls` counts the periods in which a
+frame had to wait). Until the first advertisement of a session the HLC sends only HELLO.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from config.schema import LinkConfig
+from protocol import catalog as cat
+from protocol.codec import Frame, encode
+
+StateMessage = cat.FootForces | cat.JointSetpoints | cat.DutyCycles
+TxnMessage = cat.Enable | cat.Gains | cat.ParamSet | cat.ParamGet
+ReplyMessage = cat.TxnResult | cat.ParamValue
+STATE_TYPES = (cat.FootForces, cat.JointSetpoints, cat.DutyCycles)
+TXN_TYPES = (cat.Enable, cat.Gains, cat.ParamSet, cat.ParamGet)
+REPLY_TYPES = (cat.TxnResult, cat.ParamValue)
+Received = Iterable[tuple[Frame, cat.Message]]
+ROLE_LLC, ROLE_HLC = cat.ROLE_LLC, cat.ROLE_HLC
+
+
+class LinkState(enum.IntEnum):
+    """A side's link state; the values are the catalog's STATE codes (HEARTBEAT, LLC_STATUS)."""
+
+    WAITING = cat.STATE_WAITING  # no session yet
+    RUNNING = cat.STATE_RUNNING  # in a session
+    LINK_LOST = cat.STATE_LINK_LOST  # the session ended by silence; a fresh handshake starts the next
+
+
+@dataclass
+class LinkCounters:
+    """What each side counts about the link (the codec's decoder counts the bytes)."""
+
+    frames_in: int = 0  # good frames handed to the session
+    frames_out: int = 0
+    seq_gaps: int = 0  # frames the peer numbered that never arrived
+    stale: int = 0  # frames from behind the sequence (replays, duplicates): dropped
+    unexpected: int = 0  # frames of a type this side does not take, or outside a session
+    hello_refused: int = 0
+    handshakes: int = 0
+    link_lost: int = 0  # watchdog (LLC) or silence (HLC) trips
+    credit_stalls: int = 0  # periods in which a frame waited for credit (HLC)
+    retransmissions: int = 0  # (HLC)
+    txn_ok: int = 0
+    txn_failed: int = 0  # refused by the LLC or out of retries (HLC)
+    txn_duplicates: int = 0  # retransmitted txns answered again, not re-executed (LLC)
+
+
+@dataclass(frozen=True)
+class Identity:
+    """What a side says about itself in HELLO; both sides must agree on all but the id."""
+
+    session_id: int
+    config_hash: int
+    channels: int
+    valves: int
+    joints: int
+    tick_hz: int
+    pwm_hz: int
+
+    def hello(self, role: int, credit_window: int) -> cat.Hello:
+        return cat.Hello(
+            protocol_version=cat.PROTOCOL_VERSION, schema_hash=cat.SCHEMA_HASH,
+            config_hash=self.config_hash, role=role, session_id=self.session_id,
+            channels=self.channels, valves=self.valves, joints=self.joints,
+            tick_hz=self.tick_hz, pwm_hz=self.pwm_hz, max_payload=cat.MAX_PAYLOAD,
+            credit_window=credit_window,
+        )
+
+    def mismatch(self, hello: cat.Hello, role: int) -> str | None:
+        """Why the peer's HELLO is refused, or None."""
+        checks = (
+            ("role", role, hello.role),
+            ("protocol_version", cat.PROTOCOL_VERSION, hello.protocol_version),
+            ("schema_hash", cat.SCHEMA_HASH, hello.schema_hash),
+            ("config_hash", self.config_hash, hello.config_hash),
+            ("channels", self.channels, hello.channels), ("valves", self.valves, hello.valves),
+            ("joints", self.joints, hello.joints), ("tick_hz", self.tick_hz, hello.tick_hz),
+            ("pwm_hz", self.pwm_hz, hello.pwm_hz),
+        )
+        for name, ours, theirs in checks:
+            if ours != theirs:
+                return f"HELLO refused: {name} is {theirs:#x}, expected {ours:#x}"
+        return None
+
+
+class Outgoing(NamedTuple):
+    """One frame to send: the message and the header the session gave it."""
+
+    message: object
+    seq: int
+    credit: int
+    ack: int
+
+    def wire(self) -> bytes:
+        return encode(self.message, self.seq, self.credit, self.ack)
+
+
+def wire(frames: Iterable[Outgoing]) -> bytes:
+    return b"".join(o.wire() for o in frames)
+
+
+class _Sequence:
+    """Receive-side sequence tracking of one direction."""
+
+    __slots__ = ("expected",)
+
+    def __init__(self) -> None:
+        self.expected: int | None = None
+
+    def accept(self, seq: int, counters: LinkCounters) -> bool:
+        """True if the frame is new; counts the frames skipped before it."""
+        if self.expected is not None:
+            ahead = (seq - self.expected) & 0xFF
+            if ahead >= 128:  # behind: a duplicate or a replay
+                counters.stale += 1
+                return False
+            counters.seq_gaps += ahead
+        self.expected = (seq + 1) & 0xFF
+        return True
+
+
+class _Side:
+    """What both sessions share: identity, state, sequence numbers, counters."""
+
+    role = -1
+    peer_role = -1
+
+    def __init__(self, cfg: LinkConfig, identity: Identity) -> None:
+        self.cfg = cfg
+        self.identity = identity
+        self.counters = LinkCounters()
+        self.state = LinkState.WAITING
+        self.peer_session: int | None = None
+        self._rx = _Sequence()
+        self._tx_seq = 0
+        self._out: list[Outgoing] = []
+
+    def _send(self, message: object, credit: int = 0, ack: int = 0) -> None:
+        self._out.append(Outgoing(message, self._tx_seq, credit, ack))
+        self._tx_seq = (self._tx_seq + 1) & 0xFF
+        self.counters.frames_out += 1
+
+    def _take(self) -> list[Outgoing]:
+        out, self._out = self._out, []
+        return out
+
+    def _hello(self) -> cat.Hello:
+        return self.identity.hello(self.role, self.cfg.credit_window)
+
+    def _check_hello(self, hello: cat.Hello) -> bool:
+        """Accept or refuse the peer's HELLO; a new session id resets the session."""
+        reason = self.identity.mismatch(hello, self.peer_role)
+        if reason is not None:
+            self.counters.hello_refused += 1
+            self._refused(reason)
+            return False
+        if hello.session_id != self.peer_session or self.state != LinkState.RUNNING:
+            self.peer_session = hello.session_id
+            self._rx = _Sequence()
+            self.state = LinkState.RUNNING
+            self.counters.handshakes += 1
+            self._new_session()
+        return True
+
+    def _refused(self, reason: str) -> None: ...
+
+    def _new_session(self) -> None: ...
+
+
+TransactionHandler = Callable[[TxnMessage], ReplyMessage]  # runs a txn, returns its answer
+
+
+class LlcSession(_Side):
+    """The LLC's side. The shell calls `step` at each of its period boundaries (outside the
+    tick path's hot part) with the frames its receiver decoded, and `commanded` tells the
+    control laws what to apply; `safe` means de-energize every valve."""
+
+    role, peer_role = ROLE_LLC, ROLE_HLC
+
+    def __init__(self, cfg: LinkConfig, identity: Identity, handler: TransactionHandler) -> None:
+        super().__init__(cfg, identity)
+        self._handler = handler
+        self.commanded: dict[type, StateMessage] = {}  # newest value of each state message type
+        self._last_txn: int | None = None
+        self._last_reply: ReplyMessage | None = None
+        self._last_valid = 0
+        self._last_hello = -(10**9)
+
+    @property
+    def safe(self) -> bool:
+        return self.state != LinkState.RUNNING
+
+    @property
+    def ack(self) -> int:
+        return 0 if self._last_txn is None else self._last_txn & 0xF
+
+    def credit(self, queued: int = 0) -> int:
+        return max(0, self.cfg.credit_window - queued)
+
+    def step(self, period: int, received: Received, queued: int = 0) -> list[Outgoing]:
+        """Take the frames that arrived, supervise, and return what to send now besides the
+        sensor frame (whose header comes from `header`). `queued`: frames already waiting
+        in the receiver for the next step (they use up credit)."""
+        for frame, message in received:
+            self._receive(period, frame, message)
+        if self.state == LinkState.RUNNING and period - self._last_valid >= self.cfg.watchdog_periods:
+            self.state = LinkState.LINK_LOST
+            self.commanded.clear()
+            self.counters.link_lost += 1
+            self._send(cat.Text(severity=cat.SEVERITY_FAULT,
+                                text=f"link lost: no command for {self.cfg.watchdog_periods} periods"))
+        if self.state != LinkState.RUNNING and period - self._last_hello >= self.cfg.hello_periods:
+            self._last_hello = period  # no session: say so (the HLC opens one)
+            self._send(cat.Heartbeat(period=period & 0xFFFFFFFF, state=int(self.state)))
+        credit, ack = self.credit(queued), self.ack
+        return [o._replace(credit=credit, ack=ack) for o in self._take()]
+
+    def header(self, queued: int = 0) -> tuple[int, int, int]:
+        """(seq, credit, ack) for a frame the shell sends itself (the sensor frame)."""
+        seq = self._tx_seq
+        self._tx_seq = (seq + 1) & 0xFF
+        self.counters.frames_out += 1
+        return seq, self.credit(queued), self.ack
+
+    def _receive(self, period: int, frame: Frame, message: cat.Message) -> None:
+        self.counters.frames_in += 1
+        if isinstance(message, cat.Hello):
+            if self._check_hello(message):
+                self._last_valid = period
+                self._last_hello = period
+                self._send(self._hello())
+            return
+        if self.state != LinkState.RUNNING or getattr(message, "DIRECTION", "") == "up":
+            self.counters.unexpected += 1
+            return
+        if not self._rx.accept(frame.seq, self.counters):
+            return
+        self._last_valid = period
+        if isinstance(message, STATE_TYPES):
+            self.commanded[type(message)] = message
+        elif isinstance(message, TXN_TYPES):
+            self._transaction(message)
+        elif not isinstance(message, (cat.Heartbeat, cat.Text)):
+            self.counters.unexpected += 1
+
+    def _transaction(self, message: TxnMessage) -> None:
+        txn = message.txn
+        if txn == self._last_txn and self._last_reply is not None:
+            self.counters.txn_duplicates += 1  # our answer was lost: answer again
+            self._send(self._last_reply)
+            return
+        reply = self._handler(message)
+        self._last_txn, self._last_reply = txn, reply
+        self._send(reply)
+
+    def _new_session(self) -> None:
+        self.commanded.clear()
+        self._last_txn = None
+        self._last_reply = None
+
+    def _refused(self, reason: str) -> None:
+        self._send(cat.Text(severity=cat.SEVERITY_ERROR, text=reason))
+
+
+@dataclass
+class Transaction:
+    """One HLC transaction and what became of it."""
+
+    message: TxnMessage
+    txn: int
+    status: str = "queued"  # queued, sent, ok, refused, failed
+    reply: ReplyMessage | None = None
+    sends: int = 0
+    last_sent: int = 0
+    ack_before: int | None = None  # the LLC's ack field when this txn was first sent
+
+    @property
+    def done(self) -> bool:
+        return self.status in ("ok", "refused", "failed")
+
+
+class HlcSession(_Side):
+    """The HLC's side: `set_state` for latest-value commands, `submit` for transactions,
+    `step` once per period with the frames that came in; returns the frames to send."""
+
+    role, peer_role = ROLE_HLC, ROLE_LLC
+
+    def __init__(self, cfg: LinkConfig, identity: Identity, max_pending: int = 64) -> None:
+        super().__init__(cfg, identity)
+        self.pending_state: dict[type, StateMessage] = {}
+        self.transactions: list[Transaction] = []  # queued, oldest first; [0] may be in flight
+        self.max_pending = max_pending
+        self.last_sensor: cat.SensorFrame | None = None
+        self._credit = 0
+        self._ack: int | None = None  # the LLC's newest ack field
+        self._next_txn = 0
+        self._last_heard = 0
+        self._last_hello = -(10**9)
+
+    def set_state(self, message: StateMessage) -> None:
+        """Newest wins: replaces any value of the same type not yet sent."""
+        if not isinstance(message, STATE_TYPES):
+            raise TypeError(f"{type(message).__name__} is not a latest-value state message")
+        self.pending_state[type(message)] = message
+
+    def submit(self, message: TxnMessage) -> Transaction:
+        """Queue a transaction (its `txn` field is assigned here). Refused when the queue is
+        full, so a stuck link cannot grow memory without bound."""
+        if not isinstance(message, TXN_TYPES):
+            raise TypeError(f"{type(message).__name__} is not a transaction message")
+        if len(self.transactions) >= self.max_pending:
+            raise OverflowError(f"{self.max_pending} transactions already pending")
+        txn = self._next_txn
+        self._next_txn = (txn + 1) & 0xFF
+        t = Transaction(dataclasses.replace(message, txn=txn), txn)
+        self.transactions.append(t)
+        return t
+
+    def step(self, period: int, received: Received) -> list[Outgoing]:
+        for frame, message in received:
+            self._receive(period, frame, message)
+        if self.state == LinkState.RUNNING and period - self._last_heard >= self.cfg.silence_periods:
+            self.state = LinkState.LINK_LOST
+            self.counters.link_lost += 1
+            self._credit = 0
+        if self.state != LinkState.RUNNING:
+            if period - self._last_hello >= self.cfg.hello_periods:
+                self._last_hello = period
+                self._send(self._hello())
+            return self._take()
+        self._send_commands(period)
+        return self._take()
+
+    def _send_commands(self, period: int) -> None:
+        wanted = 0
+        head = self.transactions[0] if self.transactions else None
+        if head is not None:
+            if head.status == "queued" or period - head.last_sent >= self.cfg.retransmit_periods:
+                if head.sends > self.cfg.max_retries:
+                    head.status = "failed"
+                    self.counters.txn_failed += 1
+                    self.transactions.pop(0)
+                    head = None
+                else:
+                    wanted += 1
+            else:
+                head = None
+        wanted += len(self.pending_state)
+        if wanted == 0:
+            wanted = 1  # a heartbeat keeps the LLC's watchdog fed
+        if wanted > self._credit:
+            self.counters.credit_stalls += 1
+        if head is not None and self._credit > 0:
+            if head.sends:
+                self.counters.retransmissions += 1
+            if not head.sends:
+                head.ack_before = self._ack  # only a change to this txn's nibble acks it
+            head.status = "sent"
+            head.sends += 1
+            head.last_sent = period
+            self._credit -= 1
+            self._send(head.message)
+        for kind in list(self.pending_state):
+            if self._credit <= 0:
+                break
+            self._credit -= 1
+            self._send(self.pending_state.pop(kind))
+        if not self._out and self._credit > 0:
+            self._credit -= 1
+            self._send(cat.Heartbeat(period=period & 0xFFFFFFFF, state=int(self.state)))
+
+    def _receive(self, period: int, frame: Frame, message: cat.Message) -> None:
+        self.counters.frames_in += 1
+        if isinstance(message, cat.Hello):
+            if self._check_hello(message):
+                self._last_heard = period
+                self._credit = frame.credit
+                self._ack = frame.ack
+            return
+        if self.state != LinkState.RUNNING or getattr(message, "DIRECTION", "") == "down":
+            self.counters.unexpected += 1
+            return
+        if not self._rx.accept(frame.seq, self.counters):
+            return
+        self._last_heard = period
+        self._credit = frame.credit  # the newest advertisement replaces the last
+        self._ack = frame.ack
+        if isinstance(message, cat.SensorFrame):
+            self.last_sensor = message
+        elif isinstance(message, cat.Heartbeat) and message.state != LinkState.RUNNING:
+            self.state = LinkState.WAITING  # the LLC has no session: open a new one now
+            self.counters.link_lost += 1
+            self._last_hello = -(10**9)
+            self._credit = 0
+            return
+        self._acknowledge(frame.ack, message)
+
+    def _acknowledge(self, ack: int, message: cat.Message) -> None:
+        head = self.transactions[0] if self.transactions else None
+        if head is None or head.status != "sent":
+            return
+        if isinstance(message, REPLY_TYPES) and message.txn == head.txn:
+            head.reply = message
+            ok = message.status == cat.STATUS_OK
+            head.status = "ok" if ok else "refused"
+        elif ack == head.txn & 0xF and head.ack_before is not None and ack != head.ack_before:
+            head.status = "ok"  # the answer itself was lost; the ack field says it ran
+        else:
+            return
+        if head.status == "ok":
+            self.counters.txn_ok += 1
+        else:
+            self.counters.txn_failed += 1
+        self.transactions.pop(0)
+
+    def _new_session(self) -> None:
+        # The LLC forgot everything: what was in flight is sent again from scratch.
+        self._ack = None
+        for t in self.transactions:
+            t.status, t.sends, t.ack_before = "queued", 0, None
