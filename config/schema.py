@@ -292,6 +292,7 @@ class LinkConfig:
     max_retries: int = 5  # then it fails (reported, never blocks the control loop)
     status_periods: int = 8  # LLC_STATUS every this many periods (10 Hz at 80 Hz PWM)
     auth_key_file: str = ""  # HMAC key for links that cross a network; "" = no authentication
+    repair_single_bit: bool = True  # receivers put one-bit errors right from the CRC syndrome
 
     def __post_init__(self) -> None:
         _require(1200 <= self.baud <= 12_000_000, f"link.baud must be 1200..12000000, got {self.baud}")

@@ -52,6 +52,7 @@ from protocol.errors import (
     VersionMismatch,
 )
 from protocol.fields import TEXT, FieldSpec, packer, unpacker
+from protocol.repair import repair
 
 CRC_INIT = 0xFFFF
 SCHEMA_BYTES = SCHEMA_HASH.to_bytes(4, "big")
@@ -371,12 +372,17 @@ class FrameDecoder:
     does not decode (counted by `feed_messages` only); `frames_recovered` are good frames
     found inside bad chunks (also in `frames_good`); `bytes_discarded` are the bytes of
     everything refused. Memory is bounded: at most MAX_ENCODED bytes wait for a delimiter.
+    With `repair`, a frame that fails its CRC by one flipped bit is put right
+    (`protocol.repair`) and counted in `frames_repaired` (and `frames_good`), not as a failure.
     """
 
     COUNTERS = ("frames_good", "crc_failures", "bytes_discarded", "cobs_errors", "too_long", "too_short",
-                "version_mismatches", "unknown_types", "payload_errors", "frames_recovered")
+                "version_mismatches", "unknown_types", "payload_errors", "frames_recovered",
+                "frames_repaired")
 
-    def __init__(self) -> None:
+    def __init__(self, repair: bool = False) -> None:
+        self.repair = repair  # put one-bit errors right from the CRC syndrome (protocol.repair)
+        self.frames_repaired = 0
         self.frames_good = self.crc_failures = self.bytes_discarded = self.cobs_errors = 0
         self.too_long = self.too_short = self.version_mismatches = self.unknown_types = 0
         self.payload_errors = self.frames_recovered = 0
@@ -457,9 +463,13 @@ class FrameDecoder:
                 buf = unstuffed
             m = n - 2
             if crc(schema, crc(buf[1:m], init)) != buf[m] << 8 | buf[n - 1]:
-                self.crc_failures += 1
-                good += self._salvage(chunk, out, decode)
-                continue
+                fixed = repair(buf) if self.repair else None
+                if fixed is None:
+                    self.crc_failures += 1
+                    good += self._salvage(chunk, out, decode)
+                    continue
+                buf = fixed
+                self.frames_repaired += 1
             h0 = buf[1]
             unpack = unpackers.get(h0 & 0x3F)
             if h0 >> 6 != version or unpack is None:

@@ -45,6 +45,9 @@ COUNTER_DOCS = {
     "cobs_errors": "chunks whose COBS code bytes do not add up (a cut frame)",
     "too_long": f"chunks, or runs without a delimiter, longer than {MAX_ENCODED} bytes",
     "too_short": "chunks shorter than the smallest frame",
+    "frames_repaired": "frames that failed their CRC by one flipped bit and were put right from the CRC "
+                       "syndrome (`link.repair_single_bit`; see `protocol/repair.py` for what it can and "
+                       "cannot repair, and its miscorrection rate)",
     "version_mismatches": "frames with a valid CRC and another protocol version",
     "unknown_types": "frames with a valid CRC and a type id this catalog does not have",
     "payload_errors": "frames with a valid CRC whose payload does not decode (`feed_messages` only)",

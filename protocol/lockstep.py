@@ -41,6 +41,11 @@ def config_hash(cfg: Robot3Config) -> int:
     return zlib.crc32(text.encode())
 
 
+def bit_error_rate(byte_error_rate: float, bits: int = 8) -> float:
+    """The per-bit error rate at which `byte_error_rate` of the data bytes are hit."""
+    return 1.0 - float((1.0 - byte_error_rate) ** (1.0 / bits))
+
+
 def identity(cfg: Robot3Config, session_id: int) -> Identity:
     return Identity(
         session_id=session_id, config_hash=config_hash(cfg), channels=cfg.robot.adc.channels,
@@ -68,7 +73,8 @@ class PostureLoopResult:
     uplink_bytes: int
     downlink_bytes: int
     capacity_bytes: int  # what one direction can carry in the run
-    latencies_ns: list[int] = field(repr=False)
+    latencies_ns: list[int] = field(repr=False)  # sample tick -> decoded at the HLC
+    wire_latencies_ns: list[int] = field(repr=False)  # the same without the decode cost
     sensor_frames_sent: int
     sensor_frames_delivered: int
     llc: LinkCounters
@@ -109,9 +115,7 @@ class PostureLoopResult:
 
 
 def _decoder_counts(decoder: FrameDecoder) -> dict[str, int]:
-    names = ("frames_good", "crc_failures", "bytes_discarded", "cobs_errors", "too_long", "too_short",
-             "version_mismatches", "unknown_types", "payload_errors")
-    return {name: int(getattr(decoder, name)) for name in names}
+    return decoder.counters()
 
 
 def run_posture_loop(
@@ -130,12 +134,16 @@ def run_posture_loop(
                         label="downlink")
     llc = LlcSession(cfg.link, identity(cfg, 0x11C), accept_all)
     hlc = HlcSession(cfg.link, identity(cfg, 0x41C))
-    llc_rx, hlc_rx = FrameDecoder(), FrameDecoder()
+    repair = cfg.link.repair_single_bit
+    llc_rx, hlc_rx = FrameDecoder(repair), FrameDecoder(repair)
     periods = max(1, round(seconds * cfg.llc.pwm_hz))
     latencies: list[int] = []
+    wire_latencies: list[int] = []  # the line alone: deterministic, for tests
     decode_costs: list[int] = []
     up_bytes = down_bytes = sent = delivered = 0
-    counts = (0,) * cat.CHANNELS
+    # Counts like a robot at rest: near mid-scale, moving a little (an all-zero frame would be
+    # mostly COBS code bytes, which no real sensor frame is).
+    base = [1500 + 37 * c for c in range(cat.CHANNELS)]
     pending_hlc_out = b""
     for p in range(periods):
         t0 = p * period_ns
@@ -148,6 +156,7 @@ def run_posture_loop(
             up_bytes += up.write(t0, out)
         t_send = t0 + (last_sample + 1) * tick_ns
         seq, credit, ack = llc.header()
+        counts = tuple(b + (p * 13 + 7 * c) % 64 for c, b in enumerate(base))
         sensor = encode(cat.SensorFrame(tick=(p * n) & 0xFFFFFFFF, counts=counts), seq, credit, ack)
         up_bytes += up.write(t_send, sensor)
         sent += 1
@@ -162,7 +171,8 @@ def run_posture_loop(
         if latest is not None:
             delivered += 1
             decode_costs.append(cost)
-            latencies.append(t_arrive - (t_send - tick_ns) + cost)
+            wire_latencies.append(t_arrive - (t_send - tick_ns))
+            latencies.append(wire_latencies[-1] + cost)
         if hlc.state == hlc.state.RUNNING:
             for message in commands(p, latest):
                 hlc.set_state(message)
@@ -172,7 +182,8 @@ def run_posture_loop(
     capacity = periods * period_ns * cfg.link.baud // (line.bits_per_byte * 1_000_000_000)
     return PostureLoopResult(
         periods=periods, uplink_bytes=up_bytes, downlink_bytes=down_bytes, capacity_bytes=capacity,
-        latencies_ns=latencies, sensor_frames_sent=sent, sensor_frames_delivered=delivered,
+        latencies_ns=latencies, wire_latencies_ns=wire_latencies, sensor_frames_sent=sent,
+        sensor_frames_delivered=delivered,
         llc=llc.counters, hlc=hlc.counters, llc_decoder=_decoder_counts(llc_rx),
         hlc_decoder=_decoder_counts(hlc_rx),
         decode_ns_median=statistics.median(decode_costs) if decode_costs else 0.0,

@@ -13,12 +13,13 @@ from __future__ import annotations
 import random
 import statistics
 import time
+from dataclasses import replace
 from typing import Any
 
 from config import Robot3Config
 from protocol import catalog as cat
 from protocol.codec import FrameDecoder, encode, measure_decode_rate, wire_size
-from protocol.lockstep import run_posture_loop
+from protocol.lockstep import bit_error_rate, run_posture_loop
 
 MAVLINK_PAYLOAD = 66  # DATA64: type u8, len u8, data[64]
 
@@ -115,4 +116,20 @@ def bench_protocol(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str,
         "simulated_seconds": seconds,
     }
     figures.update(fuzz_decoder())
+    figures.update(noisy_line(cfg))
     return figures
+
+
+def noisy_line(cfg: Robot3Config, seconds: float = 60.0) -> dict[str, Any]:
+    """The posture loop at a byte error rate of 1e-3, with and without one-bit repair."""
+    ber = bit_error_rate(1e-3)
+    repaired = run_posture_loop(cfg, seconds, bit_error_rate=ber, seed=7)
+    plain = run_posture_loop(replace(cfg, link=replace(cfg.link, repair_single_bit=False)), seconds,
+                             bit_error_rate=ber, seed=7)
+    return {
+        "byte_error_1e3_delivered": repaired.delivered_fraction,
+        "byte_error_1e3_delivered_without_repair": plain.delivered_fraction,
+        "byte_error_1e3_frames_repaired": repaired.hlc_decoder["frames_repaired"],
+        "byte_error_1e3_watchdog_trips": repaired.llc.link_lost,
+        "byte_error_1e3_hlc_link_lost": repaired.hlc.link_lost,
+    }

@@ -1,0 +1,121 @@
+"""The posture loop over the emulated 115200 bps line (protocol/lockstep.py) and one-bit
+repair (protocol/repair.py): the link figures that follow from the wire format, and the loop
+under a byte error rate of 1e-3."""
+
+from __future__ import annotations
+
+import json
+import random
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from config import load_config
+from protocol import catalog as cat
+from protocol.codec import FrameDecoder, encode
+from protocol.lockstep import bit_error_rate, run_posture_loop
+from protocol.repair import syndromes
+from tools.cli import main
+
+BYTE_NS = 10 * 1_000_000_000 / 115_200  # 8N1
+
+
+def sensor(i: int, rng: random.Random) -> bytes:
+    counts = tuple(rng.randrange(4096) for _ in range(cat.CHANNELS))
+    return encode(cat.SensorFrame(tick=i, counts=counts), i & 0xFF, 5, 3)
+
+
+def test_every_body_bit_has_its_own_syndrome_unlike_any_crc_bit() -> None:
+    for length in (8, 70, 203):
+        table = syndromes(length)
+        assert len(table) == 8 * length
+        assert all(s & (s - 1) for s in table)  # never one bit: those are errors in the CRC
+
+
+def test_every_one_bit_error_in_a_data_byte_is_repaired_and_none_is_miscorrected() -> None:
+    rng = random.Random(5)
+    for i in range(5):
+        frame = sensor(i, rng)
+        chunk = frame[:-1]
+        code_positions = set()
+        p = 0
+        while p < len(chunk):  # walk the COBS code chain
+            code_positions.add(p)
+            p += chunk[p]
+        for pos in range(len(chunk)):
+            for bit in range(8):
+                bad = bytearray(frame)
+                bad[pos] ^= 1 << bit
+                got = FrameDecoder(repair=True).feed_messages(bytes(bad))
+                ticks = [m.tick for _, m in got if isinstance(m, cat.SensorFrame)]
+                assert all(t == i for t in ticks), "a wrong frame was accepted"
+                if pos not in code_positions and bad[pos] != 0:
+                    assert ticks == [i], f"data byte {pos} bit {bit} not repaired"
+
+
+def test_without_repair_a_one_bit_error_is_a_crc_failure() -> None:
+    bad = bytearray(sensor(0, random.Random(1)))
+    bad[20] ^= 0x10
+    decoder = FrameDecoder()
+    assert decoder.feed_messages(bytes(bad)) == [] and decoder.crc_failures == 1
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 72), st.integers(0, 7), st.integers(0, 72), st.integers(0, 7), st.integers(0, 1000))
+def test_two_bit_errors_are_never_miscorrected(p1: int, b1: int, p2: int, b2: int, seed: int) -> None:
+    frame = sensor(seed, random.Random(seed))
+    bad = bytearray(frame)
+    bad[p1] ^= 1 << b1
+    bad[p2] ^= 1 << b2
+    got = FrameDecoder(repair=True).feed_messages(bytes(bad))
+    if bytes(bad) != frame:
+        assert all(m == FrameDecoder().feed_messages(frame)[0][1] for _, m in got)
+
+
+def test_the_posture_loop_fits_the_line_with_the_figures_the_format_implies() -> None:
+    cfg = load_config()
+    result = run_posture_loop(cfg, seconds=5.0)
+    assert result.sensor_frames_delivered == result.sensor_frames_sent == 400
+    capacity = 5.0 * 115_200 / 10
+    assert result.capacity_bytes == int(capacity)
+    # uplink: a 74-byte sensor frame every period; a 52-byte LLC_STATUS every 8th once in a
+    # session (49 of 50); the LLC's 12-byte "no session" HEARTBEAT at period 0; its 31-byte HELLO
+    assert result.uplink_bytes == 400 * 74 + 49 * 52 + 12 + 31
+    # downlink: the HLC's HELLO (period 0; the LLC takes it at its period-2 boundary and its
+    # answer arrives in period 2), a 12-byte HEARTBEAT in period 2 (no commands were set
+    # before the session opened), then FOOT_FORCES + JOINT_SETPOINTS (43 + 43) every period
+    assert result.downlink_bytes == 31 + 12 + 397 * 86
+    assert result.uplink_utilisation <= 0.60 and result.downlink_utilisation <= 0.60
+    # latency on the wire: the tick after the last sample, then 74 bytes at 86.8 us
+    wire = sorted(result.wire_latencies_ns)
+    assert wire[0] >= 74 * BYTE_NS
+    assert wire[int(0.99 * len(wire))] <= 125_000 + 74 * BYTE_NS + 1
+    assert result.llc.link_lost == result.hlc.link_lost == 0
+    assert result.llc.handshakes == result.hlc.handshakes == 1
+
+
+def test_at_a_byte_error_rate_of_1e3_the_loop_keeps_running() -> None:
+    cfg = load_config()
+    result = run_posture_loop(cfg, seconds=60.0, bit_error_rate=bit_error_rate(1e-3), seed=7)
+    assert result.delivered_fraction >= 0.95
+    assert result.llc.link_lost == 0, "the watchdog fired"
+    assert result.hlc.link_lost == 0
+    assert result.hlc_decoder["frames_repaired"] > 0 and result.hlc_decoder["crc_failures"] > 0
+
+
+def test_the_same_seed_gives_the_same_run() -> None:
+    cfg = load_config()
+    a = run_posture_loop(cfg, 2.0, bit_error_rate=1e-3, seed=3)
+    b = run_posture_loop(cfg, 2.0, bit_error_rate=1e-3, seed=3)
+    assert a.wire_latencies_ns == b.wire_latencies_ns and a.hlc_decoder == b.hlc_decoder
+
+
+def test_bench_protocol_prints_the_contract_keys(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "protocol", "--json", "--repeats", "1"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["sensor_frame_wire_bytes"] == 74 and report["force_frame_wire_bytes"] == 43
+    for key in ("uplink_utilisation", "downlink_utilisation", "latency_p99_ms", "decode_frames_per_s"):
+        assert isinstance(report[key], float) and report[key] > 0, key
+    assert report["pymavlink_decode_frames_per_s"] is None or report["pymavlink_decode_frames_per_s"] > 0
+    assert report["fuzz_untouched_frames_lost"] <= report["fuzz_corruptions"]
