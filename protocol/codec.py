@@ -240,6 +240,16 @@ def encode(msg: object, seq: int, credit: int = 0, ack: int = 0) -> bytes:
     return _stuff(body + bytes((crc >> 8, crc & 0xFF)))
 
 
+def payload_of(msg: Message) -> bytes:
+    """The payload bytes of `msg` alone (what `encode` frames); EncodeError as for `encode`."""
+    try:
+        codec = _BY_CLASS[msg.__class__]
+    except KeyError:
+        raise EncodeError(type(msg).__name__, None, msg, "not a catalog message") from None
+    payload: bytes = codec.pack(msg)
+    return payload
+
+
 def encode_frame(frame: Frame) -> bytes:
     """Wire bytes of a raw frame: any type id 0..63, even one this catalog does not have."""
     t, seq, credit, ack, payload = frame
