@@ -301,3 +301,17 @@ def test_under_random_loss_no_txn_runs_twice_and_credit_is_respected(
     for t in submitted:
         if t.status == "ok":
             assert t.txn in ran
+
+
+def test_a_replayed_command_frame_is_dropped_as_stale() -> None:
+    link = Link()
+    link.run(3)
+    link.hlc.set_state(cat.DutyCycles(duty=(40,) * cat.VALVES))
+    out = link.hlc.step(link.period, [])
+    old = out[0].wire()
+    link.llc.step(link.period, link.down.decoder.feed_messages(old))
+    link.hlc.set_state(cat.DutyCycles(duty=(41,) * cat.VALVES))
+    newer = link.hlc.step(link.period + 1, [])[0].wire()
+    link.llc.step(link.period + 1, link.down.decoder.feed_messages(newer + old))  # the old one again
+    assert link.llc.commanded[cat.DutyCycles].duty[0] == 41  # type: ignore[union-attr]
+    assert link.llc.counters.stale == 1
