@@ -3,6 +3,11 @@
 Per tick k: wait for k's deadline, write the mask computed in tick k-1, sample k's slot,
 step the core. A tick that starts more than one period late is an overrun: counted, and
 still run (never skipped), and the next deadline stays on the absolute schedule.
+
+An optional slot hook (`on_slot=(slot, hook)`) is called as `hook(tick)` right after the core
+has stepped the tick at that slot of every frame: once per frame, so the LLC daemon can hand
+the frame's samples to its link thread the moment the last channel is in (the Figure 26 fix)
+without a call per tick. The hook is real-time: it must not block, lock or do I/O.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from llc.latency import LatencyHistogram
 from llc.scheduler import TickScheduler
 
 FrameConsumer = Callable[[FrameRecord], None]
+SlotHook = Callable[[int], None]
 
 
 @dataclass
@@ -27,10 +33,15 @@ class RunResult:
 
 
 class TickLoop:
-    def __init__(self, scheduler: TickScheduler, hal: Hal, clock: Clock) -> None:
+    def __init__(self, scheduler: TickScheduler, hal: Hal, clock: Clock,
+                 on_slot: tuple[int, SlotHook] | None = None) -> None:
         """Refuses (HalCapabilityError) a schedule the HAL cannot run: too fast a tick, too
-        many channels in one slot, or every-tick sampling it cannot do."""
+        many channels in one slot, or every-tick sampling it cannot do. `on_slot`: see the
+        module docstring; the slot is 0..N-1."""
         hal.check(scheduler.tick_hz, scheduler.max_channels_per_slot, scheduler.samples_every_tick)
+        if on_slot is not None and not 0 <= on_slot[0] < scheduler.n:
+            raise ValueError(f"on_slot: slot {on_slot[0]} is outside the frame 0..{scheduler.n - 1}")
+        self.on_slot = on_slot
         self.scheduler = scheduler
         self.hal = hal
         self.clock = clock
@@ -55,7 +66,10 @@ class TickLoop:
         channels = sched.channels
         step = sched.step
         frames = sched.frames
-        last = sched.n - 1
+        n = sched.n
+        last = n - 1
+        # no hook: a slot that never occurs, so the tick pays one comparison and nothing more
+        hook_slot, hook = self.on_slot if self.on_slot is not None else (-1, None)
         start = self.next_tick
         end = start + ticks
         tick = start
@@ -67,7 +81,10 @@ class TickLoop:
             if chans:
                 read(tick, chans, sched.raw)
             step(tick)
-            if tick % sched.n == last:
+            slot = tick % n
+            if slot == hook_slot and hook is not None:
+                hook(tick)
+            if slot == last:
                 if consume is not None:
                     while (rec := frames.pop()) is not None:
                         consume(rec)

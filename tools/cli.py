@@ -19,8 +19,8 @@ from tools.errors import UsageError
 # name -> (module, one-line help). Modules are imported only when their command runs.
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("tools.sim_cmd", "run the LLC against a simulated plant"),
-    "llc": ("tools.later_cmd", "the LLC daemon"),
-    "hlc": ("tools.later_cmd", "the HLC daemon"),
+    "llc": ("tools.llc_cmd", "the LLC daemon on a serial port"),
+    "hlc": ("tools.hlc_cmd", "the HLC daemon on a serial port"),
     "latency-test": ("tools.latency_cmd", "measure the real-time scheduler's tick lateness"),
     "bench": ("tools.bench_cmd", "benchmarks (sim, protocol, logger, hlc, all)"),
     "study": ("tools.later_cmd", "reproductions of the seed's studies"),

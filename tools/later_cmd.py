@@ -7,8 +7,6 @@ import argparse
 from tools.errors import UsageError
 
 OWNERS: dict[str, str] = {
-    "llc": "issue 3 (the HLC-LLC serial protocol and the two daemons)",
-    "hlc": "issue 3 (the HLC-LLC serial protocol and the two daemons)",
     "study": "issue 4 (the virtual Robot 3 and the seed's studies)",
     "log": "issue 5 (MCAP logging and replay)",
     "replay": "issue 5 (MCAP logging and replay)",

@@ -1,20 +1,31 @@
 """`robot3 sim`: the LLC against a simulated plant on one machine.
 
-Until the robot simulator (issue 4), the HLC (issue 7) and the link (issue 3) land, this
-runs the real scheduler core against the `bench` HAL (the seed's Figure 37 test bench, one
-per joint), commanded open-loop: the default scenario sweeps every valve's duty; scenario
-`open-loop` plays a `--duty-file`. `--speed max` or a FACTOR runs on the virtual clock
-(deterministic); `--speed realtime` runs on the real-time clock. Ctrl-C ends it cleanly.
+`--speed realtime` (the default) runs the deployed shape: the LLC and the HLC daemons as two
+processes (`robot3 llc`, `robot3 hlc`) joined by the link emulator's pty relay
+(`python -m protocol.relay`) at `link.baud`, the LLC on the `bench` HAL (the seed's Figure 37
+test bench, one per joint) until the robot simulator lands (issue 4). The HLC commands the
+scenario: `sweep` sweeps every valve's duty, `open-loop` plays a `--duty-file`. The summary
+combines both daemons' reports.
+
+`--speed max` or a FACTOR runs the scheduler core in this process on the virtual clock
+(deterministic), commanded open-loop directly (the lockstep LLC+HLC through the emulator in
+virtual time is a later step). Ctrl-C ends either cleanly.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import os
+import select
 import signal
+import subprocess
 import sys
 import time
 from dataclasses import dataclass
 from types import FrameType
+from typing import Any
 
 from config import Robot3Config
 from hal import create_hal
@@ -31,6 +42,10 @@ from tools.errors import UsageError
 
 SCENARIOS_LATER = {"stand", "shove", "payload", "airwalk", "walk"}
 DEFAULT_DURATION_S = 10.0
+RELAY_START_S = 10.0  # for the relay's first line (the pty paths)
+MARGIN_S = 30.0  # beyond --duration, for the daemons' start-up and summaries
+PORT_OPEN_S = 10.0  # for the HLC to have its port open before the LLC starts
+PR_SET_PDEATHSIG = 1
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
@@ -120,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration {duration}: must be > 0 s and at most a week")
     overrides = [f"llc.hal={args.hal}"] if args.hal else []
     cfg = config_from(args, overrides)
-    law = build_law(args, cfg)
+    law = build_law(args, cfg)  # also checks the scenario and the duty file before anything starts
+    if speed.realtime:
+        return run_two_processes(args, cfg, duration)
     sched = TickScheduler.from_config(cfg, law)
     hal = create_hal(cfg.llc.hal, cfg)
     clock: Clock
@@ -214,3 +231,223 @@ def print_summary(s: dict[str, object]) -> None:
         f"valves safe at end: {'yes' if s['valves_safe_at_end'] else 'NO'}",
     ]
     print("\n".join(lines))
+
+
+# ---- --speed realtime: the two daemons through the pty relay ---------------------------------
+
+class DaemonFailed(Exception):
+    pass
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when this process dies, so a killed sim leaves no
+    relay or daemon behind (Linux; elsewhere the daemons' --duration still ends them)."""
+    with contextlib.suppress(Exception):
+        from llc.rtsetup import prctl
+
+        prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def _spawn(argv: list[str]) -> subprocess.Popen[str]:
+    # Own session: a terminal's Ctrl-C reaches only this process, which forwards it once.
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, preexec_fn=_die_with_parent)
+
+
+def _relay_ports(relay: subprocess.Popen[str]) -> tuple[str, str]:
+    assert relay.stdout is not None
+    ready, _, _ = select.select([relay.stdout], [], [], RELAY_START_S)
+    line = relay.stdout.readline() if ready else ""
+    try:
+        ports = json.loads(line)
+        return str(ports["a"]), str(ports["b"])
+    except (ValueError, KeyError, TypeError):
+        relay.kill()
+        _, err = relay.communicate()
+        last = (err.strip().splitlines() or ["no output"])[-1]
+        raise DaemonFailed(f"the link relay did not start: {last}") from None
+
+
+def _wait_port_open(proc: subprocess.Popen[str], path: str) -> None:
+    """Until `proc` holds `path` open (Linux: its /proc fd links), or it died, or PORT_OPEN_S.
+
+    Opening a port flushes what the tty had buffered for it, so the sensor frames an LLC sends
+    before the HLC has opened its side are lost; starting the LLC only then makes every frame
+    of the run count. Without /proc, a fixed head start."""
+    fd_dir = f"/proc/{proc.pid}/fd"
+    if not os.path.isdir(fd_dir):
+        time.sleep(1.0)
+        return
+    real = os.path.realpath(path)
+    deadline = time.monotonic() + PORT_OPEN_S
+    while proc.poll() is None and time.monotonic() < deadline:
+        with contextlib.suppress(OSError):
+            for fd in os.listdir(fd_dir):
+                with contextlib.suppress(OSError):
+                    if os.readlink(os.path.join(fd_dir, fd)) == real:
+                        return
+        time.sleep(0.01)
+
+
+def _report(name: str, proc: subprocess.Popen[str], out: str, err: str) -> dict[str, Any]:
+    if proc.returncode != 0:
+        last = (err.strip().splitlines() or ["no output"])[-1]
+        raise DaemonFailed(f"the {name} daemon exited with {proc.returncode}: {last}")
+    try:
+        report = json.loads(out.strip().splitlines()[-1])
+    except (ValueError, IndexError):
+        raise DaemonFailed(f"the {name} daemon printed no JSON summary") from None
+    if not isinstance(report, dict):
+        raise DaemonFailed(f"the {name} daemon printed no JSON summary")
+    return report
+
+
+def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM, wait_s: float = 5.0) -> tuple[str, str]:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        return proc.communicate(timeout=wait_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.communicate()
+
+
+def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: float) -> int:
+    """Relay, HLC and LLC as three processes; one summary of both daemons' reports.
+
+    The LLC's `--duration` is the run: the HLC starts first, the LLC once the HLC's port is
+    open, and the HLC is stopped (SIGTERM, a clean stop) when the LLC has ended, so every
+    sensor frame of the run has a listener. The HLC's own `--duration` is only a backstop.
+    """
+    common = [*(["--config", args.config] if args.config else []),
+              *(x for o in args.overrides for x in ("--set", o))]
+    cli = [sys.executable, "-m", "tools.cli"]
+    hlc_extra = ["--duty-file", os.path.abspath(args.duty_file)] if args.duty_file else []
+    daemons: dict[str, subprocess.Popen[str]] = {}
+    interrupted = False
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        nonlocal interrupted
+        interrupted = True
+        for proc in daemons.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)  # each stops cleanly and still reports
+
+    wall0 = time.perf_counter()
+    relay = _spawn([sys.executable, "-m", "protocol.relay", "--baud", str(cfg.link.baud)])
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    outputs: dict[str, tuple[str, str]] = {}
+    relay_counters: dict[str, Any] = {}
+    try:
+        port_a, port_b = _relay_ports(relay)
+        deadline = time.monotonic() + duration + MARGIN_S
+        backstop = repr(duration + MARGIN_S)
+        hlc = daemons["HLC"] = _spawn([*cli, "hlc", "--port", port_b, "--scenario", args.scenario,
+                                       *hlc_extra, "--duration", backstop, "--json", *common])
+        _wait_port_open(hlc, port_b)
+        if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
+            llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, "--hal", cfg.llc.hal,
+                                           "--duration", repr(duration), "--json", *common])
+            while llc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)
+        if hlc.poll() is None:
+            hlc.send_signal(signal.SIGTERM)  # the run is over: a clean stop, it still reports
+        while hlc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        for name, proc in daemons.items():
+            if proc.poll() is None:
+                outputs[name] = _stop(proc)
+                raise DaemonFailed(f"the {name} daemon did not end within {duration + MARGIN_S:g} s")
+            outputs[name] = proc.communicate()
+        reports = {name: _report(name, daemons[name], *outputs[name]) for name in daemons}
+        if "LLC" not in reports:
+            raise DaemonFailed("interrupted before the LLC daemon started")
+    except DaemonFailed as exc:
+        print(f"robot3 sim: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for proc in daemons.values():
+            if proc.poll() is None:
+                _stop(proc)
+        out, _ = _stop(relay)
+        with contextlib.suppress(ValueError, IndexError, TypeError):
+            relay_counters = json.loads(out.strip().splitlines()[-1]).get("counters", {})
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+    summary = combine(args, cfg, duration, reports["LLC"], reports["HLC"], relay_counters,
+                      interrupted, time.perf_counter() - wall0)
+    if args.json:
+        emit_json(summary)
+    else:
+        print_two_process_summary(summary)
+    return 0
+
+
+def combine(args: argparse.Namespace, cfg: Robot3Config, duration: float, llc: dict[str, Any],
+            hlc: dict[str, Any], relay: dict[str, Any], interrupted: bool, wall_s: float) -> dict[str, Any]:
+    """Both reports and the figures that need both: delivery and latency on the shared clock."""
+    sent, received = llc["sensor_frames_sent"], hlc["sensor_frames_received"]
+    in_session = llc["sensor_frames_sent_in_session"]
+    # latency = arrival - (LLC t0 + time of the frame's last sampling tick), CLOCK_MONOTONIC on both
+    origin = llc["t0_monotonic_ns"] + llc["sensor_slot"] * 1_000_000_000 // cfg.llc.tick_hz
+    offsets = hlc["arrival_offset_ns"]
+    latency = {f"latency_{key}_ms": None if offsets[key] is None else round((offsets[key] - origin) / 1e6, 3)
+               for key in ("min", "p50", "p99", "max")}
+    # a trip that left a side without a session for good is the other going away at the end
+    trips = llc["watchdog_trips"]
+    trips_before_end = trips - (1 if llc["final_state"] == "link_lost" else 0)
+    lost_before_end = hlc["link_lost"] - (1 if hlc["final_state"] != "running" else 0)
+    return {
+        "speed": "realtime",
+        "processes": "llc + hlc + relay",
+        "scenario": args.scenario,
+        "hal": llc["hal"],
+        "pulse_scheme": llc["pulse_scheme"],
+        "baud": cfg.link.baud,
+        "duration": duration,
+        "interrupted": interrupted or llc["interrupted"],  # the HLC is always stopped by a signal
+        "wall_seconds": round(wall_s, 3),
+        "ticks": llc["ticks"],
+        "overruns": llc["overruns"],
+        "late_max_us": llc["late_max_us"],
+        "sensor_frames_sent": sent,
+        "sensor_frames_sent_in_session": in_session,
+        "sensor_frames_received": received,
+        "delivered_fraction": round(received / sent, 4) if sent else None,
+        "delivered_fraction_in_session": (round(min(received, in_session) / in_session, 4)
+                                          if in_session else None),
+        **latency,
+        "jitter_p99_us": hlc["jitter_p99_us"],
+        "handshakes_llc": llc["handshakes"],
+        "handshakes_hlc": hlc["handshakes"],
+        "watchdog_trips": trips,
+        "watchdog_trips_before_end": trips_before_end,
+        "hlc_link_lost": hlc["link_lost"],
+        "hlc_link_lost_before_end": lost_before_end,
+        "txn_ok": hlc["txn_ok"],
+        "txn_failed": hlc["txn_failed"],
+        "valves_safe_at_end": llc["valves_safe_at_end"],
+        "llc": llc,
+        "hlc": hlc,
+        "relay": relay,
+    }
+
+
+def print_two_process_summary(s: dict[str, Any]) -> None:
+    def ms(value: float | None) -> str:
+        return "-" if value is None else f"{value:.2f}"
+
+    fraction = s["delivered_fraction"]
+    print("\n".join([
+        f"robot3 sim: scenario {s['scenario']} on the {s['hal']} HAL, {s['pulse_scheme']} PWM, speed "
+        f"realtime: LLC and HLC as two processes over the emulated {s['baud']} bps link"
+        f"{' (interrupted)' if s['interrupted'] else ''}",
+        f"  LLC: {s['ticks']} ticks, overruns {s['overruns']}, worst lateness {s['late_max_us']:.1f} us; "
+        f"handshakes {s['handshakes_llc']}, watchdog trips {s['watchdog_trips']} "
+        f"({s['watchdog_trips_before_end']} before the end)",
+        f"  HLC: sensor frames received {s['sensor_frames_received']} of {s['sensor_frames_sent']} sent"
+        f"{'' if fraction is None else f' ({100 * fraction:.1f} %)'}; "
+        f"latency p50 {ms(s['latency_p50_ms'])} ms, p99 {ms(s['latency_p99_ms'])} ms; "
+        f"transactions ok {s['txn_ok']}, failed {s['txn_failed']}",
+        f"  valves safe at end: {'yes' if s['valves_safe_at_end'] else 'NO'}",
+    ]))

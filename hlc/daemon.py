@@ -1,0 +1,239 @@
+"""The HLC daemon's core (`robot3 hlc`): one loop, a period timer, the session, a scenario.
+
+The loop runs on the monotonic clock with a 1/pwm_hz period timer. Between steps it waits in
+`select` on the port (short sleeps when the transport has no fd) and decodes what arrives,
+noting the arrival time of every sensor frame. Each period: the scenario's commands become
+the session's latest-value state, `HlcSession.step(period, frames)` runs, and what it returns
+is written (whole frames, never blocking: `llc.daemon.LinkWriter`).
+
+The timer is phase-locked to the LLC: a period is stepped as soon as its sensor frame has
+arrived (at most one step per half period), as `protocol.lockstep` steps the HLC at the
+frame's arrival; without a frame (none yet, or one lost) the timer steps it 1.5 periods after
+the last step, then every period. Stepping right after the frame uses the freshest samples
+and the credit the frame just advertised; a free-running timer would drift against the
+LLC's clock and now and then step twice between two advertisements (a credit stall). The HLC
+is not a real-time process; a period missed by more than one is skipped (counted), never
+replayed.
+
+Latency without anything extra on the wire: a sensor frame carries the LLC's first tick of
+the frame, and LLC and HLC on one machine share CLOCK_MONOTONIC (`time.perf_counter_ns`).
+The daemon records, per frame, `arrival_ns - tick * tick_ns`: the LLC's clock origin plus
+the latency. Subtracting the origin the LLC reports (`t0_monotonic_ns`) and the sampling
+slot gives the latency from the tick that sampled the frame's last channel (`robot3 sim`
+does that). On its own the HLC reports what needs no shared clock: frames received against
+the ticks it saw, and inter-arrival jitter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from config.schema import Robot3Config
+from hlc.scenarios import Scenario
+from llc.daemon import LinkWriter, wait_readable
+from protocol import catalog as cat
+from protocol.codec import Frame, FrameDecoder
+from protocol.lockstep import identity
+from protocol.session import HlcSession, LinkState
+from protocol.transport import Transport
+
+TimeNs = Callable[[], int]
+SAMPLES = 1 << 17  # per-frame figures kept (the newest ~27 minutes at 80 Hz): bounded memory
+READS_PER_WAKE = 16
+
+
+def percentile(values: Sequence[int], q: float) -> int | None:
+    if not values:
+        return None
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
+class SensorStats:
+    """Per sensor frame: arrival minus the LLC tick time, and inter-arrival jitter."""
+
+    def __init__(self, tick_hz: int, ticks_per_period: int) -> None:
+        self.tick_hz = tick_hz
+        self.n = ticks_per_period
+        self.period_ns = ticks_per_period * 1_000_000_000 // tick_hz
+        self.received = 0
+        self.out_of_order = 0
+        self.first_tick: int | None = None
+        self.last_tick: int | None = None
+        self._last_arrival = 0
+        self.offsets_ns: deque[int] = deque(maxlen=SAMPLES)
+        self.jitter_ns: deque[int] = deque(maxlen=SAMPLES)  # |inter-arrival - period|
+
+    def arrived(self, tick32: int, now_ns: int) -> None:
+        last = self.last_tick
+        # unwrap the 32-bit tick (6.2 days at 8 kHz) against the newest one seen
+        tick = tick32 if last is None else last + ((tick32 - last + (1 << 31)) % (1 << 32)) - (1 << 31)
+        self.received += 1
+        if last is not None and tick <= last:
+            self.out_of_order += 1
+            return
+        if last is not None and tick - last == self.n:
+            self.jitter_ns.append(abs(now_ns - self._last_arrival - self.period_ns))
+        if self.first_tick is None:
+            self.first_tick = tick
+        self.last_tick, self._last_arrival = tick, now_ns
+        self.offsets_ns.append(now_ns - tick * 1_000_000_000 // self.tick_hz)  # as RealTimeClock
+
+    @property
+    def expected(self) -> int:
+        if self.first_tick is None or self.last_tick is None:
+            return 0
+        return (self.last_tick - self.first_tick) // self.n + 1
+
+    def summary(self) -> dict[str, Any]:
+        def us(value: int | None) -> float | None:
+            return None if value is None else round(value / 1000.0, 1)
+
+        jitter, offsets = list(self.jitter_ns), list(self.offsets_ns)
+        return {
+            "sensor_frames_received": self.received,
+            "sensor_frames_expected": self.expected,
+            "sensor_frames_out_of_order": self.out_of_order,
+            "jitter_p50_us": us(percentile(jitter, 0.5)),
+            "jitter_p99_us": us(percentile(jitter, 0.99)),
+            "jitter_max_us": us(max(jitter) if jitter else None),
+            "arrival_offset_ns": {
+                "min": min(offsets) if offsets else None, "p50": percentile(offsets, 0.5),
+                "p99": percentile(offsets, 0.99), "max": max(offsets) if offsets else None,
+            },
+        }
+
+
+class HlcDaemon:
+    """The whole HLC side of the link. The shell opens the port, calls `run`, closes the port."""
+
+    def __init__(self, cfg: Robot3Config, transport: Transport, scenario: Scenario, *,
+                 session_id: int, time_ns: TimeNs = time.perf_counter_ns) -> None:
+        self.cfg = cfg
+        self.transport = transport
+        self.scenario = scenario
+        self.time_ns = time_ns
+        self.session = HlcSession(cfg.link, identity(cfg, session_id))
+        self.session_id = session_id
+        self.decoder = FrameDecoder(cfg.link.repair_single_bit)  # as protocol.lockstep
+        # at most about one period of downlink in the backlog: older commands are superseded
+        per_period = cfg.link.baud // 10 // cfg.llc.pwm_hz
+        self.writer = LinkWriter(transport, max_backlog=max(256, per_period))
+        self.period_ns = cfg.llc.ticks_per_period * 1_000_000_000 // cfg.llc.tick_hz
+        self.sensors = SensorStats(cfg.llc.tick_hz, cfg.llc.ticks_per_period)
+        self.periods = 0
+        self.periods_skipped = 0
+        self.command_periods = 0  # periods in which the scenario's commands were set
+        self.first_command_period: int | None = None
+        self.interrupted = False
+        self.wall_s = 0.0
+        self._stop = False
+        self._inbox: list[tuple[Frame, cat.Message]] = []
+        self._handshakes_seen = 0
+        self._sensor_pending = False  # a sensor frame arrived since the last step
+
+    def request_stop(self) -> None:
+        """End the loop at its next pass (from a signal handler or another thread); nothing
+        is sent after that."""
+        self.interrupted = True
+        self._stop = True
+
+    def run(self, duration_s: float | None = None) -> dict[str, Any]:
+        clock, period_ns = self.time_ns, self.period_ns
+        t0 = clock()
+        end = None if duration_s is None else t0 + round(duration_s * 1e9)
+        next_step = t0  # the timer: the first period starts now
+        last_step = t0 - period_ns
+        period = 0
+        while not self._stop:
+            now = clock()
+            if end is not None and now >= end:
+                break
+            self._receive()
+            now = clock()
+            fresh = self._sensor_pending and now - last_step >= period_ns // 2
+            if fresh or now >= next_step:
+                if fresh:
+                    # Phase-locked to the sensor stream, as protocol.lockstep: step right after
+                    # the frame (fresh data, and the credit it just advertised); the timer only
+                    # covers a lost frame, half a period after the next one was due.
+                    next_step = now + period_ns + period_ns // 2
+                else:
+                    next_step += period_ns
+                    if next_step <= now:  # stalled for more than a period: skip, never replay
+                        skipped = (now - next_step) // period_ns + 1
+                        self.periods_skipped += skipped
+                        next_step += skipped * period_ns
+                self._sensor_pending = False
+                last_step = now
+                self._step(period)
+                period += 1
+            self.writer.flush()
+            until = next_step if end is None else min(next_step, end)
+            if self.writer.pending_bytes:
+                until = min(until, now + 1_000_000)
+            wait_readable(self.transport, (until - clock()) / 1e9)
+        self.wall_s = (clock() - t0) / 1e9
+        return self.summary()
+
+    def _receive(self) -> None:
+        read, stats = self.transport.read, self.sensors
+        for _ in range(READS_PER_WAKE):
+            data = read(4096)
+            if not data:
+                return
+            now = self.time_ns()  # the frames completed by these bytes are decoded now
+            got = self.decoder.feed_messages(data)
+            for _, message in got:
+                if isinstance(message, cat.SensorFrame):
+                    stats.arrived(message.tick, now)
+                    self._sensor_pending = True
+            self._inbox.extend(got)
+
+    def _step(self, period: int) -> None:
+        session = self.session
+        if session.state == LinkState.RUNNING:
+            if self.first_command_period is None:
+                self.first_command_period = period
+            last = session.last_sensor
+            sensor = last if isinstance(last, cat.SensorFrame) else None
+            for message in self.scenario.commands(period - self.first_command_period, sensor):
+                session.set_state(message)
+            self.command_periods += 1
+        received, self._inbox = self._inbox, []
+        out = session.step(period, received)
+        if session.counters.handshakes != self._handshakes_seen:
+            self._handshakes_seen = session.counters.handshakes
+            self.scenario.on_session(session)  # sent from the next period on
+        for frame in out:
+            self.writer.send(frame.wire())
+        self.periods += 1
+
+    def summary(self) -> dict[str, Any]:
+        c = self.session.counters
+        return {
+            "role": "hlc",
+            "scenario": self.scenario.name,
+            "port": self.transport.name,
+            "interrupted": self.interrupted,
+            "wall_seconds": round(self.wall_s, 3),
+            "periods": self.periods,
+            "periods_skipped": self.periods_skipped,
+            "command_periods": self.command_periods,
+            "handshakes": c.handshakes,
+            "link_lost": c.link_lost,
+            "final_state": LinkState(self.session.state).name.lower(),
+            "txn_ok": c.txn_ok,
+            "txn_failed": c.txn_failed,
+            "txn_pending": len(self.session.transactions),
+            "frames_in": c.frames_in,
+            **self.sensors.summary(),
+            "link": dataclasses.asdict(c),
+            "decoder": self.decoder.counters(),
+            "writer": self.writer.counters(),
+            "transport": self.transport.counters(),
+        }

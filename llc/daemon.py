@@ -1,0 +1,612 @@
+"""The LLC daemon's core (`robot3 llc`): a tick thread and a link thread, and what joins them.
+
+Two threads in one process, split so that nothing in the tick path waits on I/O (the seed's
+Figure 26 problem: a tick that shares its time with the serial port misses deadlines):
+
+- **The tick thread** runs `TickLoop` on the real-time clock (`RealtimeSetup` applied), the HAL
+  and the scheduler core with `LinkDutyLaw` as its control law. The law reads one attribute,
+  the duty snapshot the link thread published (a tuple, replaced whole by one assignment:
+  atomic under the GIL, so no lock is taken and no torn value is ever read). At the slot where
+  the frame's last channel has been sampled, the slot hook `SensorTap` copies the counts into a
+  tuple and appends (first tick, counts) to a bounded deque: O(1), never waits; if the link
+  thread has fallen behind, the oldest frame is dropped and counted.
+- **The link thread** does every byte of I/O. It sleeps until the next thing due: the next
+  sensor frame or the next PWM period boundary, and reads what has arrived when it wakes
+  (`LlcLink._sleep` says why arriving bytes do not wake it). A sensor frame is encoded and
+  written the moment the tap holds one, before anything else (`LinkWriter` says why "before"
+  means "drop what has not started" rather than "reorder"). At each period boundary it steps
+  `LlcSession` with the frames that arrived, writes what the session returns plus an
+  LLC_STATUS every `link.status_periods`, and publishes the new duty snapshot.
+
+Both threads keep time on the same `RealTimeClock` (its t0 and absolute deadlines), so period
+p begins at the same instant for both; the link thread never asks the tick thread anything.
+This is `protocol.lockstep`'s timeline on a real clock: the session steps at the period's
+first tick, the sensor frame leaves right after the frame's last sampling tick.
+
+The GIL is shared: a tick that wakes while the link thread runs Python waits until that thread
+yields, at most `sys.getswitchinterval()` (the daemon shell lowers it). The link thread holds
+the GIL only for short bursts (decode, one session step, one encode) and sleeps in between.
+The link thread must be started before `RealtimeSetup.apply()` (threads inherit the CPU pin
+and SCHED_FIFO of their creator; the link thread must not compete with the tick for its CPU).
+It then sets its own: every CPU but the tick's, and SCHED_FIFO just below the tick
+(`link_thread_setup`). The priority is about the GIL, not the CPU: a SCHED_OTHER thread that
+the kernel preempts while it holds the GIL keeps the tick waiting until it runs again, which
+on a busy machine is a whole time slice (a 57 ms stall measured here with the HLC and the
+relay beside it); a real-time link thread is not preempted by ordinary processes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import select
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from typing import Any
+
+from config.schema import RealtimeConfig, Robot3Config
+from hal.base import Hal
+from llc.frames import FrameRecord
+from llc.latency import LatencyHistogram
+from llc.laws import Duty
+from llc.rtclock import RealTimeClock
+from llc.rtsetup import RealtimeSetup, StepResult
+from llc.runner import TickLoop
+from llc.scheduler import TickScheduler
+from protocol import catalog as cat
+from protocol.codec import Frame, FrameDecoder, encode
+from protocol.lockstep import identity
+from protocol.session import LinkState, LlcSession
+from protocol.transport import Transport
+
+TimeNs = Callable[[], int]
+SENSOR_GRACE_NS = 20_000  # the tick's own work before the tap has the frame, after its deadline
+SENSOR_POLL_S = 100e-6  # while a due sensor frame is not in the tap yet (a late tick)
+MAX_WAIT_S = 1e-3  # longest sleep without an fd, and while a partial write waits for room
+READS_PER_WAKE = 16  # bounded read loop: 16 x 4096 bytes is far beyond one period of 115200 bps
+TAP_CAPACITY = 4  # sensor frames waiting for the link thread; older ones are stale anyway
+LINK_PRIORITY_BELOW_TICK = 10  # the link thread's SCHED_FIFO priority, below the tick's
+
+
+def link_thread_setup(rt: RealtimeConfig) -> list[StepResult]:
+    """For the calling (link) thread: every CPU but the tick's, SCHED_FIFO below the tick.
+    Each step best effort and reported, like `RealtimeSetup`; nothing to undo (the thread ends)."""
+    results = []
+    cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+    others = cpus - {rt.cpu}
+    if rt.cpu < 0 or not others:
+        results.append(StepResult("link_affinity", False, "no CPU to keep the tick's to itself"))
+    else:
+        try:
+            os.sched_setaffinity(0, others)
+            results.append(StepResult("link_affinity", True, f"cpus {sorted(others)}"))
+        except OSError as exc:
+            results.append(StepResult("link_affinity", False, str(exc)))
+    priority = rt.fifo_priority - LINK_PRIORITY_BELOW_TICK
+    if rt.fifo_priority <= 0:
+        results.append(StepResult("link_sched_fifo", False, "not requested (realtime.fifo_priority = 0)"))
+    else:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, priority)))
+            results.append(StepResult("link_sched_fifo", True, f"SCHED_FIFO priority {max(1, priority)}"))
+        except (OSError, AttributeError) as exc:
+            results.append(StepResult("link_sched_fifo", False, str(exc)))
+    return results
+
+
+class LinkDutyLaw:
+    """The control law of the LLC under HLC command: newest DUTY_CYCLES, per joint mode.
+
+    The link thread calls `publish` (or `publish_safe`) between periods; the tick thread calls
+    `duty`, which is one attribute read and one tuple index. A joint in open-loop mode gets
+    (extensor %, flexor %) from valves `extensor_valve`/`flexor_valve` of the newest
+    DUTY_CYCLES, or 0/0 before the first one; any other joint, and every joint while the link
+    is safe (no session, watchdog), gets None: disabled, both valves de-energized and no
+    pretension. Not 0/0: under `predicted` PWM an enabled joint at 0 % is still pretensioned
+    (energized D ticks before each period), so only "disabled" is the all-valves-off state.
+    A new snapshot takes effect at each joint's next period start, within one PWM period.
+    """
+
+    def __init__(self, valve_of_joint: Sequence[tuple[int, int]]) -> None:
+        self.valve_of_joint = tuple(valve_of_joint)
+        self.snapshot: tuple[Duty, ...] | None = None  # None: safe (every joint disabled)
+        self.publications = 0
+
+    @classmethod
+    def from_config(cls, cfg: Robot3Config) -> LinkDutyLaw:
+        return cls([(j.extensor_valve, j.flexor_valve) for j in cfg.robot.joints])
+
+    def publish(self, duties: Sequence[int] | None, open_loop: Sequence[bool]) -> None:
+        """New commanded state (link thread): `duties` by valve, or None if none received yet;
+        `open_loop[j]` whether joint j is in open-loop mode. Not real-time."""
+        snap: list[Duty] = []
+        for joint, (ext, flex) in enumerate(self.valve_of_joint):
+            if not open_loop[joint]:
+                snap.append(None)
+            elif duties is None:
+                snap.append((0.0, 0.0))
+            else:
+                snap.append((float(duties[ext]), float(duties[flex])))
+        self.snapshot = tuple(snap)  # one store: the tick sees the old tuple or the new one
+        self.publications += 1
+
+    def publish_safe(self) -> None:
+        self.snapshot = None
+        self.publications += 1
+
+    @property
+    def safe(self) -> bool:
+        return self.snapshot is None
+
+    def duty(self, joint: int, tick: int, period: int, raw: Sequence[int]) -> Duty:
+        """Real-time: one attribute read, one index."""
+        snap = self.snapshot
+        return None if snap is None else snap[joint]
+
+
+class SensorTap:
+    """The slot hook: hands each frame's counts to the link thread the moment they are in.
+
+    Called by `TickLoop` in the tick at `slot` (the frame's last sampling slot). Real-time:
+    one tuple of the latest counts and one `deque.append` (atomic under the GIL; the consumer
+    pops from another thread). A full deque drops its oldest frame, counted in `dropped`.
+    """
+
+    def __init__(self, raw: list[int], slot: int, capacity: int = TAP_CAPACITY) -> None:
+        self.raw = raw
+        self.slot = slot
+        self.capacity = capacity
+        self.frames: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=capacity)
+        self.pushed = 0
+        self.dropped = 0
+
+    def __call__(self, tick: int) -> None:
+        frames = self.frames
+        if len(frames) == self.capacity:
+            self.dropped += 1  # the append below pushes the oldest out
+        frames.append((tick - self.slot, tuple(self.raw)))
+        self.pushed += 1
+
+
+class LinkWriter:
+    """Whole frames onto a non-blocking transport, in order, never blocking.
+
+    `Transport.write` may accept only part of what it is offered; the rest of a started frame
+    is kept and finished first (a frame cut in two would be garbage on the wire). Frames not
+    yet started wait in a queue bounded by `max_backlog` bytes; beyond it the oldest are
+    dropped. `send_urgent` (the sensor frame) never waits behind queued frames: the ones not
+    started yet are dropped (counted) instead of overtaken, because both sides drop a frame
+    that arrives out of sequence as stale, while a dropped one is only a sequence gap (state
+    is superseded next period, transactions are retransmitted).
+    """
+
+    def __init__(self, transport: Transport, max_backlog: int = 1024) -> None:
+        self.transport = transport
+        self.max_backlog = max_backlog
+        self._partial = b""
+        self._queue: deque[bytes] = deque()
+        self._queued_bytes = 0
+        self.frames_sent = 0  # frames fully written
+        self.frames_dropped = 0
+        self.short_writes = 0  # writes that took less than offered
+
+    @property
+    def pending_bytes(self) -> int:
+        return len(self._partial) + self._queued_bytes
+
+    def send(self, frame: bytes) -> None:
+        self._queue.append(frame)
+        self._queued_bytes += len(frame)
+        while self._queued_bytes > self.max_backlog and len(self._queue) > 1:
+            self._queued_bytes -= len(self._queue.popleft())
+            self.frames_dropped += 1
+        self.flush()
+
+    def send_urgent(self, frame: bytes) -> None:
+        self.flush()
+        if self._queue:
+            self.frames_dropped += len(self._queue)
+            self._queue.clear()
+            self._queued_bytes = 0
+        self.send(frame)
+
+    def flush(self) -> None:
+        write = self.transport.write
+        if self._partial:
+            n = write(self._partial)
+            if n < len(self._partial):
+                self.short_writes += 1
+                self._partial = self._partial[n:]
+                return
+            self._partial = b""
+            self.frames_sent += 1
+        while self._queue:
+            frame = self._queue[0]
+            n = write(frame)
+            if n == 0:
+                return  # not started: still droppable
+            self._queue.popleft()
+            self._queued_bytes -= len(frame)
+            if n < len(frame):
+                self.short_writes += 1
+                self._partial = frame[n:]
+                return
+            self.frames_sent += 1
+
+    def counters(self) -> dict[str, int]:
+        return {"frames_sent": self.frames_sent, "frames_dropped": self.frames_dropped,
+                "short_writes": self.short_writes, "pending_bytes": self.pending_bytes}
+
+
+def wait_readable(transport: Transport, timeout_s: float) -> None:
+    """Sleep until bytes may be there or `timeout_s` passes; polls when there is no fd."""
+    if timeout_s <= 0:
+        return
+    fd = transport.fileno()
+    if fd is None:
+        time.sleep(min(timeout_s, MAX_WAIT_S))
+    else:
+        select.select([fd], [], [], timeout_s)
+
+
+class LlcLink:
+    """The link thread's work: receive, supervise, transmit. One instance, one thread.
+
+    `run()` waits for `started` (set once the clock has its t0), then loops until `stop()`.
+    Everything here is outside the tick path; the only things it shares with the tick thread
+    are the law's snapshot (written here), the tap's deque (popped here) and the loop's
+    counters (read here).
+    """
+
+    def __init__(self, cfg: Robot3Config, transport: Transport, law: LinkDutyLaw, tap: SensorTap,
+                 loop: TickLoop, clock: RealTimeClock, *, session_id: int = 0,
+                 time_ns: TimeNs = time.perf_counter_ns, realtime: bool = False) -> None:
+        self.cfg = cfg
+        self.realtime = realtime  # apply link_thread_setup when the thread starts
+        self.rt_steps: list[StepResult] = []
+        self.transport = transport
+        # HELLO's identity from the same config on both sides (protocol.lockstep.identity)
+        self.session = LlcSession(cfg.link, identity(cfg, session_id), self.transaction)
+        self.law = law
+        self.tap = tap
+        self.loop = loop
+        self.clock = clock
+        self.time_ns = time_ns
+        self.n = cfg.llc.ticks_per_period
+        self.decoder = FrameDecoder(cfg.link.repair_single_bit)  # as protocol.lockstep
+        self.writer = LinkWriter(transport)
+        self.started = threading.Event()
+        self.error: BaseException | None = None
+        self.open_loop = [False] * len(cfg.robot.joints)
+        self.period = 0  # the next period boundary to step
+        self.periods_stepped = 0
+        self.passes = 0  # wake-ups of the thread (two a period when all is well)
+        self.periods_skipped = 0  # boundaries the thread was too late for (stepped once, at the newest)
+        self.step_late_max_ns = 0  # how late after its boundary a period was stepped
+        self.sensor_frames_sent = 0
+        self.sensor_frames_in_session = 0
+        self.status_sent = 0
+        self.credit_exceeded = 0  # command frames beyond the credit window in one period
+        self.duty_updates = 0  # distinct DUTY_CYCLES messages applied
+        self._last_sensor_tick = -1
+        self._stop = False
+        self._inbox: list[tuple[Frame, cat.Message]] = []
+        self._handshakes_seen = 0
+        self._published: tuple[object, ...] | None = None
+        self._last_overruns = 0
+        self._last_drops = 0
+
+    # ---- thread control -------------------------------------------------------------
+    def stop(self) -> None:
+        self._stop = True
+
+    def run(self) -> None:
+        """The thread body. An exception stops the daemon with valves safe, and is kept."""
+        try:
+            if self.realtime:
+                self.rt_steps = link_thread_setup(self.cfg.realtime)
+            while not self.started.wait(0.05):
+                if self._stop:
+                    return
+            self.period = 0
+            while not self._stop:
+                self._pass()
+        except BaseException as exc:  # reported by the main thread; valves go safe first
+            self.error = exc
+            self.law.publish_safe()
+            self.loop.request_stop()
+
+    def _pass(self) -> None:
+        self.passes += 1
+        self._receive()
+        self._send_sensor_frames()
+        now = self.time_ns()
+        boundary = self.clock.deadline_ns(self.period * self.n)
+        if now >= boundary:
+            current = (now - self.clock.t0_ns) * self.clock.tick_hz // 1_000_000_000 // self.n
+            if current > self.period:  # a stall: step once, at the newest boundary
+                self.periods_skipped += current - self.period
+                self.period = current
+                boundary = self.clock.deadline_ns(current * self.n)
+            self.step_late_max_ns = max(self.step_late_max_ns, now - boundary)
+            self._step_period(self.period)
+            self.period += 1
+        self.writer.flush()
+        self._sleep()
+
+    def _sleep(self) -> None:
+        """Sleep until the next thing due: the sensor frame, the period boundary, or room for
+        a partial write. Not woken by arriving bytes: commands are only taken at the boundary,
+        and the OS buffers them until then (a period at 115200 bps is 144 bytes; a tty holds
+        4 KiB). Waking on every burst the line delivers (up to one per 0.5 ms from the relay)
+        would take the GIL from the tick that often; measured: six times the wake-ups and
+        twice the tick overruns."""
+        if self.tap.frames:
+            return
+        now = self.time_ns()
+        due = self.clock.deadline_ns(self.period * self.n)
+        frame = self.period - 1  # the frame whose sensor data comes next (its period has begun)
+        if frame >= 0 and self._last_sensor_tick < frame * self.n:
+            sensor_due = self.clock.deadline_ns(frame * self.n + self.tap.slot) + SENSOR_GRACE_NS
+            due = min(due, sensor_due if now < sensor_due else now + round(SENSOR_POLL_S * 1e9))
+        if self.writer.pending_bytes:
+            due = min(due, now + round(MAX_WAIT_S * 1e9))
+        if due > now:
+            time.sleep((due - now) / 1e9)
+
+    # ---- receive ----------------------------------------------------------------------
+    def _receive(self) -> None:
+        read = self.transport.read
+        for _ in range(READS_PER_WAKE):
+            data = read(4096)
+            if not data:
+                return
+            self._inbox.extend(self.decoder.feed_messages(data))
+
+    # ---- transmit ---------------------------------------------------------------------
+    def _send_sensor_frames(self) -> None:
+        frames = self.tap.frames
+        while frames:
+            first_tick, counts = frames.popleft()
+            seq, credit, ack = self.session.header(len(self._inbox))
+            wire = encode(cat.SensorFrame(tick=first_tick & 0xFFFFFFFF, counts=counts), seq, credit, ack)
+            self.writer.send_urgent(wire)
+            self._last_sensor_tick = first_tick
+            self.sensor_frames_sent += 1
+            if not self.session.safe:
+                self.sensor_frames_in_session += 1
+
+    # ---- the period boundary ----------------------------------------------------------
+    def _step_period(self, period: int) -> None:
+        received, self._inbox = self._inbox, []
+        window = self.cfg.link.credit_window
+        if len(received) > window:
+            self.credit_exceeded += len(received) - window
+        for out in self.session.step(period, self._watch_sessions(received)):
+            self.writer.send(out.wire())
+        self._check_new_session()
+        if period % self.cfg.link.status_periods == 0 and not self.session.safe:
+            seq, credit, ack = self.session.header()
+            self.writer.send(encode(self._status(period), seq, credit, ack))
+            self.status_sent += 1
+        self._publish()
+        self.periods_stepped += 1
+
+    def _watch_sessions(self, received: Iterable[tuple[Frame, cat.Message]]
+                        ) -> Iterator[tuple[Frame, cat.Message]]:
+        """The frames, handed to the session one at a time so that a new session (a HELLO in
+        the batch) resets the joint modes before the frames after it (an ENABLE) are run."""
+        for item in received:
+            self._check_new_session()
+            yield item
+
+    def _check_new_session(self) -> None:
+        handshakes = self.session.counters.handshakes
+        if handshakes != self._handshakes_seen:
+            self._handshakes_seen = handshakes
+            self.open_loop = [False] * len(self.open_loop)  # a new HLC enables what it wants
+
+    def _publish(self) -> None:
+        session = self.session
+        if session.safe:
+            self.open_loop = [False] * len(self.open_loop)
+            if self._published is not None:
+                self.law.publish_safe()
+                self._published = None
+            return
+        duty = session.commanded.get(cat.DutyCycles)
+        key = (duty, *self.open_loop)
+        if key == self._published and self.law.snapshot is not None:
+            return
+        if duty is not None and (self._published is None or duty is not self._published[0]):
+            self.duty_updates += 1
+        self._published = key
+        duties = duty.duty if isinstance(duty, cat.DutyCycles) else None
+        self.law.publish(duties, self.open_loop)
+
+    def transaction(self, message: object) -> cat.TxnResult | cat.ParamValue:
+        """The session's transaction handler. ENABLE takes disabled and open-loop; the position
+        modes, GAINS and parameters belong to the LLC's local control (issue 6)."""
+        if isinstance(message, cat.Enable):
+            joints = len(self.open_loop)
+            if message.joint_mask >> joints:
+                return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNKNOWN_JOINT)
+            if message.mode not in (cat.MODE_DISABLED, cat.MODE_OPEN_LOOP):
+                return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
+            for joint in range(joints):
+                if message.joint_mask >> joint & 1:
+                    self.open_loop[joint] = message.mode == cat.MODE_OPEN_LOOP
+            return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
+        if isinstance(message, cat.ParamGet):
+            return cat.ParamValue(txn=message.txn, param_id=message.param_id, value=0.0,
+                                  status=cat.STATUS_UNKNOWN_PARAM)
+        if isinstance(message, (cat.Gains, cat.ParamSet)):
+            return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
+        raise TypeError(f"not a transaction: {type(message).__name__}")
+
+    def _status(self, period: int) -> cat.LlcStatus:
+        """LLC_STATUS, mapped as protocol.lockstep._status plus the loop's real figures."""
+        hist = self.loop.histogram
+        counters, rx = self.session.counters, self.decoder
+        faults = 0
+        if hist.overruns != self._last_overruns:
+            faults |= cat.FAULT_OVERRUN
+            self._last_overruns = hist.overruns
+        drops = self.tap.dropped + self.writer.frames_dropped
+        if drops != self._last_drops:
+            faults |= cat.FAULT_TX_OVERFLOW
+            self._last_drops = drops
+        if self.credit_exceeded:
+            faults |= cat.FAULT_CREDIT
+        p99_us = min(percentile_ns(hist, 0.99) / 1000.0, 65000.0)  # F16 tops out at 65504
+        m32 = 0xFFFFFFFF
+        return cat.LlcStatus(
+            tick=period * self.n, overruns=hist.overruns & m32, late_max_us=(hist.max_ns // 1000) & m32,
+            late_p99_us=p99_us, frames_good=counters.frames_in & m32, crc_failures=rx.crc_failures & m32,
+            bytes_discarded=rx.bytes_discarded & m32, seq_gaps=counters.seq_gaps & m32,
+            credit_stalls=self.credit_exceeded & m32, retransmissions=counters.txn_duplicates & m32,
+            faults=faults, state=int(self.session.state),
+        )
+
+
+def percentile_ns(hist: LatencyHistogram, fraction: float, block: int = 256) -> int:
+    """`hist.percentile_ns`, found with C-speed `sum` over blocks of bins, then within one block.
+
+    `LatencyHistogram.percentile_ns` walks its 20,000 bins in Python: about a millisecond with
+    the GIL held, which the tick waited for at every LLC_STATUS. This takes tens of µs. It reads
+    the histogram's bins while the tick thread adds to them: a figure for a status message, off
+    by at most the ticks counted meanwhile.
+    """
+    bins: list[int] = hist._bins  # the same bins, read-only here
+    count = sum(bins)
+    if count == 0:
+        return 0
+    target, seen, last = fraction * count, 0, len(bins) - 1
+    for start in range(0, len(bins), block):
+        part = sum(bins[start:start + block])
+        if seen + part < target:
+            seen += part
+            continue
+        for index in range(start, min(start + block, len(bins))):
+            seen += bins[index]
+            if seen >= target:
+                return hist.max_ns if index == last else min((index + 1) * hist.BIN_NS, hist.max_ns)
+    return hist.max_ns
+
+
+def _discard(frame: FrameRecord) -> None:
+    """Frames are for the logger (issue 5); until then the loop releases them at once."""
+
+
+class LlcDaemon:
+    """The whole LLC: scheduler, HAL, clock, tick loop, link thread. The shell opens the port
+    and the HAL backend, calls `run`, and closes the port afterwards.
+
+    `run` blocks in the calling thread, which becomes the tick thread; `request_stop` (from a
+    signal handler or another thread) ends it at the next frame boundary.
+    """
+
+    def __init__(self, cfg: Robot3Config, transport: Transport, hal: Hal, *,
+                 clock: RealTimeClock | None = None, session_id: int = 0) -> None:
+        self.cfg = cfg
+        self.transport = transport
+        self.hal = hal
+        self.clock = clock or RealTimeClock(cfg.llc.tick_hz, cfg.realtime.spin_s)
+        self.law = LinkDutyLaw.from_config(cfg)
+        self.scheduler = TickScheduler.from_config(cfg, self.law)
+        n = self.scheduler.n
+        sampling = [slot for slot in range(n) if self.scheduler.channels(slot)]
+        # the hook runs after the frame's last sample; a table that samples nothing sends at slot 0
+        self.sensor_slot = max(sampling) if sampling else 0
+        self.tap = SensorTap(self.scheduler.raw, self.sensor_slot)
+        self.loop = TickLoop(self.scheduler, hal, self.clock, on_slot=(self.sensor_slot, self.tap))
+        self.session_id = session_id
+        self.link = LlcLink(cfg, transport, self.law, self.tap, self.loop, self.clock, session_id=session_id)
+        self.session = self.link.session
+        self.steps: list[StepResult] = []
+        self.ticks = 0
+        self.wall_s = 0.0
+        self.interrupted = False
+
+    def request_stop(self) -> None:
+        self.interrupted = True
+        self.loop.request_stop()
+
+    def run(self, duration_s: float | None = None, setup: RealtimeSetup | None = None) -> dict[str, Any]:
+        """Run until `duration_s` (rounded up to whole frames), `request_stop`, or a failure;
+        return the summary. Valves are safe (HAL closed) when it returns or raises."""
+        n = self.scheduler.n
+        total = None if duration_s is None else max(1, -(-round(duration_s * self.cfg.llc.tick_hz) // n)) * n
+        chunk = n * self.cfg.llc.pwm_hz  # one second per call; the loop stops at frame ends anyway
+        self.link.realtime = setup is not None
+        thread = threading.Thread(target=self.link.run, name="llc-link", daemon=True)
+        thread.start()  # before setup.apply(): the link thread must not inherit the pin and FIFO
+        wall0 = time.perf_counter()
+        try:
+            self.hal.open(self.clock)
+            try:
+                if setup is not None:
+                    self.steps = setup.apply()
+                self.clock.start()
+                self.link.started.set()
+                while not self.loop.stop_requested and (total is None or self.ticks < total):
+                    todo = chunk if total is None else min(chunk, total - self.ticks)
+                    self.ticks += self.loop.run(todo, consume=_discard).ticks
+            finally:
+                if setup is not None:
+                    setup.restore()
+                self.scheduler.estop()
+                self.hal.close()  # every valve de-energized, now
+        finally:
+            self.link.stop()
+            thread.join(timeout=2.0)
+            self.wall_s = time.perf_counter() - wall0
+        if self.link.error is not None:
+            raise self.link.error
+        return self.summary()
+
+    def summary(self) -> dict[str, Any]:
+        hist = self.loop.histogram
+        link, session = self.link, self.session
+        state = LinkState(session.state)
+        return {
+            "role": "llc",
+            "hal": self.hal.name,
+            "pulse_scheme": self.cfg.llc.pulse_scheme,
+            "port": self.transport.name,
+            "interrupted": self.interrupted,
+            "wall_seconds": round(self.wall_s, 3),
+            "tick_hz": self.cfg.llc.tick_hz,
+            "ticks": self.ticks,
+            "frames": self.scheduler.counters.frames,
+            "overruns": hist.overruns,
+            "late_max_us": round(hist.max_ns / 1000.0, 1),
+            "late_p99_us": round(hist.percentile_ns(0.99) / 1000.0, 1),
+            "sensor_slot": self.sensor_slot,
+            "t0_monotonic_ns": self.clock.t0_ns,
+            "sensor_frames_sent": link.sensor_frames_sent,
+            "sensor_frames_sent_in_session": link.sensor_frames_in_session,
+            "sensor_frames_dropped": self.tap.dropped,
+            "status_sent": link.status_sent,
+            "frames_in": session.counters.frames_in,
+            "handshakes": session.counters.handshakes,
+            "watchdog_trips": session.counters.link_lost,
+            "duty_updates": link.duty_updates,
+            "joints_open_loop": sum(link.open_loop),
+            "final_state": state.name.lower(),
+            "valves_safe_at_end": self.hal.last_mask == 0 and self.scheduler.output == 0,
+            "periods_stepped": link.periods_stepped,
+            "link_passes": link.passes,
+            "periods_skipped": link.periods_skipped,
+            "step_late_max_us": round(link.step_late_max_ns / 1000.0, 1),
+            "credit_exceeded": link.credit_exceeded,
+            "link": dataclasses.asdict(session.counters),
+            "decoder": self.link.decoder.counters(),
+            "writer": link.writer.counters(),
+            "transport": self.transport.counters(),
+            "law_runs": self.scheduler.counters.law_runs,
+            "law_errors": self.scheduler.counters.law_errors,
+            "rt": {step.name: step.applied for step in (*self.steps, *link.rt_steps)},
+        }

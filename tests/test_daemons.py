@@ -1,0 +1,361 @@
+"""The LLC and HLC daemons (llc/daemon.py, hlc/daemon.py, `robot3 llc|hlc`, `robot3 sim` at
+realtime speed). Assertions are about behaviour, never about speed: every wait is a poll with
+a generous timeout."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import pytest
+
+from config import Robot3Config, load_config
+from hal.null import NullHal
+from hlc.daemon import HlcDaemon, SensorStats
+from hlc.scenarios import Command, OpenLoopScenario, SweepScenario, enable_all
+from llc.clock import VirtualClock
+from llc.daemon import LinkDutyLaw, LinkWriter, LlcDaemon, SensorTap, percentile_ns
+from llc.dutyfile import DutyRow
+from llc.latency import LatencyHistogram
+from llc.laws import ConstantDuty
+from llc.runner import TickLoop
+from llc.scheduler import TickScheduler
+from protocol import catalog as cat
+from protocol.session import HlcSession, LinkState
+from protocol.transport import FdTransport, Transport, set_raw
+from tools.cli import main
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _cfg(*overrides: str) -> Robot3Config:
+    return load_config(None, ["llc.hal=null", *overrides])
+
+
+def _until(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.005)
+    return condition()
+
+
+# ---- (a) the law, the tap, the writer: units -----------------------------------------------
+
+def test_link_duty_law_maps_duty_cycles_to_joints_by_the_configs_valves() -> None:
+    cfg = _cfg()
+    law = LinkDutyLaw.from_config(cfg)
+    duties = [v % 101 for v in range(cfg.robot.valves)]
+    open_loop = [True] * len(cfg.robot.joints)
+    open_loop[3] = False
+    law.publish(duties, open_loop)
+    for j, joint in enumerate(cfg.robot.joints):
+        got = law.duty(j, 0, 0, [])
+        if j == 3:
+            assert got is None  # not in open-loop mode: disabled
+        else:
+            assert got == (float(duties[joint.extensor_valve]), float(duties[joint.flexor_valve]))
+    law.publish(None, open_loop)  # enabled but no DUTY_CYCLES yet: 0/0
+    assert law.duty(0, 0, 0, []) == (0.0, 0.0)
+
+
+def test_link_duty_law_is_disabled_when_safe_and_the_scheduler_drives_nothing() -> None:
+    cfg = _cfg("llc.pulse_scheme=predicted")  # where 0 % would still pretension a valve
+    law = LinkDutyLaw.from_config(cfg)
+    law.publish([60] * cfg.robot.valves, [True] * len(cfg.robot.joints))
+    sched = TickScheduler.from_config(cfg, law)
+    hal = NullHal.from_config(cfg)
+    clock = VirtualClock(cfg.llc.tick_hz)
+    hal.open(clock)
+    loop = TickLoop(sched, hal, clock)
+    loop.run(300)
+    assert sched.output != 0
+    law.publish_safe()
+    assert law.safe and all(law.duty(j, 0, 0, []) is None for j in range(len(cfg.robot.joints)))
+    masks: list[int] = []
+    for _ in range(3):  # within one period every joint's law has run again: all valves off
+        loop.run(100)
+        masks.append(sched.output | hal.last_mask)
+    assert masks[-1] == 0 and masks[-2] == 0
+
+
+def test_the_slot_hook_hands_over_each_frames_counts_once_per_frame() -> None:
+    cfg = _cfg()
+    sched = TickScheduler.from_config(cfg, ConstantDuty.uniform(24, 10, 10))
+    last = max(s for s in range(sched.n) if sched.channels(s))
+    tap = SensorTap(sched.raw, last, capacity=2)
+    hal = NullHal.from_config(cfg)
+    clock = VirtualClock(cfg.llc.tick_hz)
+    hal.open(clock)
+    loop = TickLoop(sched, hal, clock, on_slot=(last, tap))
+    loop.run(3 * sched.n)
+    assert tap.pushed == 3 and tap.dropped == 1  # capacity 2: the oldest went
+    assert [t for t, _ in tap.frames] == [100, 200]
+    assert all(counts == (2048,) * 42 for _, counts in tap.frames)
+    with pytest.raises(ValueError):
+        TickLoop(sched, hal, clock, on_slot=(sched.n, tap))
+
+
+def test_the_status_percentile_is_the_histograms_own() -> None:
+    import random
+
+    hist = LatencyHistogram(125_000)
+    rng = random.Random(3)
+    for _ in range(5000):
+        hist.record(int(rng.expovariate(1 / 20_000)) if rng.random() < 0.98 else rng.randrange(3_000_000))
+    for q in (0.0, 0.5, 0.9, 0.99, 0.999, 1.0):
+        assert percentile_ns(hist, q) == hist.percentile_ns(q)
+    assert percentile_ns(LatencyHistogram(125_000), 0.99) == 0
+
+
+class _Tight(Transport):
+    """Accepts at most `room` bytes per write."""
+
+    def __init__(self, room: int) -> None:
+        super().__init__("tight")
+        self.room = room
+        self.wire = bytearray()
+
+    def _write(self, data: bytes | bytearray | memoryview) -> int:
+        n = min(self.room, len(data))
+        self.wire += bytes(data[:n])
+        return n
+
+    def _read(self, max_bytes: int) -> bytes:
+        return b""
+
+    def _close(self) -> None:
+        pass
+
+
+def test_the_writer_finishes_started_frames_and_never_reorders_for_urgent_ones() -> None:
+    t = _Tight(room=3)
+    w = LinkWriter(t)
+    w.send(b"AAAAA\x00")
+    assert bytes(t.wire) == b"AAA" and w.short_writes == 1 and w.pending_bytes == 3
+    t.room = 0
+    w.send(b"BBBB\x00")  # waits behind the partial A
+    t.room = 1000
+    w.send_urgent(b"SS\x00")  # the room is back: A is finished, then B, then S, in order
+    assert bytes(t.wire) == b"AAAAA\x00BBBB\x00SS\x00" and w.frames_dropped == 0
+    t2 = _Tight(room=0)
+    w2 = LinkWriter(t2)
+    w2.send(b"XX\x00")
+    w2.send(b"YY\x00")
+    w2.send_urgent(b"SS\x00")
+    assert w2.frames_dropped == 2 and w2.pending_bytes == 3
+    t2.room = 100
+    w2.flush()
+    assert bytes(t2.wire) == b"SS\x00"
+
+
+def test_hlc_sensor_stats_count_gaps_and_jitter() -> None:
+    stats = SensorStats(8000, 100)
+    period = 12_500_000
+    for k, tick in enumerate((0, 100, 200, 400, 500)):  # frame 300 lost
+        stats.arrived(tick, 1_000_000_000 + tick * 125_000 + (2_000 if k == 2 else 0))
+    assert stats.received == 5 and stats.expected == 6
+    assert max(stats.jitter_ns) == 2_000 and len(stats.jitter_ns) == 3
+    stats.arrived(100, 0)
+    assert stats.out_of_order == 1
+    assert period == stats.period_ns
+
+
+def test_scenarios_sweep_every_valve_and_play_duty_files() -> None:
+    cfg = _cfg()
+    sweep = SweepScenario(cfg)
+    first = sweep.commands(0, None)
+    assert [type(m) for m in first] == [cat.DutyCycles]
+    loaded = SweepScenario(cfg, posture=True).commands(0, None)
+    assert [type(m) for m in loaded] == [cat.DutyCycles, cat.FootForces, cat.JointSetpoints]
+    seen = [sweep.duty(p) for p in range(320)]
+    assert min(min(d) for d in seen) == 0 and max(max(d) for d in seen) == 100
+    assert len(set(seen[0])) > 10  # staggered
+    rows = [DutyRow(2, (10,) * 48), DutyRow(5, (70,) * 48)]
+    play = OpenLoopScenario(cfg, rows)
+
+    def duty_at(period: int) -> int:
+        message = play.commands(period, None)[0]
+        assert isinstance(message, cat.DutyCycles)
+        return message.duty[0]
+
+    assert [duty_at(p) for p in range(7)] == [0, 0, 10, 10, 10, 70, 70]
+
+
+def test_the_llc_answers_enable_and_refuses_what_belongs_to_later_issues() -> None:
+    cfg = _cfg()
+    a, b = _pty()
+    try:
+        daemon = LlcDaemon(cfg, a, NullHal.from_config(cfg))
+        link = daemon.link
+        ok = link.transaction(cat.Enable(txn=1, joint_mask=0b101, mode=cat.MODE_OPEN_LOOP))
+        assert isinstance(ok, cat.TxnResult) and ok.status == cat.STATUS_OK
+        assert link.open_loop[:3] == [True, False, True]
+        position = link.transaction(cat.Enable(txn=2, joint_mask=1, mode=cat.MODE_POSITION))
+        assert isinstance(position, cat.TxnResult) and position.status == cat.STATUS_UNSUPPORTED
+        gains = link.transaction(cat.Gains(txn=3, joint=0, stiffness=1.0, damping=0.0, feedforward=0.0))
+        assert isinstance(gains, cat.TxnResult) and gains.status == cat.STATUS_UNSUPPORTED
+    finally:
+        a.close()
+        b.close()
+
+
+# ---- (b) the two cores in one process over a pty -------------------------------------------
+
+def _pty() -> tuple[FdTransport, FdTransport]:
+    """Both ends of one raw pty: thread-safe (the kernel's), no baud limit."""
+    master, slave = os.openpty()
+    set_raw(slave)
+    return FdTransport(master, "pty-master"), FdTransport(slave, "pty-slave")
+
+
+class MaskLog(NullHal):
+    """The null backend, keeping every written mask by tick (tests only: it appends)."""
+
+    def __init__(self, cfg: Robot3Config) -> None:
+        super().__init__(cfg.robot.adc.channels, cfg.robot.adc.bits, cfg.robot.valves)
+        self.masks: list[tuple[int, int]] = []
+
+    def _do_write(self, tick: int, mask: int) -> None:
+        if tick >= 0:
+            self.masks.append((tick, mask))
+
+    def energized(self, valve: int, ticks: int) -> int:
+        """Energized ticks of `valve` over the newest `ticks` consecutive ticks written (-1 until
+        that many have been)."""
+        window = self.masks[-ticks:]
+        if len(window) < ticks:
+            return -1
+        assert window[-1][0] - window[0][0] == ticks - 1  # no tick is ever skipped
+        return sum(mask >> valve & 1 for _, mask in window)
+
+
+class FixedDuty:
+    """A scenario: every joint open-loop, the same DUTY_CYCLES every period."""
+
+    name = "fixed"
+
+    def __init__(self, joints: int, duties: Sequence[int]) -> None:
+        self.joints = joints
+        self.message = cat.DutyCycles(duty=tuple(duties))
+
+    def on_session(self, session: HlcSession) -> None:
+        enable_all(session, self.joints)
+
+    def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Command]:
+        return [self.message]
+
+
+def test_llc_and_hlc_cores_handshake_command_trip_the_watchdog_and_recover() -> None:
+    cfg = _cfg()
+    joint0 = cfg.robot.joints[0]
+    duties = [0] * cfg.robot.valves
+    duties[joint0.extensor_valve] = 37
+    duties[cfg.robot.joints[5].flexor_valve] = 80
+    llc_port, hlc_port = _pty()
+    hal = MaskLog(cfg)
+    llc = LlcDaemon(cfg, llc_port, hal, session_id=0x11C)
+    results: list[dict[str, object]] = []
+    llc_thread = threading.Thread(target=lambda: results.append(llc.run()), daemon=True)
+    llc_thread.start()
+
+    hlcs: list[tuple[HlcDaemon, threading.Thread]] = []
+
+    def start_hlc(session_id: int) -> tuple[HlcDaemon, threading.Thread]:
+        hlc = HlcDaemon(cfg, hlc_port, FixedDuty(len(cfg.robot.joints), duties), session_id=session_id)
+        thread = threading.Thread(target=hlc.run, daemon=True)
+        thread.start()
+        hlcs.append((hlc, thread))
+        return hlc, thread
+
+    def commanded() -> bool:
+        return llc.law.snapshot is not None and llc.law.snapshot[0] == (37.0, 0.0)
+
+    try:
+        hlc, hlc_thread = start_hlc(0x41C)
+        assert _until(lambda: llc.session.state == LinkState.RUNNING and commanded())
+        assert _until(lambda: hlc.session.counters.txn_ok >= 1)  # the ENABLE's answer came back
+        assert hlc.session.state == LinkState.RUNNING
+        ticks = 10 * cfg.llc.ticks_per_period  # 10 whole PWM periods: on-ticks = duty x 10
+        ext0, flex0, flex5 = joint0.extensor_valve, joint0.flexor_valve, cfg.robot.joints[5].flexor_valve
+        # polled, not timed: the window must lie wholly after every joint's next period start
+        assert _until(lambda: hal.energized(ext0, ticks) == 370)
+        assert _until(lambda: hal.energized(flex5, ticks) == 800)
+        assert hal.energized(flex0, ticks) == 0
+        assert _until(lambda: hlc.sensors.received >= 5)
+
+        hlc.request_stop()  # the HLC goes silent: the watchdog makes every valve safe
+        hlc_thread.join(5.0)
+        assert _until(lambda: llc.session.safe)
+        assert llc.session.counters.link_lost >= 1 and llc.law.safe
+        assert _until(lambda: all(mask == 0 for _, mask in hal.masks[-ticks:]))
+        assert hal.last_mask == 0
+
+        hlc2, hlc2_thread = start_hlc(0x42C)  # a new HLC: a fresh handshake, no LLC restart
+        assert _until(lambda: llc.session.counters.handshakes >= 2 and commanded())
+        assert _until(lambda: hal.energized(ext0, ticks) == 370)
+        hlc2.request_stop()
+        hlc2_thread.join(5.0)
+    finally:
+        for h, thread in hlcs:
+            h.request_stop()
+            thread.join(5.0)
+        llc.request_stop()
+        llc_thread.join(5.0)
+        llc_port.close()
+        hlc_port.close()
+    assert not llc_thread.is_alive() and results
+    summary = results[0]
+    assert summary["valves_safe_at_end"] is True and hal.last_mask == 0
+    assert summary["handshakes"] >= 2 and summary["sensor_frames_sent"] > 0
+
+
+# ---- (c) two processes through the relay ---------------------------------------------------
+
+def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "2", "--json"],
+                          capture_output=True, text=True, timeout=90, cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.strip().splitlines()
+    assert len(lines) == 1
+    s = json.loads(lines[0])
+    llc, hlc = s["llc"], s["hlc"]
+    assert llc["role"] == "llc" and hlc["role"] == "hlc"
+    assert llc["handshakes"] >= 1 and hlc["handshakes"] >= 1
+    assert hlc["sensor_frames_received"] >= 0.9 * llc["sensor_frames_sent"] > 0
+    assert s["valves_safe_at_end"] is True and llc["valves_safe_at_end"] is True
+    assert hlc["txn_ok"] >= 1 and llc["duty_updates"] >= 1
+
+
+def test_sim_reports_a_failed_daemons_last_stderr_line() -> None:
+    from tools.sim_cmd import DaemonFailed, _report
+
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; sys.exit(1)"], text=True)
+    proc.wait()
+    with pytest.raises(DaemonFailed, match="LLC daemon exited with 1: robot3 llc: it broke"):
+        _report("LLC", proc, "", "warming up\nrobot3 llc: it broke\n")
+
+
+# ---- (d) errors: one line, the contract's exit codes -----------------------------------------
+
+@pytest.mark.parametrize(("argv", "code", "fragment"), [
+    (["llc", "--hal", "null", "--port", "/nonexistent"], 1, "/nonexistent"),  # a device that is not there
+    (["llc", "--hal", "null", "--port", "nope://x"], 2, "unknown URL scheme"),
+    (["hlc", "--port", "/nonexistent"], 1, "/nonexistent"),
+    (["llc", "--log", "runs/x"], 2, "issue 5"),
+    (["hlc", "--scenario", "walk"], 2, "issue 7"),
+    (["hlc", "--scenario", "open-loop"], 2, "--duty-file"),
+    (["llc", "--duration", "0"], 2, "--duration"),
+])
+def test_daemon_errors_are_one_line_with_the_contracts_exit_code(
+        argv: list[str], code: int, fragment: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and fragment in err[0] and "Traceback" not in err[0]

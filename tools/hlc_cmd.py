@@ -1,0 +1,91 @@
+"""`robot3 hlc`: the HLC daemon on a serial port (the shell around `hlc.daemon.HlcDaemon`).
+
+Scenario `sweep` (default) enables every joint open-loop and sweeps every valve's duty, with
+the posture loop's traffic beside it; `open-loop` plays the contract's `--duty-file`. Ends on
+SIGINT/SIGTERM or after `--duration`: nothing is sent after that, the port is closed and a
+summary printed. Exit status as `robot3 llc`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import secrets
+from typing import Any
+
+from config.schema import Robot3Config
+from hlc.daemon import HlcDaemon
+from hlc.scenarios import SCENARIOS_LATER, OpenLoopScenario, Scenario, SweepScenario
+from llc.dutyfile import DutyFileError, read_duty_file
+from protocol.transport import open_port
+from tools.common import config_from, emit_json
+from tools.errors import UsageError
+from tools.llc_cmd import check_duration, check_port_url, stop_on_signals
+
+
+def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("--port", metavar="URL", default=None,
+                        help="pyserial URL or device path (default: link.port from the config)")
+    parser.add_argument("--scenario", default="sweep",
+                        help="sweep (default) or open-loop (needs --duty-file); stand/shove/payload/"
+                             "airwalk/walk arrive with the posture controller (issue 7)")
+    parser.add_argument("--duty-file", metavar="CSV", default=None,
+                        help="open-loop duties per PWM period (scenario open-loop)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop by itself after S seconds (default: run until SIGINT/SIGTERM)")
+    parser.add_argument("--log", metavar="PATH", default=None, help="run directory (issue 5)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def build_scenario(name: str, duty_file: str | None, cfg: Robot3Config) -> Scenario:
+    """The scenario by name; every problem is a UsageError, found before the port is opened."""
+    if name == "open-loop":
+        if duty_file is None:
+            raise UsageError("scenario open-loop needs --duty-file CSV")
+        try:
+            return OpenLoopScenario(cfg, read_duty_file(duty_file, cfg.robot.valves))
+        except DutyFileError as exc:
+            raise UsageError(str(exc)) from None
+    if duty_file is not None:
+        raise UsageError("--duty-file goes with --scenario open-loop")
+    if name == "sweep":
+        return SweepScenario(cfg)
+    if name in SCENARIOS_LATER:
+        raise UsageError(f"scenario {name!r} needs the posture controller, which arrives with issue 7")
+    raise UsageError(f"unknown scenario {name!r} (sweep or open-loop)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.log is not None:
+        raise UsageError("--log: MCAP logging arrives with issue 5")
+    duration = check_duration(args.duration)
+    cfg = config_from(args)
+    scenario = build_scenario(args.scenario, args.duty_file, cfg)
+    url = args.port or cfg.link.port
+    check_port_url(url)
+    transport = open_port(url, cfg.link.baud)
+    try:
+        daemon = HlcDaemon(cfg, transport, scenario, session_id=secrets.randbits(32))
+        with stop_on_signals(daemon.request_stop):
+            summary = daemon.run(duration)
+    finally:
+        transport.close()
+    summary["transport_notes"] = transport.notes
+    if args.json:
+        emit_json(summary)
+    else:
+        print_summary(summary)
+    return 0
+
+
+def print_summary(s: dict[str, Any]) -> None:
+    jitter = s["jitter_p99_us"]
+    print("\n".join([
+        f"robot3 hlc: scenario {s['scenario']}, {s['wall_seconds']:.2f} s, {s['periods']} periods, "
+        f"port {s['port']}{' (stopped by signal)' if s['interrupted'] else ''}",
+        f"  sensor frames received {s['sensor_frames_received']} of {s['sensor_frames_expected']} "
+        f"expected; inter-arrival jitter p99 {'-' if jitter is None else f'{jitter:.1f} us'}",
+        f"  handshakes {s['handshakes']}, link lost {s['link_lost']}, final state {s['final_state']}; "
+        f"transactions ok {s['txn_ok']}, failed {s['txn_failed']}, pending {s['txn_pending']}",
+        f"  CRC failures {s['decoder']['crc_failures']}, sequence gaps {s['link']['seq_gaps']}, "
+        f"credit stalls {s['link']['credit_stalls']}, retransmissions {s['link']['retransmissions']}",
+    ]))

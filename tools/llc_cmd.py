@@ -1,0 +1,130 @@
+"""`robot3 llc`: the LLC daemon on a serial port (the shell around `llc.daemon.LlcDaemon`).
+
+Opens the HAL backend and the port, runs the tick loop on the real-time clock with the
+`[realtime]` settings applied and the link thread beside it, and on SIGINT/SIGTERM (or after
+`--duration`) stops at a frame boundary with every valve de-energized, closes the port and
+prints a summary. Exit status: 0 done (a signal is the normal way to stop a daemon), 2 bad
+usage, config or HAL (including an unknown port URL scheme), 1 a runtime failure such as a
+device that cannot be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import pkgutil
+import secrets
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from types import FrameType
+from typing import Any
+
+from hal import create_hal
+from llc.daemon import LlcDaemon
+from llc.rtsetup import RealtimeSetup
+from protocol.transport import open_port
+from tools.common import config_from, emit_json
+from tools.errors import UsageError
+
+# The tick waits for the GIL at most this long when the link thread holds it (CPython's
+# default, 5 ms, is 40 ticks). Lower costs the link thread more forced switches.
+SWITCH_INTERVAL_S = 100e-6
+
+
+def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("--port", metavar="URL", default=None,
+                        help="pyserial URL or device path (default: link.port from the config)")
+    parser.add_argument("--hal", metavar="NAME", default=None, help="HAL backend (default: llc.hal)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop by itself after S seconds (default: run until SIGINT/SIGTERM)")
+    parser.add_argument("--log", metavar="PATH", default=None, help="run directory (issue 5)")
+    parser.add_argument("--mlock", action="store_true", help="also mlockall() (needs CAP_IPC_LOCK)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def check_duration(duration: float | None) -> float | None:
+    if duration is not None and not (math.isfinite(duration) and 0 < duration <= 7 * 24 * 3600):
+        raise UsageError(f"--duration {duration}: must be > 0 s and at most a week")
+    return duration
+
+
+def check_port_url(url: str) -> None:
+    """A URL whose scheme pyserial has no handler for is a usage error (exit 2); whether a
+    device or host can be opened is only known by trying (exit 1 when it cannot)."""
+    if "://" not in url:
+        return
+    scheme = url.split("://", 1)[0].lower()
+    try:
+        found = scheme.isidentifier() and importlib.util.find_spec(
+            f"serial.urlhandler.protocol_{scheme}") is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        import serial.urlhandler
+
+        handlers = pkgutil.iter_modules(serial.urlhandler.__path__)
+        known = sorted(m.name.removeprefix("protocol_") for m in handlers)
+        raise UsageError(f"--port {url}: unknown URL scheme {scheme!r} (pyserial knows {', '.join(known)}; "
+                         "or give a device path)")
+
+
+@contextmanager
+def stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
+    """SIGINT and SIGTERM call `stop` (again and again: a daemon's stop is idempotent)."""
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.log is not None:
+        raise UsageError("--log: MCAP logging arrives with issue 5")
+    duration = check_duration(args.duration)
+    cfg = config_from(args, [f"llc.hal={args.hal}"] if args.hal else [])
+    url = args.port or cfg.link.port
+    check_port_url(url)
+    hal = create_hal(cfg.llc.hal, cfg)
+    transport = open_port(url, cfg.link.baud)
+    switch = sys.getswitchinterval()
+    try:
+        daemon = LlcDaemon(cfg, transport, hal, session_id=secrets.randbits(32))
+        setup = RealtimeSetup(cfg.realtime, daemon.clock.tick_ns, mlock=args.mlock)
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        with stop_on_signals(daemon.request_stop):
+            summary = daemon.run(duration, setup)
+    finally:
+        sys.setswitchinterval(switch)
+        transport.close()
+    summary["switch_interval_us"] = SWITCH_INTERVAL_S * 1e6
+    summary["transport_notes"] = transport.notes
+    if args.json:
+        emit_json(summary)
+    else:
+        print_summary(summary)
+    return 0
+
+
+def print_summary(s: dict[str, Any]) -> None:
+    safe = "yes" if s["valves_safe_at_end"] else "NO"
+    print("\n".join([
+        f"robot3 llc: {s['wall_seconds']:.2f} s on the {s['hal']} HAL, {s['pulse_scheme']} PWM, "
+        f"port {s['port']}{' (stopped by signal)' if s['interrupted'] else ''}",
+        f"  {s['ticks']} ticks, overruns {s['overruns']}, worst lateness {s['late_max_us']:.1f} us, "
+        f"p99 {s['late_p99_us']:.1f} us",
+        f"  sensor frames sent {s['sensor_frames_sent']} (in a session {s['sensor_frames_sent_in_session']}, "
+        f"dropped {s['sensor_frames_dropped']}); command frames in {s['frames_in']}, "
+        f"duty updates {s['duty_updates']}",
+        f"  handshakes {s['handshakes']}, watchdog trips {s['watchdog_trips']}, final state "
+        f"{s['final_state']}; CRC failures {s['decoder']['crc_failures']}, "
+        f"sequence gaps {s['link']['seq_gaps']}",
+        f"  valves safe at end: {safe}",
+    ]))
