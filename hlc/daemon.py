@@ -153,7 +153,7 @@ class HlcDaemon:
             now = clock()
             if end is not None and now >= end:
                 break
-            self._receive()
+            self.receive()
             now = clock()
             fresh = self._sensor_pending and now - last_step >= period_ns // 2
             if fresh or now >= next_step:
@@ -170,7 +170,7 @@ class HlcDaemon:
                         next_step += skipped * period_ns
                 self._sensor_pending = False
                 last_step = now
-                self._step(period)
+                self.step(period)
                 period += 1
             self.writer.flush()
             until = next_step if end is None else min(next_step, end)
@@ -180,7 +180,7 @@ class HlcDaemon:
         self.wall_s = (clock() - t0) / 1e9
         return self.summary()
 
-    def _receive(self) -> None:
+    def receive(self) -> None:
         read, stats = self.transport.read, self.sensors
         for _ in range(READS_PER_WAKE):
             data = read(4096)
@@ -194,7 +194,7 @@ class HlcDaemon:
                     self._sensor_pending = True
             self._inbox.extend(got)
 
-    def _step(self, period: int) -> None:
+    def step(self, period: int) -> None:
         session = self.session
         if session.state == LinkState.RUNNING:
             if self.first_command_period is None:

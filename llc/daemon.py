@@ -320,8 +320,8 @@ class LlcLink:
 
     def _pass(self) -> None:
         self.passes += 1
-        self._receive()
-        self._send_sensor_frames()
+        self.receive()
+        self.send_sensor_frames()
         now = self.time_ns()
         boundary = self.clock.deadline_ns(self.period * self.n)
         if now >= boundary:
@@ -331,7 +331,7 @@ class LlcLink:
                 self.period = current
                 boundary = self.clock.deadline_ns(current * self.n)
             self.step_late_max_ns = max(self.step_late_max_ns, now - boundary)
-            self._step_period(self.period)
+            self.step_period(self.period)
             self.period += 1
         self.writer.flush()
         self._sleep()
@@ -357,7 +357,7 @@ class LlcLink:
             time.sleep((due - now) / 1e9)
 
     # ---- receive ----------------------------------------------------------------------
-    def _receive(self) -> None:
+    def receive(self) -> None:
         read = self.transport.read
         for _ in range(READS_PER_WAKE):
             data = read(4096)
@@ -366,7 +366,7 @@ class LlcLink:
             self._inbox.extend(self.decoder.feed_messages(data))
 
     # ---- transmit ---------------------------------------------------------------------
-    def _send_sensor_frames(self) -> None:
+    def send_sensor_frames(self) -> None:
         frames = self.tap.frames
         while frames:
             first_tick, counts = frames.popleft()
@@ -379,7 +379,7 @@ class LlcLink:
                 self.sensor_frames_in_session += 1
 
     # ---- the period boundary ----------------------------------------------------------
-    def _step_period(self, period: int) -> None:
+    def step_period(self, period: int) -> None:
         received, self._inbox = self._inbox, []
         window = self.cfg.link.credit_window
         if len(received) > window:

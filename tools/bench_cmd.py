@@ -8,16 +8,10 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 from collections.abc import Callable
 from typing import Any
 
 from config import Robot3Config
-from hal import create_hal
-from llc.clock import VirtualClock
-from llc.laws import TriangleSweep
-from llc.runner import TickLoop
-from llc.scheduler import TickScheduler
 from tools.common import config_from, emit_json, machine
 from tools.errors import UsageError
 
@@ -37,34 +31,31 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
 
 
 def bench_sim(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str, Any]:
-    """The whole LLC in lockstep on the virtual clock: scheduler, pulse engine, HAL plant,
-    frames consumed every period. Real-time factor = simulated seconds per wall second."""
+    """The whole robot in lockstep on the virtual clock, as `robot3 sim --speed max` runs it:
+    scheduler, pulse engine, HAL plant, the LLC's and the HLC's link logic and the emulated
+    115200 bps line, frames consumed every period. Real-time factor = simulated s per wall s."""
+    from hlc.scenarios import SweepScenario
+    from tools.sim_lockstep import run_lockstep
+
     factors = []
-    ticks = round(seconds * cfg.llc.tick_hz)
+    received = sent = 0
     for _ in range(repeats):
-        law = TriangleSweep(len(cfg.robot.joints), cfg.llc.pwm_hz)
-        sched = TickScheduler.from_config(cfg, law)
-        hal = create_hal(cfg.llc.hal, cfg)
-        clock = VirtualClock(cfg.llc.tick_hz)
-        hal.open(clock)
-        try:
-            loop = TickLoop(sched, hal, clock)
-            start = time.perf_counter()
-            loop.run(ticks, consume=_discard)
-            wall = time.perf_counter() - start
-        finally:
-            hal.close()
-        factors.append(seconds / wall)
+        result = run_lockstep(cfg, SweepScenario(cfg), seconds, consume=_discard)
+        factors.append(result.ticks / cfg.llc.tick_hz / result.wall_s)
+        received, sent = result.hlc.sensors.received, result.llc.sensor_frames_sent
     median = statistics.median(factors)
     return {
         "realtime_factor": median,
         "realtime_factors": factors,
         "us_per_tick": 1e6 / (median * cfg.llc.tick_hz),
-        "ticks_per_run": ticks,
+        "ticks_per_run": round(seconds * cfg.llc.tick_hz),
         "hal": cfg.llc.hal,
         "pulse_scheme": cfg.llc.pulse_scheme,
         "valves": cfg.robot.valves,
         "tick_hz": cfg.llc.tick_hz,
+        "hlc_and_link": True,
+        "sensor_frames_received": received,
+        "sensor_frames_sent": sent,
         "logging": False,  # MCAP logging arrives with issue 5
     }
 

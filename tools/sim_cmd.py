@@ -28,17 +28,13 @@ from types import FrameType
 from typing import Any
 
 from config import Robot3Config
-from hal import create_hal
-from llc.clock import Clock, VirtualClock
-from llc.dutyfile import DutyFileError, read_duty_file
+from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
-from llc.laws import ControlLaw, DutySchedule, TriangleSweep
-from llc.rtclock import RealTimeClock
-from llc.rtsetup import RealtimeSetup, StepResult
-from llc.runner import TickLoop
-from llc.scheduler import TickScheduler
 from tools.common import config_from, emit_json
 from tools.errors import UsageError
+from tools.hlc_cmd import build_scenario
+from tools.sim_lockstep import run_lockstep
+from tools.sim_lockstep import summary as lockstep_summary
 
 SCENARIOS_LATER = {"stand", "shove", "payload", "airwalk", "walk"}
 DEFAULT_DURATION_S = 10.0
@@ -84,25 +80,6 @@ class Speed:
         return Speed(False, factor)
 
 
-def build_law(args: argparse.Namespace, cfg: Robot3Config) -> ControlLaw:
-    valve_of_joint = [(j.extensor_valve, j.flexor_valve) for j in cfg.robot.joints]
-    if args.scenario == "open-loop":
-        if args.duty_file is None:
-            raise UsageError("scenario open-loop needs --duty-file CSV")
-        try:
-            rows = read_duty_file(args.duty_file, cfg.robot.valves)
-        except DutyFileError as exc:
-            raise UsageError(str(exc)) from None
-        return DutySchedule([(r.period, r.duties) for r in rows], valve_of_joint)
-    if args.duty_file is not None:
-        raise UsageError("--duty-file goes with --scenario open-loop")
-    if args.scenario == "sweep":
-        return TriangleSweep(len(cfg.robot.joints), cfg.llc.pwm_hz)
-    if args.scenario in SCENARIOS_LATER:
-        raise UsageError(f"scenario {args.scenario!r} needs the HLC, which arrives with issue 7")
-    raise UsageError(f"unknown scenario {args.scenario!r}")
-
-
 class FrameTally:
     """What the summary reports, gathered frame by frame outside the tick."""
 
@@ -135,80 +112,58 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--duration {duration}: must be > 0 s and at most a week")
     overrides = [f"llc.hal={args.hal}"] if args.hal else []
     cfg = config_from(args, overrides)
-    law = build_law(args, cfg)  # also checks the scenario and the duty file before anything starts
+    scenario = build_scenario(args.scenario, args.duty_file, cfg)  # checked before anything starts
     if speed.realtime:
         return run_two_processes(args, cfg, duration)
-    sched = TickScheduler.from_config(cfg, law)
-    hal = create_hal(cfg.llc.hal, cfg)
-    clock: Clock
-    if speed.realtime:
-        clock = RealTimeClock(cfg.llc.tick_hz, cfg.realtime.spin_s)
-    else:
-        clock = VirtualClock(cfg.llc.tick_hz)
-    loop = TickLoop(sched, hal, clock)
+    return run_in_lockstep(args, cfg, scenario, speed, duration)
+
+
+def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scenario, speed: Speed,
+                    duration: float) -> int:
+    """LLC, HLC, emulated line and plant in one process on the virtual clock (`sim_lockstep`)."""
     tally = FrameTally(cfg.robot.valves)
-    ticks = round(duration * cfg.llc.tick_hz)
-    n = cfg.llc.ticks_per_period
     status = sys.stderr.isatty() and not args.json
+    stop = {"requested": False}
+    wall0 = time.perf_counter()
 
     def on_sigint(signum: int, frame: FrameType | None) -> None:
-        loop.request_stop()
+        stop["requested"] = True
+
+    def pace(periods: int) -> None:
+        if speed.factor is not None:
+            ahead = periods / cfg.llc.pwm_hz / speed.factor - (time.perf_counter() - wall0)
+            if ahead > 0:
+                time.sleep(ahead)
+        if status and periods % cfg.llc.pwm_hz == 0:
+            sys.stderr.write(f"\r  sim {periods / cfg.llc.pwm_hz:7.2f} s  frames {tally.frames}  "
+                             f"valve edges {tally.edges}  ")
+            sys.stderr.flush()
 
     previous = signal.signal(signal.SIGINT, on_sigint)
-    # On the real-time clock the sim is the LLC's tick loop, so it gets the LLC's setup.
-    setup = RealtimeSetup(cfg.realtime, clock.tick_ns) if speed.realtime else None
-    steps: list[StepResult] = []
-    hal.open(clock)
-    wall0 = time.perf_counter()
     try:
-        if setup is not None:
-            steps = setup.apply()
-        clock.start()
-        chunk = n * cfg.llc.pwm_hz  # one simulated second per chunk
-        done = 0
-        while done < ticks and not loop.stop_requested:
-            result = loop.run(min(chunk, ticks - done), consume=tally)
-            done += result.ticks
-            if speed.factor is not None and not speed.realtime:
-                ahead = done / cfg.llc.tick_hz / speed.factor - (time.perf_counter() - wall0)
-                if ahead > 0:
-                    time.sleep(ahead)
-            if status:
-                sim_s = done / cfg.llc.tick_hz
-                sys.stderr.write(f"\r  sim {sim_s:7.2f} s  frames {tally.frames}  "
-                                 f"valve edges {tally.edges}  ")
-                sys.stderr.flush()
+        result = run_lockstep(cfg, scenario, duration, consume=tally, pace=pace,
+                              should_stop=lambda: stop["requested"])
     finally:
-        if setup is not None:
-            setup.restore()
-        hal.close()
         signal.signal(signal.SIGINT, previous)
         if status:
             sys.stderr.write("\n")
-    wall = time.perf_counter() - wall0
+    sched, hist = result.scheduler, result.loop.histogram
     summary = {
         "scenario": args.scenario,
         "hal": cfg.llc.hal,
         "pulse_scheme": cfg.llc.pulse_scheme,
         "speed": args.speed,
-        "interrupted": loop.stop_requested,
-        "sim_seconds": done / cfg.llc.tick_hz,
-        "wall_seconds": wall,
-        "realtime_factor": (done / cfg.llc.tick_hz) / wall if wall > 0 else None,
-        "ticks": done,
+        "interrupted": stop["requested"],
+        **lockstep_summary(result),
         "frames": tally.frames,
         "samples": tally.samples,
         "valve_edges": tally.edges,
-        "mean_energized_valves": tally.energized_ticks / done if done else 0.0,
-        "law_runs": sched.counters.law_runs,
+        "mean_energized_valves": tally.energized_ticks / result.ticks if result.ticks else 0.0,
         "bad_duty": sched.counters.bad_duty,
         "clamped_duty": sched.counters.clamped_duty,
         "law_errors": sched.counters.law_errors,
-        "frames_dropped": sched.frames.dropped,
-        "overruns": loop.histogram.overruns,
-        "late_max_us": loop.histogram.max_ns / 1000.0,
-        "valves_safe_at_end": hal.last_mask == 0,
-        "rt": {step.name: step.applied for step in steps},
+        "overruns": hist.overruns,
+        "late_max_us": hist.max_ns / 1000.0,
     }
     if args.json:
         emit_json(summary)
@@ -227,8 +182,10 @@ def print_summary(s: dict[str, object]) -> None:
         f"{s['valve_edges']} valve edges, {s['mean_energized_valves']:.1f} valves energized on average",
         f"  control law runs {s['law_runs']}, bad duties {s['bad_duty']}, clamped {s['clamped_duty']}, "
         f"law errors {s['law_errors']}, frames dropped {s['frames_dropped']}",
-        f"  overruns {s['overruns']}, worst lateness {s['late_max_us']:.1f} us; "
-        f"valves safe at end: {'yes' if s['valves_safe_at_end'] else 'NO'}",
+        f"  link: {s['sensor_frames_received']} of {s['sensor_frames_sent']} sensor frames received by "
+        f"the HLC, handshakes {s['llc_handshakes']}, watchdog trips {s['watchdog_trips']}, "
+        f"duty updates {s['duty_updates']}",
+        f"  valves safe at end: {'yes' if s['valves_safe_at_end'] else 'NO'}",
     ]
     print("\n".join(lines))
 

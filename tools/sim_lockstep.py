@@ -1,0 +1,173 @@
+"""`robot3 sim --speed max|FACTOR`: LLC, HLC, link emulator and plant in lockstep, one process.
+
+The same cores as the two daemons — the LLC's scheduler, `LinkDutyLaw`, `SensorTap` and link
+logic (`llc.daemon.LlcLink`), the HLC's session and scenario (`hlc.daemon.HlcDaemon`) — joined
+by the emulated 115200 bps line (`protocol.emulator`) on one virtual clock, so a run is
+deterministic (same config, scenario and seeds: the same bytes on the wire and the same valve
+edges) and runs as fast as the work allows. Per PWM period p, t0 = p · period:
+
+- t0: the LLC takes the command frames delivered by then, steps its session, publishes the
+  commanded duties to the law, writes its answers and status;
+- ticks p·N … p·N + N − 1 run on the virtual clock (HAL plant in lockstep); the slot hook
+  captures the frame's counts after its last sample;
+- t0 + (last sampling slot + 1) · tick: the LLC writes the sensor frame;
+- when its last byte arrives: the HLC decodes, steps its scenario and session, writes.
+
+This is `protocol.lockstep`'s timeline with the real shells' logic, the scheduler and the
+plant in it; the daemons at real-time speed do the same on the wall clock.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from config.schema import Robot3Config
+from hal import create_hal
+from hlc.daemon import HlcDaemon
+from hlc.scenarios import Scenario
+from llc.clock import VirtualClock
+from llc.daemon import LinkDutyLaw, LlcLink, SensorTap
+from llc.frames import FrameRecord
+from llc.rtclock import RealTimeClock
+from llc.runner import TickLoop
+from llc.scheduler import TickScheduler
+from protocol.emulator import EmulatedLine, LineConfig
+from protocol.transport import Buffer, Transport
+
+LLC_SESSION_ID, HLC_SESSION_ID = 0x11C0FFEE, 0x41C0FFEE  # fixed: a lockstep run is reproducible
+
+
+@dataclass
+class VirtualTime:
+    """The one clock of a lockstep run, in ns; every shell reads it through `__call__`."""
+
+    now_ns: int = 0
+
+    def __call__(self) -> int:
+        return self.now_ns
+
+
+class LineEnd(Transport):
+    """One end of the emulated duplex line, at the lockstep's virtual time."""
+
+    def __init__(self, name: str, tx: EmulatedLine, rx: EmulatedLine, clock: VirtualTime) -> None:
+        super().__init__(name)
+        self.tx, self.rx, self.clock = tx, rx, clock
+        self._held = b""  # delivered but not yet read (reads are bounded by max_bytes)
+
+    def _write(self, data: Buffer) -> int:
+        return self.tx.write(self.clock.now_ns, bytes(data))
+
+    def _read(self, max_bytes: int) -> bytes:
+        held = self._held + self.rx.read(self.clock.now_ns)
+        self._held = held[max_bytes:]
+        return held[:max_bytes]
+
+    def _close(self) -> None:
+        pass
+
+
+@dataclass
+class LockstepResult:
+    ticks: int
+    periods: int
+    wall_s: float
+    llc: LlcLink
+    hlc: HlcDaemon
+    loop: TickLoop
+    scheduler: TickScheduler
+    valves_safe_at_end: bool
+    uplink: dict[str, int] = field(default_factory=dict)
+    downlink: dict[str, int] = field(default_factory=dict)
+
+
+def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
+                 consume: Callable[[FrameRecord], None], pace: Callable[[int], None] | None = None,
+                 should_stop: Callable[[], bool] = lambda: False) -> LockstepResult:
+    """Run `duration_s` of simulated time. `consume` gets every frame record (the tally or the
+    logger); `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run
+    at a period boundary (Ctrl-C)."""
+    vt = VirtualTime()
+    up = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=1), label="uplink")
+    down = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=2), label="downlink")
+    llc_end, hlc_end = LineEnd("llc", up, down, vt), LineEnd("hlc", down, up, vt)
+
+    law = LinkDutyLaw.from_config(cfg)
+    scheduler = TickScheduler.from_config(cfg, law)
+    n = scheduler.n
+    sampling = [slot for slot in range(n) if scheduler.channels(slot)]
+    slot = max(sampling) if sampling else 0
+    tap = SensorTap(scheduler.raw, slot)
+    clock = VirtualClock(cfg.llc.tick_hz)
+    hal = create_hal(cfg.llc.hal, cfg)
+    loop = TickLoop(scheduler, hal, clock, on_slot=(slot, tap))
+    # LlcLink only reads its clock in its own thread loop, which a lockstep run never starts.
+    llc = LlcLink(cfg, llc_end, law, tap, loop, RealTimeClock(cfg.llc.tick_hz), session_id=LLC_SESSION_ID,
+                  time_ns=vt)
+    hlc = HlcDaemon(cfg, hlc_end, scenario, session_id=HLC_SESSION_ID, time_ns=vt)
+
+    tick_ns = 1_000_000_000 // cfg.llc.tick_hz
+    period_ns = n * tick_ns
+    periods = max(1, round(duration_s * cfg.llc.pwm_hz))
+    wall0 = time.perf_counter()
+    done = 0
+    hal.open(clock)
+    try:
+        clock.start()
+        for p in range(periods):
+            if should_stop():
+                break
+            t0 = p * period_ns
+            vt.now_ns = t0
+            llc.receive()
+            llc.step_period(p)
+            llc.writer.flush()
+            loop.run(n, consume=consume)
+            vt.now_ns = t0 + (slot + 1) * tick_ns
+            llc.send_sensor_frames()
+            llc.writer.flush()
+            vt.now_ns = max(vt.now_ns, up.busy_until_ns())  # the sensor frame's last byte is in
+            hlc.receive()
+            hlc.step(p)
+            hlc.writer.flush()
+            done = p + 1
+            if pace is not None:
+                pace(done)
+    finally:
+        hal.close()
+    return LockstepResult(
+        ticks=loop.next_tick, periods=done, wall_s=time.perf_counter() - wall0, llc=llc, hlc=hlc,
+        loop=loop, scheduler=scheduler, valves_safe_at_end=hal.last_mask == 0,
+        uplink=up.counters(), downlink=down.counters(),
+    )
+
+
+def summary(result: LockstepResult) -> dict[str, Any]:
+    """The lockstep run's figures, with the same names as the two-process summary where they
+    mean the same thing."""
+    llc, hlc, sched = result.llc, result.hlc, result.scheduler
+    sim_s = result.ticks / sched.tick_hz
+    return {
+        "sim_seconds": sim_s,
+        "wall_seconds": result.wall_s,
+        "realtime_factor": sim_s / result.wall_s if result.wall_s > 0 else None,
+        "ticks": result.ticks,
+        "periods": result.periods,
+        "sensor_frames_sent": llc.sensor_frames_sent,
+        "sensor_frames_received": hlc.sensors.received,
+        "llc_handshakes": llc.session.counters.handshakes,
+        "hlc_handshakes": hlc.session.counters.handshakes,
+        "watchdog_trips": llc.session.counters.link_lost,
+        "hlc_link_lost": hlc.session.counters.link_lost,
+        "duty_updates": llc.duty_updates,
+        "transactions_ok": hlc.session.counters.txn_ok,
+        "transactions_failed": hlc.session.counters.txn_failed,
+        "law_runs": sched.counters.law_runs,
+        "frames_dropped": sched.frames.dropped,
+        "uplink_bytes": result.uplink.get("bytes_delivered", 0),
+        "downlink_bytes": result.downlink.get("bytes_delivered", 0),
+        "valves_safe_at_end": result.valves_safe_at_end,
+    }
