@@ -36,10 +36,11 @@ from config.schema import Robot3Config
 from hlc.scenarios import Scenario
 from llc.daemon import LinkWriter, wait_readable
 from protocol import catalog as cat
-from protocol.codec import Frame, FrameDecoder
+from protocol.codec import Frame
 from protocol.lockstep import identity
 from protocol.session import HlcSession, LinkState
 from protocol.transport import Transport
+from protocol.wire import link_codec
 
 TimeNs = Callable[[], int]
 SAMPLES = 1 << 17  # per-frame figures kept (the newest ~27 minutes at 80 Hz): bounded memory
@@ -119,7 +120,9 @@ class HlcDaemon:
         self.time_ns = time_ns
         self.session = HlcSession(cfg.link, identity(cfg, session_id))
         self.session_id = session_id
-        self.decoder = FrameDecoder(cfg.link.repair_single_bit)  # as protocol.lockstep
+        self.codec = link_codec(cfg.link, cat.ROLE_HLC)  # plain, or authenticated with a key file
+        self.receiver = self.codec.receiver()
+        self.decoder = self.receiver.decoder  # the byte-level counters
         # at most about one period of downlink in the backlog: older commands are superseded
         per_period = cfg.link.baud // 10 // cfg.llc.pwm_hz
         self.writer = LinkWriter(transport, max_backlog=max(256, per_period))
@@ -187,7 +190,7 @@ class HlcDaemon:
             if not data:
                 return
             now = self.time_ns()  # the frames completed by these bytes are decoded now
-            got = self.decoder.feed_messages(data)
+            got = self.receiver.feed_messages(data)
             for _, message in got:
                 if isinstance(message, cat.SensorFrame):
                     stats.arrived(message.tick, now)
@@ -210,7 +213,7 @@ class HlcDaemon:
             self._handshakes_seen = session.counters.handshakes
             self.scenario.on_session(session)  # sent from the next period on
         for frame in out:
-            self.writer.send(frame.wire())
+            self.writer.send(self.codec.encode(frame.message, frame.seq, frame.credit, frame.ack))
         self.periods += 1
 
     def summary(self) -> dict[str, Any]:
@@ -233,7 +236,7 @@ class HlcDaemon:
             "frames_in": c.frames_in,
             **self.sensors.summary(),
             "link": dataclasses.asdict(c),
-            "decoder": self.decoder.counters(),
+            "decoder": self.receiver.counters(),
             "writer": self.writer.counters(),
             "transport": self.transport.counters(),
         }

@@ -56,10 +56,11 @@ from llc.rtsetup import RealtimeSetup, StepResult
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
 from protocol import catalog as cat
-from protocol.codec import Frame, FrameDecoder, encode
+from protocol.codec import Frame
 from protocol.lockstep import identity
 from protocol.session import LinkState, LlcSession
 from protocol.transport import Transport
+from protocol.wire import link_codec
 
 TimeNs = Callable[[], int]
 SENSOR_GRACE_NS = 20_000  # the tick's own work before the tap has the frame, after its deadline
@@ -275,7 +276,9 @@ class LlcLink:
         self.clock = clock
         self.time_ns = time_ns
         self.n = cfg.llc.ticks_per_period
-        self.decoder = FrameDecoder(cfg.link.repair_single_bit)  # as protocol.lockstep
+        self.codec = link_codec(cfg.link, cat.ROLE_LLC)  # plain, or authenticated with a key file
+        self.receiver = self.codec.receiver()
+        self.decoder = self.receiver.decoder  # the byte-level counters
         self.writer = LinkWriter(transport)
         self.started = threading.Event()
         self.error: BaseException | None = None
@@ -363,7 +366,7 @@ class LlcLink:
             data = read(4096)
             if not data:
                 return
-            self._inbox.extend(self.decoder.feed_messages(data))
+            self._inbox.extend(self.receiver.feed_messages(data))
 
     # ---- transmit ---------------------------------------------------------------------
     def send_sensor_frames(self) -> None:
@@ -371,7 +374,8 @@ class LlcLink:
         while frames:
             first_tick, counts = frames.popleft()
             seq, credit, ack = self.session.header(len(self._inbox))
-            wire = encode(cat.SensorFrame(tick=first_tick & 0xFFFFFFFF, counts=counts), seq, credit, ack)
+            frame = cat.SensorFrame(tick=first_tick & 0xFFFFFFFF, counts=counts)
+            wire = self.codec.encode(frame, seq, credit, ack)
             self.writer.send_urgent(wire)
             self._last_sensor_tick = first_tick
             self.sensor_frames_sent += 1
@@ -385,11 +389,11 @@ class LlcLink:
         if len(received) > window:
             self.credit_exceeded += len(received) - window
         for out in self.session.step(period, self._watch_sessions(received)):
-            self.writer.send(out.wire())
+            self.writer.send(self.codec.encode(out.message, out.seq, out.credit, out.ack))
         self._check_new_session()
         if period % self.cfg.link.status_periods == 0 and not self.session.safe:
             seq, credit, ack = self.session.header()
-            self.writer.send(encode(self._status(period), seq, credit, ack))
+            self.writer.send(self.codec.encode(self._status(period), seq, credit, ack))
             self.status_sent += 1
         self._publish()
         self.periods_stepped += 1

@@ -134,7 +134,7 @@ class Identity:
 class Outgoing(NamedTuple):
     """One frame to send: the message and the header the session gave it."""
 
-    message: object
+    message: cat.Message
     seq: int
     credit: int
     ack: int
@@ -183,7 +183,7 @@ class _Side:
         self._tx_seq = 0
         self._out: list[Outgoing] = []
 
-    def _send(self, message: object, credit: int = 0, ack: int = 0) -> None:
+    def _send(self, message: cat.Message, credit: int = 0, ack: int = 0) -> None:
         self._out.append(Outgoing(message, self._tx_seq, credit, ack))
         self._tx_seq = (self._tx_seq + 1) & 0xFF
         self.counters.frames_out += 1

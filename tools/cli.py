@@ -14,6 +14,7 @@ from typing import Protocol, cast
 
 from config.errors import ConfigError
 from hal.errors import HalCapabilityError, HalUnavailableError
+from protocol.auth import AuthKeyError
 from tools.errors import UsageError
 
 # name -> (module, one-line help). Modules are imported only when their command runs.
@@ -70,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("robot3: interrupted", file=sys.stderr)
         return 130
-    except (ConfigError, UsageError, HalCapabilityError, HalUnavailableError) as exc:
+    except (ConfigError, UsageError, HalCapabilityError, HalUnavailableError, AuthKeyError) as exc:
         if verbose:
             traceback.print_exc()
         print(f"robot3 {args.command}: {exc}", file=sys.stderr)
