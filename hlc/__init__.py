@@ -1,4 +1,4 @@
-"""The high-level controller: posture control, inverse kinematics, gait.
-
-Arrives with issue 7; the package exists now so the layout and the import paths are fixed.
+"""The high-level controller. Today: the HLC daemon (`hlc.daemon`) and its scenarios
+(`hlc.scenarios`: open-loop duty sweep and duty files) over the link. Posture control,
+inverse kinematics and gait arrive with issue 7 as further scenarios.
 """

@@ -4,7 +4,7 @@ The loop runs on the monotonic clock with a 1/pwm_hz period timer. Between steps
 `select` on the port (short sleeps when the transport has no fd) and decodes what arrives,
 noting the arrival time of every sensor frame. Each period: the scenario's commands become
 the session's latest-value state, `HlcSession.step(period, frames)` runs, and what it returns
-is written (whole frames, never blocking: `llc.daemon.LinkWriter`).
+is written (whole frames, never blocking: `protocol.writer.LinkWriter`).
 
 The timer is phase-locked to the LLC: a period is stepped as soon as its sensor frame has
 arrived (at most one step per half period), as `protocol.lockstep` steps the HLC at the
@@ -34,13 +34,13 @@ from typing import Any
 
 from config.schema import Robot3Config
 from hlc.scenarios import Scenario
-from llc.daemon import LinkWriter, wait_readable
 from protocol import catalog as cat
 from protocol.codec import Frame
 from protocol.lockstep import identity
 from protocol.session import HlcSession, LinkState
 from protocol.transport import Transport
 from protocol.wire import link_codec
+from protocol.writer import LinkWriter, wait_readable
 
 TimeNs = Callable[[], int]
 SAMPLES = 1 << 17  # per-frame figures kept (the newest ~27 minutes at 80 Hz): bounded memory

@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import select
 import threading
 import time
 from collections import deque
@@ -49,7 +48,6 @@ from typing import Any
 from config.schema import RealtimeConfig, Robot3Config
 from hal.base import Hal
 from llc.frames import FrameRecord
-from llc.latency import LatencyHistogram
 from llc.laws import Duty
 from llc.rtclock import RealTimeClock
 from llc.rtsetup import RealtimeSetup, StepResult
@@ -61,11 +59,11 @@ from protocol.lockstep import identity
 from protocol.session import LinkState, LlcSession
 from protocol.transport import Transport
 from protocol.wire import link_codec
+from protocol.writer import MAX_WAIT_S, LinkWriter
 
 TimeNs = Callable[[], int]
 SENSOR_GRACE_NS = 20_000  # the tick's own work before the tap has the frame, after its deadline
 SENSOR_POLL_S = 100e-6  # while a due sensor frame is not in the tap yet (a late tick)
-MAX_WAIT_S = 1e-3  # longest sleep without an fd, and while a partial write waits for room
 READS_PER_WAKE = 16  # bounded read loop: 16 x 4096 bytes is far beyond one period of 115200 bps
 TAP_CAPACITY = 4  # sensor frames waiting for the link thread; older ones are stale anyway
 LINK_PRIORITY_BELOW_TICK = 10  # the link thread's SCHED_FIFO priority, below the tick's
@@ -169,87 +167,6 @@ class SensorTap:
             self.dropped += 1  # the append below pushes the oldest out
         frames.append((tick - self.slot, tuple(self.raw)))
         self.pushed += 1
-
-
-class LinkWriter:
-    """Whole frames onto a non-blocking transport, in order, never blocking.
-
-    `Transport.write` may accept only part of what it is offered; the rest of a started frame
-    is kept and finished first (a frame cut in two would be garbage on the wire). Frames not
-    yet started wait in a queue bounded by `max_backlog` bytes; beyond it the oldest are
-    dropped. `send_urgent` (the sensor frame) never waits behind queued frames: the ones not
-    started yet are dropped (counted) instead of overtaken, because both sides drop a frame
-    that arrives out of sequence as stale, while a dropped one is only a sequence gap (state
-    is superseded next period, transactions are retransmitted).
-    """
-
-    def __init__(self, transport: Transport, max_backlog: int = 1024) -> None:
-        self.transport = transport
-        self.max_backlog = max_backlog
-        self._partial = b""
-        self._queue: deque[bytes] = deque()
-        self._queued_bytes = 0
-        self.frames_sent = 0  # frames fully written
-        self.frames_dropped = 0
-        self.short_writes = 0  # writes that took less than offered
-
-    @property
-    def pending_bytes(self) -> int:
-        return len(self._partial) + self._queued_bytes
-
-    def send(self, frame: bytes) -> None:
-        self._queue.append(frame)
-        self._queued_bytes += len(frame)
-        while self._queued_bytes > self.max_backlog and len(self._queue) > 1:
-            self._queued_bytes -= len(self._queue.popleft())
-            self.frames_dropped += 1
-        self.flush()
-
-    def send_urgent(self, frame: bytes) -> None:
-        self.flush()
-        if self._queue:
-            self.frames_dropped += len(self._queue)
-            self._queue.clear()
-            self._queued_bytes = 0
-        self.send(frame)
-
-    def flush(self) -> None:
-        write = self.transport.write
-        if self._partial:
-            n = write(self._partial)
-            if n < len(self._partial):
-                self.short_writes += 1
-                self._partial = self._partial[n:]
-                return
-            self._partial = b""
-            self.frames_sent += 1
-        while self._queue:
-            frame = self._queue[0]
-            n = write(frame)
-            if n == 0:
-                return  # not started: still droppable
-            self._queue.popleft()
-            self._queued_bytes -= len(frame)
-            if n < len(frame):
-                self.short_writes += 1
-                self._partial = frame[n:]
-                return
-            self.frames_sent += 1
-
-    def counters(self) -> dict[str, int]:
-        return {"frames_sent": self.frames_sent, "frames_dropped": self.frames_dropped,
-                "short_writes": self.short_writes, "pending_bytes": self.pending_bytes}
-
-
-def wait_readable(transport: Transport, timeout_s: float) -> None:
-    """Sleep until bytes may be there or `timeout_s` passes; polls when there is no fd."""
-    if timeout_s <= 0:
-        return
-    fd = transport.fileno()
-    if fd is None:
-        time.sleep(min(timeout_s, MAX_WAIT_S))
-    else:
-        select.select([fd], [], [], timeout_s)
 
 
 class LlcLink:
@@ -464,7 +381,7 @@ class LlcLink:
             self._last_drops = drops
         if self.credit_exceeded:
             faults |= cat.FAULT_CREDIT
-        p99_us = min(percentile_ns(hist, 0.99) / 1000.0, 65000.0)  # F16 tops out at 65504
+        p99_us = min(hist.percentile_ns(0.99) / 1000.0, 65000.0)  # F16 tops out at 65504
         m32 = 0xFFFFFFFF
         return cat.LlcStatus(
             tick=period * self.n, overruns=hist.overruns & m32, late_max_us=(hist.max_ns // 1000) & m32,
@@ -473,31 +390,6 @@ class LlcLink:
             credit_stalls=self.credit_exceeded & m32, retransmissions=counters.txn_duplicates & m32,
             faults=faults, state=int(self.session.state),
         )
-
-
-def percentile_ns(hist: LatencyHistogram, fraction: float, block: int = 256) -> int:
-    """`hist.percentile_ns`, found with C-speed `sum` over blocks of bins, then within one block.
-
-    `LatencyHistogram.percentile_ns` walks its 20,000 bins in Python: about a millisecond with
-    the GIL held, which the tick waited for at every LLC_STATUS. This takes tens of µs. It reads
-    the histogram's bins while the tick thread adds to them: a figure for a status message, off
-    by at most the ticks counted meanwhile.
-    """
-    bins: list[int] = hist._bins  # the same bins, read-only here
-    count = sum(bins)
-    if count == 0:
-        return 0
-    target, seen, last = fraction * count, 0, len(bins) - 1
-    for start in range(0, len(bins), block):
-        part = sum(bins[start:start + block])
-        if seen + part < target:
-            seen += part
-            continue
-        for index in range(start, min(start + block, len(bins))):
-            seen += bins[index]
-            if seen >= target:
-                return hist.max_ns if index == last else min((index + 1) * hist.BIN_NS, hist.max_ns)
-    return hist.max_ns
 
 
 def _discard(frame: FrameRecord) -> None:

@@ -69,18 +69,28 @@ class LatencyHistogram:
     def mean_ns(self) -> float:
         return self.total_ns / self.count if self.count else 0.0
 
-    def percentile_ns(self, fraction: float) -> int:
-        """The smallest bin edge below which at least `fraction` of the ticks lie."""
-        if self.count == 0:
+    def percentile_ns(self, fraction: float, block: int = 256) -> int:
+        """The smallest bin edge below which at least `fraction` of the ticks lie.
+
+        Not real-time, but called beside a running tick (the LLC's status, every 100 ms): the
+        bins are summed a block at a time at C speed, then walked within one block, so this
+        holds the GIL for tens of µs instead of the millisecond a walk of all 20,000 bins in
+        Python takes. Read while the tick adds to the bins it is off by at most those ticks.
+        """
+        bins = self._bins
+        count = sum(bins)
+        if count == 0:
             return 0
-        target = fraction * self.count
-        seen = 0
-        for index, n in enumerate(self._bins):
-            seen += n
-            if seen >= target:
-                if index == self._last:
-                    return self.max_ns
-                return min((index + 1) * self.BIN_NS, self.max_ns)
+        target, seen, last = fraction * count, 0, self._last
+        for start in range(0, len(bins), block):
+            part = sum(bins[start:start + block])
+            if seen + part < target:
+                seen += part
+                continue
+            for index in range(start, min(start + block, len(bins))):
+                seen += bins[index]
+                if seen >= target:
+                    return self.max_ns if index == last else min((index + 1) * self.BIN_NS, self.max_ns)
         return self.max_ns
 
     def summary(self) -> LatencySummary:

@@ -20,15 +20,15 @@ from hal.null import NullHal
 from hlc.daemon import HlcDaemon, SensorStats
 from hlc.scenarios import Command, OpenLoopScenario, SweepScenario, enable_all
 from llc.clock import VirtualClock
-from llc.daemon import LinkDutyLaw, LinkWriter, LlcDaemon, SensorTap, percentile_ns
+from llc.daemon import LinkDutyLaw, LlcDaemon, SensorTap
 from llc.dutyfile import DutyRow
-from llc.latency import LatencyHistogram
 from llc.laws import ConstantDuty
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
 from protocol import catalog as cat
 from protocol.session import HlcSession, LinkState
 from protocol.transport import FdTransport, Transport, set_raw
+from protocol.writer import LinkWriter
 from tools.cli import main
 
 REPO = Path(__file__).resolve().parent.parent
@@ -101,18 +101,6 @@ def test_the_slot_hook_hands_over_each_frames_counts_once_per_frame() -> None:
     assert all(counts == (2048,) * 42 for _, counts in tap.frames)
     with pytest.raises(ValueError):
         TickLoop(sched, hal, clock, on_slot=(sched.n, tap))
-
-
-def test_the_status_percentile_is_the_histograms_own() -> None:
-    import random
-
-    hist = LatencyHistogram(125_000)
-    rng = random.Random(3)
-    for _ in range(5000):
-        hist.record(int(rng.expovariate(1 / 20_000)) if rng.random() < 0.98 else rng.randrange(3_000_000))
-    for q in (0.0, 0.5, 0.9, 0.99, 0.999, 1.0):
-        assert percentile_ns(hist, q) == hist.percentile_ns(q)
-    assert percentile_ns(LatencyHistogram(125_000), 0.99) == 0
 
 
 class _Tight(Transport):

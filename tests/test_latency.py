@@ -55,6 +55,26 @@ def test_lateness_past_the_span_lands_in_the_overflow_bin() -> None:
     assert hist.max_ns == 7_000_000 and hist.overruns == 2
 
 
+def test_percentiles_by_blocks_equal_a_walk_of_every_bin() -> None:
+    import random
+
+    hist = LatencyHistogram(125_000)
+    rng = random.Random(3)
+    values = [int(rng.expovariate(1 / 20_000)) if rng.random() < 0.98 else rng.randrange(3_000_000)
+              for _ in range(5000)]
+    for v in values:
+        hist.record(v)
+    ordered = sorted(values)
+    for q in (0.0, 0.5, 0.9, 0.99, 0.999, 1.0):
+        k = max(0, -(-int(q * 1_000_000) * len(values) // 1_000_000) - 1)  # ceil(q n) - 1
+        exact = ordered[k]  # the reference: the true order statistic, rounded up to its bin edge
+        edge = (exact // LatencyHistogram.BIN_NS + 1) * LatencyHistogram.BIN_NS
+        expected = hist.max_ns if exact >= hist.span_ns else min(edge, hist.max_ns)  # past: overflow bin
+        assert hist.percentile_ns(q) == expected, q
+        for block in (1, 7, 256, 100_000):
+            assert hist.percentile_ns(q, block) == hist.percentile_ns(q)
+
+
 def test_overruns_are_ticks_more_than_one_period_late() -> None:
     hist = filled([125_000, 125_001, 250_000, 0])
     assert hist.overruns == 2
