@@ -1,0 +1,483 @@
+"""Rigid-body mechanics of Robot 3 in MuJoCo: the MJCF is generated from the config's joint table.
+
+`build_mjcf(robot, options)` writes the model (joint names, order and ranges come from
+`config/robot3.toml`, so they live in one place); `Mechanics` wraps it in a deterministic,
+fixed-step simulation that takes 24 joint torques (config order) per step and reports joint
+angles, the body pose in the contract's frame (+x forward, +y left, +z up, world), foot contact
+forces and contacts. Every dimension is documented in docs/ROBOT.md.
+
+No I/O and no randomness in `step`; `reset(seed)` is the only place a seed is used (an optional
+joint-angle perturbation, off by default).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from config.schema import Robot3Config, RobotConfig
+
+FloatArray = npt.NDArray[np.float64]
+
+IN = 0.0254  # one inch in metres
+TOTAL_MASS_KG = 13.6  # 30 lb (seed chapter 1)
+BODY_LENGTH_M = 0.762  # 30 in (seed chapter 1)
+BODY_WIDTH_M = 0.152  # 6 in (this project's estimate, docs/ROBOT.md)
+BODY_HEIGHT_M = 0.076  # 3 in
+FOOT_RADIUS_M = 0.0125
+FOOT_FRICTION = 1.0
+STAND_DEPTH_M = 0.20  # shoulder above the foot centre in the default standing pose (~8 in)
+
+JOINT_KINDS = ("bc_gamma", "bc_beta", "bc_alpha", "ctf", "ft")
+
+
+@dataclass(frozen=True)
+class LegGeometry:
+    """One leg's shoulder position (left side; the right side mirrors y) and segment data."""
+
+    shoulder_x_m: float
+    shoulder_y_m: float
+    coxa_m: float
+    femur_m: float
+    tibia_m: float
+    coxa_kg: float
+    femur_kg: float
+    tibia_kg: float  # foot included
+
+
+# Index by leg number 1 (front), 2 (middle), 3 (rear). docs/ROBOT.md gives the reasoning.
+LEG_GEOMETRY: dict[int, LegGeometry] = {
+    1: LegGeometry(0.22, 0.076, 0.10, 0.11, 0.14, 0.35, 0.25, 0.25),
+    2: LegGeometry(0.03, 0.076, 0.10, 0.13, 0.16, 0.35, 0.30, 0.30),
+    3: LegGeometry(-0.16, 0.076, 0.10, 0.16, 0.19, 0.35, 0.35, 0.35),
+}
+FEMUR_OFFSET_RAD = math.radians(45.0)  # at ctf = 0 the femur points 45 deg below horizontal
+FOOT_KG = 0.02  # part of tibia_kg
+LEGS_KG = 2 * sum(g.coxa_kg + g.femur_kg + g.tibia_kg for g in LEG_GEOMETRY.values())
+BODY_KG = TOTAL_MASS_KG - LEGS_KG
+ARMATURE = 0.002  # kg m^2 reflected inertia per joint (cylinder rod and piston; keeps 1 kHz stable)
+
+
+@dataclass(frozen=True)
+class Shove:
+    """A force on the body's centre, world frame, from `time_s` for `duration_s`."""
+
+    time_s: float
+    force_n: tuple[float, float, float]
+    duration_s: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.time_s) and self.time_s >= 0.0):
+            raise ValueError(f"shove time_s must be finite and >= 0, got {self.time_s}")
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0.0):
+            raise ValueError(f"shove duration_s must be finite and > 0, got {self.duration_s}")
+        if len(self.force_n) != 3 or not all(math.isfinite(f) for f in self.force_n):
+            raise ValueError(f"shove force_n must be three finite numbers, got {self.force_n}")
+
+
+@dataclass(frozen=True)
+class MechanicsOptions:
+    """Scenario options of the mechanics model (all validated on construction).
+
+    suspended: the body is fixed in the air at `suspend_height_m` (air-walking; no free joint).
+    payload_kg: a mass hanging `payload_drop_m` below the body on four cables (push-ups); 0 = none.
+    shoves: (time_s, (fx, fy, fz) N, duration_s) forces on the body, world frame.
+    terrain_steps: (x_m, height_m) pairs: from x_m forward the ground is height_m high (until
+        the next step); x strictly increasing, heights >= 0.
+    timestep_s: the fixed mechanics step (1 kHz default).
+    joint_damping: passive viscous damping of every joint, N m s/rad.
+    initial_noise_rad: spread (uniform, +-) of the standing pose's joint angles, drawn from the
+        reset seed; 0 = the exact standing pose.
+    """
+
+    suspended: bool = False
+    suspend_height_m: float = 0.40
+    payload_kg: float = 0.0
+    payload_drop_m: float = 0.05
+    shoves: tuple[Shove | tuple[float, tuple[float, float, float], float], ...] = ()
+    terrain_steps: tuple[tuple[float, float], ...] = ()
+    timestep_s: float = 1e-3
+    joint_damping: float = 0.0
+    initial_noise_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        def finite(name: str, value: float, low: float, strict: bool = False) -> None:
+            ok = math.isfinite(value) and (value > low if strict else value >= low)
+            if not ok:
+                raise ValueError(f"{name} must be finite and {'>' if strict else '>='} {low}, got {value}")
+
+        finite("suspend_height_m", self.suspend_height_m, 0.0, strict=True)
+        finite("payload_kg", self.payload_kg, 0.0)
+        finite("payload_drop_m", self.payload_drop_m, 0.0, strict=True)
+        finite("timestep_s", self.timestep_s, 0.0, strict=True)
+        if self.timestep_s > 0.01:
+            raise ValueError(f"timestep_s must be <= 0.01 s, got {self.timestep_s}")
+        finite("joint_damping", self.joint_damping, 0.0)
+        finite("initial_noise_rad", self.initial_noise_rad, 0.0)
+        if self.suspended and self.payload_kg > 0.0:
+            raise ValueError("payload_kg needs a free body: it cannot be combined with suspended")
+        object.__setattr__(self, "shoves", tuple(_as_shove(s) for s in self.shoves))
+        xs = [float(x) for x, _ in self.terrain_steps]
+        for x, h in self.terrain_steps:
+            finite("terrain step x_m", float(x), -math.inf)
+            finite("terrain step height_m", float(h), 0.0)
+        if any(b <= a for a, b in itertools.pairwise(xs)):
+            raise ValueError(f"terrain_steps x_m must be strictly increasing, got {xs}")
+
+    @property
+    def shove_list(self) -> tuple[Shove, ...]:
+        return tuple(s for s in self.shoves if isinstance(s, Shove))
+
+
+def _as_shove(item: Shove | tuple[float, tuple[float, float, float], float]) -> Shove:
+    if isinstance(item, Shove):
+        return item
+    time_s, force, duration_s = item
+    fx, fy, fz = (float(f) for f in force)
+    return Shove(float(time_s), (fx, fy, fz), float(duration_s))
+
+
+def mj_joint_name(config_name: str) -> str:
+    """Config joint "L1.bc_gamma" -> MJCF joint "L1_bc_gamma"."""
+    return config_name.replace(".", "_")
+
+
+def _leg_joints(robot: RobotConfig) -> list[tuple[str, list[str]]]:
+    """Legs in config order with their joint kinds, checked to be contiguous and chain-ordered."""
+    legs: list[tuple[str, list[str]]] = []
+    for joint in robot.joints:
+        leg, _, kind = joint.name.partition(".")
+        if leg != joint.leg or kind not in JOINT_KINDS:
+            raise ValueError(f"joint {joint.name}: name must be '<leg>.<{'|'.join(JOINT_KINDS)}>'")
+        if len(leg) != 2 or leg[0] not in "LR" or leg[1] not in "123":
+            raise ValueError(f"joint {joint.name}: leg must be L1..R3")
+        if not legs or legs[-1][0] != leg:
+            if any(name == leg for name, _ in legs):
+                raise ValueError(f"joints of leg {leg} must be contiguous in the config")
+            legs.append((leg, []))
+        kinds = legs[-1][1]
+        if kinds and JOINT_KINDS.index(kind) <= JOINT_KINDS.index(kinds[-1]):
+            raise ValueError(f"joint {joint.name}: a leg's joints must follow {JOINT_KINDS}")
+        kinds.append(kind)
+    for leg, kinds in legs:
+        if kinds[-2:] != ["ctf", "ft"] or len(kinds) < 3:
+            raise ValueError(f"leg {leg} needs a body-coxa joint, ctf and ft")
+    return legs
+
+
+def _axis(kind: str, side: float) -> str:
+    """Joint axis in the segment's frame; signs make positive angles mean the same motion on both
+    sides: gamma positive = foot forward (protraction about the vertical), beta positive = foot
+    backward (retraction about the lateral axis), alpha positive = leg plane turned foot-backward
+    about the coxa, ctf positive = femur up, ft positive = tibia flexed down (0 = straight)."""
+    axes = {
+        "bc_gamma": (0.0, 0.0, -side),
+        "bc_beta": (0.0, 1.0, 0.0),
+        "bc_alpha": (0.0, 0.0, side),
+        "ctf": (side, 0.0, 0.0),
+        "ft": (-side, 0.0, 0.0),
+    }
+    return " ".join(f"{a:g}" for a in axes[kind])
+
+
+def standing_angle(leg: str, kind: str) -> float:
+    """The default standing pose: coxa vertical, tibia vertical, shoulder STAND_DEPTH_M above the
+    foot centre (femur elevation e above horizontal: ctf = e + FEMUR_OFFSET_RAD, ft = e + 90 deg)."""
+    g = LEG_GEOMETRY[int(leg[1])]
+    elevation = math.asin((g.coxa_m + g.tibia_m - STAND_DEPTH_M) / g.femur_m)
+    return {"ctf": elevation + FEMUR_OFFSET_RAD, "ft": elevation + math.pi / 2}.get(kind, 0.0)
+
+
+def build_mjcf(robot: RobotConfig, options: MechanicsOptions) -> str:
+    """The MJCF text of Robot 3 for `robot`'s joint table and `options`."""
+    ranges = {j.name: (j.min_rad, j.max_rad) for j in robot.joints}
+    ts = options.timestep_s
+    lines = [
+        '<mujoco model="robot3">',
+        '  <compiler angle="radian" autolimits="true"/>',
+        f'  <option timestep="{ts!r}" integrator="implicitfast" gravity="0 0 -9.81"'
+        ' cone="elliptic" impratio="10"/>',
+        "  <default>",
+        f'    <joint type="hinge" damping="{options.joint_damping!r}" armature="{ARMATURE!r}"'
+        ' limited="true"/>',
+        '    <geom contype="0" conaffinity="0" group="1"/>',
+        "  </default>",
+        "  <worldbody>",
+        '    <light pos="0 0 3" dir="0 0 -1"/>',
+        '    <geom name="ground" type="plane" size="0 0 1" contype="1" conaffinity="1" group="0"'
+        f' friction="{FOOT_FRICTION} 0.005 0.0001"/>',
+    ]
+    steps = sorted(options.terrain_steps)
+    for i, (x, h) in enumerate(steps):
+        if h <= 0.0:
+            continue
+        x_end = steps[i + 1][0] if i + 1 < len(steps) else x + 20.0
+        cx, hx = (x + x_end) / 2, (x_end - x) / 2
+        lines.append(
+            f'    <geom name="step{i}" type="box" pos="{cx!r} 0 {h / 2!r}" size="{hx!r} 5 {h / 2!r}"'
+            f' contype="1" conaffinity="1" group="0" friction="{FOOT_FRICTION} 0.005 0.0001"/>'
+        )
+    z0 = options.suspend_height_m if options.suspended else STAND_DEPTH_M + FOOT_RADIUS_M + 0.005
+    lines.append(f'    <body name="torso" pos="0 0 {z0!r}">')
+    if not options.suspended:
+        lines.append('      <freejoint name="root"/>')
+    bl, bw, bh = BODY_LENGTH_M / 2, BODY_WIDTH_M / 2, BODY_HEIGHT_M / 2
+    lines.append(
+        f'      <geom name="torso" type="box" size="{bl!r} {bw!r} {bh!r}" mass="{BODY_KG!r}"'
+        ' contype="1" conaffinity="0" group="1"/>'
+    )
+    for k, (cx, cy) in enumerate(((1, 1), (1, -1), (-1, 1), (-1, -1))):
+        lines.append(f'      <site name="cable{k}" pos="{cx * 0.1!r} {cy * 0.05!r} {-bh!r}" size="0.005"/>')
+    for leg, kinds in _leg_joints(robot):
+        side = 1.0 if leg[0] == "L" else -1.0
+        g = LEG_GEOMETRY[int(leg[1])]
+        sy = side * g.shoulder_y_m
+        lines.append(f'      <body name="{leg}_coxa" pos="{g.shoulder_x_m!r} {sy!r} 0">')
+        for kind in kinds:
+            lo, hi = ranges[f"{leg}.{kind}"]
+            name = mj_joint_name(f"{leg}.{kind}")
+            if kind == "ctf":
+                lines.append(
+                    f'        <geom type="capsule" fromto="0 0 0 0 0 {-g.coxa_m!r}" size="0.015"'
+                    f' mass="{g.coxa_kg!r}"/>'
+                )
+                half = -side * FEMUR_OFFSET_RAD / 2
+                lines.append(
+                    f'        <body name="{leg}_femur" pos="0 0 {-g.coxa_m!r}"'
+                    f' quat="{math.cos(half)!r} {math.sin(half)!r} 0 0">'
+                )
+            elif kind == "ft":
+                lines.append(
+                    f'          <geom type="capsule" fromto="0 0 0 0 {side * g.femur_m!r} 0" size="0.012"'
+                    f' mass="{g.femur_kg!r}"/>'
+                )
+                lines.append(f'          <body name="{leg}_tibia" pos="0 {side * g.femur_m!r} 0">')
+            indent = {"ctf": "          ", "ft": "            "}.get(kind, "        ")
+            lines.append(
+                f'{indent}<joint name="{name}" axis="{_axis(kind, side)}" range="{lo!r} {hi!r}"/>'
+            )
+        ty = side * g.tibia_m
+        lines += [
+            f'            <geom type="capsule" fromto="0 0 0 0 {ty!r} 0" size="0.010"'
+            f' mass="{g.tibia_kg - FOOT_KG!r}"/>',
+            f'            <geom name="{leg}_foot" type="sphere" pos="0 {ty!r} 0" size="{FOOT_RADIUS_M!r}"'
+            f' mass="{FOOT_KG!r}" contype="1" conaffinity="0" group="1"'
+            f' friction="{FOOT_FRICTION} 0.005 0.0001"/>',
+            f'            <site name="{leg}_foot" pos="0 {ty!r} 0" size="0.005"/>',
+            "          </body>",
+            "        </body>",
+            "      </body>",
+        ]
+    lines.append("    </body>")
+    tendons: list[str] = []
+    if options.payload_kg > 0.0:
+        pz = z0 - bh - options.payload_drop_m
+        lines += [
+            f'    <body name="payload" pos="0 0 {pz!r}">',
+            '      <freejoint name="payload_root"/>',
+            f'      <geom name="payload" type="sphere" size="0.04" mass="{options.payload_kg!r}"/>',
+            '      <site name="payload" pos="0 0 0" size="0.005"/>',
+            "    </body>",
+        ]
+        length = math.hypot(math.hypot(0.1, 0.05), options.payload_drop_m)
+        tendons.append("  <tendon>")
+        for k in range(4):
+            tendons += [
+                f'    <spatial name="cable{k}" range="0 {length!r}" limited="true" damping="5">',
+                f'      <site site="cable{k}"/>',
+                '      <site site="payload"/>',
+                "    </spatial>",
+            ]
+        tendons.append("  </tendon>")
+    lines.append("  </worldbody>")
+    lines += tendons
+    lines.append("  <actuator>")
+    for joint in robot.joints:
+        n = mj_joint_name(joint.name)
+        lines.append(f'    <motor name="{n}" joint="{n}" gear="1"/>')
+    lines.append("  </actuator>")
+    lines.append("</mujoco>")
+    return "\n".join(lines) + "\n"
+
+
+def _rpy(quat_wxyz: FloatArray) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (Z-Y-X Tait-Bryan, world axes) of a unit quaternion."""
+    w, x, y, z = (float(v) for v in quat_wxyz)
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+class Mechanics:
+    """Deterministic fixed-step rigid-body simulation of Robot 3 (joint order = config order)."""
+
+    def __init__(self, robot: RobotConfig, options: MechanicsOptions | None = None) -> None:
+        self.options = options if options is not None else MechanicsOptions()
+        self.robot = robot
+        self.mjcf = build_mjcf(robot, self.options)
+        self.model = mujoco.MjModel.from_xml_string(self.mjcf)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.joint_names: tuple[str, ...] = tuple(j.name for j in robot.joints)
+        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, mj_joint_name(n)) for n in self.joint_names]
+        self._qadr = np.array([m.jnt_qposadr[i] for i in ids], dtype=np.intp)
+        self._vadr = np.array([m.jnt_dofadr[i] for i in ids], dtype=np.intp)
+        self._torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
+        self.leg_names: tuple[str, ...] = tuple(leg for leg, _ in _leg_joints(robot))
+        obj = mujoco.mjtObj
+        self._foot_geoms = [mujoco.mj_name2id(m, obj.mjOBJ_GEOM, f"{n}_foot") for n in self.leg_names]
+        self._foot_of_geom = np.full(m.ngeom, -1, dtype=np.intp)
+        self._foot_of_geom[self._foot_geoms] = np.arange(len(self._foot_geoms))
+        self._foot_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{n}_foot") for n in self.leg_names]
+        shoves = self.options.shove_list
+        self._shove_start = np.array([s.time_s for s in shoves], dtype=np.float64)
+        self._shove_end = np.array([s.time_s + s.duration_s for s in shoves], dtype=np.float64)
+        self._shove_force = np.array([s.force_n for s in shoves], dtype=np.float64).reshape(-1, 3)
+        self._ray_groups = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
+        self._force6 = np.zeros(6, dtype=np.float64)
+        self.seed = 0
+        self.reset(0)
+
+    @classmethod
+    def from_config(
+        cls, cfg: Robot3Config | RobotConfig, options: MechanicsOptions | None = None
+    ) -> Mechanics:
+        """Build from a whole config or its `robot` section."""
+        robot = cfg.robot if isinstance(cfg, Robot3Config) else cfg
+        return cls(robot, options)
+
+    # -- state -----------------------------------------------------------------------------------
+
+    @property
+    def timestep_s(self) -> float:
+        return float(self.model.opt.timestep)
+
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def steps(self) -> int:
+        return self._steps
+
+    def standing_pose(self) -> FloatArray:
+        """The default standing joint angles (config order), clipped to the joint ranges."""
+        q = np.array([standing_angle(j.leg, j.name.partition(".")[2]) for j in self.robot.joints])
+        lo = np.array([j.min_rad for j in self.robot.joints])
+        hi = np.array([j.max_rad for j in self.robot.joints])
+        return np.asarray(np.clip(q, lo, hi), dtype=np.float64)
+
+    def reset(self, seed: int = 0) -> None:
+        """Back to t = 0 in the standing pose (feet just above the ground; perturbed by
+        `initial_noise_rad` drawn from `seed`)."""
+        self.seed = int(seed)
+        mujoco.mj_resetData(self.model, self.data)
+        q = self.standing_pose()
+        if self.options.initial_noise_rad > 0.0:
+            rng = np.random.default_rng(self.seed)
+            q = q + rng.uniform(-self.options.initial_noise_rad, self.options.initial_noise_rad, q.shape)
+        self.data.qpos[self._qadr] = q
+        self._steps = 0
+        mujoco.mj_forward(self.model, self.data)
+
+    def step(self, joint_torques: npt.ArrayLike, dt: float | None = None) -> None:
+        """Advance one mechanics step (or `dt`, a whole number of steps) with the joint torques
+        (N m, config order) held."""
+        n = 1
+        if dt is not None:
+            ratio = dt / self.timestep_s
+            n = round(ratio)
+            if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
+                raise ValueError(f"dt {dt} is not a whole number of {self.timestep_s} s steps")
+        tau = np.asarray(joint_torques, dtype=np.float64)
+        if tau.shape != (len(self.joint_names),):
+            raise ValueError(f"joint_torques must have shape ({len(self.joint_names)},), got {tau.shape}")
+        self.data.ctrl[:] = tau
+        for _ in range(n):
+            if self._shove_force.shape[0]:
+                t = self.data.time + 1e-9
+                active = (self._shove_start <= t) & (t < self._shove_end)
+                self.data.xfrc_applied[self._torso, :3] = self._shove_force[active].sum(axis=0)
+            mujoco.mj_step(self.model, self.data)
+            self._steps += 1
+
+    # -- outputs -----------------------------------------------------------------------------------
+
+    def joint_angles(self) -> FloatArray:
+        return np.array(self.data.qpos[self._qadr], dtype=np.float64)
+
+    def joint_velocities(self) -> FloatArray:
+        return np.array(self.data.qvel[self._vadr], dtype=np.float64)
+
+    def body_pose(self) -> tuple[float, float, float, float, float, float]:
+        """(x, y, z, roll, pitch, yaw) of the body centre in the world (+x forward, +y left, +z up)."""
+        x, y, z = (float(v) for v in self.data.xpos[self._torso])
+        return (x, y, z, *_rpy(self.data.xquat[self._torso]))
+
+    def body_velocity(self) -> FloatArray:
+        """(vx, vy, vz, wx, wy, wz) of the body centre, world frame."""
+        res = np.zeros(6, dtype=np.float64)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self._torso, res, 0)
+        return np.concatenate((res[3:], res[:3]))
+
+    def foot_positions(self) -> FloatArray:
+        """(6, 3) foot centres in the world, leg order of the config (L1, R1, L2, R2, L3, R3)."""
+        return np.array(self.data.site_xpos[self._foot_sites], dtype=np.float64)
+
+    def foot_forces(self) -> FloatArray:
+        """(6, 3) total contact force on each foot (what the ground pushes with), world frame, N."""
+        out = np.zeros((len(self._foot_geoms), 3), dtype=np.float64)
+        d = self.data
+        if d.ncon == 0:
+            return out
+        con = d.contact
+        leg1 = self._foot_of_geom[con.geom1]
+        leg2 = self._foot_of_geom[con.geom2]
+        adr = np.asarray(con.efc_address)
+        use = ((leg1 >= 0) | (leg2 >= 0)) & (adr >= 0)
+        if not use.any():
+            return out
+        # Elliptic cones (set in the MJCF): efc_force holds each contact's (normal, tangent1,
+        # tangent2) force in its contact frame, the force on geom2 from geom1 (= mj_contactForce).
+        local = d.efc_force[adr[use][:, None] + np.arange(3)]
+        frames = np.asarray(con.frame, dtype=np.float64).reshape(-1, 3, 3)[use]
+        world = np.einsum("nij,ni->nj", frames, local)
+        sign = np.where(leg2[use] >= 0, 1.0, -1.0)
+        np.add.at(out, np.where(leg2[use] >= 0, leg2[use], leg1[use]), sign[:, None] * world)
+        return out
+
+    def contacts(self) -> npt.NDArray[np.bool_]:
+        """(6,) whether each foot touches the ground or a terrain step."""
+        touch = np.zeros(len(self._foot_geoms), dtype=np.bool_)
+        d = self.data
+        if d.ncon:
+            con = d.contact
+            near = np.asarray(con.dist) <= 1e-4
+            for legs in (self._foot_of_geom[con.geom1], self._foot_of_geom[con.geom2]):
+                hit = legs[near & (legs >= 0)]
+                touch[hit] = True
+        return touch
+
+    def ground_height(self, x: float, y: float = 0.0) -> float:
+        """Height of the ground or terrain at (x, y), by a ray from above (robot geoms ignored)."""
+        geomid = np.zeros(1, dtype=np.int32)
+        start = np.array([x, y, 10.0], dtype=np.float64)
+        down = np.array([0.0, 0.0, -1.0], dtype=np.float64)
+        dist = mujoco.mj_ray(self.model, self.data, start, down, self._ray_groups, 1, -1, geomid)
+        return 10.0 - float(dist) if dist >= 0 else -math.inf
+
+    def total_mass_kg(self) -> float:
+        """Robot mass (payload excluded)."""
+        m = self.model
+        root = m.body_rootid
+        return float(sum(m.body_mass[b] for b in range(m.nbody) if root[b] == self._torso))
+
+    def info(self) -> dict[str, Any]:
+        return {"nq": int(self.model.nq), "nv": int(self.model.nv), "timestep_s": self.timestep_s}
