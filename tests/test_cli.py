@@ -33,7 +33,7 @@ def test_unknown_override_key_exit_2(capsys: pytest.CaptureFixture[str]) -> None
     assert "llc.nope" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv", [["study", "valve-timing"], ["log", "info", "x"],
+@pytest.mark.parametrize("argv", [["log", "info", "x"],
                                   ["replay"], ["calibrate", "valves"], ["ik", "eval"], ["hal", "probe"],
                                   ["bench", "logger"], ["sim", "--scenario", "walk"],
                                   ["sim", "--log", "runs/x"]])

@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "hlc": ("tools.hlc_cmd", "the HLC daemon on a serial port"),
     "latency-test": ("tools.latency_cmd", "measure the real-time scheduler's tick lateness"),
     "bench": ("tools.bench_cmd", "benchmarks (sim, protocol, logger, hlc, all)"),
-    "study": ("tools.later_cmd", "reproductions of the seed's studies"),
+    "study": ("tools.study_cmd", "reproductions of the seed's studies"),
     "log": ("tools.later_cmd", "inspect MCAP logs"),
     "replay": ("tools.later_cmd", "replay a recorded log"),
     "calibrate": ("tools.later_cmd", "calibrate per-valve curves"),

@@ -7,7 +7,6 @@ import argparse
 from tools.errors import UsageError
 
 OWNERS: dict[str, str] = {
-    "study": "issue 4 (the virtual Robot 3 and the seed's studies)",
     "log": "issue 5 (MCAP logging and replay)",
     "replay": "issue 5 (MCAP logging and replay)",
     "calibrate": "issue 6 (the LLC's local control and valve curves)",

@@ -1,0 +1,234 @@
+"""`robot3 study NAME [--json] [--out DIR]`: reproductions of the seed's section 6.2 studies.
+
+- `valve-timing`: commanded vs actual valve open/close times over duty 1..100 % at
+  `llc.pwm_hz` (Figure 31).
+- `valve-curve`: steady-state F/F_max vs duty at `--pwm-hz` (default 50), with the seed's
+  sigmoid Eq. (20) fitted (Figure 13).
+- `pulse-schemes`: open-loop frequency response of the Figure 37 bench under each pulse
+  scheme, magnitudes normalised with each scheme's own valve curve (Figure 39).
+
+The computation is `sim_backend.studies` (its docstring gives every convention). `--json`
+prints exactly one JSON object; `--out DIR` writes `DIR/<study>.png` (Agg backend, no display).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from config import Robot3Config
+from tools.common import config_from, emit_json
+from tools.errors import UsageError
+
+STUDIES = ("valve-timing", "valve-curve", "pulse-schemes")
+
+
+def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
+    parser.add_argument("name", choices=STUDIES, help="which study")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="write the study's plot as DIR/<study>.png (created if missing)")
+    parser.add_argument("--pwm-hz", type=int, default=50,
+                        help="valve-curve: PWM frequency of the curve (default 50, as the seed)")
+    parser.add_argument("--freqs", metavar="HZ,HZ,...", default=None,
+                        help="pulse-schemes: drive frequencies (default 10 log-spaced, 0.5..20 Hz)")
+    parser.add_argument("--amplitude", type=float, default=0.3,
+                        help="pulse-schemes: force amplitude around 0.5 F_max (default 0.3)")
+
+
+def compute(name: str, cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
+    from sim_backend import studies
+
+    if name == "valve-timing":
+        return studies.valve_timing(cfg)
+    if name == "valve-curve":
+        if not 50 <= args.pwm_hz <= 100 or cfg.llc.tick_hz % args.pwm_hz:
+            raise UsageError(f"--pwm-hz must be 50..100 and divide llc.tick_hz {cfg.llc.tick_hz}")
+        return studies.valve_curve(cfg, pwm_hz=args.pwm_hz)
+    if not 0.0 < args.amplitude <= 0.5:
+        raise UsageError("--amplitude must be in (0, 0.5]")
+    freqs = studies.DEFAULT_FREQS_HZ if args.freqs is None else _freqs(args.freqs)
+    return studies.pulse_schemes(cfg, freqs_hz=freqs, amplitude=args.amplitude)
+
+
+def _freqs(text: str) -> tuple[float, ...]:
+    try:
+        freqs = tuple(float(f) for f in text.split(",") if f.strip())
+    except ValueError as exc:
+        raise UsageError(f"--freqs: {exc}") from None
+    if not freqs or any(not 0.0 < f <= 100.0 for f in freqs):
+        raise UsageError("--freqs: give frequencies in (0, 100] Hz, comma separated")
+    return tuple(sorted(freqs))
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config_from(args)
+    start = time.perf_counter()
+    figures = compute(args.name, cfg, args)
+    wall_s = time.perf_counter() - start
+    if args.out is not None:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        path = out / f"{args.name}.png"
+        PLOTS[args.name](figures, path)
+        if not args.json:
+            print(f"wrote {path}", file=sys.stderr)
+    if args.json:
+        emit_json(figures)
+    else:
+        _print(args.name, figures)
+        print(f"computed in {wall_s:.2f} s wall")
+    return 0
+
+
+# ---- text output ----------------------------------------------------------------------------
+def _print(name: str, fig: dict[str, Any]) -> None:
+    if name == "valve-timing":
+        print(f"valve timing at {fig['pwm_hz']} Hz (fractions of the period after energize)")
+        print(f"{'duty %':>7} {'open':>8} {'close':>8}")
+        for p in fig["points"]:
+            print(f"{p['duty']:7d} {_num(p['open']):>8} {_num(p['close']):>8}")
+    elif name == "valve-curve":
+        print(f"valve curve at {fig['pwm_hz']} Hz: zero force up to {fig['zero_force_duty']} % "
+              f"(seed: ~{fig['seed_zero_force_duty']:g} %)")
+        if fig["sigmoid"]:
+            s = fig["sigmoid"]
+            print(f"Eq. (20) fit: a={s['a']:.4g} b={s['b']:.4g} c={s['c']:.4g} e={s['e']:.4g} "
+                  f"rms={s['rms']:.3g}")
+        for p in fig["points"]:
+            if p["duty"] % 5 == 0:
+                print(f"{p['duty']:7d} % {p['force']:8.4f}")
+    else:
+        print("phase (deg) / normalised magnitude vs frequency")
+        keys = list(fig["phase_deg"])
+        print(f"{'Hz':>7} " + " ".join(f"{k:>16}" for k in keys))
+        for i, f in enumerate(fig["freq_hz"]):
+            cells = [f"{fig['phase_deg'][k][i]:8.1f}/{fig['magnitude'][k][i]:6.3f}" for k in keys]
+            print(f"{f:7.3f} " + " ".join(f"{c:>16}" for c in cells))
+
+
+def _num(v: float | None) -> str:
+    return "-" if v is None else f"{v:.3f}"
+
+
+# ---- plots ----------------------------------------------------------------------------------
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_valve_timing(fig: dict[str, Any], path: Path) -> None:
+    plt = _pyplot()
+    points = fig["points"]
+    duty = [p["duty"] for p in points]
+    figure, ax = plt.subplots(figsize=(9, 6))
+    ax.plot(duty, [0.0] * len(duty), color="black", lw=3, label="energize command (t = 0)")
+    ax.plot(duty, [d / 100.0 for d in duty], color="tab:gray", lw=3,
+            label="de-energize command (t = duty)")
+    ax.plot(duty, [1.0] * len(duty), color="black", lw=1, ls=":", label="next energize command")
+    ax.plot(duty, [_nan(p["open"]) for p in points], color="tab:green", lw=1.5, marker=".",
+            label="valve actually opens")
+    ax.plot(duty, [_nan(p["close"]) for p in points], color="tab:red", lw=1.5, marker=".",
+            label="valve actually closes")
+    ax.axvspan(98, 100, color="tab:orange", alpha=0.15, label="stays open (no open/close)")
+    ax.set_xlabel("commanded duty cycle (%)")
+    ax.set_ylabel("time after the energize command (fraction of the PWM period)")
+    ax.set_title(f"Valve delays: commanded vs actual open/close at {fig['pwm_hz']} Hz PWM "
+                 "(steady state; cf. seed Figure 31)")
+    ax.set_xlim(0, 100)
+    ax.set_ylim(-0.02, 1.1)
+    ax.grid(True, alpha=0.4)
+    ax.legend(loc="upper left", fontsize=9)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def plot_valve_curve(fig: dict[str, Any], path: Path) -> None:
+    import numpy as np
+
+    from sim_backend.studies import sigmoid
+
+    plt = _pyplot()
+    duty = [p["duty"] for p in fig["points"]]
+    force = [p["force"] for p in fig["points"]]
+    grid = np.linspace(0.0, 100.0, 401)
+    figure, ax = plt.subplots(figsize=(9, 6))
+    ax.plot(duty, force, "o", ms=3.5, color="tab:blue", label="valve model, steady state")
+    s = fig["sigmoid"]
+    if s:
+        ax.plot(grid, sigmoid(grid, s["a"], s["b"], s["c"], s["e"]), color="tab:red",
+                label=(f"Eq. (20) fit from {fig['sigmoid_fit_from_duty']} %: a={s['a']:.3g}, "
+                       f"b={s['b']:.3g}, c={s['c']:.3g}, e={s['e']:.3g}"))
+    seed = fig["seed_sigmoid"]
+    ax.plot(grid, sigmoid(grid, seed["a"], seed["b"], seed["c"], seed["e"]), color="tab:gray",
+            ls="--", label="seed's Eq. (20): 1.03/(1+exp(4.3-0.1D)) - 0.13")
+    ax.axvline(fig["zero_force_duty"], color="tab:blue", ls=":",
+               label=f"model: no force up to {fig['zero_force_duty']} %")
+    ax.axvline(fig["seed_zero_force_duty"], color="tab:gray", ls=":",
+               label=f"seed: no force below ~{fig['seed_zero_force_duty']:g} %")
+    ax.set_xlabel("commanded duty cycle (%)")
+    ax.set_ylabel("steady-state force F / F_max (-)")
+    ax.set_title(f"Valve curve at {fig['pwm_hz']} Hz PWM (one chamber, rod held; cf. seed Figure 13)")
+    ax.set_xlim(0, 100)
+    ax.set_ylim(-0.15, 1.05)
+    ax.grid(True, alpha=0.4)
+    ax.legend(loc="upper left", fontsize=9)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+LABELS = {
+    "simple_50": "simple PWM 50 Hz",
+    "simple_100": "simple PWM 100 Hz",
+    "continuous_50": "continuous PWM 50 Hz",
+    "predicted_50": "predicted PWM 50 Hz",
+    "pfm_10ms": "PFM 10 ms pulses",
+    "pfm_5ms": "PFM 5 ms pulses",
+}
+
+
+def plot_pulse_schemes(fig: dict[str, Any], path: Path) -> None:
+    plt = _pyplot()
+    freqs = fig["freq_hz"]
+    figure, (mag_ax, ph_ax) = plt.subplots(2, 1, figsize=(9, 8), sharex=True)
+    for key, phases in fig["phase_deg"].items():
+        label = LABELS.get(key, key)
+        mags = fig["magnitude"][key]
+        mag_ax.plot(freqs, [20.0 * math.log10(max(m, 1e-9)) for m in mags], marker="o", ms=3,
+                    label=label)
+        ph_ax.plot(freqs, phases, marker="o", ms=3, label=label)
+    mag_ax.set_xscale("log")
+    mag_ax.set_ylabel("normalised magnitude (dB)")
+    figure.suptitle("Open-loop response of the Figure 37 bench (joint 0) per pulse scheme\n"
+                    "magnitudes normalised by each scheme's own valve curve; cf. seed Figure 39",
+                    fontsize=11)
+    mag_ax.grid(True, which="both", alpha=0.4)
+    mag_ax.legend(fontsize=9)
+    ph_ax.set_xlabel("drive frequency (Hz)")
+    ph_ax.set_ylabel("phase of mass position vs command (deg)")
+    ph_ax.grid(True, which="both", alpha=0.4)
+    ph_ax.legend(fontsize=9)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def _nan(v: float | None) -> float:
+    return math.nan if v is None else float(v)
+
+
+PLOTS = {
+    "valve-timing": plot_valve_timing,
+    "valve-curve": plot_valve_curve,
+    "pulse-schemes": plot_pulse_schemes,
+}
