@@ -271,8 +271,107 @@ class BenchConfig:
 
 
 @dataclass(frozen=True)
+class PneumaticsConfig:
+    """The robot's air system (`sim_backend.pneumatics`, which documents the model): per
+    chamber a three-way valve to supply or atmosphere, isothermal air mass in a volume set
+    by the piston, compressible orifice flow. Pressures are gauge except `atmosphere_pa`."""
+
+    supply_pa: float = 689_476.0  # 100 psig (seed 6.2)
+    atmosphere_pa: float = 101_325.0  # absolute
+    temperature_k: float = 293.15  # isothermal air
+    inlet_cda_m2: float = 2.3e-6  # effective orifice area supply -> chamber (Cd x A)
+    exhaust_cda_m2: float = 2.0e-6  # effective orifice area chamber -> atmosphere
+    dead_volume_m3: float = 2.0e-6  # per cylinder and chamber: ports, fittings, tube
+    stroke_margin: float = 0.05  # fraction of the stroke left free at each end of the joint range
+    substeps: int = 2  # explicit flow-integration steps per advance()
+    damping_n_m_s: float = 0.0  # passive viscous joint damping, N m per rad/s
+    friction_n: float = 0.0  # Coulomb/stiction force at the piston, N per cylinder
+    friction_velocity_rad_s: float = 0.01  # friction is smoothed by tanh(qdot / this)
+    seed: int = 1  # seeds the valve-to-valve spread (sim.valve_variability)
+
+    def __post_init__(self) -> None:
+        _require(0.0 < self.supply_pa <= 5e6, "supply_pa must be in (0, 5e6] Pa gauge")
+        _require(1e4 <= self.atmosphere_pa <= 2e5, "atmosphere_pa must be 1e4..2e5 Pa absolute")
+        _require(150.0 <= self.temperature_k <= 500.0, "temperature_k must be 150..500 K")
+        _require(0.0 < self.inlet_cda_m2 <= 1e-3, "inlet_cda_m2 must be in (0, 1e-3] m^2")
+        _require(0.0 < self.exhaust_cda_m2 <= 1e-3, "exhaust_cda_m2 must be in (0, 1e-3] m^2")
+        _require(1e-9 <= self.dead_volume_m3 <= 1e-3, "dead_volume_m3 must be 1e-9..1e-3 m^3")
+        _require(0.0 <= self.stroke_margin < 0.5, "stroke_margin must be in [0, 0.5)")
+        _require(1 <= self.substeps <= 64, f"substeps must be 1..64, got {self.substeps}")
+        _require(0.0 <= self.damping_n_m_s <= 1e3, "damping_n_m_s must be 0..1000")
+        _require(0.0 <= self.friction_n <= 1e4, "friction_n must be 0..10000 N")
+        _require(0.0 < self.friction_velocity_rad_s <= 10.0, "friction_velocity_rad_s must be in (0, 10]")
+        _require(0 <= self.seed < 2**63, "seed must be 0..2**63-1")
+
+
+SensorFaultKind = Literal["slip", "stuck", "saturate_high", "saturate_low"]
+
+
+@dataclass(frozen=True)
+class SensorFaultConfig:
+    """One injected sensor fault: from `time_s` on, channel `channel` is faulty.
+
+    slip: the reading jumps by `offset_counts` (a slipping pot); stuck: it holds the first
+    reading taken at or after `time_s`; saturate_high / saturate_low: it reads full scale / 0."""
+
+    channel: int
+    kind: SensorFaultKind
+    time_s: float = 0.0
+    offset_counts: float = 0.0
+
+    def __post_init__(self) -> None:
+        _require(0 <= self.channel < 64, f"fault channel must be 0..63, got {self.channel}")
+        _require(0.0 <= self.time_s <= 1e6, "fault time_s must be 0..1e6 s")
+        _require(abs(self.offset_counts) <= 1e5, "fault offset_counts must be within +-1e5")
+
+
+# Counts per newton of foot force (fx, fy, fz in the leg frame), one row per gage (IPF, IPT,
+# OPT), before the full-scale factor; sim_backend.sensors documents the choice.
+DEFAULT_STRAIN_MATRIX: tuple[tuple[float, float, float], ...] = (
+    (0.30, 0.00, 1.00),
+    (0.80, 0.00, 0.45),
+    (0.10, 1.00, 0.15),
+)
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    """The robot's pots and strain gages through the 12-bit ADC (`sim_backend.sensors`)."""
+
+    strain_full_scale_n: float = 200.0  # a unit row of strain_matrix reads +-half scale at this force
+    strain_matrix: tuple[tuple[float, float, float], ...] = DEFAULT_STRAIN_MATRIX
+    noise_counts: float = 0.0  # Gaussian ADC noise, standard deviation in counts (seeded)
+    pot_offset_counts: float = 0.0  # added to every pot reading
+    strain_offset_counts: float = 0.0  # added to every strain reading
+    lpf_time_constant_s: float = 0.0  # first-order anti-alias filter; 0 = none
+    seed: int = 1
+    faults: tuple[SensorFaultConfig, ...] = ()
+
+    def __post_init__(self) -> None:
+        _require(1.0 <= self.strain_full_scale_n <= 1e5, "strain_full_scale_n must be 1..1e5 N")
+        _require(len(self.strain_matrix) == 3, "strain_matrix must have 3 rows (IPF, IPT, OPT)")
+        for row in self.strain_matrix:
+            _require(len(row) == 3, "each strain_matrix row must have 3 numbers (fx, fy, fz)")
+        m = self.strain_matrix
+        det = (
+            m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+        )
+        scale = max(abs(v) for row in m for v in row) ** 3
+        _require(scale > 0 and abs(det) > 1e-6 * scale, "strain_matrix must be invertible")
+        _require(0.0 <= self.noise_counts <= 1000.0, "noise_counts must be 0..1000")
+        _require(abs(self.pot_offset_counts) <= 1e5, "pot_offset_counts must be within +-1e5")
+        _require(abs(self.strain_offset_counts) <= 1e5, "strain_offset_counts must be within +-1e5")
+        _require(0.0 <= self.lpf_time_constant_s <= 10.0, "lpf_time_constant_s must be 0..10 s")
+        _require(0 <= self.seed < 2**63, "seed must be 0..2**63-1")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     valve_variability: float = 0.0  # pinned: spread of valve gain and delay, 0..1
+    pneumatics: PneumaticsConfig = field(default_factory=PneumaticsConfig)
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
 
     def __post_init__(self) -> None:
         _require(0.0 <= self.valve_variability <= 1.0, "valve_variability must be 0..1")

@@ -1,0 +1,195 @@
+"""The robot's analog sensors through the 12-bit ADC: 24 joint pots and 18 strain channels.
+
+A deterministic step function with no I/O; the HAL samples one channel per call
+(`Sensors.sample`), so each call is a handful of float operations on Python scalars.
+
+Pots (one per joint, channel `JointConfig.pot_channel`): the joint's range maps linearly
+onto the full scale, min_rad -> 0 and max_rad -> 2^bits - 1 (lesson 7.3.2: sensor travel
+matched to the joint range), clipped outside the range.
+
+Strain gages (three per leg, `LegConfig.strain_channels` = IPF, IPT, OPT; seed Figure 2).
+Each gage pair reads a bending moment that is, for a fixed leg posture, linear in the foot
+force f = (fx, fy, fz) (N, in the leg frame: fx along the leg plane's horizontal, fy out of
+the leg plane, fz up). The model is one constant calibration matrix per leg,
+
+    counts = mid + C f,   C = (half_scale / strain_full_scale_n) M     (counts per N)
+
+with mid = half_scale = (2^bits - 1) / 2 and M = `sim.sensors.strain_matrix`, rows IPF, IPT,
+OPT. The default M is this project's choice, shaped after Figure 2: the in-plane gages (IPF,
+IPT) see only in-plane forces, IPF mostly the vertical load (long femur lever) and IPT mostly
+the in-plane horizontal one; the out-of-plane gage (OPT) mostly the out-of-plane force:
+
+    M = [[0.30, 0.00, 1.00],     IPF
+         [0.80, 0.00, 0.45],     IPT
+         [0.10, 1.00, 0.15]]     OPT     (det = 0.665, condition number 2.6)
+
+so a foot force of `strain_full_scale_n` (200 N, 1.5 robot weights) along a unit row reads
+half scale. The foot force is recovered by the inverse: f = C^-1 (counts - mid)
+(`foot_force_from_strain`), the inverse of the seed's calibration; a reading error of half a
+count becomes at most ||C^-1||_inf / 2 newtons (0.11 N by default).
+
+The ADC chain per sample, in this order: analog value (counts, float) + offset
+(`pot_offset_counts` / `strain_offset_counts`) -> first-order low-pass (`lpf_time_constant_s`;
+state advanced exactly over the ticks since the channel's last sample with its input held,
+y += (1 - e^(-dt/tau)) (x - y); the first sample starts the filter at its input) -> seeded
+Gaussian noise (`noise_counts`, one `random.Random` per channel, so a channel's noise does
+not depend on which other channels are read) -> faults -> round -> clip to 0..2^bits - 1.
+
+Faults (`sim.sensors.faults`, or `add_fault`), each from its time on (tick = round(time_s
+tick_hz)): slip adds `offset_counts` (a pot slipping on its shaft); stuck holds the reading
+of the first sample at or after its time; saturate_high / saturate_low read full scale / 0.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import numpy.typing as npt
+
+from config.schema import Robot3Config, SensorFaultConfig
+
+Array = npt.NDArray[np.float64]
+
+_UNWIRED, _POT, _STRAIN = 0, 1, 2
+
+
+class Sensors:
+    """Every ADC channel: a pot, a strain gage or unwired (reads mid-scale plus noise)."""
+
+    def __init__(self, cfg: Robot3Config) -> None:
+        sc = cfg.sim.sensors
+        self.config = sc
+        self.tick_hz = cfg.llc.tick_hz
+        self.n_channels = cfg.robot.adc.channels
+        self.max_count = cfg.robot.adc.max_count
+        self.mid = self.max_count / 2.0
+        n = self.n_channels
+        self.kind = [_UNWIRED] * n
+        self.index = [0] * n  # joint index (pot) or leg index (strain)
+        self.offset = [self.mid] * n  # counts at zero input (pot: at min_rad), plus the offset
+        self.gain = [0.0] * n  # pot: counts per rad
+        self.lo = [0.0] * n  # pot: min_rad
+        self.row: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * n  # strain: counts per N
+
+        for j, joint in enumerate(cfg.robot.joints):
+            ch = joint.pot_channel
+            self.kind[ch], self.index[ch] = _POT, j
+            self.lo[ch] = joint.min_rad
+            self.gain[ch] = self.max_count / (joint.max_rad - joint.min_rad)
+            self.offset[ch] = sc.pot_offset_counts
+        per_newton = self.mid / sc.strain_full_scale_n
+        self.matrix: Array = per_newton * np.array(sc.strain_matrix, dtype=float)  # C, counts per N
+        self.inverse: Array = np.asarray(np.linalg.inv(self.matrix), dtype=np.float64)
+        self.leg_names = tuple(leg.name for leg in cfg.robot.legs)
+        for leg_index, leg in enumerate(cfg.robot.legs):
+            for r, ch in enumerate(leg.strain_channels):
+                self.kind[ch], self.index[ch] = _STRAIN, leg_index
+                row = self.matrix[r]
+                self.row[ch] = (float(row[0]), float(row[1]), float(row[2]))
+                self.offset[ch] = self.mid + sc.strain_offset_counts
+
+        tau = sc.lpf_time_constant_s * self.tick_hz  # in ticks
+        self._lpf_tau = tau
+        self._faults: list[list[tuple[int, str, float]] | None] = [None] * n
+        for fault in sc.faults:
+            self.add_fault(fault)
+        self.reset()
+
+    @classmethod
+    def from_config(cls, cfg: Robot3Config) -> Sensors:
+        return cls(cfg)
+
+    def reset(self) -> None:
+        n = self.n_channels
+        seed = self.config.seed
+        self._gauss = [random.Random(seed * 4096 + ch).gauss for ch in range(n)]
+        self._lpf_state = [math.nan] * n
+        self._lpf_tick = [0] * n
+        self._stuck: list[int | None] = [None] * n
+
+    def add_fault(self, fault: SensorFaultConfig) -> None:
+        """Inject a fault (see the module docstring); takes effect at its time."""
+        if not 0 <= fault.channel < self.n_channels:
+            raise ValueError(f"fault channel {fault.channel} is outside 0..{self.n_channels - 1}")
+        entry = (round(fault.time_s * self.tick_hz), fault.kind, fault.offset_counts)
+        faults = self._faults[fault.channel]
+        if faults is None:
+            faults = self._faults[fault.channel] = []
+        faults.append(entry)
+        faults.sort(key=lambda e: e[0])
+
+    # ---- the tick path ------------------------------------------------------------------------
+    def analog(self, channel: int, joint_angles: Array, foot_forces: Array) -> float:
+        """The noiseless, unfiltered, unclipped reading of `channel` in counts."""
+        kind = self.kind[channel]
+        if kind == _POT:
+            q = float(joint_angles[self.index[channel]])
+            return self.offset[channel] + self.gain[channel] * (q - self.lo[channel])
+        if kind == _STRAIN:
+            fx, fy, fz = foot_forces[self.index[channel]]
+            c0, c1, c2 = self.row[channel]
+            return self.offset[channel] + c0 * float(fx) + c1 * float(fy) + c2 * float(fz)
+        return self.mid
+
+    def sample(self, tick: int, channel: int, joint_angles: Array, foot_forces: Array) -> int:
+        """The ADC counts of `channel` sampled at `tick`. joint_angles: (24,) rad;
+        foot_forces: (6, 3) N, one row per leg in config order, leg frame."""
+        value = self.analog(channel, joint_angles, foot_forces)
+        tau = self._lpf_tau
+        if tau > 0.0:
+            y = self._lpf_state[channel]
+            if y != y:  # first sample: the filter starts settled at its input
+                y = value
+            else:
+                dt = tick - self._lpf_tick[channel]
+                if dt < 0:
+                    raise ValueError(f"channel {channel}: sample at tick {tick} is before tick "
+                                     f"{self._lpf_tick[channel]}")
+                y += (1.0 - math.exp(-dt / tau)) * (value - y)
+            self._lpf_state[channel] = y
+            self._lpf_tick[channel] = tick
+            value = y
+        noise = self.config.noise_counts
+        if noise:
+            value += self._gauss[channel](0.0, noise)
+        faults = self._faults[channel]
+        if faults is not None:
+            for start, kind, offset in faults:
+                if tick < start:
+                    break
+                if kind == "slip":
+                    value += offset
+                elif kind == "saturate_high":
+                    return self.max_count
+                elif kind == "saturate_low":
+                    return 0
+                else:  # stuck
+                    held = self._stuck[channel]
+                    if held is None:
+                        held = self._stuck[channel] = self._quantise(value)
+                    return held
+        return self._quantise(value)
+
+    def _quantise(self, value: float) -> int:
+        c = math.floor(value + 0.5)
+        if c > self.max_count:
+            return self.max_count
+        return c if c > 0 else 0
+
+    # ---- the inverse (what the controller does with the counts) ---------------------------------
+    def foot_force_from_strain(self, leg: int, counts: Array | tuple[int, int, int]) -> Array:
+        """The foot force (N, leg frame) of leg `leg` (index in config order) from its three
+        strain readings (IPF, IPT, OPT counts): f = C^-1 (counts - mid). The same matrix for
+        every leg; `leg` is checked and kept for per-leg calibrations."""
+        if not 0 <= leg < len(self.leg_names):
+            raise ValueError(f"leg {leg} is outside 0..{len(self.leg_names) - 1}")
+        c = np.asarray(counts, dtype=float) - self.mid
+        result: Array = self.inverse @ c
+        return result
+
+    def strain_counts_exact(self, foot_force: Array) -> Array:
+        """C f + mid, unrounded (for tests and calibration tools)."""
+        result: Array = self.matrix @ np.asarray(foot_force, dtype=float) + self.mid
+        return result
