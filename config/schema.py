@@ -370,11 +370,21 @@ class SensorsConfig:
 @dataclass(frozen=True)
 class SimConfig:
     valve_variability: float = 0.0  # pinned: spread of valve gain and delay, 0..1
+    mechanics_hz: int = 1000  # rigid-body step rate; the valves and air run at the tick rate
+    suspended: bool = False  # body held in the air (air-walking)
+    payload_kg: float = 0.0  # a mass hanging on cables under the body (push-ups: 13.6)
+    joint_damping: float = 0.0  # passive viscous damping of every joint, N·m·s/rad
+    seed: int = 1
     pneumatics: PneumaticsConfig = field(default_factory=PneumaticsConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
 
     def __post_init__(self) -> None:
         _require(0.0 <= self.valve_variability <= 1.0, "valve_variability must be 0..1")
+        _require(100 <= self.mechanics_hz <= 10_000, "mechanics_hz must be 100..10000")
+        _require(0.0 <= self.payload_kg <= 100.0, "payload_kg must be 0..100")
+        _require(0.0 <= self.joint_damping <= 100.0, "joint_damping must be 0..100")
+        _require(not (self.suspended and self.payload_kg > 0), "suspended and payload_kg exclude each other")
+        _require(0 <= self.seed < 2**63, "seed must be 0..2**63-1")
 
 
 @dataclass(frozen=True)

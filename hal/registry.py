@@ -15,6 +15,7 @@ if TYPE_CHECKING:
 BACKENDS: dict[str, tuple[str, str]] = {
     "null": ("hal.null", "NullHal"),
     "bench": ("sim_backend.bench_hal", "BenchHal"),
+    "sim": ("sim_backend.sim_hal", "SimHal"),
 }
 
 

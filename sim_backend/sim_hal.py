@@ -1,0 +1,135 @@
+"""`sim`: the virtual Robot 3 behind the HAL — MuJoCo mechanics, pneumatics and sensors, in
+lockstep with the scheduler's ticks.
+
+Multi-rate: the valves and the air follow every tick (`Pneumatics.set_valves` at each write,
+APT changes resolved to the tick inside `advance`); the rigid body steps at `sim.mechanics_hz`
+(1 kHz: every 8 ticks at 8 kHz) with the joint torques the air produced over the step before
+(explicit coupling: the torque of step s is applied over step s + 1). Sensors are sampled at
+the tick the scheduler reads them, from the newest mechanics state.
+
+Tick semantics as the `bench` backend: `write_outputs(k, mask)` is the commanded valve state
+from the start of tick k; `read_channels(k, ...)` samples at tick k; ticks never go back. Not
+real-time in the hardware sense (a mechanics step costs tens of µs), but nothing here does I/O.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Self
+
+import numpy as np
+
+from config.schema import Robot3Config
+from hal.base import Capabilities, Hal
+from hal.errors import HalError
+from sim_backend.mechanics import Mechanics, MechanicsOptions
+from sim_backend.pneumatics import Pneumatics
+from sim_backend.sensors import Sensors
+
+
+def mechanics_options(cfg: Robot3Config) -> MechanicsOptions:
+    sim = cfg.sim
+    return MechanicsOptions(suspended=sim.suspended, payload_kg=sim.payload_kg,
+                            timestep_s=1.0 / sim.mechanics_hz, joint_damping=sim.joint_damping)
+
+
+class SimHal(Hal):
+    name = "sim"
+
+    def __init__(self, cfg: Robot3Config) -> None:
+        super().__init__()
+        if cfg.llc.tick_hz % cfg.sim.mechanics_hz:
+            raise HalError(f"sim: llc.tick_hz {cfg.llc.tick_hz} is not a multiple of "
+                           f"sim.mechanics_hz {cfg.sim.mechanics_hz}")
+        channels = cfg.robot.adc.channels
+        self._caps = Capabilities(
+            analog_channels=channels, adc_bits=cfg.robot.adc.bits, digital_outputs=cfg.robot.valves,
+            max_tick_hz=1_000_000, max_channels_per_slot=channels,
+            samples_all_channels_each_tick=True, has_hardware_safe_state=False,
+        )
+        self.cfg = cfg
+        self.ticks_per_step = cfg.llc.tick_hz // cfg.sim.mechanics_hz
+        self.mechanics = Mechanics.from_config(cfg, mechanics_options(cfg))
+        self.pneumatics = Pneumatics.from_config(cfg)
+        self.sensors = Sensors.from_config(cfg)
+        self._strain = frozenset(ch for leg in cfg.robot.legs for ch in leg.strain_channels)
+        self._reset()
+
+    @classmethod
+    def from_config(cls, cfg: Robot3Config) -> Self:
+        return cls(cfg)
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return self._caps
+
+    def _reset(self) -> None:
+        self.mechanics.reset(self.cfg.sim.seed)
+        self.q = self.mechanics.joint_angles()
+        self.qd = self.mechanics.joint_velocities()
+        self.pneumatics.reset(self.q)
+        self.sensors.reset()
+        self.torques = np.zeros(len(self.q))
+        self._feet: np.ndarray | None = None  # foot forces of the current step, read lazily
+        self.plant_tick = 0  # the mechanics state is at this tick
+        self._tick = 0  # the latest tick written or read
+        self._mask = 0
+
+    # ---- time -----------------------------------------------------------------------------
+    def _advance(self, tick: int) -> None:
+        """Bring the plant to the mechanics step that contains `tick`."""
+        if tick < self._tick:
+            raise HalError(f"sim: tick {tick} after tick {self._tick}")
+        self._tick = tick
+        step = self.ticks_per_step
+        while self.plant_tick + step <= tick:
+            end = self.plant_tick + step
+            torques = self.pneumatics.advance(end, self.q, self.qd)
+            self.mechanics.step(self.torques)  # the torque of the step before: explicit coupling
+            self.torques = torques
+            self.plant_tick = end
+            self.q = self.mechanics.joint_angles()
+            self.qd = self.mechanics.joint_velocities()
+            self._feet = None
+
+    def foot_forces(self) -> np.ndarray:
+        """(6, 3) N per foot, world frame. The strain model takes them as leg-frame forces: with
+        the body level these differ only by the leg's yaw, which the calibration of issue 6
+        absorbs; a per-leg rotation belongs here once the HLC estimates the body attitude."""
+        if self._feet is None:
+            self._feet = self.mechanics.foot_forces()
+        return self._feet
+
+    # ---- the HAL hooks ----------------------------------------------------------------------
+    def _do_open(self) -> None:
+        self._reset()
+
+    def _do_close(self) -> None:
+        pass
+
+    def _do_write(self, tick: int, mask: int) -> None:
+        if tick == -1:  # the safe state: at the latest tick seen
+            tick = self._tick
+        self._advance(tick)
+        if mask != self._mask:
+            self._mask = mask
+            self.pneumatics.set_valves(tick, mask)
+
+    def _do_read(self, tick: int, channels: Sequence[int], out: list[int]) -> None:
+        self._advance(tick)
+        sample, q = self.sensors.sample, self.q
+        # only the strain channels need the foot forces, which cost MuJoCo tens of µs to read
+        feet = self.foot_forces() if not self._strain.isdisjoint(channels) else _NO_FEET
+        for ch in channels:
+            out[ch] = sample(tick, ch, q, feet)
+
+    # ---- truth (not the tick path) ------------------------------------------------------------
+    def body_pose(self) -> tuple[float, float, float, float, float, float]:
+        return self.mechanics.body_pose()
+
+    def describe(self) -> dict[str, object]:
+        return {**super().describe(), "mechanics_hz": self.cfg.sim.mechanics_hz,
+                "suspended": self.cfg.sim.suspended, "payload_kg": self.cfg.sim.payload_kg}
+
+
+_NO_FEET = np.zeros((6, 3))

@@ -1,0 +1,68 @@
+"""The `sim` HAL backend: the virtual Robot 3 (mechanics + pneumatics + sensors) in lockstep."""
+
+from __future__ import annotations
+
+from config import load_config
+from hal import create_hal
+from llc.clock import VirtualClock
+from sim_backend.sim_hal import SimHal
+
+SUSPENDED = ["llc.hal=sim", "sim.suspended=true"]
+
+
+def drive(hal: SimHal, ticks: int, mask: int, channel: int) -> list[int]:
+    """Write `mask` every tick and read `channel` every 8th tick; the counts read."""
+    out = [0] * hal.capabilities.analog_channels
+    got = []
+    for k in range(ticks):
+        hal.write_outputs(k, mask)
+        if k % 8 == 0:
+            hal.read_channels(k, (channel,), out)
+            got.append(out[channel])
+    return got
+
+
+def test_the_registry_builds_it_and_open_is_safe() -> None:
+    cfg = load_config(None, SUSPENDED)
+    hal = create_hal("sim", cfg)
+    assert isinstance(hal, SimHal)
+    hal.open(VirtualClock(cfg.llc.tick_hz))
+    assert hal.last_mask == 0 and not any(hal.pneumatics.valve_energized())
+    hal.close()
+
+
+def test_air_in_the_extensor_and_in_the_flexor_move_the_joint_opposite_ways() -> None:
+    cfg = load_config(None, SUSPENDED)
+    joint = cfg.robot.joints[3]  # L1.ctf
+    results = {}
+    for side, valve in (("ext", joint.extensor_valve), ("flex", joint.flexor_valve)):
+        hal = SimHal(cfg)
+        hal.open(VirtualClock(cfg.llc.tick_hz))
+        counts = drive(hal, 2400, 1 << valve, joint.pot_channel)  # 0.3 s
+        hal.close()
+        results[side] = counts[-1] - counts[0]
+    assert results["ext"] > 20 and results["flex"] < -20, results
+
+
+def test_the_same_config_gives_the_same_counts() -> None:
+    cfg = load_config(None, ["llc.hal=sim"])
+    runs = []
+    for _ in range(2):
+        hal = SimHal(cfg)
+        hal.open(VirtualClock(cfg.llc.tick_hz))
+        runs.append(drive(hal, 800, 0b1010 << 8, cfg.robot.joints[4].pot_channel))
+        hal.close()
+    assert runs[0] == runs[1]
+
+
+def test_strain_channels_read_the_feet_standing_on_the_ground() -> None:
+    cfg = load_config(None, ["llc.hal=sim"])
+    hal = SimHal(cfg)
+    hal.open(VirtualClock(cfg.llc.tick_hz))
+    strain = cfg.robot.legs[0].strain_channels
+    out = [0] * cfg.robot.adc.channels
+    for k in range(800):
+        hal.write_outputs(k, 0)
+    hal.read_channels(800, strain, out)
+    hal.close()
+    assert any(abs(out[ch] - 2048) > 5 for ch in strain)  # the ground pushes on the foot
