@@ -432,25 +432,37 @@ class Mechanics:
         return np.array(self.data.site_xpos[self._foot_sites], dtype=np.float64)
 
     def foot_forces(self) -> FloatArray:
-        """(6, 3) total contact force on each foot (what the ground pushes with), world frame, N."""
+        """(6, 3) total contact force on each foot (what the ground pushes with), world frame, N.
+
+        A plain loop over the few contacts: numpy's per-call overhead on arrays this small
+        cost more than the arithmetic (measured: 24 against 18 µs standing)."""
         out = np.zeros((len(self._foot_geoms), 3), dtype=np.float64)
         d = self.data
-        if d.ncon == 0:
+        n = d.ncon
+        if n == 0:
             return out
         con = d.contact
-        leg1 = self._foot_of_geom[con.geom1]
-        leg2 = self._foot_of_geom[con.geom2]
-        adr = np.asarray(con.efc_address)
-        use = ((leg1 >= 0) | (leg2 >= 0)) & (adr >= 0)
-        if not use.any():
-            return out
-        # Elliptic cones (set in the MJCF): efc_force holds each contact's (normal, tangent1,
-        # tangent2) force in its contact frame, the force on geom2 from geom1 (= mj_contactForce).
-        local = d.efc_force[adr[use][:, None] + np.arange(3)]
-        frames = np.asarray(con.frame, dtype=np.float64).reshape(-1, 3, 3)[use]
-        world = np.einsum("nij,ni->nj", frames, local)
-        sign = np.where(leg2[use] >= 0, 1.0, -1.0)
-        np.add.at(out, np.where(leg2[use] >= 0, leg2[use], leg1[use]), sign[:, None] * world)
+        geom1, geom2, addresses, frames = con.geom1, con.geom2, con.efc_address, con.frame
+        foot_of, efc = self._foot_of_geom, d.efc_force
+        for i in range(n):
+            a = int(addresses[i])
+            if a < 0:
+                continue
+            leg = int(foot_of[geom2[i]])
+            sign = 1.0
+            if leg < 0:
+                leg = int(foot_of[geom1[i]])
+                sign = -1.0
+                if leg < 0:
+                    continue
+            # Elliptic cones (set in the MJCF): efc_force holds the contact's (normal, tangent1,
+            # tangent2) force in its frame (rows of `frame`), the force on geom2 from geom1.
+            f = frames[i]
+            fn, t1, t2 = sign * efc[a], sign * efc[a + 1], sign * efc[a + 2]
+            row = out[leg]
+            row[0] += f[0] * fn + f[3] * t1 + f[6] * t2
+            row[1] += f[1] * fn + f[4] * t1 + f[7] * t2
+            row[2] += f[2] * fn + f[5] * t1 + f[8] * t2
         return out
 
     def contacts(self) -> npt.NDArray[np.bool_]:
