@@ -374,6 +374,9 @@ class SimConfig:
     suspended: bool = False  # body held in the air (air-walking)
     payload_kg: float = 0.0  # a mass hanging on cables under the body (push-ups: 13.6)
     joint_damping: float = 0.0  # passive viscous damping of every joint, N·m·s/rad
+    # external shoves on the body: (time_s, fx_n, fy_n, fz_n, duration_s), world frame
+    shoves: tuple[tuple[float, float, float, float, float], ...] = ()
+    terrain_steps: tuple[tuple[float, float], ...] = ()  # (x_m, height_m): ground height from x on
     seed: int = 1
     pneumatics: PneumaticsConfig = field(default_factory=PneumaticsConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
@@ -384,6 +387,12 @@ class SimConfig:
         _require(0.0 <= self.payload_kg <= 100.0, "payload_kg must be 0..100")
         _require(0.0 <= self.joint_damping <= 100.0, "joint_damping must be 0..100")
         _require(not (self.suspended and self.payload_kg > 0), "suspended and payload_kg exclude each other")
+        for i, (t, fx, fy, fz, d) in enumerate(self.shoves):
+            _require(t >= 0 and d > 0, f"shoves[{i}]: time_s must be >= 0 and duration_s > 0")
+            _require(max(abs(fx), abs(fy), abs(fz)) <= 1e4, f"shoves[{i}]: force above 10 kN")
+        xs = [x for x, _ in self.terrain_steps]
+        _require(xs == sorted(set(xs)), "terrain_steps: x_m must be strictly increasing")
+        _require(all(abs(h) <= 0.5 for _, h in self.terrain_steps), "terrain_steps: |height_m| <= 0.5")
         _require(0 <= self.seed < 2**63, "seed must be 0..2**63-1")
 
 

@@ -29,8 +29,10 @@ from sim_backend.sensors import Sensors
 
 def mechanics_options(cfg: Robot3Config) -> MechanicsOptions:
     sim = cfg.sim
-    return MechanicsOptions(suspended=sim.suspended, payload_kg=sim.payload_kg,
-                            timestep_s=1.0 / sim.mechanics_hz, joint_damping=sim.joint_damping)
+    shoves = tuple((t, (fx, fy, fz), d) for t, fx, fy, fz, d in sim.shoves)
+    return MechanicsOptions(suspended=sim.suspended, payload_kg=sim.payload_kg, shoves=shoves,
+                            terrain_steps=sim.terrain_steps, timestep_s=1.0 / sim.mechanics_hz,
+                            joint_damping=sim.joint_damping)
 
 
 class SimHal(Hal):
@@ -126,6 +128,19 @@ class SimHal(Hal):
     # ---- truth (not the tick path) ------------------------------------------------------------
     def body_pose(self) -> tuple[float, float, float, float, float, float]:
         return self.mechanics.body_pose()
+
+    def truth(self) -> dict[str, object]:
+        """What the plant is really doing now, for the log (issue 5) and tools; not the tick path."""
+        return {
+            "tick": self.plant_tick,
+            "body_pose": self.mechanics.body_pose(),
+            "joint_angles_rad": self.q.tolist(),
+            "joint_velocities_rad_s": self.qd.tolist(),
+            "chamber_pressures_pa": self.pneumatics.chamber_pressures_pa().tolist(),
+            "joint_torques_nm": self.torques.tolist(),
+            "foot_forces_n": self.foot_forces().tolist(),
+            "contacts": self.mechanics.contacts().tolist(),
+        }
 
     def describe(self) -> dict[str, object]:
         return {**super().describe(), "mechanics_hz": self.cfg.sim.mechanics_hz,

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import json
+
+import pytest
+
 from config import load_config
 from hal import create_hal
 from llc.clock import VirtualClock
 from sim_backend.sim_hal import SimHal
+from tools.cli import main
 
 SUSPENDED = ["llc.hal=sim", "sim.suspended=true"]
 
@@ -66,3 +71,31 @@ def test_strain_channels_read_the_feet_standing_on_the_ground() -> None:
     hal.read_channels(800, strain, out)
     hal.close()
     assert any(abs(out[ch] - 2048) > 5 for ch in strain)  # the ground pushes on the foot
+
+
+def test_a_shove_from_config_pushes_the_body_and_truth_reports_it() -> None:
+    pushed = load_config(None, ["llc.hal=sim", "sim.shoves=[[0.05, 300.0, 0.0, 0.0, 0.05]]"])
+    still = load_config(None, ["llc.hal=sim"])
+    xs = []
+    for cfg in (pushed, still):
+        hal = SimHal(cfg)
+        hal.open(VirtualClock(cfg.llc.tick_hz))
+        drive(hal, 1600, 0, 0)  # 0.2 s, valves off
+        truth = hal.truth()
+        hal.close()
+        xs.append(truth["body_pose"][0])  # type: ignore[index]
+        assert len(truth["chamber_pressures_pa"]) == 48  # type: ignore[arg-type]
+    assert xs[0] > xs[1] + 0.005  # pushed forward (+x)
+
+
+def test_the_lockstep_sim_runs_the_whole_robot_on_the_sim_hal(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--speed", "max", "--hal", "sim", "--duration", "0.5", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["hal"] == "sim" and s["ticks"] == 4000 and s["valves_safe_at_end"] is True
+    assert s["sensor_frames_received"] == s["sensor_frames_sent"] == 40 and s["watchdog_trips"] == 0
+
+
+def test_bad_shoves_and_terrain_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    bad = "sim.shoves=[[0.1, 1.0, 0.0, 0.0, 0.0]]"
+    assert main(["sim", "--speed", "max", "--hal", "sim", "--set", bad]) == 2
+    assert "shoves[0]" in capsys.readouterr().err
