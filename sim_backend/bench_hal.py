@@ -28,21 +28,23 @@ from hal.null import NullHal
 from sim_backend.bench_plant import BenchPlant, JointTruth
 
 
+def plant_capabilities(cfg: Robot3Config) -> Capabilities:
+    """What a simulated plant can do: any channel at any tick, as fast as the work allows, and
+    no outputs that go safe by themselves (there is no hardware to do it)."""
+    channels = cfg.robot.adc.channels
+    return Capabilities(
+        analog_channels=channels, adc_bits=cfg.robot.adc.bits, digital_outputs=cfg.robot.valves,
+        max_tick_hz=1_000_000, max_channels_per_slot=channels, samples_all_channels_each_tick=True,
+        has_hardware_safe_state=False,
+    )
+
+
 class BenchHal(Hal):
     name = "bench"
 
     def __init__(self, cfg: Robot3Config) -> None:
         super().__init__()
-        channels = cfg.robot.adc.channels
-        self._caps = Capabilities(
-            analog_channels=channels,
-            adc_bits=cfg.robot.adc.bits,
-            digital_outputs=cfg.robot.valves,
-            max_tick_hz=1_000_000,
-            max_channels_per_slot=channels,
-            samples_all_channels_each_tick=True,
-            has_hardware_safe_state=False,
-        )
+        self._caps = plant_capabilities(cfg)
         self.plant = BenchPlant(cfg)
         self._readers = self.plant.readers
         self._mask = 0  # the CPT the plant has been given

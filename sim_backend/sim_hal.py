@@ -22,6 +22,7 @@ import numpy as np
 from config.schema import Robot3Config
 from hal.base import Capabilities, Hal
 from hal.errors import HalError
+from sim_backend.bench_hal import plant_capabilities
 from sim_backend.mechanics import Mechanics, MechanicsOptions
 from sim_backend.pneumatics import Pneumatics
 from sim_backend.sensors import Sensors
@@ -43,12 +44,7 @@ class SimHal(Hal):
         if cfg.llc.tick_hz % cfg.sim.mechanics_hz:
             raise HalError(f"sim: llc.tick_hz {cfg.llc.tick_hz} is not a multiple of "
                            f"sim.mechanics_hz {cfg.sim.mechanics_hz}")
-        channels = cfg.robot.adc.channels
-        self._caps = Capabilities(
-            analog_channels=channels, adc_bits=cfg.robot.adc.bits, digital_outputs=cfg.robot.valves,
-            max_tick_hz=1_000_000, max_channels_per_slot=channels,
-            samples_all_channels_each_tick=True, has_hardware_safe_state=False,
-        )
+        self._caps = plant_capabilities(cfg)
         self.cfg = cfg
         self.ticks_per_step = cfg.llc.tick_hz // cfg.sim.mechanics_hz
         self.mechanics = Mechanics.from_config(cfg, mechanics_options(cfg))
