@@ -371,6 +371,7 @@ class SensorsConfig:
 class SimConfig:
     valve_variability: float = 0.0  # pinned: spread of valve gain and delay, 0..1
     mechanics_hz: int = 1000  # rigid-body step rate; the valves and air run at the tick rate
+    spread_ticks: int = 2  # the rigid-body step runs this many ticks after the air's (sim_hal)
     suspended: bool = False  # body held in the air (air-walking)
     payload_kg: float = 0.0  # a mass hanging on cables under the body (push-ups: 13.6)
     joint_damping: float = 0.0  # passive viscous damping of every joint, N·m·s/rad
@@ -384,6 +385,7 @@ class SimConfig:
     def __post_init__(self) -> None:
         _require(0.0 <= self.valve_variability <= 1.0, "valve_variability must be 0..1")
         _require(100 <= self.mechanics_hz <= 10_000, "mechanics_hz must be 100..10000")
+        _require(0 <= self.spread_ticks <= 64, "spread_ticks must be 0..64")
         _require(0.0 <= self.payload_kg <= 100.0, "payload_kg must be 0..100")
         _require(0.0 <= self.joint_damping <= 100.0, "joint_damping must be 0..100")
         _require(not (self.suspended and self.payload_kg > 0), "suspended and payload_kg exclude each other")

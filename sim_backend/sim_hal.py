@@ -47,6 +47,7 @@ class SimHal(Hal):
         self._caps = plant_capabilities(cfg)
         self.cfg = cfg
         self.ticks_per_step = cfg.llc.tick_hz // cfg.sim.mechanics_hz
+        self.spread = min(cfg.sim.spread_ticks, self.ticks_per_step - 1)
         self.mechanics = Mechanics.from_config(cfg, mechanics_options(cfg))
         self.pneumatics = Pneumatics.from_config(cfg)
         self.sensors = Sensors.from_config(cfg)
@@ -69,26 +70,44 @@ class SimHal(Hal):
         self.sensors.reset()
         self.torques = np.zeros(len(self.q))
         self._feet: np.ndarray | None = None  # foot forces of the current step, read lazily
-        self.plant_tick = 0  # the mechanics state is at this tick
+        self.plant_tick = 0  # the air is at this tick; the rigid body too unless a step is pending
+        self._pending: np.ndarray | None = None  # torques of a rigid-body step not yet taken
+        self._pending_due = 0
         self._tick = 0  # the latest tick written or read
         self._mask = 0
 
     # ---- time -----------------------------------------------------------------------------
     def _advance(self, tick: int) -> None:
-        """Bring the plant to the mechanics step that contains `tick`."""
+        """Bring the plant to `tick`: the air to the last mechanics boundary at or before it,
+        the rigid body `sim.spread_ticks` after that boundary.
+
+        Why spread: on the real-time clock the whole plant step (air ~55 µs, MuJoCo ~45 µs, foot
+        forces ~20 µs) in one 125 µs tick makes that tick late; the air at the boundary and the
+        rigid body a few ticks later each fit. The rigid body's step only needs the torque of
+        the boundary before (explicit coupling), so deferring it changes nothing but when its
+        result is seen: a sensor read in the `spread_ticks` after a boundary sees the body as it
+        was one mechanics step earlier."""
         if tick < self._tick:
             raise HalError(f"sim: tick {tick} after tick {self._tick}")
         self._tick = tick
         step = self.ticks_per_step
-        while self.plant_tick + step <= tick:
+        while True:
+            pending = self._pending
+            if pending is not None and (tick >= self._pending_due or self.plant_tick + step <= tick):
+                self.mechanics.step(pending)  # [plant_tick - step, plant_tick) with its torque
+                self._pending = None
+                self.q = self.mechanics.joint_angles()
+                self.qd = self.mechanics.joint_velocities()
+                self._feet = None
+                continue
+            if self.plant_tick + step > tick:
+                return
             end = self.plant_tick + step
             torques = self.pneumatics.advance(end, self.q, self.qd)
-            self.mechanics.step(self.torques)  # the torque of the step before: explicit coupling
+            self._pending = self.torques  # the torque of the step before: explicit coupling
+            self._pending_due = end + self.spread
             self.torques = torques
             self.plant_tick = end
-            self.q = self.mechanics.joint_angles()
-            self.qd = self.mechanics.joint_velocities()
-            self._feet = None
 
     def foot_forces(self) -> np.ndarray:
         """(6, 3) N per foot, world frame. The strain model takes them as leg-frame forces: with

@@ -99,3 +99,21 @@ def test_bad_shoves_and_terrain_are_refused(capsys: pytest.CaptureFixture[str]) 
     bad = "sim.shoves=[[0.1, 1.0, 0.0, 0.0, 0.0]]"
     assert main(["sim", "--speed", "max", "--hal", "sim", "--set", bad]) == 2
     assert "shoves[0]" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("spread", [0, 2])
+def test_no_tick_does_both_the_air_and_the_rigid_body_unless_told_to(spread: int) -> None:
+    cfg = load_config(None, ["llc.hal=sim", f"sim.spread_ticks={spread}"])
+    hal = SimHal(cfg)
+    hal.open(VirtualClock(cfg.llc.tick_hz))
+    work: list[tuple[int, str]] = []
+    air, body = hal.pneumatics.advance, hal.mechanics.step
+    hal.pneumatics.advance = lambda *a: (work.append((tick, "air")), air(*a))[1]  # type: ignore[method-assign]
+    hal.mechanics.step = lambda *a: (work.append((tick, "body")), body(*a))[1]  # type: ignore[method-assign]
+    for tick in range(80):
+        hal.write_outputs(tick, 0)
+    hal.close()
+    air_ticks = [t for t, w in work if w == "air"]
+    body_ticks = [t for t, w in work if w == "body"]
+    assert air_ticks == list(range(8, 80, 8))
+    assert body_ticks == [t + spread for t in air_ticks if t + spread < 80]
