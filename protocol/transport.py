@@ -237,7 +237,8 @@ class LoopbackTransport(Transport):
 
     def _read(self, max_bytes: int) -> bytes:
         data = bytes(self._inbox[:max_bytes])
-        del self._inbox[:max_bytes]
+        # delete what was copied, not max_bytes: a writer thread may have appended meanwhile
+        del self._inbox[:len(data)]
         return data
 
     def _close(self) -> None:

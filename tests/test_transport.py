@@ -436,3 +436,30 @@ def test_the_relay_command_refuses_a_bad_option_naming_it(capsys: pytest.Capture
     assert main(["--ber", "2"]) == 2
     err = capsys.readouterr().err
     assert "bit_error_rate" in err and "2.0" in err
+
+
+def test_loopback_loses_nothing_when_another_thread_writes_during_reads() -> None:
+    import threading
+
+    from protocol.transport import loopback_pair
+
+    a, b = loopback_pair(capacity=1 << 20)
+    payload = bytes(range(256)) * 400
+
+    def writer() -> None:
+        for i in range(0, len(payload), 7):
+            while a.write(payload[i:i + 7]) == 0:
+                pass
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as possible: the race shows at once
+    try:
+        thread = threading.Thread(target=writer)
+        thread.start()
+        got = bytearray()
+        while thread.is_alive():
+            got += b.read(4096)
+        thread.join()
+        got += b.read(1 << 20)  # what came after the last read in the loop
+    finally:
+        sys.setswitchinterval(switch)
+    assert bytes(got) == payload
