@@ -4,7 +4,7 @@ Two threads in one process, split so that nothing in the tick path waits on I/O 
 Figure 26 problem: a tick that shares its time with the serial port misses deadlines):
 
 - **The tick thread** runs `TickLoop` on the real-time clock (`RealtimeSetup` applied), the HAL
-  and the scheduler core with `LinkDutyLaw` as its control law. The law reads one attribute,
+  and the scheduler core with `OpenLoopDuty` as its control law. The law reads one attribute,
   the duty snapshot the link thread published (a tuple, replaced whole by one assignment:
   atomic under the GIL, so no lock is taken and no torn value is ever read). At the slot where
   the frame's last channel has been sampled, the slot hook `SensorTap` copies the counts into a
@@ -42,13 +42,13 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from config.schema import RealtimeConfig, Robot3Config
 from hal.base import Hal
 from llc.frames import FrameRecord
-from llc.laws import Duty
+from llc.laws import OpenLoopDuty
 from llc.rtclock import RealTimeClock
 from llc.rtsetup import RealtimeSetup, StepResult
 from llc.runner import TickLoop
@@ -95,56 +95,6 @@ def link_thread_setup(rt: RealtimeConfig) -> list[StepResult]:
     return results
 
 
-class LinkDutyLaw:
-    """The control law of the LLC under HLC command: newest DUTY_CYCLES, per joint mode.
-
-    The link thread calls `publish` (or `publish_safe`) between periods; the tick thread calls
-    `duty`, which is one attribute read and one tuple index. A joint in open-loop mode gets
-    (extensor %, flexor %) from valves `extensor_valve`/`flexor_valve` of the newest
-    DUTY_CYCLES, or 0/0 before the first one; any other joint, and every joint while the link
-    is safe (no session, watchdog), gets None: disabled, both valves de-energized and no
-    pretension. Not 0/0: under `predicted` PWM an enabled joint at 0 % is still pretensioned
-    (energized D ticks before each period), so only "disabled" is the all-valves-off state.
-    A new snapshot takes effect at each joint's next period start, within one PWM period.
-    """
-
-    def __init__(self, valve_of_joint: Sequence[tuple[int, int]]) -> None:
-        self.valve_of_joint = tuple(valve_of_joint)
-        self.snapshot: tuple[Duty, ...] | None = None  # None: safe (every joint disabled)
-        self.publications = 0
-
-    @classmethod
-    def from_config(cls, cfg: Robot3Config) -> LinkDutyLaw:
-        return cls([(j.extensor_valve, j.flexor_valve) for j in cfg.robot.joints])
-
-    def publish(self, duties: Sequence[int] | None, open_loop: Sequence[bool]) -> None:
-        """New commanded state (link thread): `duties` by valve, or None if none received yet;
-        `open_loop[j]` whether joint j is in open-loop mode. Not real-time."""
-        snap: list[Duty] = []
-        for joint, (ext, flex) in enumerate(self.valve_of_joint):
-            if not open_loop[joint]:
-                snap.append(None)
-            elif duties is None:
-                snap.append((0.0, 0.0))
-            else:
-                snap.append((float(duties[ext]), float(duties[flex])))
-        self.snapshot = tuple(snap)  # one store: the tick sees the old tuple or the new one
-        self.publications += 1
-
-    def publish_safe(self) -> None:
-        self.snapshot = None
-        self.publications += 1
-
-    @property
-    def safe(self) -> bool:
-        return self.snapshot is None
-
-    def duty(self, joint: int, tick: int, period: int, raw: Sequence[int]) -> Duty:
-        """Real-time: one attribute read, one index."""
-        snap = self.snapshot
-        return None if snap is None else snap[joint]
-
-
 class SensorTap:
     """The slot hook: hands each frame's counts to the link thread the moment they are in.
 
@@ -178,7 +128,7 @@ class LlcLink:
     counters (read here).
     """
 
-    def __init__(self, cfg: Robot3Config, transport: Transport, law: LinkDutyLaw, tap: SensorTap,
+    def __init__(self, cfg: Robot3Config, transport: Transport, law: OpenLoopDuty, tap: SensorTap,
                  loop: TickLoop, clock: RealTimeClock, *, session_id: int = 0,
                  time_ns: TimeNs = time.perf_counter_ns, realtime: bool = False) -> None:
         self.cfg = cfg
@@ -410,7 +360,7 @@ class LlcDaemon:
         self.transport = transport
         self.hal = hal
         self.clock = clock or RealTimeClock(cfg.llc.tick_hz, cfg.realtime.spin_s)
-        self.law = LinkDutyLaw.from_config(cfg)
+        self.law = OpenLoopDuty.from_config(cfg)
         self.scheduler = TickScheduler.from_config(cfg, self.law)
         n = self.scheduler.n
         sampling = [slot for slot in range(n) if self.scheduler.channels(slot)]

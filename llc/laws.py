@@ -10,7 +10,10 @@ The spring-like position controller of a later issue is one more implementation.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
+
+if TYPE_CHECKING:
+    from config.schema import Robot3Config
 
 Duty = tuple[float, float] | None
 
@@ -40,80 +43,51 @@ class ConstantDuty:
 
 
 class OpenLoopDuty:
-    """Externally commanded duties, newest wins: one value per valve.
+    """Externally commanded duties, newest wins: the LLC's law under HLC command (DUTY_CYCLES
+    and each joint's mode), or a test's or a tool's.
 
-    `command()` is the writer's side (the link, a test, a duty file); the law reads whatever
-    is there when the joint's period begins, so a duty change takes effect at that joint's
-    next period start. Element writes of a list are atomic in CPython, so the writer may be
-    another thread. Duties start at 0 and joints start enabled.
+    The writer (the link thread) calls `publish` (or `publish_safe`) between periods; the tick thread calls
+    `duty`, which is one attribute read and one tuple index. A joint in open-loop mode gets
+    (extensor %, flexor %) from valves `extensor_valve`/`flexor_valve` of the newest
+    DUTY_CYCLES, or 0/0 before the first one; any other joint, and every joint while the link
+    is safe (no session, watchdog), gets None: disabled, both valves de-energized and no
+    pretension. Not 0/0: under `predicted` PWM an enabled joint at 0 % is still pretensioned
+    (energized D ticks before each period), so only "disabled" is the all-valves-off state.
+    A new snapshot takes effect at each joint's next period start, within one PWM period.
     """
 
-    def __init__(self, valve_of_joint: Sequence[tuple[int, int]], valves: int) -> None:
-        self._valves = tuple(valve_of_joint)
-        self._duty = [0.0] * valves
-        self._enabled = [True] * len(self._valves)
+    def __init__(self, valve_of_joint: Sequence[tuple[int, int]]) -> None:
+        self.valve_of_joint = tuple(valve_of_joint)
+        self.snapshot: tuple[Duty, ...] | None = None  # None: safe (every joint disabled)
+        self.publications = 0
 
-    def command(self, duties: Sequence[float]) -> None:
-        """Set every valve's duty (percent). Not validated here: the scheduler clamps."""
-        if len(duties) != len(self._duty):
-            raise ValueError(f"expected {len(self._duty)} duties, got {len(duties)}")
-        for valve, value in enumerate(duties):
-            self._duty[valve] = value
+    @classmethod
+    def from_config(cls, cfg: Robot3Config) -> OpenLoopDuty:
+        return cls([(j.extensor_valve, j.flexor_valve) for j in cfg.robot.joints])
 
-    def set_enabled(self, joint: int, enabled: bool) -> None:
-        self._enabled[joint] = enabled
+    def publish(self, duties: Sequence[int] | None, open_loop: Sequence[bool]) -> None:
+        """New commanded state (link thread): `duties` by valve, or None if none received yet;
+        `open_loop[j]` whether joint j is in open-loop mode. Not real-time."""
+        snap: list[Duty] = []
+        for joint, (ext, flex) in enumerate(self.valve_of_joint):
+            if not open_loop[joint]:
+                snap.append(None)
+            elif duties is None:
+                snap.append((0.0, 0.0))
+            else:
+                snap.append((float(duties[ext]), float(duties[flex])))
+        self.snapshot = tuple(snap)  # one store: the tick sees the old tuple or the new one
+        self.publications += 1
 
-    def duty(self, joint: int, tick: int, period: int, raw: Sequence[int]) -> Duty:
-        if not self._enabled[joint]:
-            return None
-        ext, flex = self._valves[joint]
-        return self._duty[ext], self._duty[flex]
+    def publish_safe(self) -> None:
+        self.snapshot = None
+        self.publications += 1
 
-
-class DutySchedule:
-    """Duties by period index from a table of rows (period, duty of every valve), as in the
-    `--duty-file` CSV of the contracts: a row holds from its period until the next row."""
-
-    def __init__(self, rows: Sequence[tuple[int, Sequence[int]]],
-                 valve_of_joint: Sequence[tuple[int, int]]) -> None:
-        ordered = sorted(rows, key=lambda row: row[0])
-        self._starts = [row[0] for row in ordered]
-        self._rows = [tuple(row[1]) for row in ordered]
-        self._valves = tuple(valve_of_joint)
-        self._cursor = [0] * len(self._valves)  # per joint: row index in force
+    @property
+    def safe(self) -> bool:
+        return self.snapshot is None
 
     def duty(self, joint: int, tick: int, period: int, raw: Sequence[int]) -> Duty:
-        index = self._cursor[joint]
-        # periods only move forward, so the cursor only moves forward: O(1) per call
-        while index + 1 < len(self._starts) and self._starts[index + 1] <= period:
-            index += 1
-        self._cursor[joint] = index
-        if not self._starts or period < self._starts[index]:
-            return 0.0, 0.0
-        row = self._rows[index]
-        ext, flex = self._valves[joint]
-        return float(row[ext]), float(row[flex])
-
-
-class TriangleSweep:
-    """A demonstration open-loop pattern: each joint's extensor and flexor duties follow
-    antiphase triangle waves between `low` and `high`, staggered from joint to joint, so
-    that every valve's duty changes period by period and every plant moves."""
-
-    def __init__(self, joints: int, pwm_hz: int, sweep_s: float = 2.0,
-                 low: float = 20.0, high: float = 80.0) -> None:
-        periods = max(2, round(sweep_s * pwm_hz))
-        span = high - low
-        wave = []
-        for k in range(periods):
-            phase = k / periods
-            tri = 2 * phase if phase < 0.5 else 2 * (1 - phase)
-            wave.append(low + span * tri)
-        self._wave = tuple(wave)
-        self._offset = tuple(j * periods // max(joints, 1) for j in range(joints))
-        self._half = periods // 2
-
-    def duty(self, joint: int, tick: int, period: int, raw: Sequence[int]) -> Duty:
-        wave = self._wave
-        k = (period + self._offset[joint]) % len(wave)
-        return wave[k], wave[(k + self._half) % len(wave)]
+        """Real-time: one attribute read, one index."""
+        snap = self.snapshot
+        return None if snap is None else snap[joint]

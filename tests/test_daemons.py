@@ -20,9 +20,9 @@ from hal.null import NullHal
 from hlc.daemon import HlcDaemon, SensorStats
 from hlc.scenarios import Command, OpenLoopScenario, SweepScenario, enable_all
 from llc.clock import VirtualClock
-from llc.daemon import LinkDutyLaw, LlcDaemon, SensorTap
+from llc.daemon import LlcDaemon, SensorTap
 from llc.dutyfile import DutyRow
-from llc.laws import ConstantDuty
+from llc.laws import ConstantDuty, OpenLoopDuty
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
 from protocol import catalog as cat
@@ -51,7 +51,7 @@ def _until(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
 
 def test_link_duty_law_maps_duty_cycles_to_joints_by_the_configs_valves() -> None:
     cfg = _cfg()
-    law = LinkDutyLaw.from_config(cfg)
+    law = OpenLoopDuty.from_config(cfg)
     duties = [v % 101 for v in range(cfg.robot.valves)]
     open_loop = [True] * len(cfg.robot.joints)
     open_loop[3] = False
@@ -68,7 +68,7 @@ def test_link_duty_law_maps_duty_cycles_to_joints_by_the_configs_valves() -> Non
 
 def test_link_duty_law_is_disabled_when_safe_and_the_scheduler_drives_nothing() -> None:
     cfg = _cfg("llc.pulse_scheme=predicted")  # where 0 % would still pretension a valve
-    law = LinkDutyLaw.from_config(cfg)
+    law = OpenLoopDuty.from_config(cfg)
     law.publish([60] * cfg.robot.valves, [True] * len(cfg.robot.joints))
     sched = TickScheduler.from_config(cfg, law)
     hal = NullHal.from_config(cfg)

@@ -126,14 +126,15 @@ def test_duty_change_takes_effect_only_at_the_period_start() -> None:
 
     cfg = CFG["simple"]
     valves = [(j.extensor_valve, j.flexor_valve) for j in cfg.robot.joints]
-    law = OpenLoopDuty(valves, 48)
-    law.command([20.0] * 48)
+    law = OpenLoopDuty(valves)
+    open_loop = [True] * len(valves)
+    law.publish([20] * 48, open_loop)
     sched = TickScheduler.from_config(cfg, law)
     first = sched.plan.joint_first_period[0]
     masks = []
     for tick in range(first + 350):
         if tick == first + 110:  # 10 ticks into the second period
-            law.command([70.0] * 48)
+            law.publish([70] * 48, open_loop)
         masks.append(sched.step(tick))
     bits = [bool(m & 1) for m in masks]  # bits[k] is the mask written at k+1
     got = runs(bits[first:])

@@ -1,6 +1,6 @@
 """`robot3 sim --speed max|FACTOR`: LLC, HLC, link emulator and plant in lockstep, one process.
 
-The same cores as the two daemons — the LLC's scheduler, `LinkDutyLaw`, `SensorTap` and link
+The same cores as the two daemons — the LLC's scheduler, `OpenLoopDuty`, `SensorTap` and link
 logic (`llc.daemon.LlcLink`), the HLC's session and scenario (`hlc.daemon.HlcDaemon`) — joined
 by the emulated 115200 bps line (`protocol.emulator`) on one virtual clock, so a run is
 deterministic (same config, scenario and seeds: the same bytes on the wire and the same valve
@@ -29,8 +29,9 @@ from hal import create_hal
 from hlc.daemon import HlcDaemon
 from hlc.scenarios import Scenario
 from llc.clock import VirtualClock
-from llc.daemon import LinkDutyLaw, LlcLink, SensorTap
+from llc.daemon import LlcLink, SensorTap
 from llc.frames import FrameRecord
+from llc.laws import OpenLoopDuty
 from llc.rtclock import RealTimeClock
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
@@ -95,7 +96,7 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     down = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=2), label="downlink")
     llc_end, hlc_end = LineEnd("llc", up, down, vt), LineEnd("hlc", down, up, vt)
 
-    law = LinkDutyLaw.from_config(cfg)
+    law = OpenLoopDuty.from_config(cfg)
     scheduler = TickScheduler.from_config(cfg, law)
     n = scheduler.n
     sampling = [slot for slot in range(n) if scheduler.channels(slot)]
