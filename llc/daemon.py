@@ -7,9 +7,9 @@ Figure 26 problem: a tick that shares its time with the serial port misses deadl
   and the scheduler core with `OpenLoopDuty` as its control law. The law reads one attribute,
   the duty snapshot the link thread published (a tuple, replaced whole by one assignment:
   atomic under the GIL, so no lock is taken and no torn value is ever read). At the slot where
-  the frame's last channel has been sampled, the slot hook `SensorTap` copies the counts into a
-  tuple and appends (first tick, counts) to a bounded deque: O(1), never waits; if the link
-  thread has fallen behind, the oldest frame is dropped and counted.
+  the frame's last channel has been sampled, the slot hook `SensorTap` copies the counts into one
+  of a few preallocated lists (a slice assignment: no allocation, never waits); if the link
+  thread has fallen behind, the oldest frame is overwritten and counted as dropped.
 - **The link thread** does every byte of I/O. It sleeps until the next thing due: the next
   sensor frame or the next PWM period boundary, and reads what has arrived when it wakes
   (`LlcLink._sleep` says why arriving bytes do not wake it). A sensor frame is encoded and
@@ -41,7 +41,6 @@ import dataclasses
 import os
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
@@ -98,25 +97,51 @@ def link_thread_setup(rt: RealtimeConfig) -> list[StepResult]:
 class SensorTap:
     """The slot hook: hands each frame's counts to the link thread the moment they are in.
 
-    Called by `TickLoop` in the tick at `slot` (the frame's last sampling slot). Real-time:
-    one tuple of the latest counts and one `deque.append` (atomic under the GIL; the consumer
-    pops from another thread). A full deque drops its oldest frame, counted in `dropped`.
+    Called by `TickLoop` in the tick at `slot` (the frame's last sampling slot). Real-time and
+    allocation-free: the counts are copied into one of `capacity` preallocated lists (a slice
+    assignment) and the producer's count goes up. One producer (the tick), one consumer (the
+    link thread, `pop`), no lock: the tick never waits. A consumer `capacity` frames behind
+    finds the oldest overwritten; those are counted in `dropped` (stale anyway).
     """
 
     def __init__(self, raw: list[int], slot: int, capacity: int = TAP_CAPACITY) -> None:
         self.raw = raw
         self.slot = slot
         self.capacity = capacity
-        self.frames: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=capacity)
-        self.pushed = 0
-        self.dropped = 0
+        self._counts = [[0] * len(raw) for _ in range(capacity)]
+        self._first_tick = [0] * capacity
+        self.pushed = 0  # written by the tick only
+        self._popped = 0  # written by the consumer only
+        self._skipped = 0
 
     def __call__(self, tick: int) -> None:
-        frames = self.frames
-        if len(frames) == self.capacity:
-            self.dropped += 1  # the append below pushes the oldest out
-        frames.append((tick - self.slot, tuple(self.raw)))
-        self.pushed += 1
+        i = self.pushed % self.capacity
+        self._counts[i][:] = self.raw
+        self._first_tick[i] = tick - self.slot
+        self.pushed += 1  # last: the slot is complete before the consumer can see it
+
+    @property
+    def pending(self) -> int:
+        return min(self.pushed - self._popped, self.capacity)
+
+    @property
+    def dropped(self) -> int:
+        return self._skipped + max(0, self.pushed - self.capacity - self._popped)
+
+    def pop(self) -> tuple[int, tuple[int, ...]] | None:
+        """The oldest frame not yet taken, as (first tick, counts), or None. Not real-time."""
+        while True:
+            pushed = self.pushed
+            if self._popped >= pushed:
+                return None
+            if pushed - self._popped > self.capacity:  # overwritten while we were away
+                self._skipped += pushed - self.capacity - self._popped
+                self._popped = pushed - self.capacity
+            i = self._popped % self.capacity
+            item = self._first_tick[i], tuple(self._counts[i])
+            if self.pushed - self._popped <= self.capacity:  # not overwritten during the copy
+                self._popped += 1
+                return item
 
 
 class LlcLink:
@@ -124,7 +149,7 @@ class LlcLink:
 
     `run()` waits for `started` (set once the clock has its t0), then loops until `stop()`.
     Everything here is outside the tick path; the only things it shares with the tick thread
-    are the law's snapshot (written here), the tap's deque (popped here) and the loop's
+    are the law's snapshot (written here), the tap's ring (popped here) and the loop's
     counters (read here).
     """
 
@@ -213,7 +238,7 @@ class LlcLink:
         4 KiB). Waking on every burst the line delivers (up to one per 0.5 ms from the relay)
         would take the GIL from the tick that often; measured: six times the wake-ups and
         twice the tick overruns."""
-        if self.tap.frames:
+        if self.tap.pending:
             return
         now = self.time_ns()
         due = self.clock.deadline_ns(self.period * self.n)
@@ -237,9 +262,8 @@ class LlcLink:
 
     # ---- transmit ---------------------------------------------------------------------
     def send_sensor_frames(self) -> None:
-        frames = self.tap.frames
-        while frames:
-            first_tick, counts = frames.popleft()
+        while (item := self.tap.pop()) is not None:
+            first_tick, counts = item
             seq, credit, ack = self.session.header(len(self._inbox))
             frame = cat.SensorFrame(tick=first_tick & 0xFFFFFFFF, counts=counts)
             wire = self.codec.encode(frame, seq, credit, ack)

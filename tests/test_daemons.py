@@ -97,8 +97,12 @@ def test_the_slot_hook_hands_over_each_frames_counts_once_per_frame() -> None:
     loop = TickLoop(sched, hal, clock, on_slot=(last, tap))
     loop.run(3 * sched.n)
     assert tap.pushed == 3 and tap.dropped == 1  # capacity 2: the oldest went
-    assert [t for t, _ in tap.frames] == [100, 200]
-    assert all(counts == (2048,) * 42 for _, counts in tap.frames)
+    frames = []
+    while (item := tap.pop()) is not None:
+        frames.append(item)
+    assert [t for t, _ in frames] == [100, 200]
+    assert all(counts == (2048,) * 42 for _, counts in frames)
+    assert tap.dropped == 1 and tap.pending == 0
     with pytest.raises(ValueError):
         TickLoop(sched, hal, clock, on_slot=(sched.n, tap))
 
