@@ -36,8 +36,7 @@ from config.schema import Robot3Config
 from hlc.scenarios import Scenario
 from protocol import catalog as cat
 from protocol.codec import Frame
-from protocol.lockstep import identity
-from protocol.session import HlcSession, LinkState
+from protocol.session import HlcSession, Identity, LinkState
 from protocol.transport import Transport
 from protocol.wire import link_codec
 from protocol.writer import LinkWriter, wait_readable
@@ -118,7 +117,7 @@ class HlcDaemon:
         self.transport = transport
         self.scenario = scenario
         self.time_ns = time_ns
-        self.session = HlcSession(cfg.link, identity(cfg, session_id))
+        self.session = HlcSession(cfg.link, Identity.from_config(cfg, session_id))
         self.session_id = session_id
         self.codec = link_codec(cfg.link, cat.ROLE_HLC)  # plain, or authenticated with a key file
         self.receiver = self.codec.receiver()

@@ -54,8 +54,7 @@ from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
 from protocol import catalog as cat
 from protocol.codec import Frame
-from protocol.lockstep import identity
-from protocol.session import LinkState, LlcSession
+from protocol.session import Identity, LinkState, LlcSession
 from protocol.transport import Transport
 from protocol.wire import link_codec
 from protocol.writer import MAX_WAIT_S, LinkWriter
@@ -160,8 +159,8 @@ class LlcLink:
         self.realtime = realtime  # apply link_thread_setup when the thread starts
         self.rt_steps: list[StepResult] = []
         self.transport = transport
-        # HELLO's identity from the same config on both sides (protocol.lockstep.identity)
-        self.session = LlcSession(cfg.link, identity(cfg, session_id), self.transaction)
+        # HELLO's identity from the same config on both sides (Identity.from_config)
+        self.session = LlcSession(cfg.link, Identity.from_config(cfg, session_id), self.transaction)
         self.law = law
         self.tap = tap
         self.loop = loop

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import statistics
 import time
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -35,23 +34,9 @@ from protocol.session import HlcSession, Identity, LinkCounters, LlcSession, Sta
 Commands = Callable[[int, cat.SensorFrame | None], list[StateMessage]]
 
 
-def config_hash(cfg: Robot3Config) -> int:
-    """What both sides must agree on about the robot: the joint table and the rates."""
-    text = repr((cfg.robot, cfg.llc.tick_hz, cfg.llc.pwm_hz, cfg.llc.slots))
-    return zlib.crc32(text.encode())
-
-
 def bit_error_rate(byte_error_rate: float, bits: int = 8) -> float:
     """The per-bit error rate at which `byte_error_rate` of the data bytes are hit."""
     return 1.0 - float((1.0 - byte_error_rate) ** (1.0 / bits))
-
-
-def identity(cfg: Robot3Config, session_id: int) -> Identity:
-    return Identity(
-        session_id=session_id, config_hash=config_hash(cfg), channels=cfg.robot.adc.channels,
-        valves=cfg.robot.valves, joints=len(cfg.robot.joints), tick_hz=cfg.llc.tick_hz,
-        pwm_hz=cfg.llc.pwm_hz,
-    )
 
 
 def accept_all(message: TxnMessage) -> cat.TxnResult:
@@ -132,8 +117,8 @@ def run_posture_loop(
     up = EmulatedLine(line, label="uplink")
     down = EmulatedLine(LineConfig(baud=cfg.link.baud, bit_error_rate=bit_error_rate, seed=seed + 1),
                         label="downlink")
-    llc = LlcSession(cfg.link, identity(cfg, 0x11C), accept_all)
-    hlc = HlcSession(cfg.link, identity(cfg, 0x41C))
+    llc = LlcSession(cfg.link, Identity.from_config(cfg, 0x11C), accept_all)
+    hlc = HlcSession(cfg.link, Identity.from_config(cfg, 0x41C))
     repair = cfg.link.repair_single_bit
     llc_rx, hlc_rx = FrameDecoder(repair), FrameDecoder(repair)
     periods = max(1, round(seconds * cfg.llc.pwm_hz))

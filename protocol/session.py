@@ -48,11 +48,12 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import zlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from config.schema import LinkConfig
+from config.schema import LinkConfig, Robot3Config
 from protocol import catalog as cat
 from protocol.codec import Frame, encode
 
@@ -105,6 +106,17 @@ class Identity:
     tick_hz: int
     pwm_hz: int
 
+    @classmethod
+    def from_config(cls, cfg: Robot3Config, session_id: int) -> Identity:
+        """Both sides build their identity from their own config; they agree only if the
+        configs agree on the robot (joint table, slots) and the rates (`config_hash`)."""
+        robot_and_rates = repr((cfg.robot, cfg.llc.tick_hz, cfg.llc.pwm_hz, cfg.llc.slots))
+        return cls(
+            session_id=session_id, config_hash=zlib.crc32(robot_and_rates.encode()),
+            channels=cfg.robot.adc.channels, valves=cfg.robot.valves, joints=len(cfg.robot.joints),
+            tick_hz=cfg.llc.tick_hz, pwm_hz=cfg.llc.pwm_hz,
+        )
+
     def hello(self, role: int, credit_window: int) -> cat.Hello:
         return cat.Hello(
             protocol_version=cat.PROTOCOL_VERSION, schema_hash=cat.SCHEMA_HASH,
@@ -141,10 +153,6 @@ class Outgoing(NamedTuple):
 
     def wire(self) -> bytes:
         return encode(self.message, self.seq, self.credit, self.ack)
-
-
-def wire(frames: Iterable[Outgoing]) -> bytes:
-    return b"".join(o.wire() for o in frames)
 
 
 class _Sequence:
