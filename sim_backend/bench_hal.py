@@ -39,16 +39,13 @@ def plant_capabilities(cfg: Robot3Config) -> Capabilities:
     )
 
 
-class BenchHal(Hal):
-    name = "bench"
+class PlantHal(Hal):
+    """Base of the simulated backends: what a simulated plant can do, and the constructor the
+    registry calls. Subclasses build their plant in `__init__(cfg)` and implement the hooks."""
 
     def __init__(self, cfg: Robot3Config) -> None:
         super().__init__()
         self._caps = plant_capabilities(cfg)
-        self.plant = BenchPlant(cfg)
-        self._readers = self.plant.readers
-        self._mask = 0  # the CPT the plant has been given
-        self._tick = 0  # the latest tick seen
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> Self:
@@ -57,6 +54,17 @@ class BenchHal(Hal):
     @property
     def capabilities(self) -> Capabilities:
         return self._caps
+
+
+class BenchHal(PlantHal):
+    name = "bench"
+
+    def __init__(self, cfg: Robot3Config) -> None:
+        super().__init__(cfg)
+        self.plant = BenchPlant(cfg)
+        self._readers = self.plant.readers
+        self._mask = 0  # the CPT the plant has been given
+        self._tick = 0  # the latest tick seen
 
     @property
     def tick(self) -> int:

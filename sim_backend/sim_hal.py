@@ -15,14 +15,12 @@ real-time in the hardware sense (a mechanics step costs tens of µs), but nothin
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Self
 
 import numpy as np
 
 from config.schema import Robot3Config
-from hal.base import Capabilities, Hal
 from hal.errors import HalError
-from sim_backend.bench_hal import plant_capabilities
+from sim_backend.bench_hal import PlantHal
 from sim_backend.mechanics import Mechanics, MechanicsOptions
 from sim_backend.pneumatics import Pneumatics
 from sim_backend.sensors import Sensors
@@ -36,15 +34,14 @@ def mechanics_options(cfg: Robot3Config) -> MechanicsOptions:
                             joint_damping=sim.joint_damping)
 
 
-class SimHal(Hal):
+class SimHal(PlantHal):
     name = "sim"
 
     def __init__(self, cfg: Robot3Config) -> None:
-        super().__init__()
+        super().__init__(cfg)
         if cfg.llc.tick_hz % cfg.sim.mechanics_hz:
             raise HalError(f"sim: llc.tick_hz {cfg.llc.tick_hz} is not a multiple of "
                            f"sim.mechanics_hz {cfg.sim.mechanics_hz}")
-        self._caps = plant_capabilities(cfg)
         self.cfg = cfg
         self.ticks_per_step = cfg.llc.tick_hz // cfg.sim.mechanics_hz
         self.spread = min(cfg.sim.spread_ticks, self.ticks_per_step - 1)
@@ -53,14 +50,6 @@ class SimHal(Hal):
         self.sensors = Sensors.from_config(cfg)
         self._strain = frozenset(ch for leg in cfg.robot.legs for ch in leg.strain_channels)
         self._reset()
-
-    @classmethod
-    def from_config(cls, cfg: Robot3Config) -> Self:
-        return cls(cfg)
-
-    @property
-    def capabilities(self) -> Capabilities:
-        return self._caps
 
     def _reset(self) -> None:
         self.mechanics.reset(self.cfg.sim.seed)

@@ -6,6 +6,7 @@ import argparse
 import json
 import platform
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from config import Robot3Config, load_config
@@ -20,6 +21,14 @@ def emit_json(payload: dict[str, Any]) -> None:
     """Exactly one JSON object on stdout."""
     sys.stdout.write(json.dumps(payload, sort_keys=True) + "\n")
     sys.stdout.flush()
+
+
+def report(payload: dict[str, Any], as_json: bool, for_a_person: Callable[[dict[str, Any]], None]) -> None:
+    """The contract's `--json` (one object), or the command's own text for a person."""
+    if as_json:
+        emit_json(payload)
+    else:
+        for_a_person(payload)
 
 
 def machine() -> dict[str, Any]:

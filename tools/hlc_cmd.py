@@ -17,7 +17,7 @@ from hlc.daemon import HlcDaemon
 from hlc.scenarios import SCENARIOS_LATER, OpenLoopScenario, Scenario, SweepScenario
 from llc.dutyfile import DutyFileError, read_duty_file
 from protocol.transport import open_port
-from tools.common import config_from, emit_json
+from tools.common import config_from, report
 from tools.errors import UsageError
 from tools.llc_cmd import check_duration, check_port_url, stop_on_signals
 
@@ -70,10 +70,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         transport.close()
     summary["transport_notes"] = transport.notes
-    if args.json:
-        emit_json(summary)
-    else:
-        print_summary(summary)
+    report(summary, args.json, print_summary)
     return 0
 
 

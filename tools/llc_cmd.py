@@ -26,7 +26,7 @@ from hal import create_hal
 from llc.daemon import LlcDaemon
 from llc.rtsetup import RealtimeSetup
 from protocol.transport import open_port
-from tools.common import config_from, emit_json
+from tools.common import config_from, report
 from tools.errors import UsageError
 
 # The tick waits for the GIL at most this long when the link thread holds it (CPython's
@@ -106,10 +106,7 @@ def run(args: argparse.Namespace) -> int:
         transport.close()
     summary["switch_interval_us"] = SWITCH_INTERVAL_S * 1e6
     summary["transport_notes"] = transport.notes
-    if args.json:
-        emit_json(summary)
-    else:
-        print_summary(summary)
+    report(summary, args.json, print_summary)
     return 0
 
 

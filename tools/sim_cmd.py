@@ -30,7 +30,7 @@ from typing import Any
 from config import Robot3Config
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
-from tools.common import config_from, emit_json
+from tools.common import config_from, report
 from tools.errors import UsageError
 from tools.hlc_cmd import build_scenario
 from tools.sim_lockstep import run_lockstep
@@ -165,10 +165,7 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
         "overruns": hist.overruns,
         "late_max_us": hist.max_ns / 1000.0,
     }
-    if args.json:
-        emit_json(summary)
-    else:
-        print_summary(summary)
+    report(summary, args.json, print_summary)
     return 0
 
 
@@ -333,10 +330,7 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
             signal.signal(sig, old)
     summary = combine(args, cfg, duration, reports["LLC"], reports["HLC"], relay_counters,
                       interrupted, time.perf_counter() - wall0)
-    if args.json:
-        emit_json(summary)
-    else:
-        print_two_process_summary(summary)
+    report(summary, args.json, print_two_process_summary)
     return 0
 
 
