@@ -36,7 +36,6 @@ from tools.hlc_cmd import build_scenario
 from tools.sim_lockstep import run_lockstep
 from tools.sim_lockstep import summary as lockstep_summary
 
-SCENARIOS_LATER = {"stand", "shove", "payload", "airwalk", "walk"}
 DEFAULT_DURATION_S = 10.0
 RELAY_START_S = 10.0  # for the relay's first line (the pty paths)
 MARGIN_S = 30.0  # beyond --duration, for the daemons' start-up and summaries
@@ -46,9 +45,9 @@ PR_SET_PDEATHSIG = 1
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--scenario", default="sweep",
-                        help="sweep (default: open-loop duty sweep on the bench) or open-loop "
+                        help="sweep (default: the HLC sweeps every valve's duty) or open-loop "
                              "(needs --duty-file); stand/shove/payload/airwalk/walk arrive with "
-                             "the HLC")
+                             "the posture controller (issue 7)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help=f"simulated seconds (default {DEFAULT_DURATION_S:g})")
     parser.add_argument("--speed", default="realtime",
