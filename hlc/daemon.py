@@ -117,7 +117,9 @@ class HlcDaemon:
         self.transport = transport
         self.scenario = scenario
         self.time_ns = time_ns
-        self.session = HlcSession(cfg.link, Identity.from_config(cfg, session_id))
+        # each new session: the scenario submits again what the LLC forgot (ENABLE)
+        self.session = HlcSession(cfg.link, Identity.from_config(cfg, session_id),
+                                  on_session=lambda: scenario.on_session(self.session))
         self.session_id = session_id
         self.codec = link_codec(cfg.link, cat.ROLE_HLC)  # plain, or authenticated with a key file
         self.receiver = self.codec.receiver()
@@ -135,7 +137,6 @@ class HlcDaemon:
         self.wall_s = 0.0
         self._stop = False
         self._inbox: list[tuple[Frame, cat.Message]] = []
-        self._handshakes_seen = 0
         self._sensor_pending = False  # a sensor frame arrived since the last step
 
     def request_stop(self) -> None:
@@ -208,9 +209,6 @@ class HlcDaemon:
             self.command_periods += 1
         received, self._inbox = self._inbox, []
         out = session.step(period, received)
-        if session.counters.handshakes != self._handshakes_seen:
-            self._handshakes_seen = session.counters.handshakes
-            self.scenario.on_session(session)  # sent from the next period on
         for frame in out:
             self.writer.send(self.codec.encode(frame.message, frame.seq, frame.credit, frame.ack))
         self.periods += 1

@@ -41,7 +41,7 @@ import dataclasses
 import os
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 from typing import Any
 
 from config.schema import RealtimeConfig, Robot3Config
@@ -160,7 +160,8 @@ class LlcLink:
         self.rt_steps: list[StepResult] = []
         self.transport = transport
         # HELLO's identity from the same config on both sides (Identity.from_config)
-        self.session = LlcSession(cfg.link, Identity.from_config(cfg, session_id), self.transaction)
+        self.session = LlcSession(cfg.link, Identity.from_config(cfg, session_id), self.transaction,
+                                  on_session=self._reset_modes)
         self.law = law
         self.tap = tap
         self.loop = loop
@@ -187,7 +188,6 @@ class LlcLink:
         self._last_sensor_tick = -1
         self._stop = False
         self._inbox: list[tuple[Frame, cat.Message]] = []
-        self._handshakes_seen = 0
         self._published: tuple[object, ...] | None = None
         self._last_overruns = 0
         self._last_drops = 0
@@ -278,9 +278,8 @@ class LlcLink:
         window = self.cfg.link.credit_window
         if len(received) > window:
             self.credit_exceeded += len(received) - window
-        for out in self.session.step(period, self._watch_sessions(received)):
+        for out in self.session.step(period, received):
             self.writer.send(self.codec.encode(out.message, out.seq, out.credit, out.ack))
-        self._check_new_session()
         if period % self.cfg.link.status_periods == 0 and not self.session.safe:
             seq, credit, ack = self.session.header()
             self.writer.send(self.codec.encode(self._status(period), seq, credit, ack))
@@ -288,19 +287,10 @@ class LlcLink:
         self._publish()
         self.periods_stepped += 1
 
-    def _watch_sessions(self, received: Iterable[tuple[Frame, cat.Message]]
-                        ) -> Iterator[tuple[Frame, cat.Message]]:
-        """The frames, handed to the session one at a time so that a new session (a HELLO in
-        the batch) resets the joint modes before the frames after it (an ENABLE) are run."""
-        for item in received:
-            self._check_new_session()
-            yield item
-
-    def _check_new_session(self) -> None:
-        handshakes = self.session.counters.handshakes
-        if handshakes != self._handshakes_seen:
-            self._handshakes_seen = handshakes
-            self.open_loop = [False] * len(self.open_loop)  # a new HLC enables what it wants
+    def _reset_modes(self) -> None:
+        """A new session: a new HLC enables what it wants (called before the frames after its
+        HELLO, so an ENABLE in the same batch applies)."""
+        self.open_loop = [False] * len(self.open_loop)
 
     def _publish(self) -> None:
         session = self.session

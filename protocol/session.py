@@ -181,8 +181,10 @@ class _Side:
     role = -1
     peer_role = -1
 
-    def __init__(self, cfg: LinkConfig, identity: Identity) -> None:
+    def __init__(self, cfg: LinkConfig, identity: Identity,
+                 on_session: Callable[[], None] | None = None) -> None:
         self.cfg = cfg
+        self.on_session = on_session  # told of every new session, before the frames after its HELLO
         self.identity = identity
         self.counters = LinkCounters()
         self.state = LinkState.WAITING
@@ -216,6 +218,8 @@ class _Side:
             self.state = LinkState.RUNNING
             self.counters.handshakes += 1
             self._new_session()
+            if self.on_session is not None:
+                self.on_session()
         return True
 
     def _refused(self, reason: str) -> None: ...
@@ -233,8 +237,9 @@ class LlcSession(_Side):
 
     role, peer_role = ROLE_LLC, ROLE_HLC
 
-    def __init__(self, cfg: LinkConfig, identity: Identity, handler: TransactionHandler) -> None:
-        super().__init__(cfg, identity)
+    def __init__(self, cfg: LinkConfig, identity: Identity, handler: TransactionHandler,
+                 on_session: Callable[[], None] | None = None) -> None:
+        super().__init__(cfg, identity, on_session)
         self._handler = handler
         self.commanded: dict[type, StateMessage] = {}  # newest value of each state message type
         self._last_txn: int | None = None
@@ -341,8 +346,9 @@ class HlcSession(_Side):
 
     role, peer_role = ROLE_HLC, ROLE_LLC
 
-    def __init__(self, cfg: LinkConfig, identity: Identity, max_pending: int = 64) -> None:
-        super().__init__(cfg, identity)
+    def __init__(self, cfg: LinkConfig, identity: Identity, max_pending: int = 64,
+                 on_session: Callable[[], None] | None = None) -> None:
+        super().__init__(cfg, identity, on_session)
         self.pending_state: dict[type, StateMessage] = {}
         self.transactions: list[Transaction] = []  # queued, oldest first; [0] may be in flight
         self.max_pending = max_pending

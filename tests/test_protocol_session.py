@@ -315,3 +315,18 @@ def test_a_replayed_command_frame_is_dropped_as_stale() -> None:
     link.llc.step(link.period + 1, link.down.decoder.feed_messages(newer + old))  # the old one again
     assert link.llc.commanded[cat.DutyCycles].duty[0] == 41  # type: ignore[union-attr]
     assert link.llc.counters.stale == 1
+
+
+def test_on_session_is_told_once_per_new_session() -> None:
+    seen: list[int] = []
+    cfg = LinkConfig()
+    llc = LlcSession(cfg, dataclasses.replace(IDENTITY, session_id=7), Executor(),
+                     on_session=lambda: seen.append(llc.counters.handshakes))
+    hlc = HlcSession(cfg, dataclasses.replace(IDENTITY, session_id=9))
+    hello = hlc.step(0, [])  # HELLO
+    decoder = FrameDecoder()
+    batch = decoder.feed_messages(b"".join(o.wire() for o in hello))
+    llc.step(0, batch)
+    assert seen == [1] and llc.counters.handshakes == 1
+    llc.step(1, decoder.feed_messages(b"".join(o.wire() for o in hello)))  # same session again
+    assert seen == [1]
