@@ -165,7 +165,7 @@ class LlcConfig:
     pulse_scheme: PulseScheme = "simple"
     open_delay_s: float = 0.004  # predicted PWM: energize this long before the period
     pfm_pulse_s: float = 0.010  # PFM: the fixed pulse width
-    hal: str = "bench"
+    hal: str = "sim"
     frame_queue: int = 64  # completed frames buffered for the logger / link; more are dropped
     slots: SlotConfig = field(default_factory=SlotConfig)
 
@@ -287,7 +287,15 @@ class PneumaticsConfig:
     damping_n_m_s: float = 0.0  # passive viscous joint damping, N m per rad/s
     friction_n: float = 0.0  # Coulomb/stiction force at the piston, N per cylinder
     friction_velocity_rad_s: float = 0.01  # friction is smoothed by tanh(qdot / this)
-    seed: int = 1  # seeds the valve-to-valve spread (sim.valve_variability)
+    seed: int = 1  # seeds the valve-to-valve spread (sim.valve_variability) and manifold_spread
+    # The supply network (seed 7.1.1, the G matrix): regulator -> main line -> main manifold
+    # -> one branch line per leg -> leg manifold -> that leg's valves. A CdA of 0 makes that
+    # line ideal (no droop, no cross-talk): the default, the seed's G = identity.
+    supply_line_cda_m2: float = 0.0  # regulator -> main manifold; > 0: supply droop
+    manifold_line_cda_m2: float = 0.0  # main manifold -> each leg manifold; > 0: cross-talk in a leg
+    main_manifold_volume_m3: float = 3.0e-4  # regulator, main manifold and hose (used when on)
+    manifold_volume_m3: float = 4.0e-5  # per leg: manifold block and its hose (used when on)
+    manifold_spread: float = 0.0  # per-branch CdA factor uniform in [1 - s, 1 + s], seeded
 
     def __post_init__(self) -> None:
         _require(0.0 < self.supply_pa <= 5e6, "supply_pa must be in (0, 5e6] Pa gauge")
@@ -302,6 +310,24 @@ class PneumaticsConfig:
         _require(0.0 <= self.friction_n <= 1e4, "friction_n must be 0..10000 N")
         _require(0.0 < self.friction_velocity_rad_s <= 10.0, "friction_velocity_rad_s must be in (0, 10]")
         _require(0 <= self.seed < 2**63, "seed must be 0..2**63-1")
+        _require(0.0 <= self.supply_line_cda_m2 <= 1e-3,
+                 "supply_line_cda_m2 must be in [0, 1e-3] m^2 (0 = ideal)")
+        _require(0.0 <= self.manifold_line_cda_m2 <= 1e-3,
+                 "manifold_line_cda_m2 must be in [0, 1e-3] m^2 (0 = ideal)")
+        _require(5e-5 <= self.main_manifold_volume_m3 <= 0.1, "main_manifold_volume_m3 must be 5e-5..0.1 m^3")
+        _require(5e-6 <= self.manifold_volume_m3 <= 0.1, "manifold_volume_m3 must be 5e-6..0.1 m^3")
+        _require(0.0 <= self.manifold_spread <= 1.0, "manifold_spread must be 0..1")
+        # A line into a small node is stiff: the explicit integration (sim_backend.pneumatics)
+        # sub-steps the network to stay stable; this bound on line CdA per node volume (1/m)
+        # keeps that to about 20 substeps per 1 ms for one such line alone at 293 K.
+        ratio = 10.0
+        _require(self.supply_line_cda_m2 <= ratio * self.main_manifold_volume_m3,
+                 f"supply_line_cda_m2 / main_manifold_volume_m3 must be <= {ratio:g} 1/m "
+                 "(a line that large into a volume that small is too stiff to integrate)")
+        _require(self.manifold_line_cda_m2 * (1.0 + self.manifold_spread) <= ratio * self.manifold_volume_m3,
+                 f"manifold_line_cda_m2 x (1 + manifold_spread) / manifold_volume_m3 must be <= {ratio:g} "
+                 "1/m "
+                 "(a line that large into a volume that small is too stiff to integrate)")
 
 
 SensorFaultKind = Literal["slip", "stuck", "saturate_high", "saturate_low"]
@@ -372,6 +398,7 @@ class SimConfig:
     valve_variability: float = 0.0  # pinned: spread of valve gain and delay, 0..1
     mechanics_hz: int = 1000  # rigid-body step rate; the valves and air run at the tick rate
     spread_ticks: int = 2  # the rigid-body step runs this many ticks after the air's (sim_hal)
+    truth_hz: int = 100  # plant truth rows per second for the log (sim_backend/truth.py); 0 = none
     suspended: bool = False  # body held in the air (air-walking)
     payload_kg: float = 0.0  # a mass hanging on cables under the body (push-ups: 13.6)
     joint_damping: float = 0.0  # passive viscous damping of every joint, N·m·s/rad
@@ -386,6 +413,8 @@ class SimConfig:
         _require(0.0 <= self.valve_variability <= 1.0, "valve_variability must be 0..1")
         _require(100 <= self.mechanics_hz <= 10_000, "mechanics_hz must be 100..10000")
         _require(0 <= self.spread_ticks <= 64, "spread_ticks must be 0..64")
+        _require(self.truth_hz >= 0 and (self.truth_hz == 0 or self.mechanics_hz % self.truth_hz == 0),
+                 f"truth_hz must be 0 or divide mechanics_hz {self.mechanics_hz}, got {self.truth_hz}")
         _require(0.0 <= self.payload_kg <= 100.0, "payload_kg must be 0..100")
         _require(0.0 <= self.joint_damping <= 100.0, "joint_damping must be 0..100")
         _require(not (self.suspended and self.payload_kg > 0), "suspended and payload_kg exclude each other")
@@ -427,6 +456,25 @@ class LinkConfig:
 
 
 @dataclass(frozen=True)
+class LogConfig:
+    """MCAP logging (`mcaplog/`): how files are written; what is logged is the catalog's."""
+
+    flush_ms: int = 250  # a crash loses at most this much log time
+    compression: Literal["zstd", "lz4", "none"] = "zstd"
+    chunk_kib: int = 512  # a chunk also closes at this size
+    rotate_mb: float = 0.0  # start a new file past this size; 0 = never
+    rotate_s: float = 0.0  # start a new file after this much log time; 0 = never
+    buffer_mb: float = 4.0  # records held for a writer that is behind; past it they are dropped
+
+    def __post_init__(self) -> None:
+        _require(10 <= self.flush_ms <= 10_000, f"flush_ms must be 10..10000, got {self.flush_ms}")
+        _require(16 <= self.chunk_kib <= 65_536, f"chunk_kib must be 16..65536, got {self.chunk_kib}")
+        _require(self.rotate_mb == 0 or self.rotate_mb >= 1, "rotate_mb must be 0 (never) or >= 1")
+        _require(self.rotate_s == 0 or self.rotate_s >= 1, "rotate_s must be 0 (never) or >= 1")
+        _require(0.25 <= self.buffer_mb <= 1024, f"buffer_mb must be 0.25..1024, got {self.buffer_mb}")
+
+
+@dataclass(frozen=True)
 class Robot3Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
     llc: LlcConfig = field(default_factory=LlcConfig)
@@ -435,3 +483,4 @@ class Robot3Config:
     bench: BenchConfig = field(default_factory=BenchConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
+    log: LogConfig = field(default_factory=LogConfig)

@@ -30,18 +30,21 @@ import dataclasses
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from config.schema import Robot3Config
 from hlc.scenarios import Scenario
 from protocol import catalog as cat
 from protocol.codec import Frame
 from protocol.session import HlcSession, Identity, LinkState
+from protocol.tap import TappedReceiver, wire_header
 from protocol.transport import Transport
-from protocol.wire import link_codec
+from protocol.wire import Receiver, link_codec
 from protocol.writer import LinkWriter, wait_readable
 
 TimeNs = Callable[[], int]
+if TYPE_CHECKING:
+    from mcaplog.recorders import HlcRecorder
 SAMPLES = 1 << 17  # per-frame figures kept (the newest ~27 minutes at 80 Hz): bounded memory
 READS_PER_WAKE = 16
 
@@ -112,8 +115,11 @@ class HlcDaemon:
     """The whole HLC side of the link. The shell opens the port, calls `run`, closes the port."""
 
     def __init__(self, cfg: Robot3Config, transport: Transport, scenario: Scenario, *,
-                 session_id: int, time_ns: TimeNs = time.perf_counter_ns) -> None:
+                 session_id: int, time_ns: TimeNs = time.perf_counter_ns,
+                 recorder: HlcRecorder | None = None, log_time: TimeNs = time.time_ns) -> None:
         self.cfg = cfg
+        self.recorder = recorder  # the log (mcaplog.recorders), if any
+        self.log_time = log_time  # Unix ns for log records: the wall clock, or a simulation's
         self.transport = transport
         self.scenario = scenario
         self.time_ns = time_ns
@@ -122,7 +128,9 @@ class HlcDaemon:
                                   on_session=lambda: scenario.on_session(self.session))
         self.session_id = session_id
         self.codec = link_codec(cfg.link, cat.ROLE_HLC)  # plain, or authenticated with a key file
-        self.receiver = self.codec.receiver()
+        self.receiver: Receiver = self.codec.receiver()
+        if recorder is not None:  # every frame that arrives, with its fate, for the log
+            self.receiver = TappedReceiver(self.receiver, self._received_frame)
         self.decoder = self.receiver.decoder  # the byte-level counters
         # at most about one period of downlink in the backlog: older commands are superseded
         per_period = cfg.link.baud // 10 // cfg.llc.pwm_hz
@@ -208,10 +216,39 @@ class HlcDaemon:
                 session.set_state(message)
             self.command_periods += 1
         received, self._inbox = self._inbox, []
+        before = session.state
         out = session.step(period, received)
+        rec = self.recorder
         for frame in out:
-            self.writer.send(self.codec.encode(frame.message, frame.seq, frame.credit, frame.ack))
+            wire = self.codec.encode(frame.message, frame.seq, frame.credit, frame.ack)
+            self.writer.send(wire)
+            if rec is not None:
+                now = self.log_time()
+                rec.link_frame(now, 1, wire, "sent", *wire_header(wire))
+                rec.command(now, period, frame.message)
+        if rec is not None:
+            self._log_period(period, before)
         self.periods += 1
+
+    def _received_frame(self, raw: bytes, result: str, msg_type: int, seq: int) -> None:
+        assert self.recorder is not None
+        self.recorder.link_frame(self.log_time(), 0, raw, result, msg_type, seq)
+
+    def _log_period(self, period: int, before: int) -> None:
+        assert self.recorder is not None
+        rec, now, state = self.recorder, self.log_time(), self.session.state
+        if state != before:
+            level = "warning" if state == LinkState.LINK_LOST else "info"
+            rec.event(now, level, f"link {LinkState(before).name.lower()} -> {LinkState(state).name.lower()} "
+                                  f"at period {period}")
+        plan = getattr(self.scenario, "plan", None)
+        rec.state(now, {
+            "period": period, "scenario": self.scenario.name, "link_state": LinkState(state).name.lower(),
+            "sensor_frames": self.sensors.received,
+            "last_first_tick": -1 if self.sensors.last_tick is None else self.sensors.last_tick,
+            "plan": plan(period) if callable(plan) else {},
+        })
+        rec.sink.pump()
 
     def summary(self) -> dict[str, Any]:
         c = self.session.counters

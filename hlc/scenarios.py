@@ -69,6 +69,10 @@ class SweepScenario:
     def on_session(self, session: HlcSession) -> None:
         enable_all(session, self.joints)
 
+    def plan(self, period: int) -> dict[str, object]:
+        """For the log: where in the sweep the HLC is (valve 0's phase)."""
+        return {"sweep_phase": (period % len(self._wave)) / len(self._wave), "posture": self.posture}
+
     def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Command]:
         out: list[Command] = [cat.DutyCycles(duty=self.duty(period))]
         if self.posture:  # FOOT_FORCES and JOINT_SETPOINTS
@@ -94,6 +98,11 @@ class OpenLoopScenario:
 
     def on_session(self, session: HlcSession) -> None:
         enable_all(session, self.joints)
+
+    def plan(self, period: int) -> dict[str, object]:
+        """For the log: which duty-file row is in force."""
+        row = self._rows[self._cursor].period if self._cursor >= 0 else -1
+        return {"duty_file_row_period": row}
 
     def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Command]:
         rows = self._rows

@@ -42,11 +42,12 @@ import os
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from config.schema import RealtimeConfig, Robot3Config
 from hal.base import Hal
-from llc.frames import FrameRecord
+from llc.frames import FrameQueue, FrameRecord
 from llc.laws import OpenLoopDuty
 from llc.rtclock import RealTimeClock
 from llc.rtsetup import RealtimeSetup, StepResult
@@ -55,11 +56,17 @@ from llc.scheduler import TickScheduler
 from protocol import catalog as cat
 from protocol.codec import Frame
 from protocol.session import Identity, LinkState, LlcSession
+from protocol.tap import TappedReceiver, wire_header
 from protocol.transport import Transport
-from protocol.wire import link_codec
+from protocol.wire import Receiver, link_codec
 from protocol.writer import MAX_WAIT_S, LinkWriter
 
 TimeNs = Callable[[], int]
+if TYPE_CHECKING:
+    from mcaplog.recorders import LlcRecorder, SimRecorder
+    from sim_backend.truth import TruthRecorder
+
+    TruthSource = tuple[SimRecorder, TruthRecorder]
 SENSOR_GRACE_NS = 20_000  # the tick's own work before the tap has the frame, after its deadline
 SENSOR_POLL_S = 100e-6  # while a due sensor frame is not in the tap yet (a late tick)
 READS_PER_WAKE = 16  # bounded read loop: 16 x 4096 bytes is far beyond one period of 115200 bps
@@ -154,7 +161,8 @@ class LlcLink:
 
     def __init__(self, cfg: Robot3Config, transport: Transport, law: OpenLoopDuty, tap: SensorTap,
                  loop: TickLoop, clock: RealTimeClock, *, session_id: int = 0,
-                 time_ns: TimeNs = time.perf_counter_ns, realtime: bool = False) -> None:
+                 time_ns: TimeNs = time.perf_counter_ns, realtime: bool = False,
+                 log: LlcLog | None = None) -> None:
         self.cfg = cfg
         self.realtime = realtime  # apply link_thread_setup when the thread starts
         self.rt_steps: list[StepResult] = []
@@ -169,7 +177,10 @@ class LlcLink:
         self.time_ns = time_ns
         self.n = cfg.llc.ticks_per_period
         self.codec = link_codec(cfg.link, cat.ROLE_LLC)  # plain, or authenticated with a key file
-        self.receiver = self.codec.receiver()
+        self.log = log
+        self.receiver: Receiver = self.codec.receiver()
+        if log is not None:  # every frame that arrives, with its fate, for the log
+            self.receiver = TappedReceiver(self.receiver, self._received_frame)
         self.decoder = self.receiver.decoder  # the byte-level counters
         self.writer = LinkWriter(transport)
         self.started = threading.Event()
@@ -191,6 +202,7 @@ class LlcLink:
         self._published: tuple[object, ...] | None = None
         self._last_overruns = 0
         self._last_drops = 0
+        self._last_state = self.session.state
 
     # ---- thread control -------------------------------------------------------------
     def stop(self) -> None:
@@ -228,7 +240,26 @@ class LlcLink:
             self.step_period(self.period)
             self.period += 1
         self.writer.flush()
+        if self.log is not None:
+            self.log.drain(self.log_time(self.time_ns()))
         self._sleep()
+
+    def log_time(self, now_ns: int) -> int:
+        """Log time (Unix ns) of a reading of this thread's clock."""
+        assert self.log is not None
+        return self.log.time0_ns + (now_ns - self.log.clock_zero_ns)
+
+    def _received_frame(self, raw: bytes, result: str, msg_type: int, seq: int) -> None:
+        assert self.log is not None
+        self.log.recorder.link_frame(self.log_time(self.time_ns()), 0, raw, result, msg_type, seq)
+
+    def _send(self, wire: bytes, urgent: bool = False) -> None:
+        if urgent:
+            self.writer.send_urgent(wire)
+        else:
+            self.writer.send(wire)
+        if self.log is not None:
+            self.log.recorder.link_frame(self.log_time(self.time_ns()), 1, wire, "sent", *wire_header(wire))
 
     def _sleep(self) -> None:
         """Sleep until the next thing due: the sensor frame, the period boundary, or room for
@@ -266,7 +297,7 @@ class LlcLink:
             seq, credit, ack = self.session.header(len(self._inbox))
             frame = cat.SensorFrame(tick=first_tick & 0xFFFFFFFF, counts=counts)
             wire = self.codec.encode(frame, seq, credit, ack)
-            self.writer.send_urgent(wire)
+            self._send(wire, urgent=True)
             self._last_sensor_tick = first_tick
             self.sensor_frames_sent += 1
             if not self.session.safe:
@@ -279,13 +310,40 @@ class LlcLink:
         if len(received) > window:
             self.credit_exceeded += len(received) - window
         for out in self.session.step(period, received):
-            self.writer.send(self.codec.encode(out.message, out.seq, out.credit, out.ack))
+            self._send(self.codec.encode(out.message, out.seq, out.credit, out.ack))
         if period % self.cfg.link.status_periods == 0 and not self.session.safe:
             seq, credit, ack = self.session.header()
-            self.writer.send(self.codec.encode(self._status(period), seq, credit, ack))
+            self._send(self.codec.encode(self._status(period), seq, credit, ack))
             self.status_sent += 1
         self._publish()
         self.periods_stepped += 1
+        if self.log is not None:
+            self._log_period(period)
+
+    def _log_period(self, period: int) -> None:
+        """State changes as events, and the status record every `link.status_periods`."""
+        assert self.log is not None
+        rec, now = self.log.recorder, self.log_time(self.time_ns())
+        state = self.session.state
+        if state != self._last_state:
+            level = "warning" if state == LinkState.LINK_LOST else "info"
+            rec.event(now, level, f"link {LinkState(self._last_state).name.lower()} -> "
+                                  f"{LinkState(state).name.lower()} at period {period}"
+                                  f"{' (watchdog: valves safe)' if state == LinkState.LINK_LOST else ''}")
+            self._last_state = state
+        if period % self.cfg.link.status_periods == 0:
+            hist = self.loop.histogram
+            rec.status(now, {
+                "tick": period * self.n, "overruns": hist.overruns,
+                "late_p50_us": hist.percentile_ns(0.5) / 1000.0,
+                "late_p99_us": hist.percentile_ns(0.99) / 1000.0,
+                "late_max_us": hist.max_ns / 1000.0, "frames_dropped": self.loop.scheduler.frames.dropped,
+                "law_runs": self.loop.scheduler.counters.law_runs,
+                "bad_duty": self.loop.scheduler.counters.bad_duty,
+                "link": {**dataclasses.asdict(self.session.counters), **self.receiver.counters(),
+                         **self.writer.counters()},
+                "log_dropped": self.log.sink.dropped,
+            })
 
     def _reset_modes(self) -> None:
         """A new session: a new HLC enables what it wants (called before the frames after its
@@ -321,7 +379,13 @@ class LlcLink:
                 return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
             for joint in range(joints):
                 if message.joint_mask >> joint & 1:
-                    self.open_loop[joint] = message.mode == cat.MODE_OPEN_LOOP
+                    new = message.mode == cat.MODE_OPEN_LOOP
+                    if self.log is not None and new != self.open_loop[joint]:
+                        name = self.cfg.robot.joints[joint].name
+                        self.log.recorder.event(self.log_time(self.time_ns()), "info",
+                                                f"parameter {name}.mode: {_MODE[self.open_loop[joint]]} -> "
+                                                f"{_MODE[new]}")
+                    self.open_loop[joint] = new
             return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
         if isinstance(message, cat.ParamGet):
             return cat.ParamValue(txn=message.txn, param_id=message.param_id, value=0.0,
@@ -355,6 +419,80 @@ class LlcLink:
         )
 
 
+_MODE = {False: "disabled", True: "open-loop"}
+
+
+class LlcLog:
+    """The LLC's log: its recorder, its sink, and the frames and plant truth it drains.
+
+    `drain` runs in the link thread (or the lockstep loop): the scheduler's frames come out of
+    the tick's bounded queue here, and the sim plant's truth rows out of its ring; if nobody
+    drains fast enough those structures drop and count, and the tick never notices."""
+
+    def __init__(self, recorder: LlcRecorder, frames: FrameQueue | None, time0_ns: int,
+                 truth: TruthSource | None = None, source: str = "realtime") -> None:
+        self.source = source  # "realtime" or "simulated": which clock the log times come from
+        self.clock_zero_ns = 0
+        self.recorder = recorder
+        self.sink = recorder.sink
+        self.frames = frames
+        self.time0_ns = time0_ns
+        self.truth = truth
+
+    def start(self, time0_ns: int, clock_zero_ns: int, message: str) -> None:
+        """The clock has started: tick 0 is at `time0_ns` (Unix ns) and at `clock_zero_ns` on
+        the link thread's own clock (perf_counter_ns in the daemon, 0 on a virtual clock)."""
+        self.time0_ns = time0_ns
+        self.clock_zero_ns = clock_zero_ns
+        self.recorder.time0_ns = time0_ns
+        clock = {"source": self.source, "time0_ns": str(time0_ns), "tick_hz": str(self.recorder.tick_hz)}
+        self.sink.add_metadata("robot3.clock", clock)
+        if self.truth is not None:
+            self.truth[0].time0_ns = time0_ns
+            self.truth[0].sink.add_metadata("robot3.clock", clock)
+        self.recorder.event(time0_ns, "info", message)
+
+    def finish(self, now_log_ns: int, message: str) -> None:
+        """Drain what is left, say how it ended, finalise the files."""
+        self.drain(now_log_ns)
+        self.recorder.event(now_log_ns, "info", message)
+        self.sink.close()
+        if self.truth is not None:
+            self.truth[0].sink.close()
+
+    def drain(self, now_log_ns: int) -> None:
+        frames = self.frames
+        if frames is not None:
+            while (rec := frames.pop()) is not None:
+                self.recorder.frame(rec)
+                frames.release(rec)
+        if self.truth is not None:
+            recorder, ring = self.truth
+            rows = ring.drain()
+            if len(rows):
+                recorder.truth(rows)
+            recorder.sink.pump()
+        self.sink.pump()
+
+
+def open_llc_log(directory: str | Path, cfg: Robot3Config, hal: Hal, frames: FrameQueue | None,
+                 source: str, time0_ns: int = 0, blocking: bool = False) -> LlcLog:
+    """The LLC's `llc.mcap` in `directory`, and the plant's `sim.mcap` when the HAL is the
+    simulator (it runs in this process, so its truth is logged from here)."""
+    from mcaplog.recorders import LlcRecorder, SimRecorder, open_sink
+    from mcaplog.writer import Attachment
+
+    clock = {"source": source, "time0_ns": str(time0_ns), "tick_hz": str(cfg.llc.tick_hz)}
+    sink = open_sink(directory, "llc", cfg, clock, blocking=blocking)
+    truth: TruthSource | None = None
+    ring = getattr(hal, "truth_recorder", None)
+    if ring is not None:
+        attachments: list[Attachment] = getattr(hal, "attachments", list)()
+        sim_sink = open_sink(directory, "sim", cfg, clock, attachments=attachments, blocking=blocking)
+        truth = (SimRecorder(sim_sink, cfg.llc.tick_hz, time0_ns, ring.columns), ring)
+    return LlcLog(LlcRecorder(sink, cfg, time0_ns), frames, time0_ns, truth, source)
+
+
 def _discard(frame: FrameRecord) -> None:
     """Frames are for the logger (issue 5); until then the loop releases them at once."""
 
@@ -368,7 +506,8 @@ class LlcDaemon:
     """
 
     def __init__(self, cfg: Robot3Config, transport: Transport, hal: Hal, *,
-                 clock: RealTimeClock | None = None, session_id: int = 0) -> None:
+                 clock: RealTimeClock | None = None, session_id: int = 0,
+                 log_dir: str | Path | None = None) -> None:
         self.cfg = cfg
         self.transport = transport
         self.hal = hal
@@ -382,7 +521,9 @@ class LlcDaemon:
         self.tap = SensorTap(self.scheduler.raw, self.sensor_slot)
         self.loop = TickLoop(self.scheduler, hal, self.clock, on_slot=(self.sensor_slot, self.tap))
         self.session_id = session_id
-        self.link = LlcLink(cfg, transport, self.law, self.tap, self.loop, self.clock, session_id=session_id)
+        self.log = open_llc_log(log_dir, cfg, hal, self.scheduler.frames, "realtime") if log_dir else None
+        self.link = LlcLink(cfg, transport, self.law, self.tap, self.loop, self.clock, session_id=session_id,
+                            log=self.log)
         self.session = self.link.session
         self.steps: list[StepResult] = []
         self.ticks = 0
@@ -409,10 +550,16 @@ class LlcDaemon:
                 if setup is not None:
                     self.steps = setup.apply()
                 self.clock.start()
+                if self.log is not None:
+                    self.log.start(self.clock.t0_wall_ns, self.clock.t0_ns,
+                                   f"llc started: hal {self.hal.name}, {self.cfg.llc.pulse_scheme} PWM, "
+                                   f"port {self.transport.name}")
                 self.link.started.set()
+                # with a log the link thread takes the frames out of the queue; else nobody needs them
+                consume = None if self.log is not None else _discard
                 while not self.loop.stop_requested and (total is None or self.ticks < total):
                     todo = chunk if total is None else min(chunk, total - self.ticks)
-                    self.ticks += self.loop.run(todo, consume=_discard).ticks
+                    self.ticks += self.loop.run(todo, consume=consume).ticks
             finally:
                 if setup is not None:
                     setup.restore()
@@ -422,6 +569,10 @@ class LlcDaemon:
             self.link.stop()
             thread.join(timeout=2.0)
             self.wall_s = time.perf_counter() - wall0
+            if self.log is not None:
+                safe = self.hal.last_mask == 0
+                self.log.finish(self.link.log_time(self.link.time_ns()), f"llc stopped after {self.ticks} "
+                                f"ticks; valves {'safe' if safe else 'NOT SAFE'}")
         if self.link.error is not None:
             raise self.link.error
         return self.summary()

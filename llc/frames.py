@@ -12,6 +12,8 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
+DISABLED = 255  # a valve's duty slot when its joint is disabled
+
 
 @dataclass
 class FrameRecord:
@@ -26,8 +28,13 @@ class FrameRecord:
     adc_channel: list[int] = field(default_factory=list)
     adc_raw: list[int] = field(default_factory=list)
     adc_tick: list[int] = field(default_factory=list)
+    valves: int = 48
+    # per valve: the duty (%) the law commanded at the joint's period start in this frame,
+    # DISABLED when the joint was off (or its period did not start in this frame)
+    duty: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        self.duty = [DISABLED] * self.valves
         self.valve_mask = [0] * self.ticks_per_period
         self.adc_channel = [0] * self.sample_capacity
         self.adc_raw = [0] * self.sample_capacity
@@ -41,6 +48,8 @@ class FrameRecord:
         out.adc_channel = self.adc_channel[: self.samples]
         out.adc_raw = self.adc_raw[: self.samples]
         out.adc_tick = self.adc_tick[: self.samples]
+        out.valves = self.valves
+        out.duty = list(self.duty)
         return out
 
 
@@ -53,14 +62,14 @@ class FrameQueue:
     may be another thread; neither side ever waits for the other.
     """
 
-    def __init__(self, capacity: int, ticks_per_period: int, sample_capacity: int) -> None:
+    def __init__(self, capacity: int, ticks_per_period: int, sample_capacity: int, valves: int = 48) -> None:
         if capacity < 2:
             raise ValueError("capacity must be >= 2")
         self._free: deque[FrameRecord] = deque(
-            FrameRecord(ticks_per_period, sample_capacity) for _ in range(capacity - 1)
+            FrameRecord(ticks_per_period, sample_capacity, valves=valves) for _ in range(capacity - 1)
         )
         self._ready: deque[FrameRecord] = deque()
-        self.filling = FrameRecord(ticks_per_period, sample_capacity)
+        self.filling = FrameRecord(ticks_per_period, sample_capacity, valves=valves)
         self.pushed = 0
         self.dropped = 0
 

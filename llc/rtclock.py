@@ -66,6 +66,11 @@ class RealTimeClock(Clock):
         self.late_ticks = 0
         self.overruns = 0
 
+    @property
+    def t0_wall_ns(self) -> int:
+        """Tick 0 in wall-clock ns since the Unix epoch: the log time of tick 0."""
+        return self.t0_ns + self._epoch_offset_ns
+
     def deadline_ns(self, tick: int) -> int:
         """Tick `tick`'s deadline on the monotonic clock (exact for any tick_hz)."""
         return self.t0_ns + tick * 1_000_000_000 // self.tick_hz

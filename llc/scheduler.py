@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from config.schema import Robot3Config
 from config.slots import SlotPlan, build_slot_plan
 from llc.errors import SchedulerError
-from llc.frames import FrameQueue
+from llc.frames import DISABLED, FrameQueue
 from llc.laws import ControlLaw
 from llc.pulse import PulseEngine, PulseFrequency, SawtoothPWM, WindowPWM
 
@@ -83,7 +83,8 @@ class TickScheduler:
         self._first = plan.joint_first_period
         self._all_joints = tuple(range(len(self.valve_of_joint)))
         capacity = sum(len(chs) for chs in self._slot_channels)
-        self.frames = FrameQueue(frame_queue, self.n, capacity)
+        self.frames = FrameQueue(frame_queue, self.n, capacity, engine.valves)
+        self._all_disabled = [DISABLED] * engine.valves
         self._frame = self.frames.filling
         self._frame.tick_hz = tick_hz
 
@@ -116,6 +117,7 @@ class TickScheduler:
         if slot == 0:
             frame.first_tick = tick
             frame.samples = 0
+            frame.duty[:] = self._all_disabled
         frame.valve_mask[slot] = self.output
         chans = self._slot_channels[slot]
         if chans:
@@ -165,12 +167,16 @@ class TickScheduler:
             # a faulty law never drives a valve: the joint is off for this period
             counters.law_errors += 1
             duty = None
+        record = self._frame.duty  # what the log shows was commanded (issue 5)
         if duty is None:
             engine.disable(tick, ext)
             engine.disable(tick, flex)
+            record[ext] = record[flex] = DISABLED
             return
-        engine.set_duty(tick, ext, self._quantise(duty[0]))
-        engine.set_duty(tick, flex, self._quantise(duty[1]))
+        record[ext] = q_ext = self._quantise(duty[0])
+        record[flex] = q_flex = self._quantise(duty[1])
+        engine.set_duty(tick, ext, q_ext)
+        engine.set_duty(tick, flex, q_flex)
 
     def _quantise(self, value: float) -> int:
         """Whole percent, halves up; NaN/inf/garbage -> 0 (counted), out of range clamped."""

@@ -202,7 +202,7 @@ def build_mjcf(robot: RobotConfig, options: MechanicsOptions) -> str:
         '<mujoco model="robot3">',
         '  <compiler angle="radian" autolimits="true"/>',
         f'  <option timestep="{ts!r}" integrator="implicitfast" gravity="0 0 -9.81"'
-        ' cone="elliptic" impratio="10"/>',
+        ' cone="elliptic" impratio="10" jacobian="sparse"/>',
         "  <default>",
         f'    <joint type="hinge" damping="{options.joint_damping!r}" armature="{ARMATURE!r}"'
         ' limited="true"/>',
@@ -336,6 +336,11 @@ class Mechanics:
         self._foot_of_geom = np.full(m.ngeom, -1, dtype=np.intp)
         self._foot_of_geom[self._foot_geoms] = np.arange(len(self._foot_geoms))
         self._foot_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{n}_foot") for n in self.leg_names]
+        self._coxa_bodies = np.array(
+            [mujoco.mj_name2id(m, obj.mjOBJ_BODY, f"{n}_coxa") for n in self.leg_names], dtype=np.intp)
+        # leg-frame axes (outward, forward, coxa up) as rows over the coxa body's (x, y, z)
+        self._leg_axes = np.array([[[0.0, 1.0 if n[0] == "L" else -1.0, 0.0], [1.0, 0.0, 0.0],
+                                    [0.0, 0.0, 1.0]] for n in self.leg_names])
         shoves = self.options.shove_list
         self._shove_start = np.array([s.time_s for s in shoves], dtype=np.float64)
         self._shove_end = np.array([s.time_s + s.duration_s for s in shoves], dtype=np.float64)
@@ -464,6 +469,21 @@ class Mechanics:
             row[1] += f[1] * fn + f[4] * t1 + f[7] * t2
             row[2] += f[2] * fn + f[5] * t1 + f[8] * t2
         return out
+
+    def leg_frame_forces(self, world: FloatArray | None = None) -> FloatArray:
+        """(6, 3) foot forces (N) in each leg's own frame, where its strain gages sit.
+
+        The leg frame is fixed to the coxa (the segment after the body-coxa joints, in which
+        the CTF and FT axes are fixed, so the femur and tibia move in one plane of it): fx
+        outward along the leg plane's horizontal, fy forward out of the leg plane, fz up the
+        coxa. At zero body-coxa angles on a level body it is the body frame with x and y
+        swapped (and y mirrored on the right); as the coxa and the body turn it turns with
+        them, as gages on the leg would. `world`: the world-frame forces if already read."""
+        f = self.foot_forces() if world is None else world
+        rot = self.data.xmat[self._coxa_bodies].reshape(-1, 3, 3)  # coxa axes as columns
+        local = np.einsum("lji,lj->li", rot, f)  # R^T f per leg
+        result: FloatArray = np.einsum("lij,lj->li", self._leg_axes, local)
+        return result
 
     def contacts(self) -> npt.NDArray[np.bool_]:
         """(6,) whether each foot touches the ground or a terrain step."""

@@ -29,6 +29,7 @@ depends on volume and pressure):
                 (the standard compressible-orifice formula, e.g. ISO 6358's ideal nozzle;
                 k = 1.4, R = 287.05 J/(kg K))
     mass        dm/dt = f mdot(p_s, p) - (1 - f) mdot(p, p_atm),  f = open fraction of the step
+                (p_s: the leg manifold's pressure when the supply network is on, below)
 
 Moving the piston changes V at fixed m, so the pressure responds to motion (compression,
 expansion) and the orifices restore it: this is the passive damping the seed sees from
@@ -45,10 +46,46 @@ volume. The dead volume (2 cm^3 per cylinder and chamber: ports, fittings and ab
 (a piston near its end, a 3/4 in bore) fill faster, bigger ones slower, and the rate
 depends on pressure as well (`tests/test_pneumatics.py` checks these).
 
+Supply network (seed 7.1.1, off by default): "the hoses and manifolds that bring high-pressure
+air to the solenoids represent a tree-like pipe network of decreasing cross-section", so a
+valve that calls for air leaves less for its neighbours; the seed writes the result as
+G F_D = F_A (48 x 48) and notes that the controller assumes G = identity. Rather than
+prescribe G, the model builds the pipe tree and G follows from it:
+
+    regulator (p_s) --supply line--> main manifold --branch line, one per leg--> leg manifold
+    --> the inlets of that leg's valves (joint j's two valves belong to its `leg`)
+
+Each line is an orifice of effective area `supply_line_cda_m2` / `manifold_line_cda_m2`
+(times a per-branch factor uniform in [1 - s, 1 + s], s = `manifold_spread`, from its own
+`random.Random` stream of `sim.pneumatics.seed`, floored at 0.05 so no leg is cut off), with
+the same mdot as the valves; each manifold is an isothermal air mass in a fixed volume
+(`main_manifold_volume_m3`, `manifold_volume_m3`), and a valve's inlet flow comes out of its
+leg manifold's mass and is driven by that manifold's pressure instead of p_s:
+
+    dm_leg/dt  = mdot_branch(p_main, p_leg) - sum over the leg's chambers of f mdot(p_leg, p)
+    dm_main/dt = mdot_supply(p_s, p_main) - sum of the branch flows
+
+(flows run one way, downstream; a chamber above its manifold takes nothing). A CdA of 0 makes
+a line ideal: its node sits at the upstream pressure (main: p_s; legs: p_main), and with
+both 0 the code path is the model without the network, to the bit (`tests/test_pneumatics.py`
+holds hashes recorded before the network existed). What it gives: with the supply line on,
+48 valves opening together fill slowly and a PWM valve's mean pressure falls when all the
+others run (droop, a G near a scaled identity plus a uniform coupling); with the branch lines
+on, a valve loses pressure to the other valves of its own leg but not to other legs' (G block
+diagonal by leg). The volumes are estimates, used only when a line is on: a leg manifold block
+of 10 to 15 cm^3 and about 1 m of 1/4 in bore hose up the leg, 40 cm^3; the regulator, main
+manifold and a few metres of 3/8 in hose, 300 cm^3. Suggested lines: 2e-5 m^2 for the supply
+(a regulator of Cv about 1) and 1e-5 m^2 per branch; at those the leg manifolds swing by up
+to 25 % of supply under 48 valves at 50 % PWM in phase. The network starts charged to supply;
+`manifold_pressures_pa` reads it.
+
 Integration: each `advance` (1 ms) first applies the volume change at fixed mass, then takes
 `substeps` explicit steps on p at that volume (dp = R T / V dm), each with the step's open
 fraction f of the valve and psi(pr) interpolated from a 20001-point table (`psi`, within
-2e-6 of the formula, whose peak is 0.685; `orifice_flow` is the direct formula). The open
+2e-6 of the formula, whose peak is 0.685; `orifice_flow` is the direct formula). The
+table is read by direct index on its uniform grid (`_psi_lookup`: the same segment and the
+same arithmetic as np.interp, so the same bits, without np.interp's bisection through 320 kB
+of table, which missed the cache and was the largest single cost). The open
 time inside the step is exact to the tick, its position within the step is not (at most 8
 ticks of smear, well under the 20 ms fill time). Against 32 substeps, under 48 valves at
 80 Hz PWM with the joints swinging, 2 substeps (default) stay within 0.7 % of supply (mean
@@ -56,7 +93,17 @@ ticks of smear, well under the 20 ms fill time). Against 32 substeps, under 48 v
 clamped to [p_atm, p_atm + p_s]: the flow always points at the connected reservoir, so an
 explicit step can only overshoot it, never cross the other bound; a piston rammed into a
 chamber above supply is likewise clamped (the supply / relief absorbs it). So
-0 <= gauge <= supply always.
+0 <= gauge <= supply always, for the chambers and the network's nodes alike.
+
+The network's nodes take the same substeps, more if a node is stiff: an explicit step on a
+node whose lines can move it by a fraction k of its pressure per step chatters once k nears
+1 (orifice flow has an infinite slope at pr = 1), so each `advance` takes
+max(substeps, ceil(dt r / 0.1)) steps, r = sqrt(R T) psi_max (sum of the node's line and
+inlet CdAs) / V, the largest over the nodes (`NODE_STEP_MAX`). The suggested lines and
+volumes need 2 steps per 1 ms and stay within 1.1 % of supply of 64 substeps; 5 cm^3 leg
+manifolds on 5e-5 m^2 branches behind a 50 cm^3 main manifold on 5e-4 m^2 need 32 (at 2 they
+would chatter by 40 % of supply; at 32, within 1 % of 64 substeps), and the config refuses a
+line CdA above 10 m^-1 times its node's volume (about 20 steps for that line alone).
 
 Force and torque (per joint): F = p_ext A_ext - p_flex A_flex in gauge pressures (the
 atmosphere on the rod's outer end, area A_ext - A_flex, makes gauge exact); through
@@ -64,12 +111,17 @@ atmosphere on the rod's outer end, area A_ext - A_flex, makes gauge exact); thro
 torque = F r(q), minus the options: viscous damping c qdot and piston friction
 n F_c r tanh(qdot / v_eps) (a smoothed Coulomb/stiction model; both 0 by default).
 
-Cost (2 vCPU Firecracker VM, Python 3.11, best of 7 runs of 2 s simulated, all 48 valves
-switching at 80 Hz PWM, 7.7 CPT edges per ms): `set_valves` every tick 12.7 us per ms (an
-edge is one scalar `Valve.switch` and a few array writes, about 1.6 us; an unchanged mask
-0.2 us); `advance` (vectorised numpy over the 48 chambers) about 53 us per call with 2
-substeps, 37 us with 1; so 66 us (2 substeps) or 49 us (1) per 1 ms of simulated time,
-and with the sensors sampled at 4 kHz 72 / 57 us: under the ~100 us budget.
+Cost (2 vCPU Firecracker VM, Python 3.11, numpy 2.4; `advance` + `set_valves` per 1 ms of
+simulated time with all 48 valves switching at 80 Hz PWM, 7.7 CPT edges per ms, the joints
+swinging; medians of 7 runs of 2 s simulated, interleaved with the previous code on a shared,
+noisy machine, best runs in brackets): `set_valves` every tick 17 us per ms (an edge is one
+scalar `Valve.switch` and a few array writes, about 1.6 us; an unchanged mask 0.2 us);
+`advance` (vectorised numpy over the 48 chambers into preallocated buffers) 40 us (36) per
+call with 2 substeps, 33 us (31) with 1, where the code before the table lookup and buffer
+rewrite took 55 (50) and 40 (38); so about 57 us (2 substeps) or 50 us (1) per 1 ms of
+simulated time, plus about 6 us for the sensors sampled at 4 kHz: under the ~100 us budget.
+The supply network costs more: 71 us (60) per `advance` with both lines on, 60 (51) with the
+supply line only, 63 (58) with the branch lines only (2 steps each at the suggested values).
 
 Call order within the simulation: `set_valves(t, mask)` for every tick t at which the mask
 may change, then `advance(to_tick, ...)` once all masks of ticks before to_tick are in (a
@@ -91,6 +143,7 @@ from sim_backend.transmission import Transmissions
 from sim_backend.valve import Valve, ValveParams
 
 Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
 
 GAMMA = 1.4  # air
 R_AIR = 287.05  # J/(kg K)
@@ -126,6 +179,17 @@ def valve_factors(n: int, variability: float, seed: int) -> tuple[list[float], l
         delay.append(max(0.05, rng.uniform(1.0 - variability, 1.0 + variability)))
         gain.append(max(0.0, rng.uniform(1.0 - variability, 1.0 + variability)))
     return delay, gain
+
+
+def branch_factors(n: int, spread: float, seed: int) -> list[float]:
+    """Per branch line of the supply network a CdA factor uniform in [1 - s, 1 + s], seeded
+    (its own stream, so it does not repeat the valve factors of the same seed), floored at
+    0.05 so no leg is ever cut off. s = 0 gives factors of exactly 1."""
+    rng = random.Random(f"manifold-branches-{seed}")
+    return [max(0.05, rng.uniform(1.0 - spread, 1.0 + spread)) for _ in range(n)]
+
+
+NODE_STEP_MAX = 0.1  # largest choked-flow pressure change per substep of a network node, / p
 
 
 class Pneumatics:
@@ -188,10 +252,75 @@ class Pneumatics:
         self._c_out: Array = self.exhaust_cda * inv
         self._psi_x: Array = np.linspace(0.0, 1.0, PSI_TABLE_POINTS)
         self._psi_y: Array = psi(self._psi_x)
-        self._pr: Array = np.empty(2 * n)
+        # the table as rows (x_j, slope_j, y_j) for `_psi_lookup`: one cache line per lookup
+        # (np.interp's bisection over 320 kB of table was the largest cost of `advance`)
+        slope = np.zeros(PSI_TABLE_POINTS)
+        slope[:-1] = (self._psi_y[1:] - self._psi_y[:-1]) / (self._psi_x[1:] - self._psi_x[:-1])
+        self._psi_rows: Array = np.ascontiguousarray(np.stack([self._psi_x, slope, self._psi_y], axis=1))
         self._n = n
+
+        # the supply network (seed 7.1.1): main manifold node, one node per leg
+        leg_names = [leg.name for leg in cfg.robot.legs]
+        self.leg_names = tuple(leg_names)
+        n_legs = len(leg_names)
+        self._n_legs = n_legs
+        joint_leg = [leg_names.index(j.leg) for j in joints]
+        self.chamber_leg = np.array(joint_leg + joint_leg, dtype=np.intp)  # chamber c -> leg
+        self.branch_factor = branch_factors(n_legs, pc.manifold_spread, pc.seed)
+        self.main_line = pc.supply_line_cda_m2 > 0.0
+        self.branch_lines = pc.manifold_line_cda_m2 > 0.0
+        self.network = self.main_line or self.branch_lines
+        self.branch_cda: Array = pc.manifold_line_cda_m2 * np.array(self.branch_factor)
+        self._leg_sum: Array = (np.arange(n_legs)[:, None] == self.chamber_leg[None, :]).astype(float)
+        # node stiffness (1/s): the choked pressure rate per Pa of the node through all its lines
+        rate = 0.0
+        k_choked = math.sqrt(self.rt) * _CHOKED
+        if self.branch_lines:
+            leg_cda = self.branch_cda + self._leg_sum @ self.inlet_cda
+            rate = max(rate, float(np.max(leg_cda)) * k_choked / pc.manifold_volume_m3)
+        if self.main_line:
+            down = float(np.sum(self.branch_cda)) if self.branch_lines else float(np.sum(self.inlet_cda))
+            rate = max(rate, (pc.supply_line_cda_m2 + down) * k_choked / pc.main_manifold_volume_m3)
+        self._node_rate = rate
+        self._c_in_net: Array = self.inlet_cda * inv  # * p_up (the chamber's manifold)
+        self._k_main = math.sqrt(self.rt) * pc.supply_line_cda_m2 / pc.main_manifold_volume_m3
+        self._k_branch: Array = math.sqrt(self.rt) * self.branch_cda / pc.manifold_volume_m3
+        self._leg_to_main = pc.manifold_volume_m3 / pc.main_manifold_volume_m3
+        # draw of chamber c's inflow on its node: dp_node = -dp_chamber V_c / V_node
+        node_volume = pc.manifold_volume_m3 if self.branch_lines else pc.main_manifold_volume_m3
+        self._inv_node_volume = 1.0 / node_volume
+        self.p_main = self.p_supply
+        self.p_leg: Array = np.full(n_legs, self.p_supply)
+
+        # preallocated work arrays (advance allocates only what it returns)
+        m = 2 * n + n_legs + 1
+        self._pr: Array = np.zeros(m)  # entries a configuration does not use stay 0
+        self._psi: Array = np.empty(m)
+        self._psi_j: IntArray = np.empty(m, dtype=np.intp)
+        self._psi_b: Array = np.empty(m)  # 1.0 / 0.0
+        self._psi_r: Array = np.empty((m, 3))
+        self._psi_f: Array = np.empty(m)
+        self._psi_scale = float(PSI_TABLE_POINTS - 1)
+        self._psi_views: dict[int, tuple[Array, ...]] = {}  # for the two lengths in use
+        self._psi_index: dict[int, IntArray] = {}
+        for k in (2 * n, m):
+            r = self._psi_r[:k]
+            cols = (r[:, 0], r[:, 1], r[:, 2])
+            self._psi_views[k] = (self._pr[:k], self._psi_f[:k], self._psi_b[:k], r, *cols, self._psi[:k])
+            self._psi_index[k] = self._psi_j[:k]
+        self._buf: Array = np.empty((8, n))
+        self._work = tuple(self._buf[:4])
+        self._open_b = np.empty(n, dtype=bool)
+        self._vol_spare: Array = np.empty(n)
         self.volume: Array = np.zeros(n)
-        self.p: Array = np.zeros(n)  # absolute
+        self._orifice_p: Array = np.ones(2 * n)  # [1 (filling), p (venting)]: p is its second half
+        self.p: Array = self._orifice_p[n:]  # absolute
+        self._coef: Array = np.empty(2 * n)
+        self._coef_in, self._coef_out = self._coef[:n], self._coef[n:]
+        self._dp: Array = np.empty(2 * n)
+        self._dp_in, self._dp_out = self._dp[:n], self._dp[n:]
+        self._g: Array = np.empty(n)
+        self._pr_in, self._pr_out = self._pr[:n], self._pr[n : 2 * n]
         self.open_at_edge: Array = np.zeros(n)  # 1.0 / 0.0 per chamber's valve
         self.change_tick: Array = np.full(n, math.inf)  # effective tick of the pending APT change
         self.acc_open: Array = np.zeros(n)  # open ticks since the last advance
@@ -207,14 +336,16 @@ class Pneumatics:
 
     def reset(self, joint_angles: Array | None = None) -> None:
         """Tick 0: valves cold and shut, chambers vented, pistons at `joint_angles` (mid-range
-        if not given)."""
+        if not given), the supply network charged to supply."""
         self.tick = 0
         self.mask = 0
         for v in self.valves:
             v.reset()
         q = self.transmissions.mid_rad if joint_angles is None else np.asarray(joint_angles, float)
-        self.volume = self._volumes(self.transmissions.piston_position(q))
-        self.p = np.full(2 * self.n_joints, self.p_atm)
+        self._volumes(self.transmissions.piston_position(q), self.volume)
+        self.p.fill(self.p_atm)
+        self.p_main = self.p_supply
+        self.p_leg.fill(self.p_supply)
         self.open_at_edge[:] = 0.0
         self.change_tick[:] = math.inf
         self.acc_open[:] = 0.0
@@ -223,15 +354,29 @@ class Pneumatics:
         self.force[:] = 0.0
         self.torque[:] = 0.0
 
-    def _volumes(self, x: Array) -> Array:
-        n = self.n_joints
-        v: Array = np.empty(2 * n)
-        ve, vf = v[:n], v[n:]
-        np.multiply(self.a_ext, x, out=ve)
-        ve += self._vol_0[0]
-        np.multiply(self._vol_x[1], x, out=vf)
-        vf += self._vol_0[1]
-        return v
+    def _volumes(self, x: Array, out: Array) -> Array:
+        v = out.reshape(2, self.n_joints)
+        np.multiply(self._vol_x, x, out=v)
+        v += self._vol_0
+        return out
+
+    def _psi_lookup(self, k: int) -> Array:
+        """psi of self._pr[:k] into self._psi[:k]: np.interp(pr, psi_x, psi_y) to the bit
+        (the same segment, the same arithmetic) by direct index on the uniform grid, with
+        pr >= 0; pr above 1 gives psi(1) = 0, np.interp's right value."""
+        pr, fj, b, rows, x, slope, y, out = self._psi_views[k]
+        j = self._psi_index[k]
+        table = self._psi_rows
+        np.multiply(pr, self._psi_scale, out=fj)
+        j[...] = fj  # truncates: the segment, or the next one if pr (N-1) rounded up onto it
+        table.take(j, axis=0, out=rows, mode="clip")  # beyond the last point: slope 0, y 0
+        fj -= np.greater(x, pr, out=b)
+        j[...] = fj
+        table.take(j, axis=0, out=rows, mode="clip")
+        np.subtract(pr, x, out=out)
+        out *= slope
+        out += y
+        return out
 
     # ---- the tick path ----------------------------------------------------------------------
     def set_valves(self, tick: int, mask: int) -> None:
@@ -281,42 +426,39 @@ class Pneumatics:
             raise ValueError(f"advance to tick {to_tick} is before tick {t0}")
         qd = joint_velocities
         x, arm = self.transmissions.geometry(np.asarray(joint_angles, dtype=float))
-        volume = self._volumes(x)
-        rt = self.rt
-        p_lo, p_hi = self.p_atm, self.p_supply
+        volume = self._volumes(x, self._vol_spare)
+        p, p_lo, p_hi = self.p, self.p_atm, self.p_supply
+        w0, w1, w2, w3 = self._work
+        # the volume change at fixed mass (isothermal), clamped as below
+        ratio = np.divide(self.volume, volume, out=w0)
+        p *= ratio
+        np.minimum(np.maximum(p, p_lo, out=p), p_hi, out=p)
         if span > 0:
             # open ticks of each valve in [acc_from, to_tick) of its current phase (APT
             # `open_at_edge`, flipping at `change_tick`; a change already behind acc_from
-            # clips to it, so flipped phases need no bookkeeping), plus those before
-            a = self.acc_from
-            d1 = np.minimum(np.maximum(self.change_tick, a), float(to_tick)) - a
-            tail = np.where(self.open_at_edge > 0.0, d1, (to_tick - a) - d1)
-            f = (self.acc_open + tail) * (1.0 / span)
-            self.open_fraction = f
+            # clips to it, so flipped phases need no bookkeeping), plus those before. All
+            # whole ticks: exact in floating point.
+            a, end = self.acc_from, float(to_tick)
+            c = np.maximum(self.change_tick, a, out=w1)
+            np.minimum(c, end, out=c)
+            d1 = np.subtract(c, a, out=w2)  # open ticks if open at the edge
+            rest = np.subtract(end, c, out=w3)  # open ticks if shut at the edge
+            np.copyto(rest, d1, where=np.greater(self.open_at_edge, 0.0, out=self._open_b))
+            f = np.add(self.acc_open, rest, out=self.open_fraction)
+            f *= 1.0 / span
             self.acc_open.fill(0.0)
-            a.fill(float(to_tick))
-            # the volume change at fixed mass, then explicit steps on p at fixed volume
-            # (dp = R T / V dm), psi from its table: one interp over both orifices of all chambers
-            p = self.p * (self.volume / volume)  # isothermal, at fixed mass
-            np.minimum(np.maximum(p, p_lo, out=p), p_hi, out=p)
-            g = (span * self.tick_s / self.substeps * rt) / volume
-            a_in = f * g * self._c_in  # dp per unit psi, filling (p_up = supply)
-            a_out = (1.0 - f) * g * self._c_out  # dp per unit psi and Pa of p_up, venting
-            pr, inv_ps, n = self._pr, 1.0 / p_hi, self._n
-            table_x, table_y = self._psi_x, self._psi_y
-            for _ in range(self.substeps):
-                np.multiply(p, inv_ps, out=pr[:n])
-                np.divide(p_lo, p, out=pr[n:])
-                psi_ = np.interp(pr, table_x, table_y)
-                p += a_in * psi_[:n] - a_out * psi_[n:] * p
-                np.minimum(np.maximum(p, p_lo, out=p), p_hi, out=p)
-        else:
-            p = np.minimum(np.maximum(self.p * (self.volume / volume), p_lo), p_hi)
-        self.p = p
+            a.fill(end)
+            if self.network:
+                self._integrate_network(span, f, volume)
+            else:
+                self._integrate(span, f, volume)
+        self._vol_spare = self.volume
         self.volume = volume
         self.tick = to_tick
         n = self.n_joints
-        force = p[:n] * self.a_ext - p[n:] * self.a_flex - self._force_atm
+        force = p[:n] * self.a_ext
+        force -= p[n:] * self.a_flex
+        force -= self._force_atm
         torque = force * arm
         if self.damping:
             torque = torque - self.damping * np.asarray(qd, dtype=float)
@@ -326,11 +468,102 @@ class Pneumatics:
         self.torque = torque
         return torque
 
+    def _integrate(self, span: int, f: Array, volume: Array) -> None:
+        """`substeps` explicit steps on p at fixed volume (dp = R T / V dm), every valve fed
+        at supply; psi from its table, one lookup over both orifices of all chambers, and
+        both orifices' dp in one product over the 2 x 48 orifices (`_orifice_p` is [1, p]):
+        dp = a_in psi_in 1 + (-a_out) psi_out p, rounded exactly as a_in psi_in - a_out psi_out p."""
+        p, p_lo, p_hi, n = self.p, self.p_atm, self.p_supply, self._n
+        coef, a_in, a_out = self._coef, self._coef_in, self._coef_out
+        g = np.divide(span * self.tick_s / self.substeps * self.rt, volume, out=self._g)
+        np.multiply(f, g, out=a_in)
+        a_in *= self._c_in  # dp per unit psi, filling (p_up = supply)
+        np.subtract(f, 1.0, out=a_out)
+        a_out *= g
+        a_out *= self._c_out  # minus dp per unit psi and Pa of p_up, venting
+        pr_in, pr_out, inv_ps = self._pr_in, self._pr_out, 1.0 / p_hi
+        dp, dp_in, dp_out, both, orifice_p = self._dp, self._dp_in, self._dp_out, 2 * n, self._orifice_p
+        for _ in range(self.substeps):
+            np.multiply(p, inv_ps, out=pr_in)
+            np.divide(p_lo, p, out=pr_out)
+            np.multiply(coef, self._psi_lookup(both), out=dp)
+            dp *= orifice_p
+            np.add(dp_in, dp_out, out=dp_in)
+            p += dp_in
+            np.minimum(np.maximum(p, p_lo, out=p), p_hi, out=p)
+
+    def _integrate_network(self, span: int, f: Array, volume: Array) -> None:
+        """As `_integrate`, each valve fed from its leg's manifold (dp = R T / V dm there too,
+        the chambers' inflow taken out of it) and the nodes integrated alongside, in more
+        substeps if a node is stiff (NODE_STEP_MAX)."""
+        p, p_lo, p_hi, buf, n, legs = self.p, self.p_atm, self.p_supply, self._buf, self._n, self._n_legs
+        dt = span * self.tick_s
+        steps = max(self.substeps, math.ceil(dt * self._node_rate / NODE_STEP_MAX))
+        h = dt / steps
+        g = np.divide(h * self.rt, volume, out=buf[1])
+        a_in = np.multiply(f, g, out=buf[2])
+        a_in *= self._c_in_net  # dp per unit psi and Pa of p_up, filling
+        a_out = np.subtract(1.0, f, out=buf[3])
+        a_out *= g
+        a_out *= self._c_out  # dp per unit psi and Pa of p_up, venting
+        draw = np.multiply(volume, self._inv_node_volume, out=buf[6])  # node dp per chamber dp
+        k_branch = h * self._k_branch  # leg dp per unit psi and Pa of p_up
+        k_main_ps = h * self._k_main * p_hi
+        i_main = 2 * n + legs
+        k = i_main + 1
+        pr, psi_ = self._pr, self._psi
+        pr_in, pr_out, pr_leg = pr[:n], pr[n : 2 * n], pr[2 * n : i_main]
+        psi_in, psi_out, psi_leg = psi_[:n], psi_[n : 2 * n], psi_[2 * n : i_main]
+        t_in, t_out, up, mass = buf[4], buf[5], buf[7], buf[0]
+        p_leg, p_main, chamber_leg, leg_sum = self.p_leg, self.p_main, self.chamber_leg, self._leg_sum
+        branches, main, leg_to_main = self.branch_lines, self.main_line, self._leg_to_main
+        branch = np.empty(legs)
+        for _ in range(steps):
+            if branches:
+                p_leg.take(chamber_leg, out=up)
+                np.divide(p, up, out=pr_in)
+                np.divide(p_leg, p_main, out=pr_leg)
+            else:
+                up.fill(p_main)
+                np.multiply(p, 1.0 / p_main, out=pr_in)
+            np.divide(p_lo, p, out=pr_out)
+            pr[i_main] = p_main / p_hi
+            self._psi_lookup(k)
+            np.multiply(a_in, psi_in, out=t_in)
+            t_in *= up  # the chambers' dp from filling
+            np.multiply(a_out, psi_out, out=t_out)
+            t_out *= p
+            np.multiply(t_in, draw, out=mass)  # the nodes' dp from it
+            if branches:
+                np.multiply(k_branch, psi_leg, out=branch)
+                branch *= p_main  # the legs' dp from their branch lines
+                branch_out = float(branch.sum()) * leg_to_main
+                branch -= leg_sum.dot(mass)
+                p_leg += branch
+                np.minimum(np.maximum(p_leg, p_lo, out=p_leg), p_hi, out=p_leg)
+            else:
+                branch_out = float(mass.sum())
+            if main:
+                p_main += k_main_ps * float(psi_[i_main]) - branch_out
+                p_main = min(max(p_main, p_lo), p_hi)
+            t_in -= t_out
+            p += t_in
+            np.minimum(np.maximum(p, p_lo, out=p), p_hi, out=p)
+        self.p_main = p_main
+        if not branches:
+            p_leg.fill(p_main)
+
     # ---- truth (not the tick path) ------------------------------------------------------------
     def chamber_pressures_pa(self) -> Array:
         """Gauge pressure (Pa) per chamber at the last `advance`: [j] joint j's extensor,
         [J + j] its flexor."""
         result: Array = self.p - self.p_atm
+        return result
+
+    def manifold_pressures_pa(self) -> Array:
+        """Gauge pressure (Pa) of the supply network at the last `advance`: [0] the main
+        manifold, [1 + l] leg l's manifold (legs in config order). Supply when ideal."""
+        result: Array = np.concatenate([[self.p_main], self.p_leg]) - self.p_atm
         return result
 
     def air_mass_kg(self) -> Array:

@@ -10,7 +10,8 @@ matched to the joint range), clipped outside the range.
 Strain gages (three per leg, `LegConfig.strain_channels` = IPF, IPT, OPT; seed Figure 2).
 Each gage pair reads a bending moment that is, for a fixed leg posture, linear in the foot
 force f = (fx, fy, fz) (N, in the leg frame: fx along the leg plane's horizontal, fy out of
-the leg plane, fz up). The model is one constant calibration matrix per leg,
+the leg plane, fz up; `Mechanics.leg_frame_forces` gives it, fixed to the coxa so it turns
+with the body-coxa joints and the body). The model is one constant calibration matrix per leg,
 
     counts = mid + C f,   C = (half_scale / strain_full_scale_n) M     (counts per N)
 

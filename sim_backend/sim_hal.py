@@ -15,6 +15,7 @@ real-time in the hardware sense (a mechanics step costs tens of µs), but nothin
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,12 @@ from sim_backend.bench_hal import PlantHal
 from sim_backend.mechanics import Mechanics, MechanicsOptions
 from sim_backend.pneumatics import Pneumatics
 from sim_backend.sensors import Sensors
+from sim_backend.truth import TruthLayout, TruthRecorder
+
+if TYPE_CHECKING:
+    from mcaplog.writer import Attachment
+
+TRUTH_SECONDS = 2.0  # the truth ring holds this much plant time for a consumer that lags
 
 
 def mechanics_options(cfg: Robot3Config) -> MechanicsOptions:
@@ -49,6 +56,13 @@ class SimHal(PlantHal):
         self.pneumatics = Pneumatics.from_config(cfg)
         self.sensors = Sensors.from_config(cfg)
         self._strain = frozenset(ch for leg in cfg.robot.legs for ch in leg.strain_channels)
+        hz = cfg.sim.truth_hz
+        if 0 < hz < cfg.llc.pwm_hz:
+            raise HalError(f"sim: sim.truth_hz {hz} is below llc.pwm_hz {cfg.llc.pwm_hz}; "
+                           "the body pose is logged at least once per PWM period")
+        layout = TruthLayout.for_robot(len(cfg.robot.joints), cfg.robot.valves, len(cfg.robot.legs))
+        self.truth_recorder = TruthRecorder(layout, max(64, round(hz * TRUTH_SECONDS)))
+        self._truth_every = cfg.sim.mechanics_hz // hz if hz else 0
         self._reset()
 
     def _reset(self) -> None:
@@ -57,8 +71,10 @@ class SimHal(PlantHal):
         self.qd = self.mechanics.joint_velocities()
         self.pneumatics.reset(self.q)
         self.sensors.reset()
-        self.torques = np.zeros(len(self.q))
+        self.torques = np.zeros(len(self.q))  # from the air, for the next rigid-body step
+        self.applied_torques = self.torques  # over the rigid-body step last taken
         self._feet: np.ndarray | None = None  # foot forces of the current step, read lazily
+        self._leg_feet: np.ndarray | None = None  # the same in the leg frames
         self.plant_tick = 0  # the air is at this tick; the rigid body too unless a step is pending
         self._pending: np.ndarray | None = None  # torques of a rigid-body step not yet taken
         self._pending_due = 0
@@ -84,10 +100,13 @@ class SimHal(PlantHal):
             pending = self._pending
             if pending is not None and (tick >= self._pending_due or self.plant_tick + step <= tick):
                 self.mechanics.step(pending)  # [plant_tick - step, plant_tick) with its torque
+                self.applied_torques = pending
                 self._pending = None
                 self.q = self.mechanics.joint_angles()
                 self.qd = self.mechanics.joint_velocities()
-                self._feet = None
+                self._feet = self._leg_feet = None
+                if self._truth_every and self.mechanics.steps % self._truth_every == 0:
+                    self._record_truth()
                 continue
             if self.plant_tick + step > tick:
                 return
@@ -99,16 +118,23 @@ class SimHal(PlantHal):
             self.plant_tick = end
 
     def foot_forces(self) -> np.ndarray:
-        """(6, 3) N per foot, world frame. The strain model takes them as leg-frame forces: with
-        the body level these differ only by the leg's yaw, which the calibration of issue 6
-        absorbs; a per-leg rotation belongs here once the HLC estimates the body attitude."""
+        """(6, 3) N per foot, world frame (truth)."""
         if self._feet is None:
             self._feet = self.mechanics.foot_forces()
         return self._feet
 
+    def leg_forces(self) -> np.ndarray:
+        """(6, 3) N per foot in each leg's frame (`Mechanics.leg_frame_forces`): what the strain
+        gages on the leg feel, turning with the coxa and the body."""
+        if self._leg_feet is None:
+            self._leg_feet = self.mechanics.leg_frame_forces(self.foot_forces())
+        return self._leg_feet
+
     # ---- the HAL hooks ----------------------------------------------------------------------
     def _do_open(self) -> None:
         self._reset()
+        if self._truth_every:
+            self._record_truth()  # the state the run starts from
 
     def _do_close(self) -> None:
         pass
@@ -125,7 +151,7 @@ class SimHal(PlantHal):
         self._advance(tick)
         sample, q = self.sensors.sample, self.q
         # only the strain channels need the foot forces, which cost MuJoCo tens of µs to read
-        feet = self.foot_forces() if not self._strain.isdisjoint(channels) else _NO_FEET
+        feet = self.leg_forces() if not self._strain.isdisjoint(channels) else _NO_FEET
         for ch in channels:
             out[ch] = sample(tick, ch, q, feet)
 
@@ -145,6 +171,33 @@ class SimHal(PlantHal):
             "foot_forces_n": self.foot_forces().tolist(),
             "contacts": self.mechanics.contacts().tolist(),
         }
+
+    def _record_truth(self) -> None:
+        """One truth row of the state at `plant_tick` (the air and the body both are there now)."""
+        rec = self.truth_recorder
+        row, col = rec.row(), rec.columns
+        row[0] = self.plant_tick
+        row[col["body_pose"]] = self.mechanics.body_pose()
+        row[col["body_velocity"]] = self.mechanics.body_velocity()
+        row[col["joint_angles"]] = self.q
+        row[col["joint_velocities"]] = self.qd
+        row[col["joint_torques"]] = self.applied_torques
+        row[col["chamber_pressures"]] = self.pneumatics.joint_pressures_pa().ravel()
+        row[col["foot_forces"]] = self.foot_forces().ravel()
+        row[col["contacts"]] = self.mechanics.contacts()
+        rec.commit()
+
+    def attachments(self) -> list[Attachment]:
+        """What a log of this plant should carry: the MJCF it ran and the strain calibration."""
+        import json
+
+        from mcaplog.writer import Attachment
+
+        calib = {"strain_matrix": [list(r) for r in self.cfg.sim.sensors.strain_matrix],
+                 "strain_full_scale_n": self.cfg.sim.sensors.strain_full_scale_n,
+                 "frame": "leg (Mechanics.leg_frame_forces)"}
+        return [Attachment("robot3.mjcf.xml", "application/xml", self.mechanics.mjcf.encode()),
+                Attachment("strain_calibration.json", "application/json", json.dumps(calib).encode())]
 
     def describe(self) -> dict[str, object]:
         return {**super().describe(), "mechanics_hz": self.cfg.sim.mechanics_hz,

@@ -236,3 +236,30 @@ def test_left_and_right_legs_mirror_and_signs_mean_the_same_motion() -> None:
             q[names.index(name)] += 0.1
             moved = feet(q)[leg_index] - stand[leg_index]
             assert sign * moved[axis] > 0.005, (name, moved)
+
+
+def test_leg_frame_forces_standing_level_are_the_world_forces_with_axes_swapped() -> None:
+    mech = Mechanics.from_config(CFG)
+    run_held(mech, 1000)
+    world = mech.foot_forces()
+    legs = mech.leg_frame_forces()
+    assert legs[:, 2] == pytest.approx(world[:, 2], rel=0.02, abs=0.5)  # coxa upright, body level
+    for i, name in enumerate(mech.leg_names):
+        outward = 1.0 if name[0] == "L" else -1.0
+        assert legs[i, 0] == pytest.approx(outward * world[i, 1], abs=0.02 * WEIGHT_N)
+        assert legs[i, 1] == pytest.approx(world[i, 0], abs=0.02 * WEIGHT_N)
+
+
+@pytest.mark.parametrize("gamma", [-0.6, 0.35])
+def test_leg_frame_turns_with_the_coxa(gamma: float) -> None:
+    mech = Mechanics.from_config(CFG, MechanicsOptions(suspended=True))
+    j = mech.joint_names.index("L1.bc_gamma")
+    mech.data.qpos[mech._qadr[j]] = gamma
+    mujoco.mj_forward(mech.model, mech.data)
+    world = np.zeros((6, 3))
+    world[0] = (10.0, 0.0, 0.0)  # pure forward push on L1's foot
+    legs = mech.leg_frame_forces(world)
+    # bc_gamma turns the coxa about the vertical (axis -z on the left): the forward push splits
+    # into the leg plane (outward) and out of it (forward) by the coxa's yaw
+    assert legs[0] == pytest.approx((10.0 * math.sin(gamma), 10.0 * math.cos(gamma), 0.0), abs=1e-9)
+    assert legs[1:] == pytest.approx(np.zeros((5, 3)), abs=1e-12)

@@ -1,9 +1,11 @@
 """The robot's air system (sim_backend/pneumatics.py) and joint linkages (transmission.py):
 pressure bounds, fill vs vent speed, force and torque, the valve timing carried through,
-valve-to-valve variability, the passive options and determinism."""
+valve-to-valve variability, the passive options, determinism, and the supply network (droop
+and cross-talk, seed 7.1.1) with the ideal network bit-identical to the model before it."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import numpy as np
@@ -13,7 +15,7 @@ from hypothesis import strategies as st
 
 from config import load_config
 from config.errors import ConfigError
-from sim_backend.pneumatics import CRITICAL_RATIO, Pneumatics, orifice_flow, valve_factors
+from sim_backend.pneumatics import CRITICAL_RATIO, Pneumatics, branch_factors, orifice_flow, valve_factors
 
 CFG = load_config()
 PS = CFG.sim.pneumatics.supply_pa
@@ -288,11 +290,27 @@ def test_truth_accessors() -> None:
         ("sim.pneumatics.inlet_cda_m2=0", "inlet_cda_m2 must be in"),
         ("sim.pneumatics.stroke_margin=0.5", "stroke_margin must be in"),
         ("sim.pneumatics.nope=1", "unknown key"),
+        ("sim.pneumatics.supply_line_cda_m2=-1e-6", "supply_line_cda_m2 must be in"),
+        ("sim.pneumatics.manifold_line_cda_m2=0.01", "manifold_line_cda_m2 must be in"),
+        ("sim.pneumatics.main_manifold_volume_m3=1e-6", "main_manifold_volume_m3 must be"),
+        ("sim.pneumatics.manifold_volume_m3=0", "manifold_volume_m3 must be"),
+        ("sim.pneumatics.manifold_spread=1.5", "manifold_spread must be 0..1"),
+        ("sim.pneumatics.manifold_spread=-0.1", "manifold_spread must be 0..1"),
+        ("sim.pneumatics.manifold_line_cda_m2=5e-4", "too stiff to integrate"),  # into 40 cm^3
     ],
 )
 def test_config_validation(override: str, reason: str) -> None:
     with pytest.raises(ConfigError, match=reason):
         load_config(None, [override])
+
+
+def test_config_validation_of_the_supply_line_stiffness() -> None:
+    small = "sim.pneumatics.main_manifold_volume_m3=5e-5"
+    with pytest.raises(ConfigError, match="too stiff to integrate"):
+        load_config(None, ["sim.pneumatics.supply_line_cda_m2=6e-4", small])
+    assert load_config(None, ["sim.pneumatics.supply_line_cda_m2=5e-4", small])  # at the bound
+    with pytest.raises(ConfigError, match="too stiff to integrate"):  # the spread's widest branch counts
+        load_config(None, ["sim.pneumatics.manifold_line_cda_m2=3e-4", "sim.pneumatics.manifold_spread=0.5"])
 
 
 def test_figure_31_duty_behaviour_through_the_pneumatics() -> None:
@@ -310,3 +328,248 @@ def test_figure_31_duty_behaviour_through_the_pneumatics() -> None:
     half = open_ticks(50)
     assert half.index(1.0) == 32 and half[32:57] == [1.0] * 25 and half[57:] == [0.0] * 43
     assert open_ticks(98) == [1.0] * 100
+
+
+# ---- the supply network (seed 7.1.1: droop and cross-talk, the G matrix) --------------------------
+MAIN = "sim.pneumatics.supply_line_cda_m2=2e-5"  # regulator -> main manifold
+BRANCH = "sim.pneumatics.manifold_line_cda_m2=1e-5"  # main manifold -> each leg manifold
+LEGS = [leg.name for leg in CFG.robot.legs]
+LEG_VALVES = {
+    name: [v for j in CFG.robot.joints if j.leg == name for v in (j.extensor_valve, j.flexor_valve)]
+    for name in LEGS
+}
+PROBE = EXT[1]  # L1.bc_beta's extensor valve, chamber 1
+
+
+def golden_trace(overrides: list[str]) -> np.ndarray:
+    """Pressures, torques and open fractions after each of 300 advances: random masks at
+    random ticks, steps of 0..16 ticks, every joint swinging (beyond its range too)."""
+    pn = Pneumatics.from_config(load_config(None, overrides))
+    tr = pn.transmissions
+    rng = np.random.default_rng(11)
+    out, t = [], 0
+    for i in range(300):
+        m = int(rng.integers(0, 1 << 48, dtype=np.uint64)) if i % 3 else pn.mask
+        tt = t + int(rng.integers(0, 8))
+        pn.set_valves(tt, m)
+        s = np.sin(0.05 * i + np.arange(J))
+        q = tr.mid_rad + 0.7 * s * (tr.max_rad - tr.min_rad)
+        qd = 20.0 * np.cos(0.05 * i + np.arange(J))
+        t = max(t + (8, 8, 8, 3, 1, 0, 16)[i % 7], tt)
+        tau = pn.advance(t, q, qd)
+        out.append(np.concatenate([pn.chamber_pressures_pa(), tau, pn.open_fraction]))
+    return np.array(out)
+
+
+# sha256 of golden_trace(...).tobytes(), recorded from the model before the supply network
+# and the table lookup rewrite (numpy 2.4, x86-64): the ideal network must be that model
+# to the bit. (Another numpy or CPU may round psi's table or the geometry differently.)
+GOLDEN = [
+    ([], "0268e0da71e5c1336f3d4d151f59021546ed1d17b24d975d63721102a41f9027"),
+    (["sim.pneumatics.substeps=1"], "df23a3981228d07aad1c6d9ffecaa156dc8e4dbaced85da9344876520d16781d"),
+    (["sim.valve_variability=0.3", "sim.pneumatics.seed=4"],
+     "9ddf16e6df7e5a35461c58677866db2e6fbd227d59a3d6762fb986f56e3710c6"),
+    (["sim.pneumatics.damping_n_m_s=1.5", "sim.pneumatics.friction_n=5.0", "sim.pneumatics.substeps=3"],
+     "234ffa1c5e07a207ee577db1ad821b3bdbce7cbef2df86d843bd807c281d3edd"),
+]
+
+
+@pytest.mark.parametrize(("overrides", "digest"), GOLDEN)
+def test_ideal_network_is_bit_identical_to_the_model_before_it(overrides: list[str], digest: str) -> None:
+    # the spread and the volumes do nothing while both lines are ideal
+    extra = ["sim.pneumatics.manifold_spread=0.7", "sim.pneumatics.manifold_volume_m3=1e-5"]
+    for ov in (overrides, overrides + extra):
+        assert hashlib.sha256(golden_trace(ov).tobytes()).hexdigest() == digest
+
+
+def test_psi_lookup_is_np_interp_to_the_bit() -> None:
+    """The direct-index table lookup of `advance` equals np.interp on psi's table, also on
+    and one ulp either side of grid points, at 0, 1 and above 1."""
+    pn = Pneumatics.from_config(CFG)
+    grid = pn._psi_x
+    rng = np.random.default_rng(3)
+    on = grid[rng.integers(0, grid.size, 15)]
+    pr = np.concatenate([rng.random(40), on, np.nextafter(on, 0.0), np.nextafter(on, 2.0),
+                         [0.0, 1.0, np.nextafter(1.0, 2.0), 1.5, CRITICAL_RATIO]])
+    k = pn._pr.size
+    assert pr.size <= k
+    pn._pr[:] = np.resize(pr, k)
+    got = pn._psi_lookup(k).copy()
+    assert np.array_equal(got, np.interp(pn._pr, grid, pn._psi_y))
+
+
+def network(*overrides: str) -> Pneumatics:
+    return Pneumatics.from_config(load_config(None, list(overrides)))
+
+
+def fill_ms(pn: Pneumatics, mask: int) -> float:
+    """ms from opening `mask` until the probe's chamber reaches 63 % of supply."""
+    pn.set_valves(0, mask)
+    return crossing_ms(pn, 1, 1.0 - math.exp(-1.0), True)
+
+
+def pwm_pressure(pn: Pneumatics, valves: list[int], duty: int = 50) -> float:
+    """Mean gauge pressure (fraction of supply) of the probe's chamber over the last 10 of 40
+    PWM periods (80 Hz) with `valves` all at `duty` %, in phase."""
+    mask, q, seen = sum(1 << v for v in valves), mid(pn), []
+    for t in range(0, 4000, 8):
+        for k in range(t, t + 8):
+            pn.set_valves(k, mask if k % 100 < duty else 0)
+        pn.advance(t + 8, q, ZERO)
+        if t >= 3000:
+            seen.append(pn.chamber_pressures_pa()[1] / PS)
+    return float(np.mean(seen))
+
+
+def test_supply_droop_slows_and_lowers_a_valve_when_all_draw() -> None:
+    everything = (1 << 48) - 1
+    alone, crowd = fill_ms(network(MAIN), 1 << PROBE), fill_ms(network(MAIN), everything)
+    assert crowd > 2.0 * alone  # the regulator line cannot feed 48 valves at once
+    ideal = fill_ms(network(), 1 << PROBE)
+    assert ideal <= alone <= ideal + 1.0  # one valve barely notices it
+    assert fill_ms(network(), everything) == ideal  # off: no effect at all
+    # steady PWM: the valve's mean pressure (its force) falls when all 48 consume air
+    assert pwm_pressure(network(MAIN), list(range(48))) < 0.8 * pwm_pressure(network(MAIN), [PROBE])
+    assert pwm_pressure(network(), list(range(48))) == pwm_pressure(network(), [PROBE])
+    # the main manifold is where it droops; held open, everything reaches supply again
+    pn = network(MAIN)
+    run(pn, everything, 8 * 60, mid(pn))
+    assert pn.manifold_pressures_pa()[0] < 0.8 * PS
+    run(pn, everything, 8 * 2000, mid(pn))
+    assert np.allclose(pn.manifold_pressures_pa(), PS, rtol=1e-3)
+    assert np.allclose(pn.chamber_pressures_pa(), PS, rtol=1e-3)
+
+
+def g_column(pn_of: object, others: list[int]) -> float:
+    """G[probe, probe] response to `others` at the same duty: probe's mean pressure with them
+    over its pressure alone (1 = no cross-talk)."""
+    make = pn_of  # a callable returning a fresh Pneumatics
+    assert callable(make)
+    return pwm_pressure(make(), [PROBE, *others]) / pwm_pressure(make(), [PROBE])
+
+
+def test_cross_talk_within_a_leg_not_across_legs() -> None:
+    """Seed 7.1.1: G F_D = F_A. With only the branch lines on, G is block diagonal by leg:
+    the probe's own leg (L1) takes air from it, another leg (R1, L3) does not."""
+    same = [v for v in LEG_VALVES["L1"] if v != PROBE]
+    r1 = LEG_VALVES["R1"][: len(same)]
+    l3 = LEG_VALVES["L3"]
+    g_same = g_column(lambda: network(BRANCH), same)
+    g_r1 = g_column(lambda: network(BRANCH), r1)
+    g_l3 = g_column(lambda: network(BRANCH), l3)
+    assert g_same < 0.92
+    assert g_r1 == pytest.approx(1.0, abs=1e-9) and g_l3 == pytest.approx(1.0, abs=1e-9)
+    # a few neighbours in the leg take less than all of them
+    assert g_same < g_column(lambda: network(BRANCH), same[:3]) < 1.0
+    # with the main line on as well, other legs take a little (through the main manifold),
+    # still far less than the same number of valves in the probe's leg
+    g_same_m = g_column(lambda: network(MAIN, BRANCH), same)
+    g_r1_m = g_column(lambda: network(MAIN, BRANCH), r1)
+    assert g_same_m < g_r1_m < 1.0
+    assert 1.0 - g_r1_m < 0.5 * (1.0 - g_same_m)
+    # ideal network: G is the identity
+    assert g_column(network, same) == 1.0 and g_column(network, r1) == 1.0
+    # the probe's leg manifold is the one that sags
+    pn = network(BRANCH)
+    pwm_pressure(pn, [PROBE, *same])
+    p = pn.manifold_pressures_pa()
+    assert p[0] == PS and p[1] < p[2] == PS  # main ideal; L1 below; R1 untouched
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(1, 60), st.integers(0, (1 << 48) - 1), st.floats(-1.0, 1.0)),
+        min_size=1, max_size=30,
+    ),
+    st.sampled_from([
+        [MAIN, BRANCH, "sim.pneumatics.manifold_spread=0.5"],
+        [MAIN], [BRANCH],
+        # stiff: small nodes behind big lines (the network sub-steps itself)
+        ["sim.pneumatics.supply_line_cda_m2=5e-4", "sim.pneumatics.main_manifold_volume_m3=5e-5",
+         "sim.pneumatics.manifold_line_cda_m2=5e-5", "sim.pneumatics.manifold_volume_m3=5e-6",
+         "sim.valve_variability=0.5", "sim.pneumatics.substeps=1"],
+    ]),
+)
+def test_network_pressures_stay_within_zero_and_supply(
+    steps: list[tuple[int, int, float]], overrides: list[str]
+) -> None:
+    pn = network(*overrides)
+    tr = pn.transmissions
+    for gap, mask, s in steps:
+        pn.set_valves(pn.tick, mask)
+        q = tr.mid_rad + s * (tr.max_rad - tr.min_rad) * 0.6
+        pn.advance(pn.tick + gap, q, np.full(J, 50.0 * s))
+        for p in (pn.chamber_pressures_pa(), pn.manifold_pressures_pa()):
+            assert np.all(p >= 0.0) and np.all(p <= PS)
+        assert np.all(np.isfinite(pn.torques_nm()))
+
+
+STIFF = ["sim.pneumatics.supply_line_cda_m2=5e-4", "sim.pneumatics.main_manifold_volume_m3=5e-5",
+         "sim.pneumatics.manifold_line_cda_m2=5e-5", "sim.pneumatics.manifold_volume_m3=5e-6"]
+
+
+@pytest.mark.parametrize(("overrides", "swing"), [([MAIN, BRANCH], 0.05), (STIFF, 0.005)])
+def test_network_integration_is_stable_at_two_substeps(overrides: list[str], swing: float) -> None:
+    """Against 64 substeps, under 48 valves at 80 Hz PWM, 2 substeps stay within 2 % of
+    supply, nodes and chambers, also for 5 cm^3 leg manifolds behind big lines (which the
+    network sub-steps itself: at 2 steps per ms their pressure would chatter by 40 %)."""
+
+    def trace(substeps: int) -> np.ndarray:
+        pn = network(*overrides, f"sim.pneumatics.substeps={substeps}")
+        q, out = mid(pn), []
+        duty = [(k * 37) % 90 + 5 for k in range(48)]
+        for t in range(0, 8 * 400, 8):
+            for k in range(t, t + 8):
+                pn.set_valves(k, sum(1 << v for v in range(48) if (k + 13 * v) % 100 < duty[v]))
+            pn.advance(t + 8, q, ZERO)
+            if t >= 8 * 200:
+                out.append(np.concatenate([pn.chamber_pressures_pa(), pn.manifold_pressures_pa()]))
+        return np.array(out) / PS
+
+    ref, two = trace(64), trace(2)
+    assert np.max(np.abs(two - ref)) < 0.02
+    assert np.ptp(ref[:, 48:]) > swing  # the nodes do swing
+
+
+def test_manifold_spread_is_seeded() -> None:
+    s = 0.4
+    a = network(BRANCH, f"sim.pneumatics.manifold_spread={s}")
+    b = network(BRANCH, f"sim.pneumatics.manifold_spread={s}")
+    c = network(BRANCH, f"sim.pneumatics.manifold_spread={s}", "sim.pneumatics.seed=2")
+    assert a.branch_factor == b.branch_factor and a.branch_factor != c.branch_factor
+    assert len(set(a.branch_factor)) == len(LEGS)
+    assert all(1.0 - s <= f <= 1.0 + s for f in a.branch_factor)
+    assert np.allclose(a.branch_cda, 1e-5 * np.array(a.branch_factor))
+    assert branch_factors(6, 0.0, 9) == [1.0] * 6 and network(BRANCH).branch_factor == [1.0] * 6
+    assert min(branch_factors(200, 1.0, 3)) >= 0.05  # no leg is ever cut off
+    # not the valve factors' stream: the same seed draws differently
+    assert branch_factors(6, 0.4, 1) != valve_factors(6, 0.4, 1)[0][:6]
+
+    def trace(pn: Pneumatics) -> list[float]:
+        rng = np.random.default_rng(5)
+        out: list[float] = []
+        for i, m in enumerate(rng.integers(0, 1 << 48, size=60, dtype=np.uint64)):
+            pn.set_valves(i * 8, int(m))
+            pn.advance(i * 8 + 8, mid(pn), ZERO)
+            out += list(pn.manifold_pressures_pa())
+        return out
+
+    ta = trace(a)
+    assert ta == trace(b) and ta != trace(c)
+    # spread 0: every branch the same, so legs with the same valves draw the same
+    pn = network(BRANCH)
+    pwm_pressure(pn, LEG_VALVES["L1"] + LEG_VALVES["R1"])
+    p = pn.manifold_pressures_pa()
+    assert p[1] == p[2] < PS
+
+
+def test_manifold_accessor_and_reset() -> None:
+    pn = network()
+    assert np.array_equal(pn.manifold_pressures_pa(), np.full(1 + len(LEGS), PS))
+    pn = network(MAIN, BRANCH)
+    run(pn, (1 << 48) - 1, 8 * 20, mid(pn))
+    assert np.all(pn.manifold_pressures_pa() < PS)
+    pn.reset()
+    assert np.array_equal(pn.manifold_pressures_pa(), np.full(1 + len(LEGS), PS))
+    assert np.all(pn.chamber_pressures_pa() == 0.0)

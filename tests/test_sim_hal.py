@@ -93,6 +93,15 @@ def test_the_lockstep_sim_runs_the_whole_robot_on_the_sim_hal(capsys: pytest.Cap
     s = json.loads(capsys.readouterr().out)
     assert s["hal"] == "sim" and s["ticks"] == 4000 and s["valves_safe_at_end"] is True
     assert s["sensor_frames_received"] == s["sensor_frames_sent"] == 40 and s["watchdog_trips"] == 0
+    # 100 Hz from tick 0 to 3920: the step to tick 4000 is still pending (sim.spread_ticks)
+    assert s["truth_rows"] == 50 and 0.0 < s["body_pose_end"]["z"] < 0.5
+
+
+def test_the_default_plant_is_the_virtual_robot_and_bench_has_no_body(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "--speed", "max", "--duration", "0.1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["hal"] == "sim"
+    assert main(["sim", "--speed", "max", "--hal", "bench", "--duration", "0.1", "--json"]) == 0
+    assert "body_pose_end" not in json.loads(capsys.readouterr().out)
 
 
 def test_bad_shoves_and_terrain_are_refused(capsys: pytest.CaptureFixture[str]) -> None:

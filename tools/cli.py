@@ -25,7 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "latency-test": ("tools.latency_cmd", "measure the real-time scheduler's tick lateness"),
     "bench": ("tools.bench_cmd", "benchmarks (sim, protocol, logger, hlc, all)"),
     "study": ("tools.study_cmd", "reproductions of the seed's studies"),
-    "log": ("tools.later_cmd", "inspect MCAP logs"),
+    "log": ("tools.log_cmd", "inspect, check, export, plot and merge MCAP logs"),
     "replay": ("tools.later_cmd", "replay a recorded log"),
     "calibrate": ("tools.later_cmd", "calibrate per-valve curves"),
     "ik": ("tools.later_cmd", "inverse kinematics tables and network"),

@@ -7,6 +7,7 @@ import json
 import platform
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from config import Robot3Config, load_config
@@ -41,3 +42,24 @@ def machine() -> dict[str, Any]:
         "processor": platform.processor() or platform.machine(),
         "cpus": os.cpu_count(),
     }
+
+
+def check_log_dir(path: str | None, files: tuple[str, ...] = ("llc", "hlc", "sim")) -> Path | None:
+    """`--log PATH`: a run directory, created if missing; refused (exit 2) if it is a file or
+    already holds one of the logs this command writes (`files`), so a run never overwrites
+    another."""
+    if path is None:
+        return None
+    from tools.errors import UsageError
+
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"--log {path}: not a directory")
+    taken = [f"{name}.mcap" for name in files if (p / f"{name}.mcap").exists()]
+    if taken:
+        raise UsageError(f"--log {path}: already holds {', '.join(taken)} (choose a new run directory)")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"--log {path}: {exc.strerror}") from None
+    return p

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import secrets
+import time
 from typing import Any
 
 from config.schema import Robot3Config
@@ -17,7 +18,7 @@ from hlc.daemon import HlcDaemon
 from hlc.scenarios import SCENARIOS_LATER, OpenLoopScenario, Scenario, SweepScenario
 from llc.dutyfile import DutyFileError, read_duty_file
 from protocol.transport import open_port
-from tools.common import config_from, report
+from tools.common import check_log_dir, config_from, report
 from tools.errors import UsageError
 from tools.llc_cmd import check_duration, check_port_url, stop_on_signals
 
@@ -32,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help="open-loop duties per PWM period (scenario open-loop)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop by itself after S seconds (default: run until SIGINT/SIGTERM)")
-    parser.add_argument("--log", metavar="PATH", default=None, help="run directory (issue 5)")
+    parser.add_argument("--log", metavar="PATH", default=None, help="run directory for hlc.mcap")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
@@ -55,18 +56,31 @@ def build_scenario(name: str, duty_file: str | None, cfg: Robot3Config) -> Scena
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.log is not None:
-        raise UsageError("--log: MCAP logging arrives with issue 5")
     duration = check_duration(args.duration)
     cfg = config_from(args)
+    log_dir = check_log_dir(args.log, ("hlc",))
     scenario = build_scenario(args.scenario, args.duty_file, cfg)
     url = args.port or cfg.link.port
     check_port_url(url)
     transport = open_port(url, cfg.link.baud)
     try:
-        daemon = HlcDaemon(cfg, transport, scenario, session_id=secrets.randbits(32))
-        with stop_on_signals(daemon.request_stop):
-            summary = daemon.run(duration)
+        recorder = None
+        if log_dir is not None:
+            from mcaplog.recorders import HlcRecorder, open_sink
+
+            now = time.time_ns()
+            sink = open_sink(log_dir, "hlc", cfg, {"source": "realtime", "time0_ns": str(now),
+                                                   "tick_hz": str(cfg.llc.tick_hz)})
+            recorder = HlcRecorder(sink, now, cfg.llc.tick_hz)
+            recorder.event(now, "info", f"hlc started: scenario {scenario.name}, port {transport.name}")
+        daemon = HlcDaemon(cfg, transport, scenario, session_id=secrets.randbits(32), recorder=recorder)
+        try:
+            with stop_on_signals(daemon.request_stop):
+                summary = daemon.run(duration)
+        finally:
+            if recorder is not None:
+                recorder.event(time.time_ns(), "info", f"hlc stopped after {daemon.periods} periods")
+                recorder.sink.close()
     finally:
         transport.close()
     summary["transport_notes"] = transport.notes

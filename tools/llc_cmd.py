@@ -26,7 +26,7 @@ from hal import create_hal
 from llc.daemon import LlcDaemon
 from llc.rtsetup import RealtimeSetup
 from protocol.transport import open_port
-from tools.common import config_from, report
+from tools.common import check_log_dir, config_from, report
 from tools.errors import UsageError
 
 # The tick waits for the GIL at most this long when the link thread holds it (CPython's
@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--hal", metavar="NAME", default=None, help="HAL backend (default: llc.hal)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop by itself after S seconds (default: run until SIGINT/SIGTERM)")
-    parser.add_argument("--log", metavar="PATH", default=None, help="run directory (issue 5)")
+    parser.add_argument("--log", metavar="PATH", default=None, help="run directory for llc.mcap (and sim.mcap with the sim HAL)")
     parser.add_argument("--mlock", action="store_true", help="also mlockall() (needs CAP_IPC_LOCK)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
@@ -86,17 +86,16 @@ def stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.log is not None:
-        raise UsageError("--log: MCAP logging arrives with issue 5")
     duration = check_duration(args.duration)
     cfg = config_from(args, [f"llc.hal={args.hal}"] if args.hal else [])
+    log_dir = check_log_dir(args.log, ("llc", "sim"))
     url = args.port or cfg.link.port
     check_port_url(url)
     hal = create_hal(cfg.llc.hal, cfg)
     transport = open_port(url, cfg.link.baud)
     switch = sys.getswitchinterval()
     try:
-        daemon = LlcDaemon(cfg, transport, hal, session_id=secrets.randbits(32))
+        daemon = LlcDaemon(cfg, transport, hal, session_id=secrets.randbits(32), log_dir=log_dir)
         setup = RealtimeSetup(cfg.realtime, daemon.clock.tick_ns, mlock=args.mlock)
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         with stop_on_signals(daemon.request_stop):

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import select
 import signal
@@ -24,13 +25,14 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
 from config import Robot3Config
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
-from tools.common import config_from, report
+from tools.common import check_log_dir, config_from, report
 from tools.errors import UsageError
 from tools.hlc_cmd import build_scenario
 from tools.sim_lockstep import run_lockstep
@@ -52,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help=f"simulated seconds (default {DEFAULT_DURATION_S:g})")
     parser.add_argument("--speed", default="realtime",
                         help="realtime (default), max, or a factor of real time such as 4")
-    parser.add_argument("--log", metavar="PATH", default=None, help="run directory (issue 5)")
+    parser.add_argument("--log", metavar="PATH", default=None, help="run directory: llc.mcap, hlc.mcap, sim.mcap")
     parser.add_argument("--duty-file", metavar="CSV", default=None,
                         help="open-loop duties per PWM period (scenario open-loop)")
     parser.add_argument("--hal", default=None, help="HAL backend (default: llc.hal from config)")
@@ -104,8 +106,7 @@ class FrameTally:
 
 def run(args: argparse.Namespace) -> int:
     speed = Speed.parse(args.speed)
-    if args.log is not None:
-        raise UsageError("--log: MCAP logging arrives with issue 5")
+    log_dir = check_log_dir(args.log)
     duration = DEFAULT_DURATION_S if args.duration is None else args.duration
     if not 0 < duration <= 7 * 24 * 3600:
         raise UsageError(f"--duration {duration}: must be > 0 s and at most a week")
@@ -113,12 +114,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from(args, overrides)
     scenario = build_scenario(args.scenario, args.duty_file, cfg)  # checked before anything starts
     if speed.realtime:
-        return run_two_processes(args, cfg, duration)
-    return run_in_lockstep(args, cfg, scenario, speed, duration)
+        return run_two_processes(args, cfg, duration, log_dir)
+    return run_in_lockstep(args, cfg, scenario, speed, duration, log_dir)
 
 
 def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scenario, speed: Speed,
-                    duration: float) -> int:
+                    duration: float, log_dir: Path | None = None) -> int:
     """LLC, HLC, emulated line and plant in one process on the virtual clock (`sim_lockstep`)."""
     tally = FrameTally(cfg.robot.valves)
     status = sys.stderr.isatty() and not args.json
@@ -141,7 +142,7 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
     previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         result = run_lockstep(cfg, scenario, duration, consume=tally, pace=pace,
-                              should_stop=lambda: stop["requested"])
+                              should_stop=lambda: stop["requested"], log_dir=log_dir)
     finally:
         signal.signal(signal.SIGINT, previous)
         if status:
@@ -157,6 +158,7 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
         "frames": tally.frames,
         "samples": tally.samples,
         "valve_edges": tally.edges,
+        **({"log": str(log_dir)} if log_dir is not None else {}),
         "mean_energized_valves": tally.energized_ticks / result.ticks if result.ticks else 0.0,
         "bad_duty": sched.counters.bad_duty,
         "clamped_duty": sched.counters.clamped_duty,
@@ -183,6 +185,11 @@ def print_summary(s: dict[str, object]) -> None:
         f"duty updates {s['duty_updates']}",
         f"  valves safe at end: {'yes' if s['valves_safe_at_end'] else 'NO'}",
     ]
+    pose = s.get("body_pose_end")
+    if isinstance(pose, dict):
+        lines.append(f"  body at end: x {pose['x']:+.3f} y {pose['y']:+.3f} z {pose['z']:.3f} m, "
+                     f"roll {math.degrees(pose['roll']):+.1f} pitch {math.degrees(pose['pitch']):+.1f} "
+                     f"yaw {math.degrees(pose['yaw']):+.1f} deg")
     print("\n".join(lines))
 
 
@@ -265,7 +272,8 @@ def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM, wait_s: float 
         return proc.communicate()
 
 
-def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: float) -> int:
+def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: float,
+                      log_dir: Path | None = None) -> int:
     """Relay, HLC and LLC as three processes; one summary of both daemons' reports.
 
     The LLC's `--duration` is the run: the HLC starts first, the LLC once the HLC's port is
@@ -276,6 +284,7 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
               *(x for o in args.overrides for x in ("--set", o))]
     cli = [sys.executable, "-m", "tools.cli"]
     hlc_extra = ["--duty-file", os.path.abspath(args.duty_file)] if args.duty_file else []
+    log_args = ["--log", str(log_dir)] if log_dir is not None else []
     daemons: dict[str, subprocess.Popen[str]] = {}
     interrupted = False
 
@@ -296,10 +305,10 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
         deadline = time.monotonic() + duration + MARGIN_S
         backstop = repr(duration + MARGIN_S)
         hlc = daemons["HLC"] = _spawn([*cli, "hlc", "--port", port_b, "--scenario", args.scenario,
-                                       *hlc_extra, "--duration", backstop, "--json", *common])
+                                       *hlc_extra, *log_args, "--duration", backstop, "--json", *common])
         _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
-            llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, "--hal", cfg.llc.hal,
+            llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, "--hal", cfg.llc.hal, *log_args,
                                            "--duration", repr(duration), "--json", *common])
             while llc.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.02)

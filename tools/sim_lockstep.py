@@ -22,19 +22,21 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from config.schema import Robot3Config
-from hal import create_hal
+from hal import Hal, create_hal
 from hlc.daemon import HlcDaemon
 from hlc.scenarios import Scenario
 from llc.clock import VirtualClock
-from llc.daemon import LlcLink, SensorTap
+from llc.daemon import LlcLink, SensorTap, open_llc_log
 from llc.frames import FrameRecord
 from llc.laws import OpenLoopDuty
 from llc.rtclock import RealTimeClock
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
+from mcaplog.recorders import HlcRecorder, open_sink
 from protocol.emulator import EmulatedLine, LineConfig
 from protocol.transport import Buffer, Transport
 
@@ -81,17 +83,23 @@ class LockstepResult:
     loop: TickLoop
     scheduler: TickScheduler
     valves_safe_at_end: bool
+    hal: Hal
     uplink: dict[str, int] = field(default_factory=dict)
     downlink: dict[str, int] = field(default_factory=dict)
 
 
 def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
                  consume: Callable[[FrameRecord], None], pace: Callable[[int], None] | None = None,
-                 should_stop: Callable[[], bool] = lambda: False) -> LockstepResult:
-    """Run `duration_s` of simulated time. `consume` gets every frame record (the tally or the
-    logger); `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run
-    at a period boundary (Ctrl-C)."""
+                 should_stop: Callable[[], bool] = lambda: False,
+                 log_dir: str | Path | None = None) -> LockstepResult:
+    """Run `duration_s` of simulated time. `consume` gets every frame record (the tally);
+    `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run at a
+    period boundary (Ctrl-C). With `log_dir`, the run directory gets llc.mcap, hlc.mcap and
+    (for the `sim` plant) sim.mcap, all on one clock: the wall time at the start plus the
+    simulated time (the contract's rule), written by three writer processes that this loop
+    waits for rather than drop a record (there is no deadline to keep here)."""
     vt = VirtualTime()
+    time0 = time.time_ns()
     up = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=1), label="uplink")
     down = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=2), label="downlink")
     llc_end, hlc_end = LineEnd("llc", up, down, vt), LineEnd("hlc", down, up, vt)
@@ -105,10 +113,25 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     clock = VirtualClock(cfg.llc.tick_hz)
     hal = create_hal(cfg.llc.hal, cfg)
     loop = TickLoop(scheduler, hal, clock, on_slot=(slot, tap))
+    llc_log = hlc_rec = None
+    if log_dir is not None:
+        llc_log = open_llc_log(log_dir, cfg, hal, None, "simulated", time0, blocking=True)
+        hlc_rec = HlcRecorder(open_sink(log_dir, "hlc", cfg, {"source": "simulated", "time0_ns": str(time0),
+                                                               "tick_hz": str(cfg.llc.tick_hz)},
+                                        blocking=True), time0, cfg.llc.tick_hz)
+        frame_log = llc_log.recorder.frame
+
+        def consume_and_log(rec: FrameRecord) -> None:
+            consume(rec)
+            frame_log(rec)
+        run_consume: Callable[[FrameRecord], None] = consume_and_log
+    else:
+        run_consume = consume
     # LlcLink only reads its clock in its own thread loop, which a lockstep run never starts.
     llc = LlcLink(cfg, llc_end, law, tap, loop, RealTimeClock(cfg.llc.tick_hz), session_id=LLC_SESSION_ID,
-                  time_ns=vt)
-    hlc = HlcDaemon(cfg, hlc_end, scenario, session_id=HLC_SESSION_ID, time_ns=vt)
+                  time_ns=vt, log=llc_log)
+    hlc = HlcDaemon(cfg, hlc_end, scenario, session_id=HLC_SESSION_ID, time_ns=vt, recorder=hlc_rec,
+                    log_time=lambda: time0 + vt.now_ns)
 
     tick_ns = 1_000_000_000 // cfg.llc.tick_hz
     period_ns = n * tick_ns
@@ -118,6 +141,9 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     hal.open(clock)
     try:
         clock.start()
+        if llc_log is not None:
+            llc_log.start(time0, 0, f"lockstep run started: hal {hal.name}, {cfg.llc.pulse_scheme} PWM, "
+                                    f"scenario {scenario.name}")
         for p in range(periods):
             if should_stop():
                 break
@@ -126,7 +152,9 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
             llc.receive()
             llc.step_period(p)
             llc.writer.flush()
-            loop.run(n, consume=consume)
+            loop.run(n, consume=run_consume)
+            if llc_log is not None:
+                llc_log.drain(time0 + vt.now_ns)
             vt.now_ns = t0 + (slot + 1) * tick_ns
             llc.send_sensor_frames()
             llc.writer.flush()
@@ -139,9 +167,15 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
                 pace(done)
     finally:
         hal.close()
+        if llc_log is not None and hlc_rec is not None:
+            end = time0 + loop.next_tick * tick_ns
+            llc_log.finish(end, f"lockstep run ended after {loop.next_tick} ticks; valves "
+                                f"{'safe' if hal.last_mask == 0 else 'NOT SAFE'}")
+            hlc_rec.event(end, "info", f"lockstep run ended after {done} periods")
+            hlc_rec.sink.close()
     return LockstepResult(
         ticks=loop.next_tick, periods=done, wall_s=time.perf_counter() - wall0, llc=llc, hlc=hlc,
-        loop=loop, scheduler=scheduler, valves_safe_at_end=hal.last_mask == 0,
+        loop=loop, scheduler=scheduler, valves_safe_at_end=hal.last_mask == 0, hal=hal,
         uplink=up.counters(), downlink=down.counters(),
     )
 
@@ -171,4 +205,17 @@ def summary(result: LockstepResult) -> dict[str, Any]:
         "uplink_bytes": result.uplink.get("bytes_delivered", 0),
         "downlink_bytes": result.downlink.get("bytes_delivered", 0),
         "valves_safe_at_end": result.valves_safe_at_end,
+        **plant_summary(result.hal),
     }
+
+
+def plant_summary(hal: Hal) -> dict[str, Any]:
+    """Where the simulated robot ended up (truth), for a plant that knows its body pose."""
+    if hal.name != "sim":  # the others know no body; and MuJoCo loads only when chosen
+        return {}
+    from sim_backend.sim_hal import SimHal
+
+    assert isinstance(hal, SimHal)
+    x, y, z, roll, pitch, yaw = hal.body_pose()
+    return {"body_pose_end": {"x": x, "y": y, "z": z, "roll": roll, "pitch": pitch, "yaw": yaw},
+            "truth_rows": hal.truth_recorder.pushed}

@@ -1,0 +1,1 @@
+"""MCAP logs of a robot3 run: schemas, the writer behind a non-blocking hand-off, readers."""

@@ -1,0 +1,186 @@
+"""Hand encoded records from a controller to its log writer without ever waiting for it.
+
+A producer calls `sink.put(topic, log_time_ns, payload)`; the sink returns at once. Two sinks:
+
+- `PipeSink`: the writer runs in its own process (`python -m mcaplog.writer_proc`), so its
+  compression and file I/O never hold this process's GIL. Records are framed into a bounded
+  userspace buffer and written to a non-blocking pipe; when the writer falls behind and the
+  buffer is full, the record is dropped and counted (`dropped`), and the count is reported
+  in-band (the writer logs it on `/<process>/log_stats`). With `blocking=True` (lockstep
+  simulation, where no deadline exists and nothing may be lost) a full buffer waits instead.
+  If the controller dies, even by `kill -9`, the writer sees end-of-file and finalises the
+  file: nothing that reached the pipe is lost.
+- `InlineSink`: writes straight into a `RunLogWriter` in this process (tests, tools).
+
+Neither is called from the tick: the LLC's tick hands fixed-size frames to `llc.frames`'
+queue, and the link thread encodes them and puts them here.
+
+Wire format of the pipe, little-endian: u16 topic index (position in the process's catalog;
+0xFFFF = a control record whose payload is JSON), u32 payload length, u64 log time (ns), payload.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import select
+import struct
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+from mcaplog.errors import LogError
+from mcaplog.topics import Process, topics_of
+from mcaplog.writer import Attachment, RunLogWriter, WriterOptions
+
+RECORD_HEADER = struct.Struct("<HIQ")
+CONTROL = 0xFFFF
+BUFFER_BYTES = 4 * 1024 * 1024  # what the sink holds while the writer is behind (seconds of data)
+WRITE_AT = 16 * 1024  # buffered bytes that trigger a write to the pipe
+
+
+class LogSink(Protocol):
+    dropped: int
+    records: int
+
+    def put(self, topic: str, log_time_ns: int, payload: bytes) -> bool: ...
+    def pump(self) -> None: ...
+    def add_metadata(self, name: str, values: dict[str, str]) -> None: ...
+    def close(self) -> int: ...
+
+
+class InlineSink:
+    """Writes each record at once (no process, no buffer): for tests and tools."""
+
+    def __init__(self, writer: RunLogWriter) -> None:
+        self.writer = writer
+        self.dropped = 0
+        self.records = 0
+
+    def put(self, topic: str, log_time_ns: int, payload: bytes) -> bool:
+        self.writer.write(topic, log_time_ns, payload)
+        self.records += 1
+        return True
+
+    def pump(self) -> None:
+        pass
+
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        self.writer.add_metadata(name, values)
+
+    def close(self) -> int:
+        self.writer.close()
+        return 0
+
+
+class PipeSink:
+    """Feeds a writer process through a pipe. One producer thread; `put` never blocks unless
+    `blocking`. Call `pump()` now and then (once per period) so a quiet producer's tail goes
+    out; `close()` sends everything, ends the pipe and waits for the writer to finish."""
+
+    def __init__(self, directory: str | Path, process: Process, *, metadata: dict[str, dict[str, str]],
+                 attachments: Sequence[Attachment] = (), options: WriterOptions | None = None,
+                 blocking: bool = False, buffer_bytes: int = BUFFER_BYTES) -> None:
+        self.process = process
+        self.index = {t.name: i for i, t in enumerate(topics_of(process))}
+        self.blocking = blocking
+        self.buffer_bytes = buffer_bytes
+        self.dropped = 0
+        self.records = 0
+        self.bytes_sent = 0
+        self._reported_drops = 0
+        self._buf = bytearray()
+        opts = options or WriterOptions()
+        cmd = [sys.executable, "-m", "mcaplog.writer_proc", str(directory), process,
+               "--flush-ns", str(opts.flush_interval_ns), "--chunk-bytes", str(opts.chunk_bytes),
+               "--rotate-bytes", str(opts.rotate_bytes), "--rotate-ns", str(opts.rotate_ns),
+               "--compression", opts.compression]
+        self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, start_new_session=True)
+        assert self._proc.stdin is not None
+        self._fd = self._proc.stdin.fileno()
+        os.set_blocking(self._fd, False)
+        self._closed = False
+        self._control({"metadata": metadata})
+        for att in attachments:
+            self._control({"attachment": {"name": att.name, "media_type": att.media_type,
+                                          "data": att.data.hex()}})
+
+    # ---- producer side ----------------------------------------------------------------------
+    def put(self, topic: str, log_time_ns: int, payload: bytes) -> bool:
+        idx = self.index.get(topic)
+        if idx is None:
+            raise LogError(f"{self.process} log has no topic {topic!r}")
+        return self._frame(idx, log_time_ns, payload)
+
+    def add_metadata(self, name: str, values: dict[str, str]) -> None:
+        self._control({"metadata": {name: values}})
+
+    def _control(self, body: dict[str, Any]) -> None:
+        payload = json.dumps(body).encode()
+        if not self._frame(CONTROL, 0, payload, force=True):
+            raise LogError(f"{self.process} log writer is not taking records")
+
+    def _frame(self, idx: int, log_time_ns: int, payload: bytes, force: bool = False) -> bool:
+        if self._closed:
+            raise LogError(f"{self.process} log is closed")
+        size = RECORD_HEADER.size + len(payload)
+        if len(self._buf) + size > self.buffer_bytes and not force:
+            self._send(wait=self.blocking)
+            if len(self._buf) + size > self.buffer_bytes:
+                self.dropped += 1
+                return False
+        if self.dropped != self._reported_drops and idx != CONTROL:
+            self._reported_drops = self.dropped
+            self._frame(CONTROL, 0, json.dumps({"dropped": self.dropped}).encode(), force=True)
+        self._buf += RECORD_HEADER.pack(idx, len(payload), log_time_ns)
+        self._buf += payload
+        if idx != CONTROL:
+            self.records += 1
+        if len(self._buf) >= WRITE_AT:
+            self._send(wait=False)
+        return True
+
+    def pump(self) -> None:
+        """Write what the pipe takes now (never waits)."""
+        if self._buf:
+            self._send(wait=False)
+
+    def _send(self, wait: bool) -> None:
+        while self._buf:
+            try:
+                n = os.write(self._fd, self._buf)
+            except BlockingIOError:
+                n = 0
+            except BrokenPipeError:
+                raise LogError(f"{self.process} log writer exited "
+                               f"(status {self._proc.poll()})") from None
+            if n:
+                del self._buf[:n]
+                self.bytes_sent += n
+                continue
+            if not wait:
+                return
+            select.select([], [self._fd], [], 1.0)
+
+    def close(self, timeout_s: float = 30.0) -> int:
+        """Send the rest, end the pipe, wait for the writer to finalise. Its exit status."""
+        if self._closed:
+            return self._proc.returncode or 0
+        if self.dropped != self._reported_drops:
+            self._reported_drops = self.dropped
+            self._frame(CONTROL, 0, json.dumps({"dropped": self.dropped}).encode(), force=True)
+        try:
+            self._send(wait=True)
+        finally:
+            self._closed = True
+            assert self._proc.stdin is not None
+            with contextlib.suppress(BrokenPipeError):
+                self._proc.stdin.close()
+        try:
+            return self._proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            raise LogError(f"{self.process} log writer did not finish within {timeout_s} s") from None

@@ -1,0 +1,187 @@
+"""What each process logs, encoded for the catalog's topics and handed to its sink.
+
+One recorder per process (`LlcRecorder`, `HlcRecorder`, `SimRecorder`), each turning the
+controller's own records into messages: a scheduler frame into `/llc/ticks` and `/llc/joints`,
+a link frame into `/<process>/link`, the plant's truth rows into `/sim/*`. They are called
+from the link thread or the lockstep loop, never from the tick. Time: every recorder gets the
+log time of its process's clock zero (`time0_ns`, Unix ns) and the tick rate, so a tick's log
+time is time0 + tick / tick_hz exactly: in simulation the three files share one clock.
+
+`open_sink` starts a process's writer with the run's metadata: the resolved config (as JSON),
+software version, command line, clock; and attachments (the simulator's MJCF and calibration).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from config.schema import Robot3Config
+from llc.frames import DISABLED, FrameRecord
+from mcaplog import topics as T
+from mcaplog.handoff import LogSink, PipeSink
+from mcaplog.topics import LOG_LEVELS, Process
+from mcaplog.writer import Attachment, WriterOptions
+
+VERSION = "0.1.0"
+
+
+def writer_options(cfg: Robot3Config) -> WriterOptions:
+    log = cfg.log
+    return WriterOptions(flush_interval_ns=log.flush_ms * 1_000_000, chunk_bytes=log.chunk_kib * 1024,
+                         rotate_bytes=round(log.rotate_mb * 1e6), rotate_ns=round(log.rotate_s * 1e9),
+                         compression=log.compression)
+
+
+def run_metadata(cfg: Robot3Config, process: Process, clock: dict[str, str],
+                 argv: Sequence[str] | None = None) -> dict[str, dict[str, str]]:
+    command = " ".join(argv if argv is not None else ["robot3", *sys.argv[1:]])
+    return {
+        "robot3.run": {"process": process, "version": VERSION, "command": command,
+                       "python": platform.python_version(), "host": platform.node()},
+        "robot3.config": {"json": json.dumps(dataclasses.asdict(cfg), sort_keys=True)},
+        "robot3.clock": dict(clock),
+    }
+
+
+def open_sink(directory: str | Path, process: Process, cfg: Robot3Config, clock: dict[str, str], *,
+              attachments: Sequence[Attachment] = (), blocking: bool = False,
+              argv: Sequence[str] | None = None) -> PipeSink:
+    """The writer process for `process`'s file in `directory`, fed through a pipe."""
+    return PipeSink(directory, process, metadata=run_metadata(cfg, process, clock, argv),
+                    attachments=attachments, options=writer_options(cfg), blocking=blocking,
+                    buffer_bytes=round(cfg.log.buffer_mb * 1e6))
+
+
+def event_body(time_ns: int, level: str, message: str, name: str) -> dict[str, Any]:
+    return {"timestamp": {"sec": time_ns // 1_000_000_000, "nsec": time_ns % 1_000_000_000},
+            "level": LOG_LEVELS[level], "message": message, "name": name, "file": "", "line": 0}
+
+
+class _Recorder:
+    process: Process
+
+    def __init__(self, sink: LogSink, time0_ns: int, tick_hz: int) -> None:
+        self.sink = sink
+        self.time0_ns = time0_ns
+        self.tick_hz = tick_hz
+        self._link = T.codec(T.LINK_TOPIC[self.process]) if self.process in T.LINK_TOPIC else None
+
+    def tick_time(self, tick: int) -> int:
+        return self.time0_ns + tick * 1_000_000_000 // self.tick_hz
+
+    def link_frame(self, time_ns: int, direction: int, raw: bytes, result: str, msg_type: int,
+                   seq: int) -> None:
+        assert self._link is not None
+        self.sink.put(f"/{self.process}/link", time_ns,
+                      self._link.encode((direction, msg_type, seq, result, raw)))
+
+    def event(self, time_ns: int, level: str, message: str) -> None:
+        self.sink.put(f"/{self.process}/events", time_ns,
+                      json.dumps(event_body(time_ns, level, message, self.process)).encode())
+
+    def json(self, topic: str, time_ns: int, body: dict[str, Any]) -> None:
+        self.sink.put(topic, time_ns, json.dumps(body, separators=(",", ":")).encode())
+
+
+class LlcRecorder(_Recorder):
+    process: Process = "llc"
+
+    def __init__(self, sink: LogSink, cfg: Robot3Config, time0_ns: int) -> None:
+        super().__init__(sink, time0_ns, cfg.llc.tick_hz)
+        self._ticks = T.codec(T.BY_NAME["/llc/ticks"])
+        self._joints = T.codec(T.BY_NAME["/llc/joints"])
+        joints = cfg.robot.joints
+        self._pot = [j.pot_channel for j in joints]
+        self._strain = [ch for leg in cfg.robot.legs for ch in leg.strain_channels]
+        top = (1 << cfg.robot.adc.bits) - 1
+        self._scale = [((j.max_rad - j.min_rad) / top, j.min_rad) for j in joints]
+        self._valves = [(j.extensor_valve, j.flexor_valve) for j in joints]
+        self._latest = [0] * cfg.robot.adc.channels  # counts carried over frames (a slot may skip one)
+        self.frames = 0
+
+    def frame(self, rec: FrameRecord) -> None:
+        """`/llc/ticks` and `/llc/joints` of one scheduler frame."""
+        n = rec.samples
+        t = self.tick_time(rec.first_tick)
+        chans, raws = rec.adc_channel[:n], rec.adc_raw[:n]
+        self.sink.put("/llc/ticks", t, self._ticks.encode(
+            (rec.first_tick, rec.tick_hz, rec.valve_mask, chans, raws, rec.adc_tick[:n])))
+        latest = self._latest
+        for ch, raw in zip(chans, raws, strict=True):
+            latest[ch] = raw
+        pot = [latest[ch] for ch in self._pot]
+        angle = [lo + c * k for c, (k, lo) in zip(pot, self._scale, strict=True)]
+        duty = rec.duty
+        ext = [duty[e] for e, _ in self._valves]
+        flex = [duty[f] for _, f in self._valves]
+        mode = [0 if e == DISABLED else 1 for e in ext]
+        self.sink.put("/llc/joints", t, self._joints.encode(
+            (rec.first_tick, pot, angle, [latest[ch] for ch in self._strain], ext, flex, mode)))
+        self.frames += 1
+
+    def status(self, time_ns: int, body: dict[str, Any]) -> None:
+        self.json("/llc/status", time_ns, body)
+
+
+class HlcRecorder(_Recorder):
+    process: Process = "hlc"
+
+    def command(self, time_ns: int, period: int, message: object) -> None:
+        fields = dataclasses.asdict(message) if dataclasses.is_dataclass(message) else {}  # type: ignore[arg-type]
+        self.json("/hlc/commands", time_ns, {"period": period, "message": type(message).__name__,
+                                             "fields": _plain(fields)})
+
+    def state(self, time_ns: int, body: dict[str, Any]) -> None:
+        self.json("/hlc/state", time_ns, body)
+
+
+def _plain(value: Any) -> Any:
+    """JSON-ready: tuples as lists, bytes as hex."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (bytes, bytearray)):
+        return value.hex()
+    return value
+
+
+class SimRecorder(_Recorder):
+    """The plant's truth rows (`sim_backend.truth`) as `/sim/*` messages."""
+
+    process: Process = "sim"
+
+    def __init__(self, sink: LogSink, tick_hz: int, time0_ns: int, columns: dict[str, slice]) -> None:
+        super().__init__(sink, time0_ns, tick_hz)
+        self.columns = columns
+        self._body = T.codec(T.BY_NAME["/sim/body"])
+        self._twist = T.codec(T.BY_NAME["/sim/body_twist"])
+        self._joints = T.codec(T.BY_NAME["/sim/joints"])
+        self._air = T.codec(T.BY_NAME["/sim/air"])
+        self._feet = T.codec(T.BY_NAME["/sim/feet"])
+        self.rows = 0
+
+    def truth(self, rows: Any) -> None:
+        """Rows drained from a `TruthRecorder` (numpy, one per sample)."""
+        c = self.columns
+        for row in rows:
+            tick = int(row[0])
+            t = self.tick_time(tick)
+            vals = row.tolist()
+            pose = vals[c["body_pose"]]
+            twist = vals[c["body_velocity"]]
+            put = self.sink.put
+            put("/sim/body", t, self._body.encode(pose))
+            put("/sim/body_twist", t, self._twist.encode((tick, twist[:3], twist[3:])))
+            put("/sim/joints", t, self._joints.encode(
+                (tick, vals[c["joint_angles"]], vals[c["joint_velocities"]], vals[c["joint_torques"]])))
+            put("/sim/air", t, self._air.encode((tick, vals[c["chamber_pressures"]])))
+            put("/sim/feet", t, self._feet.encode(
+                (tick, vals[c["foot_forces"]], [v > 0.5 for v in vals[c["contacts"]]])))
+            self.rows += 1
