@@ -456,9 +456,11 @@ class LlcLog:
         """Drain what is left, say how it ended, finalise the files."""
         self.drain(now_log_ns)
         self.recorder.event(now_log_ns, "info", message)
-        self.sink.close()
-        if self.truth is not None:
-            self.truth[0].sink.close()
+        sinks = [self.sink, *([self.truth[0].sink] if self.truth is not None else [])]
+        for sink in sinks:
+            sink.end()  # every writer finishes its file at once, then we wait for them all
+        for sink in sinks:
+            sink.close()
 
     def drain(self, now_log_ns: int) -> None:
         frames = self.frames

@@ -28,6 +28,7 @@ import select
 import struct
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Protocol
@@ -49,6 +50,7 @@ class LogSink(Protocol):
     def put(self, topic: str, log_time_ns: int, payload: bytes) -> bool: ...
     def pump(self) -> None: ...
     def add_metadata(self, name: str, values: dict[str, str]) -> None: ...
+    def end(self) -> None: ...
     def close(self) -> int: ...
 
 
@@ -71,6 +73,9 @@ class InlineSink:
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
         self.writer.add_metadata(name, values)
 
+    def end(self) -> None:
+        pass
+
     def close(self) -> int:
         self.writer.close()
         return 0
@@ -91,6 +96,7 @@ class PipeSink:
         self.dropped = 0
         self.records = 0
         self.bytes_sent = 0
+        self.writer_cpu_s: float | None = None  # the writer process's CPU time, once closed
         self._reported_drops = 0
         self._buf = bytearray()
         opts = options or WriterOptions()
@@ -165,10 +171,10 @@ class PipeSink:
                 return
             select.select([], [self._fd], [], 1.0)
 
-    def close(self, timeout_s: float = 30.0) -> int:
-        """Send the rest, end the pipe, wait for the writer to finalise. Its exit status."""
+    def end(self) -> None:
+        """Send the rest and end the pipe: the writer finishes the file (`close` waits for it)."""
         if self._closed:
-            return self._proc.returncode or 0
+            return
         if self.dropped != self._reported_drops:
             self._reported_drops = self.dropped
             self._frame(CONTROL, 0, json.dumps({"dropped": self.dropped}).encode(), force=True)
@@ -179,8 +185,22 @@ class PipeSink:
             assert self._proc.stdin is not None
             with contextlib.suppress(BrokenPipeError):
                 self._proc.stdin.close()
-        try:
-            return self._proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            raise LogError(f"{self.process} log writer did not finish within {timeout_s} s") from None
+
+    def close(self, timeout_s: float = 30.0) -> int:
+        """`end`, then wait for the writer to finalise the file. Its exit status."""
+        if self._proc.returncode is not None:
+            return self._proc.returncode
+        self.end()
+        # reap it ourselves (os.wait4) for its CPU time: what the writer cost, for `bench logger`
+        deadline = time.monotonic() + timeout_s
+        while True:
+            pid, status, usage = os.wait4(self._proc.pid, os.WNOHANG)
+            if pid:
+                self.writer_cpu_s = usage.ru_utime + usage.ru_stime
+                self._proc.returncode = os.waitstatus_to_exitcode(status)
+                return self._proc.returncode
+            if time.monotonic() > deadline:
+                self._proc.kill()
+                self._proc.wait()
+                raise LogError(f"{self.process} log writer did not finish within {timeout_s} s")
+            time.sleep(0.005)

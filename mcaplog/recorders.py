@@ -133,20 +133,25 @@ class HlcRecorder(_Recorder):
     process: Process = "hlc"
 
     def command(self, time_ns: int, period: int, message: object) -> None:
-        fields = dataclasses.asdict(message) if dataclasses.is_dataclass(message) else {}  # type: ignore[arg-type]
+        # shallow: catalog messages hold scalars and tuples of scalars (json writes tuples as lists);
+        # dataclasses.asdict's deep copy cost more than the rest of the HLC's logging together
+        names = _FIELD_NAMES.get(type(message))
+        if names is None:
+            names = _FIELD_NAMES[type(message)] = tuple(
+                f.name for f in dataclasses.fields(message)) if dataclasses.is_dataclass(message) else ()
+        fields = {n: _plain(getattr(message, n)) for n in names}
         self.json("/hlc/commands", time_ns, {"period": period, "message": type(message).__name__,
-                                             "fields": _plain(fields)})
+                                             "fields": fields})
 
     def state(self, time_ns: int, body: dict[str, Any]) -> None:
         self.json("/hlc/state", time_ns, body)
 
 
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
 def _plain(value: Any) -> Any:
-    """JSON-ready: tuples as lists, bytes as hex."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
+    """JSON-ready: bytes as hex (tuples of numbers json writes as they are)."""
     if isinstance(value, (bytes, bytearray)):
         return value.hex()
     return value

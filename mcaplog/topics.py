@@ -83,7 +83,8 @@ FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
     "title": "foxglove.Log",
     "type": "object",
     "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+        "timestamp": {"type": "object",
+                      "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
                       "required": ["sec", "nsec"]},
         "level": {"type": "integer", "description": "1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL"},
         "message": {"type": "string"},

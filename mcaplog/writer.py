@@ -94,7 +94,8 @@ class RunLogWriter:
         self._channels = {}
         for topic in self.topics:
             schema_id = writer.register_schema(topic.schema_name, topic.schema_encoding, topic.schema_data())
-            self._channels[topic.name] = writer.register_channel(topic.name, topic.message_encoding, schema_id)
+            self._channels[topic.name] = writer.register_channel(topic.name, topic.message_encoding,
+                                                                 schema_id)
         for name, values in self.metadata.items():
             writer.add_metadata(name, values)
         now = time.time_ns()

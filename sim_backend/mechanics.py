@@ -315,6 +315,9 @@ def _rpy(quat_wxyz: FloatArray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
+_LEG_AXES = [1, 0, 2]  # leg (outward, forward, up) from the coxa's (y, x, z)
+
+
 class Mechanics:
     """Deterministic fixed-step rigid-body simulation of Robot 3 (joint order = config order)."""
 
@@ -338,9 +341,8 @@ class Mechanics:
         self._foot_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{n}_foot") for n in self.leg_names]
         self._coxa_bodies = np.array(
             [mujoco.mj_name2id(m, obj.mjOBJ_BODY, f"{n}_coxa") for n in self.leg_names], dtype=np.intp)
-        # leg-frame axes (outward, forward, coxa up) as rows over the coxa body's (x, y, z)
-        self._leg_axes = np.array([[[0.0, 1.0 if n[0] == "L" else -1.0, 0.0], [1.0, 0.0, 0.0],
-                                    [0.0, 0.0, 1.0]] for n in self.leg_names])
+        # leg frame from the coxa body's (x, y, z): (outward = +-y, forward = x, up = z)
+        self._leg_sign = np.array([[1.0 if n[0] == "L" else -1.0, 1.0, 1.0] for n in self.leg_names])
         shoves = self.options.shove_list
         self._shove_start = np.array([s.time_s for s in shoves], dtype=np.float64)
         self._shove_end = np.array([s.time_s + s.duration_s for s in shoves], dtype=np.float64)
@@ -481,8 +483,8 @@ class Mechanics:
         them, as gages on the leg would. `world`: the world-frame forces if already read."""
         f = self.foot_forces() if world is None else world
         rot = self.data.xmat[self._coxa_bodies].reshape(-1, 3, 3)  # coxa axes as columns
-        local = np.einsum("lji,lj->li", rot, f)  # R^T f per leg
-        result: FloatArray = np.einsum("lij,lj->li", self._leg_axes, local)
+        local = np.matmul(f[:, None, :], rot)[:, 0, :]  # f^T R = (R^T f)^T per leg
+        result: FloatArray = local[:, _LEG_AXES] * self._leg_sign
         return result
 
     def contacts(self) -> npt.NDArray[np.bool_]:

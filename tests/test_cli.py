@@ -34,7 +34,7 @@ def test_unknown_override_key_exit_2(capsys: pytest.CaptureFixture[str]) -> None
 
 
 @pytest.mark.parametrize("argv", [["replay"], ["calibrate", "valves"], ["ik", "eval"], ["hal", "probe"],
-                                  ["bench", "logger"], ["sim", "--scenario", "walk"]])
+                                  ["sim", "--scenario", "walk"]])
 def test_commands_of_later_issues_say_so_and_exit_2(argv: list[str],
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 2

@@ -148,7 +148,8 @@ def test_json_schemas_validate_their_messages() -> None:
 
 def test_catalog_has_the_pinned_topics_with_their_schemas() -> None:
     ticks = T.BY_NAME["/llc/ticks"]
-    assert (ticks.schema_name, ticks.schema_encoding, ticks.message_encoding) == ("robot3/Ticks", "ros2msg", "cdr")
+    assert (ticks.schema_name, ticks.schema_encoding, ticks.message_encoding) == (
+        "robot3/Ticks", "ros2msg", "cdr")
     assert [f.declaration for f in T.TICKS.fields] == [
         "uint64 first_tick", "uint32 tick_hz", "uint64[] valve_mask", "uint16[] adc_channel",
         "uint16[] adc_raw", "uint32[] adc_tick"]
@@ -165,7 +166,8 @@ def pose(i: int) -> bytes:
 
 def test_writer_round_trip_with_metadata_and_attachments(tmp_path: Path) -> None:
     meta = {"robot3.run": {"command": "robot3 sim", "version": "0.1.0"}}
-    with RunLogWriter(tmp_path, "sim", metadata=meta, attachments=[Attachment("robot.xml", "text/xml", b"<m/>")]) as w:
+    att = [Attachment("robot.xml", "text/xml", b"<m/>")]
+    with RunLogWriter(tmp_path, "sim", metadata=meta, attachments=att) as w:
         for i in range(10):
             w.write("/sim/body", 1_000_000_000 + i * 10_000_000, pose(i))
     scan, msgs = scan_file(tmp_path / "sim.mcap")
@@ -280,7 +282,8 @@ while True:
 
 
 def test_kill_9_of_the_producer_still_leaves_a_finished_file(tmp_path: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-c", PRODUCER, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", PRODUCER, str(tmp_path)], stdout=subprocess.PIPE,
+                            text=True)
     assert proc.stdout is not None
     writer_pid = int(proc.stdout.readline())
     proc.kill()
@@ -292,7 +295,7 @@ def test_kill_9_of_the_producer_still_leaves_a_finished_file(tmp_path: Path) -> 
         except ProcessLookupError:
             break
         time.sleep(0.05)
-    scan, msgs = scan_file(tmp_path / "sim.mcap")
+    scan, _msgs = scan_file(tmp_path / "sim.mcap")
     assert scan.complete and scan.messages > 500
 
 
@@ -328,3 +331,12 @@ def test_kill_9_of_the_writer_leaves_a_readable_prefix(tmp_path: Path) -> None:
     assert not scan.complete
     values = [struct.unpack_from("<d", m.data, 4)[0] for m in msgs if m.topic == "/sim/body"]
     assert values == [float(i) for i in range(len(values))]  # a prefix, in order, no gap
+
+
+def test_docs_logs_md_is_the_catalog() -> None:
+    from mcaplog.docgen import render
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "LOGS.md").read_text()
+    assert doc == render(), "docs/LOGS.md is stale: python -m mcaplog.docgen > docs/LOGS.md"
+    for topic in T.TOPICS:
+        assert f"### `{topic.name}`" in doc

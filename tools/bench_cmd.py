@@ -16,37 +16,50 @@ from tools.common import config_from, emit_json, machine
 from tools.errors import UsageError
 
 LATER = {
-    "logger": "issue 5 (MCAP logging)",
     "hlc": "issue 7 (the HLC)",
 }
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("name", choices=["sim", "protocol", "logger", "hlc", "all"])
-    parser.add_argument("--seconds", type=float, default=5.0,
-                        help="simulated seconds per repeat (bench sim; default 5; bench protocol "
-                        "runs the posture loop for at least 10)")
+    parser.add_argument("--seconds", type=float, default=None,
+                        help="simulated seconds per repeat (bench sim: default 5; bench protocol "
+                        "runs the posture loop for at least 10; bench logger: default 60)")
     parser.add_argument("--repeats", type=int, default=3, help="repeats; the median is reported")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def bench_sim(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str, Any]:
-    """The whole robot in lockstep on the virtual clock, as `robot3 sim --speed max` runs it:
-    scheduler, pulse engine, HAL plant, the LLC's and the HLC's link logic and the emulated
-    115200 bps line, frames consumed every period. Real-time factor = simulated s per wall s."""
+    """The whole robot in lockstep on the virtual clock, as `robot3 sim --speed max --log DIR`
+    runs it: scheduler, pulse engine, HAL plant, the LLC's and the HLC's link logic, the
+    emulated 115200 bps line, and the full MCAP log (three writer processes; the loop waits
+    for them rather than drop). Real-time factor = simulated s per wall s. Each repeat also
+    runs once without the log, so the log's cost is a ratio measured in the same minute."""
+    import shutil
+    import tempfile
+    from pathlib import Path
+
     from hlc.scenarios import SweepScenario
     from tools.sim_lockstep import run_lockstep
 
-    factors = []
+    factors, plain = [], []
     received = sent = 0
-    for _ in range(repeats):
-        result = run_lockstep(cfg, SweepScenario(cfg), seconds, consume=_discard)
-        factors.append(result.ticks / cfg.llc.tick_hz / result.wall_s)
-        received, sent = result.hlc.sensors.received, result.llc.sensor_frames_sent
+    base = Path(tempfile.mkdtemp(prefix="robot3-bench-sim-"))
+    try:
+        for i in range(repeats):
+            result = run_lockstep(cfg, SweepScenario(cfg), seconds, consume=_discard, log_dir=base / f"r{i}")
+            factors.append(result.ticks / cfg.llc.tick_hz / result.wall_s)
+            received, sent = result.hlc.sensors.received, result.llc.sensor_frames_sent
+            bare = run_lockstep(cfg, SweepScenario(cfg), seconds, consume=_discard)
+            plain.append(bare.ticks / cfg.llc.tick_hz / bare.wall_s)
+    finally:
+        shutil.rmtree(base, ignore_errors=True)
     median = statistics.median(factors)
     return {
         "realtime_factor": median,
         "realtime_factors": factors,
+        "realtime_factor_without_log": statistics.median(plain),
+        "realtime_factors_without_log": plain,
         "us_per_tick": 1e6 / (median * cfg.llc.tick_hz),
         "ticks_per_run": round(seconds * cfg.llc.tick_hz),
         "hal": cfg.llc.hal,
@@ -56,7 +69,7 @@ def bench_sim(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str, Any]
         "hlc_and_link": True,
         "sensor_frames_received": received,
         "sensor_frames_sent": sent,
-        "logging": False,  # MCAP logging arrives with issue 5
+        "logging": True,
     }
 
 
@@ -67,7 +80,14 @@ def _discard(frame: object) -> None:
 BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]] = {
     "sim": lambda cfg, args: bench_sim(cfg, args.seconds, args.repeats),
     "protocol": lambda cfg, args: _bench_protocol(cfg, args),
+    "logger": lambda cfg, args: _bench_logger(cfg, args),
 }
+
+
+def _bench_logger(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
+    from tools.bench_logger import bench_logger
+
+    return bench_logger(cfg, args.seconds if args.seconds_given else 60.0)
 
 
 def _bench_protocol(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
@@ -77,6 +97,9 @@ def _bench_protocol(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, An
 
 
 def run(args: argparse.Namespace) -> int:
+    args.seconds_given = args.seconds is not None
+    if args.seconds is None:
+        args.seconds = 5.0
     if args.repeats < 1 or not args.seconds > 0:
         raise UsageError("--repeats must be >= 1 and --seconds > 0")
     cfg = config_from(args)

@@ -36,6 +36,7 @@ from llc.laws import OpenLoopDuty
 from llc.rtclock import RealTimeClock
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
+from mcaplog.handoff import LogSink
 from mcaplog.recorders import HlcRecorder, open_sink
 from protocol.emulator import EmulatedLine, LineConfig
 from protocol.transport import Buffer, Transport
@@ -77,13 +78,15 @@ class LineEnd(Transport):
 class LockstepResult:
     ticks: int
     periods: int
-    wall_s: float
+    wall_s: float  # the periods, without writing the logs' summaries at the end (finish_s)
     llc: LlcLink
     hlc: HlcDaemon
     loop: TickLoop
     scheduler: TickScheduler
     valves_safe_at_end: bool
     hal: Hal
+    sinks: list[LogSink] = field(default_factory=list)  # the log's, closed (llc, hlc, sim)
+    finish_s: float = 0.0
     uplink: dict[str, int] = field(default_factory=dict)
     downlink: dict[str, int] = field(default_factory=dict)
 
@@ -91,13 +94,14 @@ class LockstepResult:
 def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
                  consume: Callable[[FrameRecord], None], pace: Callable[[int], None] | None = None,
                  should_stop: Callable[[], bool] = lambda: False,
-                 log_dir: str | Path | None = None) -> LockstepResult:
+                 log_dir: str | Path | None = None, log_blocking: bool = True) -> LockstepResult:
     """Run `duration_s` of simulated time. `consume` gets every frame record (the tally);
     `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run at a
     period boundary (Ctrl-C). With `log_dir`, the run directory gets llc.mcap, hlc.mcap and
     (for the `sim` plant) sim.mcap, all on one clock: the wall time at the start plus the
     simulated time (the contract's rule), written by three writer processes that this loop
-    waits for rather than drop a record (there is no deadline to keep here)."""
+    waits for rather than drop a record (there is no deadline to keep here), unless
+    `log_blocking` is False (`bench logger`: drops are then counted, as on the robot)."""
     vt = VirtualTime()
     time0 = time.time_ns()
     up = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=1), label="uplink")
@@ -115,10 +119,10 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     loop = TickLoop(scheduler, hal, clock, on_slot=(slot, tap))
     llc_log = hlc_rec = None
     if log_dir is not None:
-        llc_log = open_llc_log(log_dir, cfg, hal, None, "simulated", time0, blocking=True)
+        llc_log = open_llc_log(log_dir, cfg, hal, None, "simulated", time0, blocking=log_blocking)
         hlc_rec = HlcRecorder(open_sink(log_dir, "hlc", cfg, {"source": "simulated", "time0_ns": str(time0),
                                                                "tick_hz": str(cfg.llc.tick_hz)},
-                                        blocking=True), time0, cfg.llc.tick_hz)
+                                        blocking=log_blocking), time0, cfg.llc.tick_hz)
         frame_log = llc_log.recorder.frame
 
         def consume_and_log(rec: FrameRecord) -> None:
@@ -166,16 +170,21 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
             if pace is not None:
                 pace(done)
     finally:
+        wall_s = time.perf_counter() - wall0  # the run; finishing the files is counted apart
         hal.close()
         if llc_log is not None and hlc_rec is not None:
             end = time0 + loop.next_tick * tick_ns
+            hlc_rec.event(end, "info", f"lockstep run ended after {done} periods")
+            hlc_rec.sink.end()  # the three writers finish in parallel
             llc_log.finish(end, f"lockstep run ended after {loop.next_tick} ticks; valves "
                                 f"{'safe' if hal.last_mask == 0 else 'NOT SAFE'}")
-            hlc_rec.event(end, "info", f"lockstep run ended after {done} periods")
             hlc_rec.sink.close()
     return LockstepResult(
-        ticks=loop.next_tick, periods=done, wall_s=time.perf_counter() - wall0, llc=llc, hlc=hlc,
+        ticks=loop.next_tick, periods=done, wall_s=wall_s, llc=llc, hlc=hlc,
+        finish_s=time.perf_counter() - wall0 - wall_s,
         loop=loop, scheduler=scheduler, valves_safe_at_end=hal.last_mask == 0, hal=hal,
+        sinks=[] if llc_log is None or hlc_rec is None else
+        [llc_log.sink, hlc_rec.sink, *([llc_log.truth[0].sink] if llc_log.truth else [])],
         uplink=up.counters(), downlink=down.counters(),
     )
 
