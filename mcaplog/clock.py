@@ -47,7 +47,8 @@ def _by_raw(frames: Iterable[Frame], direction: int) -> dict[bytes, list[int]]:
     return out
 
 
-def _match(tx: dict[bytes, list[int]], rx: dict[bytes, list[int]], guess_ns: int) -> list[int]:
+def _match(tx: dict[bytes, list[int]], rx: dict[bytes, list[int]], guess_ns: int,
+           wire_ns: dict[bytes, int]) -> list[int]:
     """rx - tx of every received frame paired with its sent twin. Frames repeat (the header's
     sequence number wraps), so each receive takes the send nearest to where the coarse
     rx - tx (`guess_ns`) puts it."""
@@ -61,7 +62,7 @@ def _match(tx: dict[bytes, list[int]], rx: dict[bytes, list[int]], guess_ns: int
             i = bisect.bisect_left(tx_times, target)
             best = min((tx_times[j] for j in (i - 1, i) if 0 <= j < len(tx_times)),
                        key=lambda t: abs(target - t))
-            diffs.append(r - best)
+            diffs.append(r - best - wire_ns.get(raw, 0))
     return diffs
 
 
@@ -83,16 +84,26 @@ def _coarse(tx: dict[bytes, list[int]], rx: dict[bytes, list[int]]) -> int | Non
     return near[len(near) // 2]
 
 
-def estimate_offset(llc_frames: Iterable[Frame], hlc_frames: Iterable[Frame]) -> OffsetEstimate | None:
-    """The estimate, or None when no frame was matched in each direction."""
+def estimate_offset(llc_frames: Iterable[Frame], hlc_frames: Iterable[Frame],
+                    baud: int | None = None) -> OffsetEstimate | None:
+    """The estimate, or None when no frame was matched in each direction. With `baud`, each
+    frame's own time on the wire (10 bits a byte) is taken off its delay first: the two
+    directions carry frames of different sizes (74-byte sensor frames up, shorter commands
+    down), and their minimum delays would otherwise differ by that much and bias the half
+    difference (measured: -0.89 ms on a one-clock simulation without it)."""
     llc, hlc = list(llc_frames), list(hlc_frames)
     llc_tx, llc_rx = _by_raw(llc, SENT), _by_raw(llc, RECEIVED)
     hlc_tx, hlc_rx = _by_raw(hlc, SENT), _by_raw(hlc, RECEIVED)
     down0, up0 = _coarse(llc_tx, hlc_rx), _coarse(hlc_tx, llc_rx)
     if down0 is None or up0 is None:
         return None
-    down = _match(llc_tx, hlc_rx, down0)
-    up = _match(hlc_tx, llc_rx, up0)
+    wire: dict[bytes, int] = {}
+    if baud:
+        for raws in (llc_tx, hlc_tx):
+            for raw in raws:
+                wire[raw] = len(raw) * 10 * 1_000_000_000 // baud
+    down = _match(llc_tx, hlc_rx, down0, wire)
+    up = _match(hlc_tx, llc_rx, up0, wire)
     lo_down, lo_up = min(down), min(up)
     offset = round((lo_down - lo_up) / 2)
     return OffsetEstimate(

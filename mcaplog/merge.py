@@ -18,7 +18,7 @@ from typing import Any
 from mcaplog.clock import Frame, OffsetEstimate, estimate_offset
 from mcaplog.errors import LogFileError, SchemaError
 from mcaplog.reader import LoggedMessage, Scan, iter_file
-from mcaplog.runs import files_by_process
+from mcaplog.runs import files_by_process, metadata_of
 from mcaplog.topics import BY_NAME, decode
 
 SHIFTED = "hlc"  # the process whose clock is moved onto the LLC's
@@ -41,12 +41,16 @@ def clock_offset(groups: dict[str, list[Path]], override_ns: int | None) -> dict
     """How much to subtract from the HLC's log times, and where that figure came from."""
     if override_ns is not None:
         return {"offset_ns": override_ns, "source": "override"}
-    if "sim" in groups:
+    first = groups.get("llc") or groups.get(SHIFTED)
+    source = metadata_of(first[0]).get("robot3.clock", {}).get("source") if first else None
+    if source == "simulated" or (source is None and "sim" in groups):
         return {"offset_ns": 0, "source": "simulation (one clock)"}
     if SHIFTED not in groups:
         return {"offset_ns": 0, "source": "no hlc file"}
     if "llc" not in groups:
         return {"offset_ns": 0, "source": "no llc file"}
+    # no wire-time correction (estimate_offset's `baud`): through the pty relay it made the
+    # estimate worse (+1.3 ms against -0.9 ms, truth 0, one machine) and inverted the bounds
     est: OffsetEstimate | None = estimate_offset(link_frames(groups["llc"], "/llc/link"),
                                                  link_frames(groups["hlc"], "/hlc/link"))
     if est is None:

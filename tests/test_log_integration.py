@@ -88,6 +88,12 @@ def test_two_processes_each_write_their_file(tmp_path: Path, capsys: pytest.Capt
     assert report["ticks"]["gaps"] == 0 and report["ticks"]["frames"] >= 110
     events = [e["message"] for e in decoded(run, "/llc/events")]
     assert events[0].startswith("llc started") and "valves safe" in events[-1]
+    # two processes on one machine share the wall clock: the measured offset must find ~0
+    assert main(["log", "merge", str(run), "--out", str(tmp_path / "all.mcap"), "--json"]) == 0
+    clock = json.loads(capsys.readouterr().out)["clock"]
+    assert clock["source"] == "link frames" and clock["matched_frames"] > 100
+    lo, hi = clock["offset_bounds_ns"]
+    assert lo <= 0 <= hi and abs(clock["offset_ns"]) < 2_000_000
 
 
 def _wait_for_ticks(path: Path, frames: int, timeout_s: float = 30.0) -> None:

@@ -51,7 +51,7 @@ def event(t_ns: int, level: int, text: str) -> dict[str, Any]:
 
 def write_run(d: Path, frames: int = 20, gap_at: int | None = None, bad_body: bool = False,
               backwards: bool = False) -> Path:
-    meta = {"robot3.run": {"command": "test"}, "robot3.clock": {"source": "virtual"}}
+    meta = {"robot3.run": {"command": "test"}, "robot3.clock": {"source": "simulated"}}
     with RunLogWriter(d, "llc", metadata={**meta, "robot3.run": {"process": "llc"}}, options=FAST_FLUSH,
                       attachments=[Attachment("robot.xml", "text/xml", b"<mujoco/>")]) as llc, \
             RunLogWriter(d, "sim", metadata={**meta, "robot3.run": {"process": "sim"}},
@@ -320,7 +320,7 @@ def test_merge_a_simulated_run_orders_everything_and_keeps_metadata(
     # same name, different contents: one per process; same contents: once
     assert scan.metadata["llc/robot3.run"] == {"process": "llc"}
     assert scan.metadata["sim/robot3.run"] == {"process": "sim"}
-    assert scan.metadata["robot3.clock"] == {"source": "virtual"} and "robot3.merge" in scan.metadata
+    assert scan.metadata["robot3.clock"] == {"source": "simulated"} and "robot3.merge" in scan.metadata
     assert [a.name for a in scan.attachments] == ["robot.xml"]
     code, c = run_json(capsys, ["log", "check", str(out), "--json"])
     assert code == 0 and c["ticks"]["frames"] == 20
