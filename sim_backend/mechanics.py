@@ -339,6 +339,8 @@ class Mechanics:
         self._foot_of_geom = np.full(m.ngeom, -1, dtype=np.intp)
         self._foot_of_geom[self._foot_geoms] = np.arange(len(self._foot_geoms))
         self._foot_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{n}_foot") for n in self.leg_names]
+        self._tibia_bodies = np.array(
+            [mujoco.mj_name2id(m, obj.mjOBJ_BODY, f"{n}_tibia") for n in self.leg_names], dtype=np.intp)
         self._coxa_bodies = np.array(
             [mujoco.mj_name2id(m, obj.mjOBJ_BODY, f"{n}_coxa") for n in self.leg_names], dtype=np.intp)
         # leg frame from the coxa body's (x, y, z): (outward = +-y, forward = x, up = z)
@@ -441,36 +443,15 @@ class Mechanics:
     def foot_forces(self) -> FloatArray:
         """(6, 3) total contact force on each foot (what the ground pushes with), world frame, N.
 
-        A plain loop over the few contacts: numpy's per-call overhead on arrays this small
-        cost more than the arithmetic (measured: 24 against 18 µs standing)."""
-        out = np.zeros((len(self._foot_geoms), 3), dtype=np.float64)
-        d = self.data
-        n = d.ncon
-        if n == 0:
-            return out
-        con = d.contact
-        geom1, geom2, addresses, frames = con.geom1, con.geom2, con.efc_address, con.frame
-        foot_of, efc = self._foot_of_geom, d.efc_force
-        for i in range(n):
-            a = int(addresses[i])
-            if a < 0:
-                continue
-            leg = int(foot_of[geom2[i]])
-            sign = 1.0
-            if leg < 0:
-                leg = int(foot_of[geom1[i]])
-                sign = -1.0
-                if leg < 0:
-                    continue
-            # Elliptic cones (set in the MJCF): efc_force holds the contact's (normal, tangent1,
-            # tangent2) force in its frame (rows of `frame`), the force on geom2 from geom1.
-            f = frames[i]
-            fn, t1, t2 = sign * efc[a], sign * efc[a + 1], sign * efc[a + 2]
-            row = out[leg]
-            row[0] += f[0] * fn + f[3] * t1 + f[6] * t2
-            row[1] += f[1] * fn + f[4] * t1 + f[7] * t2
-            row[2] += f[2] * fn + f[5] * t1 + f[8] * t2
-        return out
+        From MuJoCo's per-body external force (`cfrc_ext`, which `mj_rnePostConstraint` fills
+        from the contact forces): only the feet touch anything and each foot is part of its
+        tibia body, so the tibia's external force is the foot's contact force. One C call and
+        one index: 3.4 us standing, against 14 us for a Python loop over the contacts
+        (`tests/test_mechanics.py` checks it against `mj_contactForce`). Not in `step`:
+        MuJoCo computes it only when asked, and the trajectory does not depend on it."""
+        mujoco.mj_rnePostConstraint(self.model, self.data)
+        result: FloatArray = self.data.cfrc_ext[self._tibia_bodies, 3:].copy()
+        return result
 
     def leg_frame_forces(self, world: FloatArray | None = None) -> FloatArray:
         """(6, 3) foot forces (N) in each leg's own frame, where its strain gages sit.
@@ -483,7 +464,9 @@ class Mechanics:
         them, as gages on the leg would. `world`: the world-frame forces if already read."""
         f = self.foot_forces() if world is None else world
         rot = self.data.xmat[self._coxa_bodies].reshape(-1, 3, 3)  # coxa axes as columns
-        local = np.matmul(f[:, None, :], rot)[:, 0, :]  # f^T R = (R^T f)^T per leg
+        # R^T f per leg, by broadcasting: np.matmul would call BLAS, whose worker thread then
+        # spins on the other core (measured: the writer processes lost a fifth of their CPU)
+        local = (f[:, :, None] * rot).sum(axis=1)
         result: FloatArray = local[:, _LEG_AXES] * self._leg_sign
         return result
 

@@ -79,6 +79,7 @@ class SimHal(PlantHal):
         self._pending: np.ndarray | None = None  # torques of a rigid-body step not yet taken
         self._pending_due = 0
         self._tick = 0  # the latest tick written or read
+        self._due = 0  # the first tick at which `_advance` has something to do
         self._mask = 0
 
     # ---- time -----------------------------------------------------------------------------
@@ -95,6 +96,8 @@ class SimHal(PlantHal):
         if tick < self._tick:
             raise HalError(f"sim: tick {tick} after tick {self._tick}")
         self._tick = tick
+        if tick < self._due:  # most ticks: nothing of the plant's falls due (two calls a tick)
+            return
         step = self.ticks_per_step
         while True:
             pending = self._pending
@@ -109,6 +112,8 @@ class SimHal(PlantHal):
                     self._record_truth()
                 continue
             if self.plant_tick + step > tick:
+                nxt = self.plant_tick + step
+                self._due = nxt if self._pending is None else min(nxt, self._pending_due)
                 return
             end = self.plant_tick + step
             torques = self.pneumatics.advance(end, self.q, self.qd)

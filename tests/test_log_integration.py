@@ -117,8 +117,8 @@ def test_kill_9_of_the_llc_loses_at_most_250_ms(tmp_path: Path, group: bool) -> 
     """kill -9 of the LLC alone: its writer finishes the file; of the LLC and its writer
     together (the whole process group): the file is cut, and reads up to its last chunk."""
     run = tmp_path / "k"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "llc", "--port", "loop://", "--log", str(run)],
-                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    cmd = [sys.executable, "-m", "tools.cli", "llc", "--port", "loop://", "--log", str(run)]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         _wait_for_ticks(run / "llc.mcap", 80)  # a second of ticks is on disk
         killed_at = time.time_ns()

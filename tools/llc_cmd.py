@@ -40,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--hal", metavar="NAME", default=None, help="HAL backend (default: llc.hal)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop by itself after S seconds (default: run until SIGINT/SIGTERM)")
-    parser.add_argument("--log", metavar="PATH", default=None, help="run directory for llc.mcap (and sim.mcap with the sim HAL)")
+    parser.add_argument("--log", metavar="PATH", default=None,
+                        help="run directory for llc.mcap (and sim.mcap with the sim HAL)")
     parser.add_argument("--mlock", action="store_true", help="also mlockall() (needs CAP_IPC_LOCK)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 

@@ -54,7 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help=f"simulated seconds (default {DEFAULT_DURATION_S:g})")
     parser.add_argument("--speed", default="realtime",
                         help="realtime (default), max, or a factor of real time such as 4")
-    parser.add_argument("--log", metavar="PATH", default=None, help="run directory: llc.mcap, hlc.mcap, sim.mcap")
+    parser.add_argument("--log", metavar="PATH", default=None,
+                        help="run directory: llc.mcap, hlc.mcap, sim.mcap")
     parser.add_argument("--duty-file", metavar="CSV", default=None,
                         help="open-loop duties per PWM period (scenario open-loop)")
     parser.add_argument("--hal", default=None, help="HAL backend (default: llc.hal from config)")

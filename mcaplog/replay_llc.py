@@ -1,0 +1,317 @@
+"""`robot3 replay RUN --into llc`: re-run the LLC on a run's recorded inputs, tick by tick.
+
+Two checks run side by side on the virtual clock, each a fresh scheduler on the run's own
+config fed the recorded analog samples (`llc.replay.ReplayHal`):
+
+- **link**: a fresh `LlcLink` gets the command frames the LLC received (`/llc/link`
+  direction 0, raw bytes, bad ones too, so the decoder sees what the recorded one saw)
+  through a scripted port, each at the period boundary that processed it. It steps exactly
+  as `tools.sim_lockstep.run_lockstep` does: receive, `step_period(p)`, N ticks, sensor frame.
+- **duties**: the scheduler alone, its law returning the duty `/llc/joints` says was
+  commanded per joint and frame (`RecordedDuty`). It needs no link at all.
+
+Each replayed tick's valve mask is compared with `/llc/ticks`. A difference in both checks is
+the scheduler's (pulse scheme, slot table, HAL samples); one only in the link check is the
+link's or the session's (which frames, when, and what the session made of them). The link
+check also compares what the replayed LLC sent with `/llc/link` direction 1, period by period
+(`FrameComparison`: sensor frames carry the fed samples, so this is where a wrong sample
+shows, the open-loop law never reads them). Only valve differences and commanded-duty
+differences count towards the exit status: a realtime run's LLC_STATUS reports its real
+lateness and its sensor frames leave when the tick thread allowed, which no virtual clock
+reproduces.
+
+Which boundary took a frame. In a lockstep run frames are logged exactly at the boundary
+that took them: (t - time0) / period. In a realtime run the link thread logs a frame when it
+reads it, and it reads in two wake-ups a period: at the boundary, just before stepping it
+(those frames are logged a few hundred µs after the boundary, and that boundary took them),
+and around the sensor frame (those wait for the next boundary). "The first boundary at or
+after t" would hand the first kind one period late; a frame read within half the sensor
+slot's offset after a boundary is counted as that boundary's (`boundary_of`). Measured on a
+2 s realtime run: 2456 ticks differ with the plain rule, 34 with this one, in the frames
+where the tick thread started a joint's period before the link thread had published the new
+duties (a race of a few hundred µs this replay does not imitate). Stalls (late or skipped
+boundaries) are not imitated either; the duties check tells all of these from the
+scheduler's own differences (it was 0 on that run).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from config.schema import Robot3Config
+from llc.frames import DISABLED, FrameRecord
+from llc.laws import Duty
+from llc.replay import ReplayHal
+from mcaplog.replay_run import FrameComparison, ProcessLog, ReplayError, RunClock, ScriptedTransport
+
+FIRST_DIFFERENCES = 10  # differences listed per check; all are counted
+Progress = Callable[[int, int | None], None]
+
+
+@dataclass
+class RecordedFrame:
+    """One scheduler frame of the recording and the command frames of its period boundary."""
+
+    period: int
+    first_tick: int
+    masks: list[int]
+    adc_channel: list[int]
+    adc_raw: list[int]
+    adc_tick: list[int]
+    received: list[bytes]
+    duty: list[int] | None  # by valve, as the scheduler records it (DISABLED = off); None: no record
+    sent: list[bytes] = field(default_factory=list)  # what the LLC sent in this period
+
+
+@dataclass(frozen=True)
+class MaskDifference:
+    tick: int
+    recorded: int
+    replayed: int
+
+    @property
+    def valves(self) -> list[int]:
+        diff, out, v = self.recorded ^ self.replayed, [], 0
+        while diff:
+            if diff & 1:
+                out.append(v)
+            diff >>= 1
+            v += 1
+        return out
+
+
+@dataclass
+class Check:
+    name: str
+    ticks_compared: int = 0
+    ticks_differing: int = 0
+    frames_compared: int = 0
+    frames_differing: int = 0
+    duty_frames_differing: int = 0  # frames whose commanded duties differ from /llc/joints
+    first: list[MaskDifference] = field(default_factory=list)
+
+    def compare(self, first_tick: int, recorded: Sequence[int], replayed: Sequence[int]) -> None:
+        self.frames_compared += 1
+        self.ticks_compared += len(recorded)
+        if list(recorded) == list(replayed):
+            return
+        self.frames_differing += 1
+        for i, (a, b) in enumerate(zip(recorded, replayed, strict=True)):
+            if a != b:
+                self.ticks_differing += 1
+                if len(self.first) < FIRST_DIFFERENCES:
+                    self.first.append(MaskDifference(first_tick + i, a, b))
+
+    def as_dict(self, valve_names: dict[int, str]) -> dict[str, Any]:
+        return {
+            "ticks_compared": self.ticks_compared, "ticks_differing": self.ticks_differing,
+            "frames_compared": self.frames_compared, "frames_differing": self.frames_differing,
+            "duty_frames_differing": self.duty_frames_differing,
+            "first_differences": [
+                {"tick": d.tick, "recorded": f"{d.recorded:#014x}", "replayed": f"{d.replayed:#014x}",
+                 "valves": d.valves, "valve_names": [valve_names.get(v, f"valve {v}") for v in d.valves]}
+                for d in self.first
+            ],
+        }
+
+
+class RecordedDuty:
+    """A `ControlLaw` that commands what the recording says was commanded, frame by frame."""
+
+    def __init__(self, valve_of_joint: Sequence[tuple[int, int]]) -> None:
+        self.valve_of_joint = tuple(valve_of_joint)
+        self._current: tuple[Duty, ...] = (None,) * len(self.valve_of_joint)
+
+    def set_frame(self, duty_by_valve: Sequence[int]) -> None:
+        out: list[Duty] = []
+        for ext, flex in self.valve_of_joint:
+            e, f = duty_by_valve[ext], duty_by_valve[flex]
+            out.append(None if e == DISABLED or f == DISABLED else (float(e), float(f)))
+        self._current = tuple(out)
+
+    def duty(self, joint: int, tick: int, period: int, raw: Sequence[int]) -> Duty:
+        return self._current[joint]
+
+
+def boundary_of(t_ns: int, time0_ns: int, period_ns: int, grace_ns: int) -> int:
+    """The period boundary that processed a command frame the LLC logged at `t_ns`: the one
+    it was read at or just after (within `grace_ns`, the boundary pass), else the next."""
+    since = t_ns - time0_ns
+    boundary, late = divmod(since, period_ns)
+    return max(0, boundary if late <= grace_ns else boundary + 1)
+
+
+def recorded_frames(log: ProcessLog, cfg: Robot3Config, clock: RunClock,
+                    grace_ns: int = 0) -> Iterator[RecordedFrame]:
+    """The recording frame by frame, from tick 0; a gap in `/llc/ticks` is refused (its samples
+    are gone, and every tick after it would be fed made-up ones)."""
+    n = cfg.llc.ticks_per_period
+    period_ns = n * 1_000_000_000 // clock.tick_hz
+    joints = iter(log.messages("/llc/joints"))
+    pending_joint: tuple[int, dict[str, Any]] | None = next(joints, None)
+    link = iter(log.messages("/llc/link"))
+    pending_link = next(link, None)
+
+    def period_of(t_ns: int, direction: int) -> int:
+        if direction == 0:
+            return boundary_of(t_ns, clock.time0_ns, period_ns, grace_ns)
+        return (t_ns - clock.time0_ns) // period_ns  # sent while the period ran
+
+    valves = [(j.extensor_valve, j.flexor_valve) for j in cfg.robot.joints]
+    for period, (_, ticks) in enumerate(log.messages("/llc/ticks")):
+        first = int(ticks["first_tick"])
+        if first != period * n:
+            have = "starts" if period == 0 else "continues"
+            raise ReplayError(f"/llc/ticks {have} at tick {first}, expected {period * n}: the recording "
+                              f"misses frame {period} (dropped by the log, or the run was cut)")
+        received: list[bytes] = []
+        sent: list[bytes] = []
+        # one thread logged them all, in time order: a frame of a later period ends this one's
+        while pending_link is not None and period_of(pending_link[0], pending_link[1]["direction"]) <= period:
+            (received if pending_link[1]["direction"] == 0 else sent).append(bytes(pending_link[1]["raw"]))
+            pending_link = next(link, None)
+        while pending_joint is not None and pending_joint[1]["first_tick"] < first:
+            pending_joint = next(joints, None)
+        duty = None
+        if pending_joint is not None and pending_joint[1]["first_tick"] == first:
+            body = pending_joint[1]
+            duty = [DISABLED] * cfg.robot.valves
+            for (ext, flex), e, f in zip(valves, body["duty_extensor"], body["duty_flexor"], strict=True):
+                duty[ext], duty[flex] = int(e), int(f)
+        yield RecordedFrame(period, first, list(ticks["valve_mask"]), list(ticks["adc_channel"]),
+                            list(ticks["adc_raw"]), list(ticks["adc_tick"]), received, duty, sent)
+
+
+class _Capture:
+    """The frame a loop just completed, detached (the scheduler reuses its records)."""
+
+    def __init__(self) -> None:
+        self.masks: list[int] = []
+        self.duty: list[int] = []
+
+    def __call__(self, rec: FrameRecord) -> None:
+        self.masks = list(rec.valve_mask)
+        self.duty = list(rec.duty)
+
+
+class LlcReplay:
+    """Both checks' controllers, stepped one recorded frame at a time (`step`)."""
+
+    def __init__(self, cfg: Robot3Config, clock: RunClock) -> None:
+        from llc.clock import VirtualClock
+        from llc.daemon import LlcLink, SensorTap
+        from llc.laws import OpenLoopDuty
+        from llc.rtclock import RealTimeClock
+        from llc.runner import TickLoop
+        from llc.scheduler import TickScheduler
+        from tools.sim_lockstep import LLC_SESSION_ID, VirtualTime
+
+        self.cfg = cfg
+        self.n = cfg.llc.ticks_per_period
+        self.tick_ns = 1_000_000_000 // clock.tick_hz
+        self.law = OpenLoopDuty.from_config(cfg)
+        self.scheduler = TickScheduler.from_config(cfg, self.law)
+        sampling = [s for s in range(self.n) if self.scheduler.channels(s)]
+        self.slot = max(sampling) if sampling else 0
+        self.tap = SensorTap(self.scheduler.raw, self.slot)
+        self.hal = ReplayHal.from_config(cfg)
+        self.loop = TickLoop(self.scheduler, self.hal, VirtualClock(cfg.llc.tick_hz, clock.time0_ns),
+                             on_slot=(self.slot, self.tap))
+        self.vt = VirtualTime()
+        self.transport = ScriptedTransport("replay-llc")
+        # as in the lockstep: the link's own clock is read only by its thread loop, never run here
+        self.link = LlcLink(cfg, self.transport, self.law, self.tap, self.loop,
+                            RealTimeClock(cfg.llc.tick_hz), session_id=LLC_SESSION_ID, time_ns=self.vt)
+        self.duty_law = RecordedDuty(self.scheduler.valve_of_joint)
+        self.duty_scheduler = TickScheduler.from_config(cfg, self.duty_law)
+        self.duty_hal = ReplayHal.from_config(cfg)
+        self.duty_loop = TickLoop(self.duty_scheduler, self.duty_hal,
+                                  VirtualClock(cfg.llc.tick_hz, clock.time0_ns))
+        self.link_check = Check("link")
+        self.duty_check = Check("duties")
+        self.frames_without_duties = 0
+        self.command_frames_fed = 0
+        self.sent = FrameComparison()  # what the replayed LLC sent against what the run's did
+        self._got, self._got_duty = _Capture(), _Capture()
+        self.hal.open(self.loop.clock)
+        self.duty_hal.open(self.duty_loop.clock)
+
+    def close(self) -> None:
+        self.hal.close()
+        self.duty_hal.close()
+
+    def step(self, frame: RecordedFrame) -> None:
+        p, n = frame.period, self.n
+        t0 = p * n * self.tick_ns
+        self.vt.now_ns = t0
+        if frame.received:
+            self.transport.feed(b"".join(frame.received))
+            self.command_frames_fed += len(frame.received)
+        link = self.link
+        link.receive()
+        link.step_period(p)
+        link.writer.flush()
+        self.hal.load_frame(frame.first_tick, frame.adc_channel, frame.adc_raw, frame.adc_tick)
+        self.loop.run(n, consume=self._got)
+        self.vt.now_ns = t0 + (self.slot + 1) * self.tick_ns
+        link.send_sensor_frames()
+        link.writer.flush()
+        self.sent.compare(p, frame.sent, self.transport.take_frames())
+        self.link_check.compare(frame.first_tick, frame.masks, self._got.masks)
+        if frame.duty is not None and self._got.duty != frame.duty:
+            self.link_check.duty_frames_differing += 1
+
+        if frame.duty is None:
+            self.frames_without_duties += 1
+            self.duty_law.set_frame([DISABLED] * self.cfg.robot.valves)
+        else:
+            self.duty_law.set_frame(frame.duty)
+        self.duty_hal.load_frame(frame.first_tick, frame.adc_channel, frame.adc_raw, frame.adc_tick)
+        self.duty_loop.run(n, consume=self._got_duty)
+        if frame.duty is not None:  # without the record this check has nothing to go on
+            self.duty_check.compare(frame.first_tick, frame.masks, self._got_duty.masks)
+            if self._got_duty.duty != frame.duty:
+                self.duty_check.duty_frames_differing += 1
+
+
+def replay_llc(log: ProcessLog, progress: Progress | None = None,
+               should_stop: Callable[[], bool] = lambda: False) -> dict[str, Any]:
+    """Replay the whole recording; the report (see `robot3 replay --into llc --json`)."""
+    from mcaplog.runs import valve_owners
+
+    cfg, clock = log.config, log.clock
+    if clock.tick_hz != cfg.llc.tick_hz:
+        raise ReplayError(f"{log.files[0]}: the clock record says {clock.tick_hz} Hz, the config "
+                          f"{cfg.llc.tick_hz} Hz")
+    total = log.count("/llc/ticks")
+    replay = LlcReplay(cfg, clock)
+    periods = 0
+    try:
+        # a realtime link thread wakes at each boundary and again for the sensor frame: a frame
+        # read before half-way to the sensor wake was read by the boundary's own pass
+        grace = 0 if clock.source == "simulated" else replay.slot * replay.tick_ns // 2
+        for frame in recorded_frames(log, cfg, clock, grace):
+            if should_stop():
+                break
+            replay.step(frame)
+            periods += 1
+            if progress is not None:
+                progress(periods, total)
+    finally:
+        replay.close()
+    if periods == 0:
+        raise ReplayError(f"{log.files[0]}: no /llc/ticks frames to replay")
+    names = valve_owners(log.metadata)
+    link, duty = replay.link_check, replay.duty_check
+    return {
+        "run": str(log.files[0].parent), "into": "llc", "source": clock.source,
+        "pulse_scheme": cfg.llc.pulse_scheme, "tick_hz": cfg.llc.tick_hz, "periods": periods,
+        "ticks_compared": link.ticks_compared,
+        "command_frames_fed": replay.command_frames_fed,
+        "frames_without_duties": replay.frames_without_duties,
+        "link": {**link.as_dict(names), "sent": replay.sent.as_dict()}, "duties": duty.as_dict(names),
+        "differences": link.ticks_differing + duty.ticks_differing
+                       + link.duty_frames_differing + duty.duty_frames_differing,
+    }
