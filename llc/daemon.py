@@ -478,19 +478,21 @@ class LlcLog:
 
 
 def open_llc_log(directory: str | Path, cfg: Robot3Config, hal: Hal, frames: FrameQueue | None,
-                 source: str, time0_ns: int = 0, blocking: bool = False) -> LlcLog:
+                 source: str, time0_ns: int = 0, blocking: bool = False,
+                 writer_cpus: frozenset[int] | None = None) -> LlcLog:
     """The LLC's `llc.mcap` in `directory`, and the plant's `sim.mcap` when the HAL is the
     simulator (it runs in this process, so its truth is logged from here)."""
     from mcaplog.recorders import LlcRecorder, SimRecorder, open_sink
     from mcaplog.writer import Attachment
 
     clock = {"source": source, "time0_ns": str(time0_ns), "tick_hz": str(cfg.llc.tick_hz)}
-    sink = open_sink(directory, "llc", cfg, clock, blocking=blocking)
+    sink = open_sink(directory, "llc", cfg, clock, blocking=blocking, cpus=writer_cpus)
     truth: TruthSource | None = None
     ring = getattr(hal, "truth_recorder", None)
     if ring is not None:
         attachments: list[Attachment] = getattr(hal, "attachments", list)()
-        sim_sink = open_sink(directory, "sim", cfg, clock, attachments=attachments, blocking=blocking)
+        sim_sink = open_sink(directory, "sim", cfg, clock, attachments=attachments, blocking=blocking,
+                             cpus=writer_cpus)
         truth = (SimRecorder(sim_sink, cfg.llc.tick_hz, time0_ns, ring.columns), ring)
     return LlcLog(LlcRecorder(sink, cfg, time0_ns), frames, time0_ns, truth, source)
 
@@ -523,7 +525,12 @@ class LlcDaemon:
         self.tap = SensorTap(self.scheduler.raw, self.sensor_slot)
         self.loop = TickLoop(self.scheduler, hal, self.clock, on_slot=(self.sensor_slot, self.tap))
         self.session_id = session_id
-        self.log = open_llc_log(log_dir, cfg, hal, self.scheduler.frames, "realtime") if log_dir else None
+        # the writers stay off the tick's CPU (realtime.cpu), where they would preempt it
+        from mcaplog.recorders import writer_cpus  # (before the real-time setup pins anything)
+
+        cpus = writer_cpus((cfg.realtime.cpu,) if cfg.realtime.cpu >= 0 else ())
+        self.log = (open_llc_log(log_dir, cfg, hal, self.scheduler.frames, "realtime", writer_cpus=cpus)
+                    if log_dir else None)
         self.link = LlcLink(cfg, transport, self.law, self.tap, self.loop, self.clock, session_id=session_id,
                             log=self.log)
         self.session = self.link.session

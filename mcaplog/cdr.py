@@ -149,6 +149,8 @@ _COUNT = struct.Struct("<I")
 
 
 def _sequence_op(i: int, code: str, size: int) -> Op:
+    raw_bytes = code == "B"  # uint8[] given as bytes (a link frame): copied, not unpacked
+
     def op(out: bytearray, vals: Sequence[Any]) -> None:
         items = vals[i]
         n = len(items)
@@ -156,7 +158,10 @@ def _sequence_op(i: int, code: str, size: int) -> Op:
         out += _COUNT.pack(n)
         if n:
             out += bytes(_pad(len(out) - 4, size))
-            out += struct.pack(f"<{n}{code}", *items)
+            if raw_bytes and isinstance(items, (bytes, bytearray, memoryview)):
+                out += items
+            else:
+                out += struct.pack(f"<{n}{code}", *items)
     return op
 
 

@@ -41,6 +41,11 @@ RECORD_HEADER = struct.Struct("<HIQ")
 CONTROL = 0xFFFF
 BUFFER_BYTES = 4 * 1024 * 1024  # what the sink holds while the writer is behind (seconds of data)
 WRITE_AT = 16 * 1024  # buffered bytes that trigger a write to the pipe
+# `pump` sends at most this often in log time (and `put` whenever WRITE_AT is reached): each
+# write wakes the writer, and the kernel likes to wake it on the producer's own CPU, which
+# then waits; once per period cost the lockstep simulation a fifth of its speed. 50 ms is
+# far inside the 250 ms a crash may lose.
+PUMP_INTERVAL_NS = 50_000_000
 
 
 class LogSink(Protocol):
@@ -88,7 +93,8 @@ class PipeSink:
 
     def __init__(self, directory: str | Path, process: Process, *, metadata: dict[str, dict[str, str]],
                  attachments: Sequence[Attachment] = (), options: WriterOptions | None = None,
-                 blocking: bool = False, buffer_bytes: int = BUFFER_BYTES) -> None:
+                 blocking: bool = False, buffer_bytes: int = BUFFER_BYTES,
+                 cpus: frozenset[int] | None = None) -> None:
         self.process = process
         self.index = {t.name: i for i, t in enumerate(topics_of(process))}
         self.blocking = blocking
@@ -99,12 +105,20 @@ class PipeSink:
         self.writer_cpu_s: float | None = None  # the writer process's CPU time, once closed
         self._reported_drops = 0
         self._buf = bytearray()
+        self._newest_ns = 0  # the newest log time put
+        self._sent_ns = 0  # the newest log time when the buffer last went out
         opts = options or WriterOptions()
         cmd = [sys.executable, "-m", "mcaplog.writer_proc", str(directory), process,
                "--flush-ns", str(opts.flush_interval_ns), "--chunk-bytes", str(opts.chunk_bytes),
                "--rotate-bytes", str(opts.rotate_bytes), "--rotate-ns", str(opts.rotate_ns),
-               "--compression", opts.compression]
+               "--compression", opts.compression,
+               *(["--cpus", ",".join(str(c) for c in sorted(cpus))] if cpus else [])]
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, start_new_session=True)
+        if cpus and hasattr(os, "sched_setaffinity"):
+            # at once, from here: its interpreter start-up (a third of a second of CPU) must not
+            # run on the producer's CPU either; the writer repeats it itself (`--cpus`)
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(self._proc.pid, cpus)
         assert self._proc.stdin is not None
         self._fd = self._proc.stdin.fileno()
         os.set_blocking(self._fd, False)
@@ -145,13 +159,16 @@ class PipeSink:
         self._buf += payload
         if idx != CONTROL:
             self.records += 1
+            if log_time_ns > self._newest_ns:
+                self._newest_ns = log_time_ns
         if len(self._buf) >= WRITE_AT:
             self._send(wait=False)
         return True
 
     def pump(self) -> None:
-        """Write what the pipe takes now (never waits)."""
-        if self._buf:
+        """Write what the pipe takes, if PUMP_INTERVAL_NS of log time has passed since the
+        last write (never waits)."""
+        if self._buf and self._newest_ns - self._sent_ns >= PUMP_INTERVAL_NS:
             self._send(wait=False)
 
     def _send(self, wait: bool) -> None:
@@ -166,6 +183,7 @@ class PipeSink:
             if n:
                 del self._buf[:n]
                 self.bytes_sent += n
+                self._sent_ns = self._newest_ns
                 continue
             if not wait:
                 return

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import platform
 import sys
 from collections.abc import Sequence
@@ -51,11 +52,21 @@ def run_metadata(cfg: Robot3Config, process: Process, clock: dict[str, str],
 
 def open_sink(directory: str | Path, process: Process, cfg: Robot3Config, clock: dict[str, str], *,
               attachments: Sequence[Attachment] = (), blocking: bool = False,
-              argv: Sequence[str] | None = None) -> PipeSink:
-    """The writer process for `process`'s file in `directory`, fed through a pipe."""
+              argv: Sequence[str] | None = None, cpus: frozenset[int] | None = None) -> PipeSink:
+    """The writer process for `process`'s file in `directory`, fed through a pipe; on `cpus`
+    if given (`writer_cpus`: off the producer's CPU)."""
     return PipeSink(directory, process, metadata=run_metadata(cfg, process, clock, argv),
                     attachments=attachments, options=writer_options(cfg), blocking=blocking,
-                    buffer_bytes=round(cfg.log.buffer_mb * 1e6))
+                    buffer_bytes=round(cfg.log.buffer_mb * 1e6), cpus=cpus)
+
+
+def writer_cpus(avoid: Sequence[int]) -> frozenset[int] | None:
+    """The CPUs a writer may use: all this process may now, minus `avoid` (call it before the
+    producer pins itself); None if that leaves none or there is nothing to avoid."""
+    if not avoid or not hasattr(os, "sched_getaffinity"):
+        return None
+    left = frozenset(os.sched_getaffinity(0)) - set(avoid)
+    return left or None
 
 
 def event_body(time_ns: int, level: str, message: str, name: str) -> dict[str, Any]:

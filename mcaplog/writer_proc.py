@@ -4,14 +4,19 @@
 records until end-of-file, which comes when the producer closes the pipe or dies (even by
 `kill -9`), then finalises the file. SIGINT and SIGTERM do not stop it early: a Ctrl-C reaches
 the whole terminal's process group, and the producer then closes the pipe after its last
-record, so stopping on the signal would only lose that tail. Every second of log time (and at
+record, so stopping on the signal would only lose that tail. `--cpus` keeps it off the
+producer's CPU: woken by the producer's writes, the kernel would otherwise often run it on the
+producer's own CPU and make the producer wait (measured: the lockstep simulation lost a tenth
+of its time off-CPU with three writers beside it). Every second of log time (and at
 the end) it writes `/<process>/log_stats`.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import signal
 import sys
 from typing import BinaryIO
@@ -101,7 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rotate-bytes", type=int, default=0)
     parser.add_argument("--rotate-ns", type=int, default=0)
     parser.add_argument("--compression", default="zstd")
+    parser.add_argument("--cpus", default="", help="comma-separated CPUs to run on (default: any)")
     args = parser.parse_args(argv)
+    if args.cpus and hasattr(os, "sched_setaffinity"):
+        with contextlib.suppress(OSError, ValueError):  # best effort: never a reason not to log
+            os.sched_setaffinity(0, {int(c) for c in args.cpus.split(",")})
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     return serve(sys.stdin.buffer, args)

@@ -37,6 +37,11 @@ class TappedReceiver:
         self.decoder = inner.decoder
         self.on_frame = on_frame
         self._pending = b""
+        # the counters as of the last refusal: a decoded frame changes none of the refusal
+        # counters, so only a frame that yields nothing needs the full comparison
+        self._last = inner.counters()
+        self._repaired = self.decoder.frames_repaired
+        self._recovered = self.decoder.frames_recovered
 
     def counters(self) -> dict[str, int]:
         return self.inner.counters()
@@ -50,25 +55,29 @@ class TappedReceiver:
             out += self.inner.feed_messages(tail)
             tail = b""
         self._pending = tail
+        decoder = self.decoder
         for chunk in chunks:
             if not chunk:
                 out += self.inner.feed_messages(b"\x00")  # an idle delimiter: nothing to report
                 continue
-            before = self.inner.counters()
             got = self.inner.feed_messages(chunk + b"\x00")
             out += got
-            after = self.inner.counters()
-            self.on_frame(chunk + b"\x00", _result(before, after, got), *_header(got))
+            if got:
+                repaired, recovered = decoder.frames_repaired, decoder.frames_recovered
+                result = ("repaired" if repaired > self._repaired else
+                          "recovered" if len(got) > 1 or recovered > self._recovered else "ok")
+                if recovered > self._recovered:  # a salvage also counted the bad chunk around it
+                    self._last = self.inner.counters()
+                self._repaired, self._recovered = repaired, recovered
+            else:
+                after = self.inner.counters()
+                result = _refusal(self._last, after)
+                self._last = after
+            self.on_frame(chunk + b"\x00", result, *_header(got))
         return out
 
 
-def _result(before: dict[str, int], after: dict[str, int], got: list[tuple[Frame, cat.Message]]) -> str:
-    if got:
-        if after.get("frames_repaired", 0) > before.get("frames_repaired", 0):
-            return "repaired"
-        if len(got) > 1 or after.get("frames_recovered", 0) > before.get("frames_recovered", 0):
-            return "recovered"
-        return "ok"
+def _refusal(before: dict[str, int], after: dict[str, int]) -> str:
     for counter, name in _REFUSALS:
         if after.get(counter, 0) > before.get(counter, 0):
             return name

@@ -19,6 +19,8 @@ plant in it; the daemons at real-time speed do the same on the wall clock.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -118,11 +120,17 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     hal = create_hal(cfg.llc.hal, cfg)
     loop = TickLoop(scheduler, hal, clock, on_slot=(slot, tap))
     llc_log = hlc_rec = None
+    pinned = None
     if log_dir is not None:
-        llc_log = open_llc_log(log_dir, cfg, hal, None, "simulated", time0, blocking=log_blocking)
+        # this loop on one CPU, the three writers on the others: the kernel would otherwise wake
+        # them on this loop's CPU and make it wait (a tenth of its time, measured)
+        pinned = _pin_to_one_cpu()  # (what it had, what it has now)
+        writers = frozenset(pinned[0] - pinned[1]) if pinned is not None else None
+        llc_log = open_llc_log(log_dir, cfg, hal, None, "simulated", time0, blocking=log_blocking,
+                               writer_cpus=writers)
         hlc_rec = HlcRecorder(open_sink(log_dir, "hlc", cfg, {"source": "simulated", "time0_ns": str(time0),
                                                                "tick_hz": str(cfg.llc.tick_hz)},
-                                        blocking=log_blocking), time0, cfg.llc.tick_hz)
+                                        blocking=log_blocking, cpus=writers), time0, cfg.llc.tick_hz)
         frame_log = llc_log.recorder.frame
 
         def consume_and_log(rec: FrameRecord) -> None:
@@ -179,6 +187,9 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
             llc_log.finish(end, f"lockstep run ended after {loop.next_tick} ticks; valves "
                                 f"{'safe' if hal.last_mask == 0 else 'NOT SAFE'}")
             hlc_rec.sink.close()
+        if pinned is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, pinned[0])
     return LockstepResult(
         ticks=loop.next_tick, periods=done, wall_s=wall_s, llc=llc, hlc=hlc,
         finish_s=time.perf_counter() - wall0 - wall_s,
@@ -187,6 +198,22 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
         [llc_log.sink, hlc_rec.sink, *([llc_log.truth[0].sink] if llc_log.truth else [])],
         uplink=up.counters(), downlink=down.counters(),
     )
+
+
+def _pin_to_one_cpu() -> tuple[set[int], set[int]] | None:
+    """Pin this process to its lowest allowed CPU; (the CPUs it had, {that CPU}), or None when
+    there is only one CPU or pinning is refused."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = set(os.sched_getaffinity(0))
+    if len(allowed) < 2:
+        return None
+    mine = {min(allowed)}
+    try:
+        os.sched_setaffinity(0, mine)
+    except OSError:
+        return None
+    return allowed, mine
 
 
 def summary(result: LockstepResult) -> dict[str, Any]:
