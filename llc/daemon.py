@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -70,6 +71,7 @@ if TYPE_CHECKING:
 SENSOR_GRACE_NS = 20_000  # the tick's own work before the tap has the frame, after its deadline
 SENSOR_POLL_S = 100e-6  # while a due sensor frame is not in the tap yet (a late tick)
 READS_PER_WAKE = 16  # bounded read loop: 16 x 4096 bytes is far beyond one period of 115200 bps
+LATE_EDGES_US = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 125.0, 200.0, 500.0, 1000.0, 2000.0)
 TAP_CAPACITY = 4  # sensor frames waiting for the link thread; older ones are stale anyway
 LINK_PRIORITY_BELOW_TICK = 10  # the link thread's SCHED_FIFO priority, below the tick's
 
@@ -343,6 +345,10 @@ class LlcLink:
                 "link": {**dataclasses.asdict(self.session.counters), **self.receiver.counters(),
                          **self.writer.counters()},
                 "log_dropped": self.log.sink.dropped,
+                # the whole lateness histogram once a second (it costs ~0.1 ms of the GIL)
+                **({"late_histogram": {"edges_us": list(LATE_EDGES_US),
+                                       "counts": hist.bucket_counts(LATE_EDGES_US)}}
+                   if period % (self.cfg.link.status_periods * 10) == 0 else {}),
             })
 
     def _reset_modes(self) -> None:
@@ -452,10 +458,10 @@ class LlcLog:
             self.truth[0].sink.add_metadata("robot3.clock", clock)
         self.recorder.event(time0_ns, "info", message)
 
-    def finish(self, now_log_ns: int, message: str) -> None:
+    def finish(self, now_log_ns: int, message: str, level: str = "info") -> None:
         """Drain what is left, say how it ended, finalise the files."""
         self.drain(now_log_ns)
-        self.recorder.event(now_log_ns, "info", message)
+        self.recorder.event(now_log_ns, level, message)
         sinks = [self.sink, *([self.truth[0].sink] if self.truth is not None else [])]
         for sink in sinks:
             sink.end()  # every writer finishes its file at once, then we wait for them all
@@ -477,22 +483,22 @@ class LlcLog:
         self.sink.pump()
 
 
-def open_llc_log(directory: str | Path, cfg: Robot3Config, hal: Hal, frames: FrameQueue | None,
+def open_llc_log(directory: str | Path | None, cfg: Robot3Config, hal: Hal, frames: FrameQueue | None,
                  source: str, time0_ns: int = 0, blocking: bool = False,
-                 writer_cpus: frozenset[int] | None = None) -> LlcLog:
+                 writer_cpus: frozenset[int] | None = None, live_port: int | None = None) -> LlcLog:
     """The LLC's `llc.mcap` in `directory`, and the plant's `sim.mcap` when the HAL is the
     simulator (it runs in this process, so its truth is logged from here)."""
-    from mcaplog.recorders import LlcRecorder, SimRecorder, open_sink
+    from mcaplog.recorders import LlcRecorder, SimRecorder, make_sink
     from mcaplog.writer import Attachment
 
     clock = {"source": source, "time0_ns": str(time0_ns), "tick_hz": str(cfg.llc.tick_hz)}
-    sink = open_sink(directory, "llc", cfg, clock, blocking=blocking, cpus=writer_cpus)
+    sink = make_sink(directory, "llc", cfg, clock, blocking=blocking, cpus=writer_cpus, live_port=live_port)
     truth: TruthSource | None = None
     ring = getattr(hal, "truth_recorder", None)
     if ring is not None:
         attachments: list[Attachment] = getattr(hal, "attachments", list)()
-        sim_sink = open_sink(directory, "sim", cfg, clock, attachments=attachments, blocking=blocking,
-                             cpus=writer_cpus)
+        sim_sink = make_sink(directory, "sim", cfg, clock, attachments=attachments, blocking=blocking,
+                             cpus=writer_cpus, live_port=live_port)
         truth = (SimRecorder(sim_sink, cfg.llc.tick_hz, time0_ns, ring.columns), ring)
     return LlcLog(LlcRecorder(sink, cfg, time0_ns), frames, time0_ns, truth, source)
 
@@ -511,7 +517,7 @@ class LlcDaemon:
 
     def __init__(self, cfg: Robot3Config, transport: Transport, hal: Hal, *,
                  clock: RealTimeClock | None = None, session_id: int = 0,
-                 log_dir: str | Path | None = None) -> None:
+                 log_dir: str | Path | None = None, live_port: int | None = None) -> None:
         self.cfg = cfg
         self.transport = transport
         self.hal = hal
@@ -529,8 +535,9 @@ class LlcDaemon:
         from mcaplog.recorders import writer_cpus  # (before the real-time setup pins anything)
 
         cpus = writer_cpus((cfg.realtime.cpu,) if cfg.realtime.cpu >= 0 else ())
-        self.log = (open_llc_log(log_dir, cfg, hal, self.scheduler.frames, "realtime", writer_cpus=cpus)
-                    if log_dir else None)
+        self.log = (open_llc_log(log_dir, cfg, hal, self.scheduler.frames, "realtime", writer_cpus=cpus,
+                                 live_port=live_port)
+                    if log_dir is not None or live_port is not None else None)
         self.link = LlcLink(cfg, transport, self.law, self.tap, self.loop, self.clock, session_id=session_id,
                             log=self.log)
         self.session = self.link.session
@@ -580,8 +587,11 @@ class LlcDaemon:
             self.wall_s = time.perf_counter() - wall0
             if self.log is not None:
                 safe = self.hal.last_mask == 0
-                self.log.finish(self.link.log_time(self.link.time_ns()), f"llc stopped after {self.ticks} "
-                                f"ticks; valves {'safe' if safe else 'NOT SAFE'}")
+                failure = sys.exc_info()[1] or self.link.error
+                why = f" by a fault: {type(failure).__name__}: {failure}" if failure is not None else ""
+                self.log.finish(self.link.log_time(self.link.time_ns()), f"llc stopped{why} after "
+                                f"{self.ticks} ticks; valves {'safe' if safe else 'NOT SAFE'}",
+                                level="error" if failure is not None else "info")
         if self.link.error is not None:
             raise self.link.error
         return self.summary()

@@ -8,6 +8,7 @@ a list increment and two comparisons; everything that reads the bins runs after 
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 
@@ -103,6 +104,14 @@ class LatencyHistogram:
             late_max_us=self.max_ns * us,
             overruns=self.overruns,
         )
+
+    def bucket_counts(self, edges_us: tuple[float, ...]) -> list[int]:
+        """As `buckets_us`, but by slice sums at C speed (about 0.1 ms for the whole span, where
+        the walk takes milliseconds): for the LLC's status log beside a running tick. Edges
+        are rounded down to the bin width; the overflow bin counts in the last range."""
+        bins = self._bins
+        cuts = [0, *(min(round(e * 1000) // self.BIN_NS, self._last) for e in edges_us), len(bins)]
+        return [sum(bins[a:b]) for a, b in itertools.pairwise(cuts)]
 
     def buckets_us(self, edges_us: tuple[float, ...]) -> list[int]:
         """Tick counts in [0, e0), [e0, e1), ... [e_last, inf) for a printed histogram.

@@ -60,6 +60,28 @@ def open_sink(directory: str | Path, process: Process, cfg: Robot3Config, clock:
                     buffer_bytes=round(cfg.log.buffer_mb * 1e6), cpus=cpus)
 
 
+def make_sink(directory: str | Path | None, process: Process, cfg: Robot3Config, clock: dict[str, str], *,
+              attachments: Sequence[Attachment] = (), blocking: bool = False,
+              cpus: frozenset[int] | None = None, live_port: int | None = None) -> LogSink:
+    """The sink a process logs to: its file in `directory`, the live view on `live_port`
+    (`mcaplog.live`, the optional foxglove-sdk), or both; at least one must be asked for."""
+    sinks: list[LogSink] = []
+    if directory is not None:
+        sinks.append(open_sink(directory, process, cfg, clock, attachments=attachments, blocking=blocking,
+                               cpus=cpus))
+    if live_port is not None:
+        from mcaplog.live import LiveSink, live_server
+
+        sinks.append(LiveSink(process, server=live_server(live_port)))
+    if not sinks:
+        raise ValueError("make_sink: neither a directory nor a live port")
+    if len(sinks) == 1:
+        return sinks[0]
+    from mcaplog.live import TeeSink
+
+    return TeeSink(*sinks)
+
+
 def writer_cpus(avoid: Sequence[int]) -> frozenset[int] | None:
     """The CPUs a writer may use: all this process may now, minus `avoid` (call it before the
     producer pins itself); None if that leaves none or there is nothing to avoid."""

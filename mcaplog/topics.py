@@ -119,6 +119,9 @@ LLC_STATUS_SCHEMA = _object("robot3.LlcStatus", {
     "link": ("object", "session counters of the LLC's end of the link"),
     "log_dropped": ("integer", "records the log hand-off dropped (writer behind)"),
 })
+LLC_STATUS_SCHEMA["properties"]["late_histogram"] = {
+    "type": "object", "description": "once a second: tick lateness counts since start, in [0, e0), "
+    "[e0, e1), ... [e_last, inf) for edges_us (counts has one more entry than edges_us)"}
 HLC_STATE_SCHEMA = _object("robot3.HlcState", {
     "period": ("integer", "HLC period index"),
     "scenario": ("string", ""),

@@ -9,6 +9,8 @@ import signal
 from collections.abc import Sequence
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from config.schema import Robot3Config
 from hal.null import NullHal
@@ -178,3 +180,13 @@ def test_ctrl_c_ends_at_a_frame_boundary_with_valves_safe(
 def test_bad_arguments_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["latency-test", "--seconds", "0.01", *argv]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+@given(st.lists(st.integers(0, 3_000_000), max_size=300))
+def test_bucket_counts_are_buckets_us_by_slices(lates: list[int]) -> None:
+    h = LatencyHistogram(125_000)
+    for late in lates:
+        h.record(late)
+    edges = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 125.0, 200.0, 500.0, 1000.0, 2000.0)
+    assert h.bucket_counts(edges) == h.buckets_us(edges)
+    assert sum(h.bucket_counts(edges)) == len(lates)

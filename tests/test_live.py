@@ -244,3 +244,28 @@ def test_tee_of_file_and_live(tmp_path: Any, server: LiveServer) -> None:
     assert (file_sink.records, live_sink.records, tee.records) == (4, 4, 8)
     assert tee.close() == 0
     assert list(tmp_path.glob("*.mcap"))
+
+
+def test_a_lockstep_run_serves_every_process_live_and_logs_too(tmp_path: Any,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """`robot3 sim --speed max --live --log DIR`: one server for the three processes' topics,
+    the files written as without it."""
+    _sdk()
+    from config import load_config
+    from hlc.scenarios import SweepScenario
+    from mcaplog.reader import scan_file
+    from tools.sim_lockstep import run_lockstep
+
+    monkeypatch.setattr(live, "_shared", None)
+    cfg = load_config()
+    try:
+        port = _free_port()
+        result = run_lockstep(cfg, SweepScenario(cfg), 0.5, consume=lambda f: None, log_dir=tmp_path / "run",
+                              live_port=port)
+        names = {name for name in live.live_server(port).channels()}
+    finally:
+        live.stop_live_server()
+    assert {"/llc/ticks", "/hlc/commands", "/sim/body"} <= names
+    assert all(isinstance(s, TeeSink) for s in result.sinks)
+    assert all(s.dropped == 0 and s.records > 0 for s in result.sinks)
+    assert scan_file(tmp_path / "run" / "llc.mcap")[0].complete

@@ -141,3 +141,26 @@ def test_kill_9_of_the_llc_loses_at_most_250_ms(tmp_path: Path, group: bool) -> 
         assert not scan_file(run / "llc.mcap")[0].complete
     lost_ns = killed_at - _last_tick_time(run / "llc.mcap")
     assert lost_ns <= 250_000_000 + 12_500_000  # + the frame in progress when it died
+
+
+def test_mcap_ros2_reads_the_written_files_as_we_logged_them(lockstep_run: Path) -> None:
+    """An independent decoder (mcap_ros2, from the files' own ros2msg schemas) against ours."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    for name in ("llc", "sim"):
+        ours = [(m.topic, m.log_time_ns, T.decode(T.BY_NAME[m.topic], m.data))
+                for m in iter_run(lockstep_run / f"{name}.mcap")
+                if T.BY_NAME[m.topic].message is not None]
+        cdr = [t.name for t in T.topics_of(name) if t.message is not None]  # type: ignore[arg-type]
+        theirs = list(read_ros2_messages(str(lockstep_run / f"{name}.mcap"), topics=cdr))
+        assert len(theirs) == len(ours) > 0
+        for (topic, t, mine), msg in zip(ours, theirs, strict=True):
+            assert (msg.channel.topic, msg.log_time_ns) == (topic, t)
+            for field, value in mine.items():
+                got = getattr(msg.ros_msg, field)
+                if isinstance(value, list):
+                    got = [bool(v) if isinstance(value[0], bool) else v for v in got] if value else list(got)
+                    assert list(got) == pytest.approx(value, rel=1e-6) if value and isinstance(value[0], float) \
+                        else list(got) == value, (topic, field)
+                else:
+                    assert got == pytest.approx(value), (topic, field)

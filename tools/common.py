@@ -63,3 +63,11 @@ def check_log_dir(path: str | None, files: tuple[str, ...] = ("llc", "hlc", "sim
     except OSError as exc:
         raise UsageError(f"--log {path}: {exc.strerror}") from None
     return p
+
+
+def add_live_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--live", action="store_true",
+                        help="serve the run's topics to the Foxglove app over WebSocket on localhost "
+                             "(pip install 'robot3[live]'; docs/FOXGLOVE.md)")
+    parser.add_argument("--live-port", type=int, default=8765, metavar="PORT",
+                        help="the live view's port (default 8765)")

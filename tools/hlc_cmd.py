@@ -18,7 +18,7 @@ from hlc.daemon import HlcDaemon
 from hlc.scenarios import SCENARIOS_LATER, OpenLoopScenario, Scenario, SweepScenario
 from llc.dutyfile import DutyFileError, read_duty_file
 from protocol.transport import open_port
-from tools.common import check_log_dir, config_from, report
+from tools.common import add_live_arguments, check_log_dir, config_from, report
 from tools.errors import UsageError
 from tools.llc_cmd import check_duration, check_port_url, stop_on_signals
 
@@ -34,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop by itself after S seconds (default: run until SIGINT/SIGTERM)")
     parser.add_argument("--log", metavar="PATH", default=None, help="run directory for hlc.mcap")
+    add_live_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
@@ -65,12 +66,13 @@ def run(args: argparse.Namespace) -> int:
     transport = open_port(url, cfg.link.baud)
     try:
         recorder = None
-        if log_dir is not None:
-            from mcaplog.recorders import HlcRecorder, open_sink
+        if log_dir is not None or args.live:
+            from mcaplog.recorders import HlcRecorder, make_sink
 
             now = time.time_ns()
-            sink = open_sink(log_dir, "hlc", cfg, {"source": "realtime", "time0_ns": str(now),
-                                                   "tick_hz": str(cfg.llc.tick_hz)})
+            sink = make_sink(log_dir, "hlc", cfg, {"source": "realtime", "time0_ns": str(now),
+                                                   "tick_hz": str(cfg.llc.tick_hz)},
+                             live_port=args.live_port if args.live else None)
             recorder = HlcRecorder(sink, now, cfg.llc.tick_hz)
             recorder.event(now, "info", f"hlc started: scenario {scenario.name}, port {transport.name}")
         daemon = HlcDaemon(cfg, transport, scenario, session_id=secrets.randbits(32), recorder=recorder)

@@ -26,7 +26,7 @@ from hal import create_hal
 from llc.daemon import LlcDaemon
 from llc.rtsetup import RealtimeSetup
 from protocol.transport import open_port
-from tools.common import check_log_dir, config_from, report
+from tools.common import add_live_arguments, check_log_dir, config_from, report
 from tools.errors import UsageError
 
 # The tick waits for the GIL at most this long when the link thread holds it (CPython's
@@ -42,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help="stop by itself after S seconds (default: run until SIGINT/SIGTERM)")
     parser.add_argument("--log", metavar="PATH", default=None,
                         help="run directory for llc.mcap (and sim.mcap with the sim HAL)")
+    add_live_arguments(parser)
     parser.add_argument("--mlock", action="store_true", help="also mlockall() (needs CAP_IPC_LOCK)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
@@ -96,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
     transport = open_port(url, cfg.link.baud)
     switch = sys.getswitchinterval()
     try:
-        daemon = LlcDaemon(cfg, transport, hal, session_id=secrets.randbits(32), log_dir=log_dir)
+        daemon = LlcDaemon(cfg, transport, hal, session_id=secrets.randbits(32), log_dir=log_dir,
+                           live_port=args.live_port if args.live else None)
         setup = RealtimeSetup(cfg.realtime, daemon.clock.tick_ns, mlock=args.mlock)
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         with stop_on_signals(daemon.request_stop):

@@ -32,7 +32,7 @@ from typing import Any
 from config import Robot3Config
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
-from tools.common import check_log_dir, config_from, report
+from tools.common import add_live_arguments, check_log_dir, config_from, report
 from tools.errors import UsageError
 from tools.hlc_cmd import build_scenario
 from tools.sim_lockstep import run_lockstep
@@ -56,6 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help="realtime (default), max, or a factor of real time such as 4")
     parser.add_argument("--log", metavar="PATH", default=None,
                         help="run directory: llc.mcap, hlc.mcap, sim.mcap")
+    add_live_arguments(parser)
     parser.add_argument("--duty-file", metavar="CSV", default=None,
                         help="open-loop duties per PWM period (scenario open-loop)")
     parser.add_argument("--hal", default=None, help="HAL backend (default: llc.hal from config)")
@@ -143,7 +144,8 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
     previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         result = run_lockstep(cfg, scenario, duration, consume=tally, pace=pace,
-                              should_stop=lambda: stop["requested"], log_dir=log_dir)
+                              should_stop=lambda: stop["requested"], log_dir=log_dir,
+                              live_port=args.live_port if args.live else None)
     finally:
         signal.signal(signal.SIGINT, previous)
         if status:
@@ -286,6 +288,9 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
     cli = [sys.executable, "-m", "tools.cli"]
     hlc_extra = ["--duty-file", os.path.abspath(args.duty_file)] if args.duty_file else []
     log_args = ["--log", str(log_dir)] if log_dir is not None else []
+    # two processes, two servers: the LLC's (/llc, /sim) on the port, the HLC's (/hlc) on the next
+    llc_live = ["--live", "--live-port", str(args.live_port)] if args.live else []
+    hlc_live = ["--live", "--live-port", str(args.live_port + 1)] if args.live else []
     daemons: dict[str, subprocess.Popen[str]] = {}
     interrupted = False
 
@@ -306,11 +311,12 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
         deadline = time.monotonic() + duration + MARGIN_S
         backstop = repr(duration + MARGIN_S)
         hlc = daemons["HLC"] = _spawn([*cli, "hlc", "--port", port_b, "--scenario", args.scenario,
-                                       *hlc_extra, *log_args, "--duration", backstop, "--json", *common])
+                                       *hlc_extra, *log_args, *hlc_live, "--duration", backstop, "--json",
+                                       *common])
         _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
             llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, "--hal", cfg.llc.hal, *log_args,
-                                           "--duration", repr(duration), "--json", *common])
+                                           *llc_live, "--duration", repr(duration), "--json", *common])
             while llc.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.02)
         if hlc.poll() is None:

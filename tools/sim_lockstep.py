@@ -39,7 +39,7 @@ from llc.rtclock import RealTimeClock
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
 from mcaplog.handoff import LogSink
-from mcaplog.recorders import HlcRecorder, open_sink
+from mcaplog.recorders import HlcRecorder, make_sink
 from protocol.emulator import EmulatedLine, LineConfig
 from protocol.transport import Buffer, Transport
 
@@ -96,7 +96,8 @@ class LockstepResult:
 def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
                  consume: Callable[[FrameRecord], None], pace: Callable[[int], None] | None = None,
                  should_stop: Callable[[], bool] = lambda: False,
-                 log_dir: str | Path | None = None, log_blocking: bool = True) -> LockstepResult:
+                 log_dir: str | Path | None = None, log_blocking: bool = True,
+                 live_port: int | None = None) -> LockstepResult:
     """Run `duration_s` of simulated time. `consume` gets every frame record (the tally);
     `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run at a
     period boundary (Ctrl-C). With `log_dir`, the run directory gets llc.mcap, hlc.mcap and
@@ -121,16 +122,16 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     loop = TickLoop(scheduler, hal, clock, on_slot=(slot, tap))
     llc_log = hlc_rec = None
     pinned = None
-    if log_dir is not None:
+    if log_dir is not None or live_port is not None:
         # this loop on one CPU, the three writers on the others: the kernel would otherwise wake
         # them on this loop's CPU and make it wait (a tenth of its time, measured)
         pinned = _pin_to_one_cpu()  # (what it had, what it has now)
         writers = frozenset(pinned[0] - pinned[1]) if pinned is not None else None
         llc_log = open_llc_log(log_dir, cfg, hal, None, "simulated", time0, blocking=log_blocking,
-                               writer_cpus=writers)
-        hlc_rec = HlcRecorder(open_sink(log_dir, "hlc", cfg, {"source": "simulated", "time0_ns": str(time0),
-                                                               "tick_hz": str(cfg.llc.tick_hz)},
-                                        blocking=log_blocking, cpus=writers), time0, cfg.llc.tick_hz)
+                               writer_cpus=writers, live_port=live_port)
+        clock_meta = {"source": "simulated", "time0_ns": str(time0), "tick_hz": str(cfg.llc.tick_hz)}
+        hlc_rec = HlcRecorder(make_sink(log_dir, "hlc", cfg, clock_meta, blocking=log_blocking, cpus=writers,
+                                        live_port=live_port), time0, cfg.llc.tick_hz)
         frame_log = llc_log.recorder.frame
 
         def consume_and_log(rec: FrameRecord) -> None:
