@@ -159,8 +159,10 @@ def test_mcap_ros2_reads_the_written_files_as_we_logged_them(lockstep_run: Path)
             for field, value in mine.items():
                 got = getattr(msg.ros_msg, field)
                 if isinstance(value, list):
-                    got = [bool(v) if isinstance(value[0], bool) else v for v in got] if value else list(got)
-                    assert list(got) == pytest.approx(value, rel=1e-6) if value and isinstance(value[0], float) \
-                        else list(got) == value, (topic, field)
+                    got = list(got)
+                    if value and isinstance(value[0], float):
+                        assert got == pytest.approx(value, rel=1e-6), (topic, field)
+                    else:
+                        assert [type(v)(g) for g, v in zip(got, value, strict=True)] == value, (topic, field)
                 else:
                     assert got == pytest.approx(value), (topic, field)
