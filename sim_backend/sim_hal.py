@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from mcaplog.writer import Attachment
 
 TRUTH_SECONDS = 2.0  # the truth ring holds this much plant time for a consumer that lags
+TRUTH_LAG_TICKS = 2  # the truth row this many ticks after the rigid-body step it follows
 
 
 def mechanics_options(cfg: Robot3Config) -> MechanicsOptions:
@@ -80,6 +81,7 @@ class SimHal(PlantHal):
         self._pending_due = 0
         self._tick = 0  # the latest tick written or read
         self._due = 0  # the first tick at which `_advance` has something to do
+        self._truth_at: int | None = None  # the tick at which the next truth row is taken
         self._mask = 0
 
     # ---- time -----------------------------------------------------------------------------
@@ -100,6 +102,13 @@ class SimHal(PlantHal):
             return
         step = self.ticks_per_step
         while True:
+            truth_at = self._truth_at
+            # the truth row waits a few ticks after the rigid-body step (its own tick on the
+            # real-time clock, ~80 us); nothing it reads changes before the next boundary
+            if truth_at is not None and (tick >= truth_at or self.plant_tick + step <= tick):
+                self._record_truth()
+                self._truth_at = None
+                continue
             pending = self._pending
             if pending is not None and (tick >= self._pending_due or self.plant_tick + step <= tick):
                 self.mechanics.step(pending)  # [plant_tick - step, plant_tick) with its torque
@@ -109,11 +118,13 @@ class SimHal(PlantHal):
                 self.qd = self.mechanics.joint_velocities()
                 self._feet = self._leg_feet = None
                 if self._truth_every and self.mechanics.steps % self._truth_every == 0:
-                    self._record_truth()
+                    self._truth_at = min(tick + TRUTH_LAG_TICKS, self.plant_tick + step - 1)
                 continue
             if self.plant_tick + step > tick:
                 nxt = self.plant_tick + step
-                self._due = nxt if self._pending is None else min(nxt, self._pending_due)
+                if self._pending is not None:
+                    nxt = min(nxt, self._pending_due)
+                self._due = nxt if self._truth_at is None else min(nxt, self._truth_at)
                 return
             end = self.plant_tick + step
             torques = self.pneumatics.advance(end, self.q, self.qd)

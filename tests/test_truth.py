@@ -89,7 +89,7 @@ def test_truth_rows_are_deterministic() -> None:
 
 
 def test_a_lagging_consumer_loses_the_oldest_rows_and_they_are_counted() -> None:
-    hal = run(["sim.truth_hz=1000"], 8 * 2100 + 3)  # 2.1 s at 1 kHz > the 2 s ring
+    hal = run(["sim.truth_hz=1000"], 8 * 2100 + 5)  # 2.1 s at 1 kHz > the 2 s ring (+ the lags)
     rec = hal.truth_recorder
     rows = rec.drain()
     assert len(rows) == rec.capacity == 2000

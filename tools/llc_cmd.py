@@ -31,7 +31,7 @@ from tools.errors import UsageError
 
 # The tick waits for the GIL at most this long when the link thread holds it (CPython's
 # default, 5 ms, is 40 ticks). Lower costs the link thread more forced switches.
-SWITCH_INTERVAL_S = 100e-6
+SWITCH_INTERVAL_S = 25e-6  # a woken tick waits at most this for the GIL (100 us: twice the overruns with the log on)
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
