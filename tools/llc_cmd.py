@@ -31,7 +31,8 @@ from tools.errors import UsageError
 
 # The tick waits for the GIL at most this long when the link thread holds it (CPython's
 # default, 5 ms, is 40 ticks). Lower costs the link thread more forced switches.
-SWITCH_INTERVAL_S = 25e-6  # a woken tick waits at most this for the GIL (100 us: twice the overruns with the log on)
+# a woken tick waits at most this for the GIL (100 us doubled the overruns with the log on)
+SWITCH_INTERVAL_S = 25e-6
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
