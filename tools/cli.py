@@ -6,7 +6,9 @@ a traceback only with -v)."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import sys
 import traceback
 from collections.abc import Sequence
@@ -71,6 +73,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("robot3: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`robot3 log info RUN | head`): not an error of ours; stdout is
+        # pointed at /dev/null so the interpreter's final flush does not complain either
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except (ConfigError, UsageError, HalCapabilityError, HalUnavailableError, AuthKeyError) as exc:
         if verbose:
             traceback.print_exc()
