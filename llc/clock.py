@@ -53,3 +53,14 @@ class VirtualClock(Clock):
 
     def now_ns(self) -> int:
         return self.epoch_ns + self.tick * 1_000_000_000 // self.tick_hz
+
+
+class VirtualTime:
+    """The one clock of a lockstep run or a replay, in ns since its start: every shell (the
+    link, the line emulator, the log) reads it by calling it, the loop sets `now_ns`."""
+
+    def __init__(self, now_ns: int = 0) -> None:
+        self.now_ns = now_ns
+
+    def __call__(self) -> int:
+        return self.now_ns

@@ -120,7 +120,8 @@ class HlcReplay:
 
     def __init__(self, rec: HlcRecording, scenario: Scenario) -> None:
         from hlc.daemon import HlcDaemon
-        from tools.sim_lockstep import HLC_SESSION_ID, VirtualTime
+        from llc.clock import VirtualTime
+        from protocol.session import LOCKSTEP_HLC_SESSION_ID as HLC_SESSION_ID
 
         self.rec = rec
         self.vt = VirtualTime()

@@ -200,13 +200,13 @@ class LlcReplay:
     """Both checks' controllers, stepped one recorded frame at a time (`step`)."""
 
     def __init__(self, cfg: Robot3Config, clock: RunClock) -> None:
-        from llc.clock import VirtualClock
+        from llc.clock import VirtualClock, VirtualTime
         from llc.daemon import LlcLink, SensorTap
         from llc.laws import OpenLoopDuty
         from llc.rtclock import RealTimeClock
         from llc.runner import TickLoop
         from llc.scheduler import TickScheduler
-        from tools.sim_lockstep import LLC_SESSION_ID, VirtualTime
+        from protocol.session import LOCKSTEP_LLC_SESSION_ID as LLC_SESSION_ID
 
         self.cfg = cfg
         self.n = cfg.llc.ticks_per_period

@@ -57,11 +57,14 @@ def window(path: str | Path, start_s: float | None,
     return t0, start, end
 
 
-def metadata_of(path: str | Path) -> dict[str, dict[str, str]]:
+def metadata_of(path: str | Path, process: str | None = None) -> dict[str, dict[str, str]]:
+    """The metadata records of a file or run directory (the first file that has each name
+    wins), or of one process's files only: the processes' clocks differ."""
     from mcaplog.reader import Scan
 
     out: dict[str, dict[str, str]] = {}
-    for f in log_files(path):
+    files = log_files(path) if process is None else files_by_process(path).get(process, [])
+    for f in files:
         scan = Scan(f)
         for _ in iter_file(f, scan):
             pass

@@ -67,6 +67,11 @@ Received = Iterable[tuple[Frame, cat.Message]]
 ROLE_LLC, ROLE_HLC = cat.ROLE_LLC, cat.ROLE_HLC
 
 
+# The session ids of a lockstep simulation (and of a replay of one): fixed, so a run is
+# reproducible to the byte; the daemons draw theirs at random.
+LOCKSTEP_LLC_SESSION_ID, LOCKSTEP_HLC_SESSION_ID = 0x11C0FFEE, 0x41C0FFEE
+
+
 class LinkState(enum.IntEnum):
     """A side's link state; the values are the catalog's STATE codes (HEARTBEAT, LLC_STATUS)."""
 

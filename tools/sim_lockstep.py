@@ -31,7 +31,7 @@ from config.schema import Robot3Config
 from hal import Hal, create_hal
 from hlc.daemon import HlcDaemon
 from hlc.scenarios import Scenario
-from llc.clock import VirtualClock
+from llc.clock import VirtualClock, VirtualTime
 from llc.daemon import LlcLink, SensorTap, open_llc_log
 from llc.frames import FrameRecord
 from llc.laws import OpenLoopDuty
@@ -41,19 +41,9 @@ from llc.scheduler import TickScheduler
 from mcaplog.handoff import LogSink
 from mcaplog.recorders import HlcRecorder, make_sink
 from protocol.emulator import EmulatedLine, LineConfig
+from protocol.session import LOCKSTEP_HLC_SESSION_ID as HLC_SESSION_ID
+from protocol.session import LOCKSTEP_LLC_SESSION_ID as LLC_SESSION_ID
 from protocol.transport import Buffer, Transport
-
-LLC_SESSION_ID, HLC_SESSION_ID = 0x11C0FFEE, 0x41C0FFEE  # fixed: a lockstep run is reproducible
-
-
-@dataclass
-class VirtualTime:
-    """The one clock of a lockstep run, in ns; every shell reads it through `__call__`."""
-
-    now_ns: int = 0
-
-    def __call__(self) -> int:
-        return self.now_ns
 
 
 class LineEnd(Transport):
