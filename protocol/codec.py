@@ -473,7 +473,7 @@ class FrameDecoder:
                 buf = unstuffed
             m = n - 2
             if crc(schema, crc(buf[1:m], init)) != buf[m] << 8 | buf[n - 1]:
-                fixed = repair(buf) if self.repair else None
+                fixed = repair(buf, chunk) if self.repair else None
                 if fixed is None:
                     self.crc_failures += 1
                     good += self._salvage(chunk, out, decode)

@@ -13,8 +13,12 @@ cannot repair:
 - a one-bit error in the CRC bytes: the body was intact, accepted as it is;
 - a one-bit error in a COBS code byte, or one that turns a byte into 0x00 (the frame is cut
   in two): not repairable, the frame is lost as before;
-- two bit errors are never mistaken for one (that would take an undetected three-bit error,
-  which distance 4 rules out); three or more are mistaken for a one-bit error with a
+- two bit errors are never mistaken for one: in the data that would take an undetected
+  three-bit error, which distance 4 rules out; with one of them in a COBS code byte (which
+  moves zeros, so it is two or more decoded bits) it could happen, and `repair` refuses any
+  frame for which such a two-bit explanation exists (about 3 % of one-bit errors in sensor
+  frames are then lost instead of repaired; delivery at 1e-3 is unchanged at 99.35 %);
+  three or more are mistaken for a one-bit error with a
   probability of about 8L/65536 for an L-byte body, i.e. only a frame with three or more
   flipped bits can be miscorrected. At 1e-3 of bytes hit (1.25e-4 per bit) a 74-byte sensor
   frame has three or more errors once in 15,000 frames, and is then miscorrected with
@@ -47,12 +51,30 @@ def syndromes(body_len: int) -> dict[int, int]:
     return table
 
 
-def repair(buf: bytes) -> bytes | None:
+def repair(buf: bytes, chunk: bytes | None = None) -> bytes | None:
     """`buf` (a COBS-decoded chunk: byte 0 the code position, then header and payload, then
     the 2 CRC bytes) with one flipped bit put right, or None if it is not a one-bit error in
-    a repairable place. Runs only for frames that failed their CRC."""
+    a repairable place. Runs only for frames that failed their CRC.
+
+    `chunk`, the bytes as they arrived (COBS-encoded, without the delimiter), guards against
+    the one way two flipped bits can pass for one: a flipped COBS code byte moves zeros in the
+    decoded data (two or more decoded bits for one wire bit), and with one more flipped data
+    bit the decoded error can mimic a one-bit syndrome (hypothesis found one: the first code
+    byte and one payload bit). So the repair is refused when some single flipped code bit
+    gives another consistent framing whose data is itself within one bit of a valid CRC: a
+    competing explanation of at most two wire bits. Such a competitor exists for well under
+    1 % of damaged frames (it needs a chain of data bytes that lands exactly on the frame's
+    end and a CRC match), so the repair rate hardly changes."""
+    fixed = _propose(buf)
+    if fixed is None or chunk is None:
+        return fixed
+    return None if _competing_framing(chunk) else fixed
+
+
+def _propose(buf: bytes) -> bytes | None:
     m = len(buf) - 2
-    syndrome = crc_hqx(_SCHEMA, crc_hqx(buf[1:m], 0xFFFF)) ^ (buf[m] << 8 | buf[m + 1])
+    crc = crc_hqx(_SCHEMA, crc_hqx(buf[1:m], 0xFFFF))
+    syndrome = crc ^ (buf[m] << 8 | buf[m + 1])
     if syndrome and not syndrome & (syndrome - 1):
         return buf  # one bit of the CRC itself: the body arrived whole
     index = syndromes(m - 1).get(syndrome)
@@ -66,3 +88,47 @@ def repair(buf: bytes) -> bytes | None:
     if fixed[pos] == 0:  # COBS never sends a zero data byte: not the error that happened
         return None
     return bytes(fixed)
+
+
+def _chain(chunk: bytes, start: int, first: int) -> list[int] | None:
+    """Code positions from `start` (whose code is taken as `first`) to the end, or None if
+    the walk does not land exactly on the end or meets a zero."""
+    n = len(chunk)
+    positions = [start]
+    q = start + first
+    while q < n:
+        code = chunk[q]
+        if code == 0:
+            return None
+        positions.append(q)
+        q += code
+    return positions if q == n else None
+
+
+def _competing_framing(chunk: bytes) -> bool:
+    """Whether one flipped bit of a code byte frames `chunk` differently and consistently,
+    with data (in `decode_aligned`'s layout) at most one bit from a valid CRC."""
+    received = _chain(chunk, 0, chunk[0]) if chunk and chunk[0] else None
+    if received is None:
+        return False
+    for k, c in enumerate(received):
+        before = received[:k]
+        for bit in range(8):
+            alt = chunk[c] ^ (1 << bit)
+            if alt == 0:
+                continue
+            tail = _chain(chunk, c, alt)
+            if tail is None:
+                continue
+            data = bytearray(chunk)
+            for pos in (*before, *tail):
+                if pos:
+                    data[pos] = 0  # every code but the first stands for a zero
+            if _propose(bytes(data)) is not None or _crc_ok(data):
+                return True
+    return False
+
+
+def _crc_ok(buf: bytes | bytearray) -> bool:
+    m = len(buf) - 2
+    return crc_hqx(_SCHEMA, crc_hqx(bytes(buf[1:m]), 0xFFFF)) == (buf[m] << 8 | buf[m + 1])

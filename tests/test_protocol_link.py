@@ -8,14 +8,14 @@ import json
 import random
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from config import load_config
 from protocol import catalog as cat
 from protocol.codec import FrameDecoder, encode
 from protocol.lockstep import bit_error_rate, run_posture_loop
-from protocol.repair import syndromes
+from protocol.repair import _competing_framing, syndromes
 from tools.cli import main
 
 BYTE_NS = 10 * 1_000_000_000 / 115_200  # 8N1
@@ -34,7 +34,10 @@ def test_every_body_bit_has_its_own_syndrome_unlike_any_crc_bit() -> None:
 
 
 def test_every_one_bit_error_in_a_data_byte_is_repaired_and_none_is_miscorrected() -> None:
+    """Repaired unless a competing explanation of two wire bits exists (protocol/repair.py
+    refuses those: a flipped code byte plus a data bit); never a wrong frame."""
     rng = random.Random(5)
+    repairable = refused = 0
     for i in range(5):
         frame = sensor(i, rng)
         chunk = frame[:-1]
@@ -51,7 +54,11 @@ def test_every_one_bit_error_in_a_data_byte_is_repaired_and_none_is_miscorrected
                 ticks = [m.tick for _, m in got if isinstance(m, cat.SensorFrame)]
                 assert all(t == i for t in ticks), "a wrong frame was accepted"
                 if pos not in code_positions and bad[pos] != 0:
-                    assert ticks == [i], f"data byte {pos} bit {bit} not repaired"
+                    repairable += 1
+                    if ticks != [i]:
+                        refused += 1
+                        assert _competing_framing(bytes(bad[:-1])), f"data byte {pos} bit {bit} not repaired"
+    assert repairable > 2000 and refused < 0.05 * repairable
 
 
 def test_without_repair_a_one_bit_error_is_a_crc_failure() -> None:
@@ -61,8 +68,9 @@ def test_without_repair_a_one_bit_error_is_a_crc_failure() -> None:
     assert decoder.feed_messages(bytes(bad)) == [] and decoder.crc_failures == 1
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=600, deadline=None)
 @given(st.integers(0, 72), st.integers(0, 7), st.integers(0, 72), st.integers(0, 7), st.integers(0, 1000))
+@example(47, 4, 0, 1, 1)  # the first code byte and a payload bit: once miscorrected
 def test_two_bit_errors_are_never_miscorrected(p1: int, b1: int, p2: int, b2: int, seed: int) -> None:
     frame = sensor(seed, random.Random(seed))
     bad = bytearray(frame)
