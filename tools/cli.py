@@ -29,7 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "study": ("tools.study_cmd", "reproductions of the seed's studies"),
     "log": ("tools.log_cmd", "inspect, check, export, plot and merge MCAP logs"),
     "replay": ("tools.replay_cmd", "replay a recorded run into the LLC or the HLC"),
-    "calibrate": ("tools.later_cmd", "calibrate per-valve curves"),
+    "calibrate": ("tools.calibrate_cmd", "calibrate per-valve curves (on the simulator's test stand)"),
     "ik": ("tools.later_cmd", "inverse kinematics tables and network"),
     "hal": ("tools.later_cmd", "probe and exercise a HAL backend"),
 }

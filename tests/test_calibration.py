@@ -1,0 +1,77 @@
+"""`robot3 calibrate valves` on the simulator's test stand (sim_backend/test_stand.py, calibration.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from config import load_config
+from llc.control.valve_curve import ValveCurves, eq21
+from sim_backend.calibration import TARGETS, calibrate
+from sim_backend.test_stand import ValveTestStand
+from tools.cli import main
+
+GRID = tuple(range(0, 101, 2))  # coarser than the command's 1 %: the tests stay quick
+
+
+def test_the_stand_gives_zero_shut_full_open_and_same_valves_same_curves() -> None:
+    cfg = load_config()
+    stand = ValveTestStand(cfg)
+    assert stand.run([0.0] * 48).force == (0.0,) * 48
+    full = stand.run([100.0] * 48).force
+    assert min(full) > 0.99
+    half = stand.run([50.0] * 48).force
+    joints = cfg.robot.joints
+    # two joints with the same cylinder and range have identical extensor curves (no spread)
+    same = [(a, b) for a in range(len(joints)) for b in range(a + 1, len(joints))
+            if joints[a].cylinder == joints[b].cylinder
+            and (joints[a].min_rad, joints[a].max_rad) == (joints[b].min_rad, joints[b].max_rad)]
+    assert same
+    for a, b in same:
+        assert half[joints[a].extensor_valve] == half[joints[b].extensor_valve]
+    assert min(half) > 0.0 and max(half) < 1.0
+
+
+def test_the_stand_refuses_a_wrong_duty_count() -> None:
+    with pytest.raises(ValueError, match="47 duties for 48 valves"):
+        ValveTestStand(load_config()).run([0.0] * 47)
+
+
+def test_calibration_beats_eq21_on_spread_valves(tmp_path: Path) -> None:
+    cfg = load_config(None, ["sim.valve_variability=0.4"])
+    result = calibrate(cfg, GRID)
+    s = result.summary()
+    assert s["max_torque_error_pct_eq21"] > 40.0  # valves up to 40 % off, and the model is not Eq. (20)
+    assert s["max_torque_error_pct_calibrated"] < 8.0  # the 2 % grid; the command's 1 % grid gets ~5.3
+    assert s["median_torque_error_pct_calibrated"] < 4.0
+    assert len(s["per_valve"]) == 48 and s["targets"] == list(TARGETS)
+    # the curves are the measured ones, monotone, and round-trip through the LLC's file
+    path = tmp_path / "curves.json"
+    result.curves.save(path)
+    back = ValveCurves.load(path)
+    for k in (0, 17, 47):
+        table = back.curve(k)
+        assert table.force(50.0) == pytest.approx(result.curves.curve(k).force(50.0))
+        assert table.duty(0.5) == pytest.approx(result.curves.curve(k).duty(0.5))
+    assert eq21(0.5) != pytest.approx(back.curve(0).duty(0.5), abs=0.5)  # the table is not Eq. (21)
+
+
+def test_the_command_writes_the_tables_and_prints_the_contract_keys(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out, png = tmp_path / "curves.json", tmp_path / "curves.png"
+    assert main(["calibrate", "valves", "--out", str(out), "--plot", str(png), "--json",
+                 "--set", "sim.valve_variability=0.4"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert {"max_torque_error_pct_eq21", "max_torque_error_pct_calibrated"} <= set(s)
+    assert s["max_torque_error_pct_calibrated"] < s["max_torque_error_pct_eq21"] / 5
+    # the 1 % duty resolution is the floor, and the tables reach it
+    assert s["max_torque_error_pct_calibrated"] <= s["max_torque_error_pct_resolution_limit"] + 0.5
+    assert ValveCurves.load(out).describe().count("table") == 48
+    assert png.stat().st_size > 20_000
+
+
+def test_the_command_is_refused_off_the_simulator(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["calibrate", "valves", "--out", str(tmp_path / "x.json"), "--set", "llc.hal=bench"]) == 2
+    assert "simulator only" in capsys.readouterr().err
