@@ -108,8 +108,11 @@ class PipeSink:
         self._newest_ns = 0  # the newest log time put
         self._sent_ns = 0  # the newest log time when the buffer last went out
         opts = options or WriterOptions()
+        # records reach the writer up to PUMP_INTERVAL_NS late, so it flushes that much sooner:
+        # what a crash of both loses stays within the configured flush interval
+        flush_ns = max(10_000_000, opts.flush_interval_ns - PUMP_INTERVAL_NS)
         cmd = [sys.executable, "-m", "mcaplog.writer_proc", str(directory), process,
-               "--flush-ns", str(opts.flush_interval_ns), "--chunk-bytes", str(opts.chunk_bytes),
+               "--flush-ns", str(flush_ns), "--chunk-bytes", str(opts.chunk_bytes),
                "--rotate-bytes", str(opts.rotate_bytes), "--rotate-ns", str(opts.rotate_ns),
                "--compression", opts.compression,
                *(["--cpus", ",".join(str(c) for c in sorted(cpus))] if cpus else [])]
