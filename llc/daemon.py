@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Any
 
 from config.schema import RealtimeConfig, Robot3Config
 from hal.base import Hal
+from llc.control.commanded import POSITION_MODES, CommandedLaw
 from llc.frames import FrameQueue, FrameRecord
 from llc.laws import OpenLoopDuty
 from llc.rtclock import RealTimeClock
@@ -161,8 +162,8 @@ class LlcLink:
     counters (read here).
     """
 
-    def __init__(self, cfg: Robot3Config, transport: Transport, law: OpenLoopDuty, tap: SensorTap,
-                 loop: TickLoop, clock: RealTimeClock, *, session_id: int = 0,
+    def __init__(self, cfg: Robot3Config, transport: Transport, law: OpenLoopDuty | CommandedLaw,
+                 tap: SensorTap, loop: TickLoop, clock: RealTimeClock, *, session_id: int = 0,
                  time_ns: TimeNs = time.perf_counter_ns, realtime: bool = False,
                  log: LlcLog | None = None) -> None:
         self.cfg = cfg
@@ -188,6 +189,10 @@ class LlcLink:
         self.started = threading.Event()
         self.error: BaseException | None = None
         self.open_loop = [False] * len(cfg.robot.joints)
+        self.modes = [cat.MODE_DISABLED] * len(cfg.robot.joints)
+        self.gains: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * len(cfg.robot.joints)
+        self.hold = [0.0] * len(cfg.robot.joints)  # a position joint's set-point until JOINT_SETPOINTS
+        self.positional = isinstance(law, CommandedLaw)  # the position modes are available
         self.period = 0  # the next period boundary to step
         self.periods_stepped = 0
         self.passes = 0  # wake-ups of the thread (two a period when all is well)
@@ -352,20 +357,25 @@ class LlcLink:
             })
 
     def _reset_modes(self) -> None:
-        """A new session: a new HLC enables what it wants (called before the frames after its
-        HELLO, so an ENABLE in the same batch applies)."""
-        self.open_loop = [False] * len(self.open_loop)
+        """A new session: a new HLC enables what it wants and sets its own gains (called before
+        the frames after its HELLO, so an ENABLE in the same batch applies)."""
+        n = len(self.open_loop)
+        self.open_loop = [False] * n
+        self.modes = [cat.MODE_DISABLED] * n
+        self.gains = [(0.0, 0.0, 0.0)] * n
 
     def _publish(self) -> None:
         session = self.session
         if session.safe:
             self.open_loop = [False] * len(self.open_loop)
+            self.modes = [cat.MODE_DISABLED] * len(self.modes)
             if self._published is not None:
                 self.law.publish_safe()
                 self._published = None
             return
         duty = session.commanded.get(cat.DutyCycles)
-        key = (duty, *self.open_loop)
+        setpoints = session.commanded.get(cat.JointSetpoints) if self.positional else None
+        key = (duty, setpoints, tuple(self.modes), tuple(self.gains))
         if key == self._published and self.law.snapshot is not None:
             return
         if duty is not None and (self._published is None or duty is not self._published[0]):
@@ -373,30 +383,71 @@ class LlcLink:
         self._published = key
         duties = duty.duty if isinstance(duty, cat.DutyCycles) else None
         self.law.publish(duties, self.open_loop)
+        if isinstance(self.law, CommandedLaw):
+            self.law.publish_position(self.modes, self._setpoints(setpoints), self.gains)
+
+    def _setpoints(self, message: object) -> list[float]:
+        """Set-points (rad) of every joint: JOINT_SETPOINTS' 12-bit fractions of each range,
+        or where none has come yet, the angle the joint had when it entered position mode."""
+        if not isinstance(message, cat.JointSetpoints):
+            return list(self.hold)
+        return [j.min_rad + (j.max_rad - j.min_rad) * pos / 4095.0
+                for j, pos in zip(self.cfg.robot.joints, message.position, strict=True)]
+
+    def _angle_now(self, joint: int) -> float:
+        """Joint `joint`'s angle from its pot's latest count (the scheduler's raw samples)."""
+        jc = self.cfg.robot.joints[joint]
+        full = (1 << self.cfg.robot.adc.bits) - 1
+        return jc.min_rad + (jc.max_rad - jc.min_rad) * self.loop.scheduler.raw[jc.pot_channel] / full
 
     def transaction(self, message: object) -> cat.TxnResult | cat.ParamValue:
-        """The session's transaction handler. ENABLE takes disabled and open-loop; the position
-        modes, GAINS and parameters belong to the LLC's local control (issue 6)."""
+        """The session's transaction handler. ENABLE takes every mode when the law is the
+        `CommandedLaw` (disabled and open-loop only with the bare open-loop law); GAINS sets
+        a joint's (or all joints') stiffness, damping and feed-forward; parameters are not
+        implemented yet."""
         if isinstance(message, cat.Enable):
             joints = len(self.open_loop)
             if message.joint_mask >> joints:
                 return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNKNOWN_JOINT)
-            if message.mode not in (cat.MODE_DISABLED, cat.MODE_OPEN_LOOP):
+            allowed = (cat.MODE_DISABLED, cat.MODE_OPEN_LOOP, *(POSITION_MODES if self.positional else ()))
+            if message.mode not in allowed:
                 return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
             for joint in range(joints):
                 if message.joint_mask >> joint & 1:
-                    new = message.mode == cat.MODE_OPEN_LOOP
-                    if self.log is not None and new != self.open_loop[joint]:
+                    old, new = self.modes[joint], message.mode
+                    if self.log is not None and new != old:
                         name = self.cfg.robot.joints[joint].name
                         self.log.recorder.event(self.log_time(self.time_ns()), "info",
-                                                f"parameter {name}.mode: {_MODE[self.open_loop[joint]]} -> "
-                                                f"{_MODE[new]}")
-                    self.open_loop[joint] = new
+                                                f"parameter {name}.mode: {_MODE[old]} -> {_MODE[new]}")
+                    if new in POSITION_MODES and old not in POSITION_MODES:
+                        assert isinstance(self.law, CommandedLaw)
+                        self.hold[joint] = self._angle_now(joint)
+                        self.law.enter_position(joint)
+                    self.modes[joint] = new
+                    self.open_loop[joint] = new == cat.MODE_OPEN_LOOP
+            return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
+        if isinstance(message, cat.Gains):
+            if not isinstance(self.law, CommandedLaw):
+                return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
+            spring = self.law.spring
+            if not (0.0 <= message.stiffness <= spring.max_stiffness and 0.0 <= message.damping
+                    <= spring.max_damping and abs(message.feedforward) <= spring.max_torque):
+                return cat.TxnResult(txn=message.txn, status=cat.STATUS_OUT_OF_RANGE)
+            targets = range(len(self.gains)) if message.joint == cat.JOINT_ALL else [message.joint]
+            if message.joint != cat.JOINT_ALL and not 0 <= message.joint < len(self.gains):
+                return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNKNOWN_JOINT)
+            for joint in targets:
+                before = self.gains[joint]
+                self.gains[joint] = (message.stiffness, message.damping, message.feedforward)
+                if self.log is not None and before != self.gains[joint]:
+                    name = self.cfg.robot.joints[joint].name
+                    self.log.recorder.event(self.log_time(self.time_ns()), "info",
+                                            f"parameter {name}.gains: {before} -> {self.gains[joint]}")
             return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
         if isinstance(message, cat.ParamGet):
             return cat.ParamValue(txn=message.txn, param_id=message.param_id, value=0.0,
                                   status=cat.STATUS_UNKNOWN_PARAM)
-        if isinstance(message, (cat.Gains, cat.ParamSet)):
+        if isinstance(message, cat.ParamSet):
             return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
         raise TypeError(f"not a transaction: {type(message).__name__}")
 
@@ -425,7 +476,8 @@ class LlcLink:
         )
 
 
-_MODE = {False: "disabled", True: "open-loop"}
+_MODE = {cat.MODE_DISABLED: "disabled", cat.MODE_OPEN_LOOP: "open-loop", cat.MODE_POSITION: "position",
+         cat.MODE_POSITION_FF: "position+ff"}
 
 
 class LlcLog:
@@ -522,7 +574,7 @@ class LlcDaemon:
         self.transport = transport
         self.hal = hal
         self.clock = clock or RealTimeClock(cfg.llc.tick_hz, cfg.realtime.spin_s)
-        self.law = OpenLoopDuty.from_config(cfg)
+        self.law = CommandedLaw.from_config(cfg)
         self.scheduler = TickScheduler.from_config(cfg, self.law)
         n = self.scheduler.n
         sampling = [slot for slot in range(n) if self.scheduler.channels(slot)]

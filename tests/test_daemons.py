@@ -20,7 +20,7 @@ from hal.null import NullHal
 from hlc.daemon import HlcDaemon, SensorStats
 from hlc.scenarios import Command, OpenLoopScenario, SweepScenario, enable_all
 from llc.clock import VirtualClock
-from llc.daemon import LlcDaemon, SensorTap
+from llc.daemon import LlcDaemon, LlcLink, SensorTap
 from llc.dutyfile import DutyRow
 from llc.laws import ConstantDuty, OpenLoopDuty
 from llc.runner import TickLoop
@@ -181,7 +181,7 @@ def test_scenarios_sweep_every_valve_and_play_duty_files() -> None:
     assert [duty_at(p) for p in range(7)] == [0, 0, 10, 10, 10, 70, 70]
 
 
-def test_the_llc_answers_enable_and_refuses_what_belongs_to_later_issues() -> None:
+def test_the_llc_answers_enable_and_gains_and_refuses_what_belongs_to_later_issues() -> None:
     cfg = _cfg()
     a, b = _pty()
     try:
@@ -191,9 +191,26 @@ def test_the_llc_answers_enable_and_refuses_what_belongs_to_later_issues() -> No
         assert isinstance(ok, cat.TxnResult) and ok.status == cat.STATUS_OK
         assert link.open_loop[:3] == [True, False, True]
         position = link.transaction(cat.Enable(txn=2, joint_mask=1, mode=cat.MODE_POSITION))
-        assert isinstance(position, cat.TxnResult) and position.status == cat.STATUS_UNSUPPORTED
+        assert isinstance(position, cat.TxnResult) and position.status == cat.STATUS_OK
+        assert link.modes[:3] == [cat.MODE_POSITION, cat.MODE_DISABLED, cat.MODE_OPEN_LOOP]
         gains = link.transaction(cat.Gains(txn=3, joint=0, stiffness=1.0, damping=0.0, feedforward=0.0))
-        assert isinstance(gains, cat.TxnResult) and gains.status == cat.STATUS_UNSUPPORTED
+        assert isinstance(gains, cat.TxnResult) and gains.status == cat.STATUS_OK
+        assert link.gains[0] == (1.0, 0.0, 0.0) and link.gains[1] == (0.0, 0.0, 0.0)
+        everyone = link.transaction(cat.Gains(txn=4, joint=cat.JOINT_ALL, stiffness=2.0, damping=0.5,
+                                              feedforward=0.0))
+        assert isinstance(everyone, cat.TxnResult) and all(g == (2.0, 0.5, 0.0) for g in link.gains)
+        too_stiff = link.transaction(cat.Gains(txn=5, joint=0, stiffness=1e5, damping=0.0, feedforward=0.0))
+        assert isinstance(too_stiff, cat.TxnResult) and too_stiff.status == cat.STATUS_OUT_OF_RANGE
+        param = link.transaction(cat.ParamSet(txn=6, param_id=1, value=0.0))
+        assert isinstance(param, cat.TxnResult) and param.status == cat.STATUS_UNSUPPORTED
+        # with the bare open-loop law the position modes and GAINS are not there
+        from llc.laws import OpenLoopDuty
+
+        bare = LlcLink(cfg, a, OpenLoopDuty.from_config(cfg), link.tap, link.loop, link.clock)
+        refused = bare.transaction(cat.Enable(txn=7, joint_mask=1, mode=cat.MODE_POSITION))
+        assert isinstance(refused, cat.TxnResult) and refused.status == cat.STATUS_UNSUPPORTED
+        no_gains = bare.transaction(cat.Gains(txn=8, joint=0, stiffness=1.0, damping=0.0, feedforward=0.0))
+        assert isinstance(no_gains, cat.TxnResult) and no_gains.status == cat.STATUS_UNSUPPORTED
     finally:
         a.close()
         b.close()

@@ -32,9 +32,9 @@ from hal import Hal, create_hal
 from hlc.daemon import HlcDaemon
 from hlc.scenarios import Scenario
 from llc.clock import VirtualClock, VirtualTime
+from llc.control.commanded import CommandedLaw
 from llc.daemon import LlcLink, SensorTap, open_llc_log
 from llc.frames import FrameRecord
-from llc.laws import OpenLoopDuty
 from llc.rtclock import RealTimeClock
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
@@ -101,7 +101,7 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     down = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=2), label="downlink")
     llc_end, hlc_end = LineEnd("llc", up, down, vt), LineEnd("hlc", down, up, vt)
 
-    law = OpenLoopDuty.from_config(cfg)
+    law = CommandedLaw.from_config(cfg)
     scheduler = TickScheduler.from_config(cfg, law)
     n = scheduler.n
     sampling = [slot for slot in range(n) if scheduler.channels(slot)]

@@ -1,0 +1,110 @@
+"""`CommandedLaw`: the LLC's control law under HLC command, joint by joint.
+
+Each joint is disabled, in open-loop duty mode (`llc.laws.OpenLoopDuty`: the newest
+DUTY_CYCLES, exactly as before the position law existed) or in one of the position modes
+(`llc.control.joint_law.SpringLaw`: JOINT_SETPOINTS, GAINS, feed-forward). The tick calls
+`duty`, which dispatches on one tuple the link thread replaces whole (atomic under the GIL);
+the link thread publishes through `publish` (open-loop duties) and `publish_position` (the
+position joints' commands), and `publish_safe` takes everything to the safe state.
+
+Open-loop joints go through `OpenLoopDuty`, not through `SpringLaw`'s open-loop mode, on
+purpose: `SpringLaw` faults a joint whose pot reads at a rail, and an open-loop sweep drives
+joints onto their stops, where that reading is normal.
+
+Not yet: the feed-forward from the posture controller's foot forces (tau = J^T F, with the
+Jacobians from the LLC's background work) — `publish_position` takes the feed-forward torques
+as given (GAINS' feedforward for now).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from llc.control.joint_law import MODE_DISABLED, MODE_POSITION, MODE_POSITION_FF, SpringLaw
+from llc.laws import Duty, OpenLoopDuty
+
+if TYPE_CHECKING:
+    from config.schema import Robot3Config
+
+POSITION_MODES = (MODE_POSITION, MODE_POSITION_FF)
+
+
+def linkage_moment_arm(cfg: Robot3Config) -> Callable[[int, float], float]:
+    """The moment arm r(q) of joint j's cylinder linkage, m: the robot's geometry, which the
+    simulator's plant uses too (`sim_backend.transmission`; it moves to a robot-description
+    module of its own when the LLC's background work computes the Jacobians). Not real-time
+    in the strict sense: one vectorised evaluation per call (a few µs)."""
+    from sim_backend.transmission import Transmissions
+
+    tr = Transmissions(cfg.robot.joints, cfg.sim.pneumatics.stroke_margin)
+    q = np.array(tr.mid_rad, dtype=float)
+
+    def moment_arm(joint: int, angle: float) -> float:
+        q[joint] = angle
+        return float(tr.geometry(q)[1][joint])
+
+    return moment_arm
+
+
+class CommandedLaw:
+    def __init__(self, open_loop: OpenLoopDuty, spring: SpringLaw) -> None:
+        self.open_loop = open_loop
+        self.spring = spring
+        self.joints = len(open_loop.valve_of_joint)
+        self._positional: tuple[bool, ...] = (False,) * self.joints  # replaced whole
+
+    @classmethod
+    def from_config(cls, cfg: Robot3Config) -> CommandedLaw:
+        # the supply pressure the curves are normalised to: the plant's (100 psig by default)
+        spring = SpringLaw.from_config(cfg, linkage_moment_arm(cfg), cfg.sim.pneumatics.supply_pa)
+        return cls(OpenLoopDuty.from_config(cfg), spring)
+
+    # ---- the tick (real-time) --------------------------------------------------------------
+    def duty(self, joint: int, tick: int, period: int, raw: Sequence[int]) -> Duty:
+        if self._positional[joint]:
+            return self.spring.duty(joint, tick, period, raw)
+        return self.open_loop.duty(joint, tick, period, raw)
+
+    # ---- the link thread -------------------------------------------------------------------
+    @property
+    def snapshot(self) -> tuple[Duty, ...] | None:
+        return self.open_loop.snapshot
+
+    @property
+    def safe(self) -> bool:
+        return self.open_loop.safe and not any(self._positional)
+
+    @property
+    def publications(self) -> int:
+        return self.open_loop.publications
+
+    def publish(self, duties: Sequence[int] | None, open_loop: Sequence[bool]) -> None:
+        """The open-loop joints' duties (`OpenLoopDuty.publish`)."""
+        self.open_loop.publish(duties, open_loop)
+
+    def publish_position(self, modes: Sequence[int], setpoints: Sequence[float],
+                         gains: Sequence[tuple[float, float, float]]) -> None:
+        """Joint j in a position mode gets set-point `setpoints[j]` (rad) and gains
+        (stiffness, damping, feed-forward torque); every other joint leaves the spring law.
+        Raises ValueError (naming joint and field) for a value the law refuses; the joints
+        published before it keep their new command, the rest their old one."""
+        for j, mode in enumerate(modes):
+            if mode in POSITION_MODES:
+                k, b, ff = gains[j]
+                self.spring.publish(j, mode, q_set=setpoints[j], stiffness=k, damping=b, tau_ff=ff)
+            elif self.spring.command(j).mode != MODE_DISABLED:
+                self.spring.publish(j, MODE_DISABLED)
+        self._positional = tuple(m in POSITION_MODES for m in modes)
+
+    def enter_position(self, joint: int) -> None:
+        """A joint switches into a position mode: its pot history starts afresh (a stale
+        previous reading would look like a slipped pot)."""
+        self.spring.clear_faults(joint)
+
+    def publish_safe(self) -> None:
+        self._positional = (False,) * self.joints
+        self.spring.disable_all()
+        self.open_loop.publish_safe()
