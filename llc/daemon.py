@@ -49,6 +49,7 @@ from typing import TYPE_CHECKING, Any
 from config.schema import RealtimeConfig, Robot3Config
 from hal.base import Hal
 from llc.control.commanded import POSITION_MODES, CommandedLaw
+from llc.control.joint_law import FAULT_JUMP, FAULT_NUMERIC, FAULT_RAIL_HIGH, FAULT_RAIL_LOW
 from llc.frames import FrameQueue, FrameRecord
 from llc.laws import OpenLoopDuty
 from llc.rtclock import RealTimeClock
@@ -193,6 +194,7 @@ class LlcLink:
         self.gains: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * len(cfg.robot.joints)
         self.hold = [0.0] * len(cfg.robot.joints)  # a position joint's set-point until JOINT_SETPOINTS
         self.positional = isinstance(law, CommandedLaw)  # the position modes are available
+        self._logged_faults = [0] * len(cfg.robot.joints)  # the spring law's faults last logged
         self.period = 0  # the next period boundary to step
         self.periods_stepped = 0
         self.passes = 0  # wake-ups of the thread (two a period when all is well)
@@ -331,6 +333,19 @@ class LlcLink:
         """State changes as events, and the status record every `link.status_periods`."""
         assert self.log is not None
         rec, now = self.log.recorder, self.log_time(self.time_ns())
+        if isinstance(self.law, CommandedLaw):
+            faults = self.law.spring.faults
+            for joint, code in enumerate(faults):
+                if code != self._logged_faults[joint]:
+                    jc = self.cfg.robot.joints[joint]
+                    name = jc.name
+                    if code:
+                        counts = self.loop.scheduler.raw[jc.pot_channel]
+                        rec.event(now, "error", f"joint {name} disabled: {JOINT_FAULTS.get(code, code)} "
+                                                f"(pot counts {counts})")
+                    else:
+                        rec.event(now, "info", f"joint {name}: fault cleared")
+                    self._logged_faults[joint] = code
         state = self.session.state
         if state != self._last_state:
             level = "warning" if state == LinkState.LINK_LOST else "info"
@@ -465,6 +480,8 @@ class LlcLink:
             self._last_drops = drops
         if self.credit_exceeded:
             faults |= cat.FAULT_CREDIT
+        if isinstance(self.law, CommandedLaw) and any(self.law.spring.faults):
+            faults |= cat.FAULT_SENSOR_RANGE  # a joint the spring law disabled for its sensor
         p99_us = min(hist.percentile_ns(0.99) / 1000.0, 65000.0)  # F16 tops out at 65504
         m32 = 0xFFFFFFFF
         return cat.LlcStatus(
@@ -476,6 +493,9 @@ class LlcLink:
         )
 
 
+JOINT_FAULTS = {FAULT_RAIL_LOW: "pot at 0 counts (broken, or saturated low)",
+                FAULT_RAIL_HIGH: "pot at full scale (saturated)", FAULT_JUMP: "pot jumped (slipped)",
+                FAULT_NUMERIC: "law gave no finite duty"}
 _MODE = {cat.MODE_DISABLED: "disabled", cat.MODE_OPEN_LOOP: "open-loop", cat.MODE_POSITION: "position",
          cat.MODE_POSITION_FF: "position+ff"}
 

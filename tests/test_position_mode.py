@@ -3,11 +3,14 @@ emulated link drive a joint of the virtual Robot 3 through the LLC's spring law.
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 from config import load_config
 from config.schema import Robot3Config
 from hlc.scenarios import Command
+from mcaplog.reader import iter_run
 from protocol import catalog as cat
 from protocol.session import HlcSession
 from tools.sim_lockstep import run_lockstep
@@ -55,3 +58,19 @@ def test_a_joint_follows_its_set_point_through_the_link_and_the_spring_law() -> 
         assert jc.min_rad < q < jc.max_rad
         assert abs(q - target) < math.radians(12.0), (target_deg, math.degrees(q))
         assert result.llc.modes[k] == cat.MODE_POSITION
+
+
+def test_a_saturated_pot_disables_its_joint_reports_it_and_logs_why(tmp_path: Path) -> None:
+    k = [j.name for j in CFG.robot.joints].index("L2.ctf")
+    channel = CFG.robot.joints[k].pot_channel
+    fault = f'{{ channel = {channel}, kind = "saturate_high", time_s = 0.6 }}'
+    cfg = load_config(None, ["sim.suspended=true", f"sim.sensors.faults=[{fault}]"])
+    result = run_lockstep(cfg, PositionStep(cfg, "L2.ctf", math.radians(50.0), 30.0), 1.2,
+                          consume=lambda f: None, log_dir=tmp_path / "run")
+    law = result.llc.law
+    assert law.spring.faults[k] != 0  # latched
+    assert law.duty(k, 0, 0, [0] * 42) is None  # no valve driven on a bad reading
+    assert result.llc._status(80).faults & cat.FAULT_SENSOR_RANGE  # reaches the HLC in LLC_STATUS
+    events = [json.loads(m.data) for m in iter_run(tmp_path / "run", topics=["/llc/events"])]
+    errors = [e["message"] for e in events if e["level"] >= 4]
+    assert any("L2.ctf disabled: pot at full scale" in e for e in errors)
