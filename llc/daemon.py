@@ -52,6 +52,7 @@ from llc.control.commanded import POSITION_MODES, CommandedLaw
 from llc.control.joint_law import FAULT_JUMP, FAULT_NUMERIC, FAULT_RAIL_HIGH, FAULT_RAIL_LOW
 from llc.frames import FrameQueue, FrameRecord
 from llc.laws import OpenLoopDuty
+from llc.params import LlcParams
 from llc.rtclock import RealTimeClock
 from llc.rtsetup import RealtimeSetup, StepResult
 from llc.runner import TickLoop
@@ -195,6 +196,8 @@ class LlcLink:
         self.hold = [0.0] * len(cfg.robot.joints)  # a position joint's set-point until JOINT_SETPOINTS
         self.positional = isinstance(law, CommandedLaw)  # the position modes are available
         self._logged_faults = [0] * len(cfg.robot.joints)  # the spring law's faults last logged
+        self.params = (LlcParams(law, [j.name for j in cfg.robot.joints], self._param_changed)
+                       if isinstance(law, CommandedLaw) else None)
         self.period = 0  # the next period boundary to step
         self.periods_stepped = 0
         self.passes = 0  # wake-ups of the thread (two a period when all is well)
@@ -390,7 +393,8 @@ class LlcLink:
             return
         duty = session.commanded.get(cat.DutyCycles)
         setpoints = session.commanded.get(cat.JointSetpoints) if self.positional else None
-        key = (duty, setpoints, tuple(self.modes), tuple(self.gains))
+        coactivation = tuple(self.law.coactivation) if isinstance(self.law, CommandedLaw) else ()
+        key = (duty, setpoints, tuple(self.modes), tuple(self.gains), coactivation)
         if key == self._published and self.law.snapshot is not None:
             return
         if duty is not None and (self._published is None or duty is not self._published[0]):
@@ -400,6 +404,11 @@ class LlcLink:
         self.law.publish(duties, self.open_loop)
         if isinstance(self.law, CommandedLaw):
             self.law.publish_position(self.modes, self._setpoints(setpoints), self.gains)
+
+    def _param_changed(self, name: str, old: float, new: float) -> None:
+        if self.log is not None:
+            now = self.log_time(self.time_ns())
+            self.log.recorder.event(now, "info", f"parameter {name}: {old:g} -> {new:g}")
 
     def _setpoints(self, message: object) -> list[float]:
         """Set-points (rad) of every joint: JOINT_SETPOINTS' 12-bit fractions of each range,
@@ -460,10 +469,14 @@ class LlcLink:
                                             f"parameter {name}.gains: {before} -> {self.gains[joint]}")
             return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
         if isinstance(message, cat.ParamGet):
-            return cat.ParamValue(txn=message.txn, param_id=message.param_id, value=0.0,
-                                  status=cat.STATUS_UNKNOWN_PARAM)
+            if self.params is None:
+                return cat.ParamValue(txn=message.txn, param_id=message.param_id, value=0.0,
+                                      status=cat.STATUS_UNKNOWN_PARAM)
+            return self.params.get(message)
         if isinstance(message, cat.ParamSet):
-            return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
+            if self.params is None:
+                return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
+            return self.params.set(message)
         raise TypeError(f"not a transaction: {type(message).__name__}")
 
     def _status(self, period: int) -> cat.LlcStatus:

@@ -20,6 +20,7 @@ from hal.null import NullHal
 from hlc.daemon import HlcDaemon, SensorStats
 from hlc.scenarios import Command, OpenLoopScenario, SweepScenario, enable_all
 from llc.clock import VirtualClock
+from llc.control.commanded import CommandedLaw
 from llc.daemon import LlcDaemon, LlcLink, SensorTap
 from llc.dutyfile import DutyRow
 from llc.laws import ConstantDuty, OpenLoopDuty
@@ -202,7 +203,24 @@ def test_the_llc_answers_enable_and_gains_and_refuses_what_belongs_to_later_issu
         too_stiff = link.transaction(cat.Gains(txn=5, joint=0, stiffness=1e5, damping=0.0, feedforward=0.0))
         assert isinstance(too_stiff, cat.TxnResult) and too_stiff.status == cat.STATUS_OUT_OF_RANGE
         param = link.transaction(cat.ParamSet(txn=6, param_id=1, value=0.0))
-        assert isinstance(param, cat.TxnResult) and param.status == cat.STATUS_UNSUPPORTED
+        assert isinstance(param, cat.TxnResult) and param.status == cat.STATUS_UNKNOWN_PARAM
+        # the lead compensation and the coactivation, per joint (llc/params.py)
+        lead = link.transaction(cat.ParamSet(txn=9, param_id=0x0102, value=1.0))
+        assert isinstance(lead, cat.TxnResult) and lead.status == cat.STATUS_OK
+        assert isinstance(daemon.law, CommandedLaw) and daemon.law.lead is not None
+        assert daemon.law.lead.enabled(2) and not daemon.law.lead.enabled(1)
+        read = link.transaction(cat.ParamGet(txn=10, param_id=0x0102))
+        assert isinstance(read, cat.ParamValue) and read.value == 1.0 and read.status == cat.STATUS_OK
+        coact = link.transaction(cat.ParamSet(txn=11, param_id=0x0205, value=25.0))
+        assert isinstance(coact, cat.TxnResult) and coact.status == cat.STATUS_OK
+        assert daemon.law.coactivation[5] == 25.0
+        for bad in (cat.ParamSet(txn=12, param_id=0x0205, value=101.0),
+                    cat.ParamSet(txn=13, param_id=0x0101, value=0.5)):
+            answer = link.transaction(bad)
+            assert isinstance(answer, cat.TxnResult) and answer.status == cat.STATUS_OUT_OF_RANGE
+        assert daemon.law.coactivation[5] == 25.0 and not daemon.law.lead.enabled(1)
+        beyond = link.transaction(cat.ParamGet(txn=14, param_id=0x0100 + 24))  # no joint 24
+        assert isinstance(beyond, cat.ParamValue) and beyond.status == cat.STATUS_UNKNOWN_PARAM
         # with the bare open-loop law the position modes and GAINS are not there
         from llc.laws import OpenLoopDuty
 

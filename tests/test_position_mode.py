@@ -7,6 +7,8 @@ import json
 import math
 from pathlib import Path
 
+import pytest
+
 from config import load_config
 from config.schema import Robot3Config
 from hlc.scenarios import Command
@@ -74,3 +76,26 @@ def test_a_saturated_pot_disables_its_joint_reports_it_and_logs_why(tmp_path: Pa
     events = [json.loads(m.data) for m in iter_run(tmp_path / "run", topics=["/llc/events"])]
     errors = [e["message"] for e in events if e["level"] >= 4]
     assert any("L2.ctf disabled: pot at full scale" in e for e in errors)
+
+
+def test_the_lead_compensator_shapes_the_position_error_only_when_enabled() -> None:
+    from llc.control.commanded import CommandedLaw
+
+    def torques(lead_on: bool) -> list[float]:
+        law = CommandedLaw.from_config(CFG)
+        assert law.lead is not None
+        law.lead.enable(3, lead_on)
+        raw = [2048] * 42
+        law.publish_position([cat.MODE_POSITION if j == 3 else cat.MODE_DISABLED for j in range(24)],
+                             [0.0] * 24, [(10.0, 0.0, 0.0)] * 24)
+        out = []
+        for period, counts in enumerate((2048, 2048, 2200, 2200, 2200)):  # the joint moves once
+            raw[CFG.robot.joints[3].pot_channel] = counts
+            law.duty(3, period * 100, period, raw)
+            out.append(law.spring.torque[3])
+        return out
+
+    plain, lead = torques(False), torques(True)
+    assert plain[:2] == lead[:2]  # a steady error: the lead's DC gain is 1
+    assert abs(lead[2] - lead[1]) > abs(plain[2] - plain[1]) * 1.5  # the change is amplified (p/z)
+    assert lead[-1] == pytest.approx(plain[-1], rel=0.05)  # and settles back to it

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from llc.control.filters import LeadCompensator
 from llc.control.joint_law import MODE_DISABLED, MODE_POSITION, MODE_POSITION_FF, SpringLaw
 from llc.laws import Duty, OpenLoopDuty
 
@@ -55,12 +56,17 @@ class CommandedLaw:
         self.spring = spring
         self.joints = len(open_loop.valve_of_joint)
         self._positional: tuple[bool, ...] = (False,) * self.joints  # replaced whole
+        self.lead: LeadCompensator | None = None  # the seed's lead compensation, per joint
+        self.coactivation = [0.0] * self.joints  # % on both sides of a position joint
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> CommandedLaw:
         # the supply pressure the curves are normalised to: the plant's (100 psig by default)
         spring = SpringLaw.from_config(cfg, linkage_moment_arm(cfg), cfg.sim.pneumatics.supply_pa)
-        return cls(OpenLoopDuty.from_config(cfg), spring)
+        law = cls(OpenLoopDuty.from_config(cfg), spring)
+        law.lead = LeadCompensator(cfg.llc.pwm_hz, len(cfg.robot.joints))  # off for every joint
+        spring.error_filter = law.lead.step
+        return law
 
     # ---- the tick (real-time) --------------------------------------------------------------
     def duty(self, joint: int, tick: int, period: int, raw: Sequence[int]) -> Duty:
@@ -94,7 +100,8 @@ class CommandedLaw:
         for j, mode in enumerate(modes):
             if mode in POSITION_MODES:
                 k, b, ff = gains[j]
-                self.spring.publish(j, mode, q_set=setpoints[j], stiffness=k, damping=b, tau_ff=ff)
+                self.spring.publish(j, mode, q_set=setpoints[j], stiffness=k, damping=b, tau_ff=ff,
+                                    coactivation=self.coactivation[j])
             elif self.spring.command(j).mode != MODE_DISABLED:
                 self.spring.publish(j, MODE_DISABLED)
         self._positional = tuple(m in POSITION_MODES for m in modes)

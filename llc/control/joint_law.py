@@ -134,6 +134,9 @@ class SpringLaw:
             raise ValueError(f"limit_stiffness must be >= 0, got {limit_stiffness}")
         self.curves = curves if curves is not None else ValveCurves()
         self.moment_arm = moment_arm
+        # the position error's filter, once per period per joint (`llc.control.filters.
+        # LeadCompensator.step`); None: the error as it is
+        self.error_filter: Callable[[int, float], float] | None = None
         self.names = tuple(j.name for j in joints)
         self.max_stiffness, self.max_damping, self.max_torque = max_stiffness, max_damping, max_torque
         self.pwm_hz = float(pwm_hz)
@@ -251,7 +254,11 @@ class SpringLaw:
             return None
         if mode == MODE_OPEN_LOOP:
             return d_ext, d_flex
-        tau = k * (q_set - q) - b * qdot
+        error = q_set - q
+        lead = self.error_filter
+        if lead is not None:  # the lead compensator (off per joint unless enabled: then error as is)
+            error = lead(joint, error)
+        tau = k * error - b * qdot
         if mode == MODE_POSITION_FF:
             tau += tau_ff
 
