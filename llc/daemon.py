@@ -190,7 +190,6 @@ class LlcLink:
         self.writer = LinkWriter(transport)
         self.started = threading.Event()
         self.error: BaseException | None = None
-        self.open_loop = [False] * len(cfg.robot.joints)
         self.modes = [cat.MODE_DISABLED] * len(cfg.robot.joints)
         self.gains: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * len(cfg.robot.joints)
         self.hold = [0.0] * len(cfg.robot.joints)  # a position joint's set-point until JOINT_SETPOINTS
@@ -377,15 +376,13 @@ class LlcLink:
     def _reset_modes(self) -> None:
         """A new session: a new HLC enables what it wants and sets its own gains (called before
         the frames after its HELLO, so an ENABLE in the same batch applies)."""
-        n = len(self.open_loop)
-        self.open_loop = [False] * n
+        n = len(self.modes)
         self.modes = [cat.MODE_DISABLED] * n
         self.gains = [(0.0, 0.0, 0.0)] * n
 
     def _publish(self) -> None:
         session = self.session
         if session.safe:
-            self.open_loop = [False] * len(self.open_loop)
             self.modes = [cat.MODE_DISABLED] * len(self.modes)
             if self._published is not None:
                 self.law.publish_safe()
@@ -404,6 +401,11 @@ class LlcLink:
         self.law.publish(duties, self.open_loop)
         if isinstance(self.law, CommandedLaw):
             self.law.publish_position(self.modes, self._setpoints(setpoints), self.gains)
+
+    @property
+    def open_loop(self) -> list[bool]:
+        """Which joints are in open-loop duty mode (what `OpenLoopDuty.publish` takes)."""
+        return [mode == cat.MODE_OPEN_LOOP for mode in self.modes]
 
     def _param_changed(self, name: str, old: float, new: float) -> None:
         if self.log is not None:
@@ -430,7 +432,7 @@ class LlcLink:
         a joint's (or all joints') stiffness, damping and feed-forward; parameters are not
         implemented yet."""
         if isinstance(message, cat.Enable):
-            joints = len(self.open_loop)
+            joints = len(self.modes)
             if message.joint_mask >> joints:
                 return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNKNOWN_JOINT)
             allowed = (cat.MODE_DISABLED, cat.MODE_OPEN_LOOP, *(POSITION_MODES if self.positional else ()))
@@ -448,7 +450,6 @@ class LlcLink:
                         self.hold[joint] = self._angle_now(joint)
                         self.law.enter_position(joint)
                     self.modes[joint] = new
-                    self.open_loop[joint] = new == cat.MODE_OPEN_LOOP
             return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
         if isinstance(message, cat.Gains):
             if not isinstance(self.law, CommandedLaw):
