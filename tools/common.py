@@ -71,3 +71,17 @@ def add_live_arguments(parser: argparse.ArgumentParser) -> None:
                              "(pip install 'robot3[live]'; docs/FOXGLOVE.md)")
     parser.add_argument("--live-port", type=int, default=8765, metavar="PORT",
                         help="the live view's port (default 8765)")
+
+
+def parse_factor(option: str, text: str, words: tuple[str, ...] = ("max",)) -> float:
+    """A speed factor of real time (`--speed 4`, `--rate 0.5`): a positive finite number;
+    `words` are the option's other accepted values, named in the error."""
+    from tools.errors import UsageError
+
+    try:
+        factor = float(text)
+    except ValueError:
+        raise UsageError(f"{option} {text!r}: expected {', '.join(words)} or a number") from None
+    if not factor > 0 or factor == float("inf"):
+        raise UsageError(f"{option} {text!r}: the factor must be a positive number")
+    return factor

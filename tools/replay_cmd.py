@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TextIO
 
+from tools.common import parse_factor
 from tools.errors import UsageError
 
 if TYPE_CHECKING:
@@ -161,15 +162,7 @@ class Pacer:
 
 
 def parse_rate(text: str) -> float | None:
-    if text == "max":
-        return None
-    try:
-        factor = float(text)
-    except ValueError:
-        raise UsageError(f"--rate {text!r}: expected max or a number") from None
-    if not factor > 0 or factor == float("inf"):
-        raise UsageError(f"--rate {text!r}: the factor must be a positive number")
-    return factor
+    return None if text == "max" else parse_factor("--rate", text)
 
 
 # ---- the command -------------------------------------------------------------------------------

@@ -32,7 +32,7 @@ from typing import Any
 from config import Robot3Config
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
-from tools.common import add_live_arguments, check_log_dir, config_from, report
+from tools.common import add_live_arguments, check_log_dir, config_from, parse_factor, report
 from tools.errors import UsageError
 from tools.hlc_cmd import build_scenario
 from tools.sim_lockstep import run_lockstep
@@ -74,13 +74,7 @@ class Speed:
             return Speed(True, 1.0)
         if text == "max":
             return Speed(False, None)
-        try:
-            factor = float(text)
-        except ValueError:
-            raise UsageError(f"--speed {text!r}: expected realtime, max or a number") from None
-        if not factor > 0 or factor == float("inf"):
-            raise UsageError(f"--speed {text!r}: the factor must be a positive number")
-        return Speed(False, factor)
+        return Speed(False, parse_factor("--speed", text, ("realtime", "max")))
 
 
 class FrameTally:
