@@ -134,10 +134,12 @@ def iter_run(path: str | Path, topics: Iterable[str] | None = None, start_ns: in
     yield from heapq.merge(*iterators, key=lambda m: m.log_time_ns)
 
 
-def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    """The metadata records of a file (or of a run directory's first file of each process)."""
+def read_metadata(path: str | Path | Iterable[Path]) -> dict[str, dict[str, str]]:
+    """The metadata records of a file, a run directory or the given files: of each name the
+    first file's record (within a file, its last)."""
+    files = log_files(path) if isinstance(path, (str, Path)) else list(path)
     out: dict[str, dict[str, str]] = {}
-    for f in log_files(path):
+    for f in files:
         scan = Scan(f)
         for _ in _stream(f, scan, False):
             pass

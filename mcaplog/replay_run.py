@@ -19,7 +19,7 @@ from typing import Any
 from config.schema import Robot3Config
 from mcaplog import topics as T
 from mcaplog.errors import LogError
-from mcaplog.reader import Scan, iter_file
+from mcaplog.reader import iter_file, read_metadata
 from mcaplog.runs import files_by_process
 from protocol.catalog import Message
 from protocol.transport import Buffer, Transport
@@ -95,14 +95,8 @@ def open_process(run: str | Path, process: str, overrides: Sequence[str] = ()) -
     files = groups.get(process)
     if not files:
         raise ReplayError(f"{run}: no {process}.mcap in this run (found: {', '.join(groups) or 'nothing'})")
-    metadata: dict[str, dict[str, str]] = {}
-    # The first file's metadata; within it the last record of a name wins, which is the LLC's
-    # clock once it started (the record written at open has time0 0 in a realtime run).
-    scan = Scan(files[0])
-    for _ in iter_file(files[0], scan):
-        pass
-    metadata.update(scan.metadata)
-    return ProcessLog(process, tuple(files), metadata, tuple(overrides))
+    # within a file the last record of a name wins: the LLC's clock once it started
+    return ProcessLog(process, tuple(files), read_metadata(files), tuple(overrides))
 
 
 def run_config(metadata: dict[str, dict[str, str]], where: str,

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from mcaplog.errors import LogError
-from mcaplog.reader import iter_file, log_files
+from mcaplog.reader import iter_file, log_files, read_metadata
 from mcaplog.topics import Topic
 
 _NAME = re.compile(r"^(?P<process>[A-Za-z0-9_]+?)(?:-(?P<index>\d{3,}))?\.mcap$")
@@ -60,17 +60,7 @@ def window(path: str | Path, start_s: float | None,
 def metadata_of(path: str | Path, process: str | None = None) -> dict[str, dict[str, str]]:
     """The metadata records of a file or run directory (the first file that has each name
     wins), or of one process's files only: the processes' clocks differ."""
-    from mcaplog.reader import Scan
-
-    out: dict[str, dict[str, str]] = {}
-    files = log_files(path) if process is None else files_by_process(path).get(process, [])
-    for f in files:
-        scan = Scan(f)
-        for _ in iter_file(f, scan):
-            pass
-        for name, values in scan.metadata.items():
-            out.setdefault(name, values)
-    return out
+    return read_metadata(log_files(path) if process is None else files_by_process(path).get(process, []))
 
 
 ConfigSource = Callable[[], Any]  # returns a config.Robot3Config
