@@ -115,7 +115,22 @@ def _check_joints(joints: int) -> int:
     return joints
 
 
-class LeadCompensator:
+class _PerJoint:
+    """Per-joint state in preallocated lists, indexed by joint number."""
+
+    _joints: int
+
+    @property
+    def joints(self) -> int:
+        return self._joints
+
+    def _joint(self, joint: int) -> int:
+        if not 0 <= joint < self._joints:
+            raise IndexError(f"joint {joint} out of range 0..{self._joints - 1}")
+        return joint
+
+
+class LeadCompensator(_PerJoint):
     """Per-joint lead compensation of the position error, Tustin pre-warped at sqrt(z*p).
 
     Off for every joint by default; ``enable(joint, on)`` switches it at run time, bumplessly.
@@ -158,15 +173,6 @@ class LeadCompensator:
         self._enabled = [False] * n
         for j in range(n):
             self.configure(j, zero_rad_s, pole_rad_s, prewarp_rad_s)
-
-    @property
-    def joints(self) -> int:
-        return self._joints
-
-    def _joint(self, joint: int) -> int:
-        if not 0 <= joint < self._joints:
-            raise IndexError(f"joint {joint} out of range 0..{self._joints - 1}")
-        return joint
 
     def configure(
         self,
@@ -269,7 +275,7 @@ class LeadCompensator:
         return error + d if d != 0.0 else error
 
 
-class LoadFeedback:
+class LoadFeedback(_PerJoint):
     """Per-joint positive load feedback G_f * k * (F . d), force low-passed; off by default.
 
     ``configure`` sets direction and lever (not real-time); ``set_gain`` sets G_f in [0, 1]
@@ -320,15 +326,6 @@ class LoadFeedback:
         self._target = [0.0] * n  # G_f commanded
         self._lp = [0.0] * n  # low-passed F . d, N
         self._primed = [False] * n
-
-    @property
-    def joints(self) -> int:
-        return self._joints
-
-    def _joint(self, joint: int) -> int:
-        if not 0 <= joint < self._joints:
-            raise IndexError(f"joint {joint} out of range 0..{self._joints - 1}")
-        return joint
 
     def set_time_constant(self, tau_s: float) -> None:
         """Force low-pass time constant in s (0: no filtering). Shared by all joints."""
