@@ -89,6 +89,11 @@ class JointConfig:
             f"joint {self.name}: extensor and flexor valves must differ",
         )
 
+    def angle_of_counts(self, counts: float, bits: int) -> float:
+        """The pot's reading in rad: 0 .. 2^bits - 1 counts span min_rad .. max_rad (lesson
+        7.3.2, pot travel = joint range; the simulator's sensors map the other way)."""
+        return self.min_rad + (self.max_rad - self.min_rad) * counts / ((1 << bits) - 1)
+
 
 @dataclass(frozen=True)
 class RobotConfig:

@@ -423,8 +423,7 @@ class LlcLink:
     def _angle_now(self, joint: int) -> float:
         """Joint `joint`'s angle from its pot's latest count (the scheduler's raw samples)."""
         jc = self.cfg.robot.joints[joint]
-        full = (1 << self.cfg.robot.adc.bits) - 1
-        return jc.min_rad + (jc.max_rad - jc.min_rad) * self.loop.scheduler.raw[jc.pot_channel] / full
+        return jc.angle_of_counts(self.loop.scheduler.raw[jc.pot_channel], self.cfg.robot.adc.bits)
 
     def transaction(self, message: object) -> cat.TxnResult | cat.ParamValue:
         """The session's transaction handler. ENABLE takes every mode when the law is the

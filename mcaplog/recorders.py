@@ -132,8 +132,8 @@ class LlcRecorder(_Recorder):
         joints = cfg.robot.joints
         self._pot = [j.pot_channel for j in joints]
         self._strain = [ch for leg in cfg.robot.legs for ch in leg.strain_channels]
-        top = (1 << cfg.robot.adc.bits) - 1
-        self._scale = [((j.max_rad - j.min_rad) / top, j.min_rad) for j in joints]
+        self._joint_cfg = joints
+        self._bits = cfg.robot.adc.bits
         self._valves = [(j.extensor_valve, j.flexor_valve) for j in joints]
         self._latest = [0] * cfg.robot.adc.channels  # counts carried over frames (a slot may skip one)
         self.frames = 0
@@ -149,7 +149,8 @@ class LlcRecorder(_Recorder):
         for ch, raw in zip(chans, raws, strict=True):
             latest[ch] = raw
         pot = [latest[ch] for ch in self._pot]
-        angle = [lo + c * k for c, (k, lo) in zip(pot, self._scale, strict=True)]
+        bits = self._bits
+        angle = [j.angle_of_counts(c, bits) for c, j in zip(pot, self._joint_cfg, strict=True)]
         duty = rec.duty
         ext = [duty[e] for e, _ in self._valves]
         flex = [duty[f] for _, f in self._valves]
