@@ -172,6 +172,9 @@ class LlcConfig:
     pfm_pulse_s: float = 0.010  # PFM: the fixed pulse width
     hal: str = "sim"
     frame_queue: int = 64  # completed frames buffered for the logger / link; more are dropped
+    # diffuse each valve's fractional duty over its PWM periods (sigma-delta, llc/scheduler.py):
+    # every period whole percent, the average the law's float duty; off = plain rounding
+    duty_dither: bool = False
     slots: SlotConfig = field(default_factory=SlotConfig)
 
     def __post_init__(self) -> None:
@@ -190,6 +193,10 @@ class LlcConfig:
             f"pfm_pulse_s {self.pfm_pulse_s} must be at least one tick and at most one period",
         )
         _require(2 <= self.frame_queue <= 100_000, f"frame_queue must be 2..100000, got {self.frame_queue}")
+        _require(
+            not (self.duty_dither and self.pulse_scheme == "continuous"),
+            "duty_dither works per PWM period: not with pulse_scheme continuous (its law runs every tick)",
+        )
 
     @property
     def ticks_per_period(self) -> int:

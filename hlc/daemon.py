@@ -27,16 +27,19 @@ the ticks it saw, and inter-arrival jitter.
 from __future__ import annotations
 
 import dataclasses
+import signal
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from config.schema import Robot3Config
 from hlc.scenarios import Scenario
 from protocol import catalog as cat
 from protocol.codec import Frame
-from protocol.session import HlcSession, Identity, LinkState
+from protocol.session import HlcSession, Identity, LinkState, Transaction
 from protocol.tap import TappedReceiver, wire_header
 from protocol.transport import Transport
 from protocol.wire import Receiver, link_codec
@@ -146,12 +149,57 @@ class HlcDaemon:
         self._stop = False
         self._inbox: list[tuple[Frame, cat.Message]] = []
         self._sensor_pending = False  # a sensor frame arrived since the last step
+        # e-stop requests from signal handlers (True engage, False release), taken by `step`:
+        # deque.append and popleft are atomic, so a request is never lost or half-seen
+        self._estop_requests: deque[bool] = deque()
+        self.estops: list[tuple[bool, Transaction]] = []  # (engage, its txn) of every ESTOP, newest last
 
     def request_stop(self) -> None:
         """End the loop at its next pass (from a signal handler or another thread); nothing
         is sent after that."""
         self.interrupted = True
         self._stop = True
+
+    def estop(self, engage: bool = True, reenable: bool = False) -> Transaction:
+        """Send ESTOP engage (every valve de-energized at the LLC, every joint disabled,
+        latched across sessions) or release, through the session's transactions: urgent, so it
+        goes before anything queued (behind only a txn in flight), acknowledged and
+        retransmitted like ENABLE. A release leaves every joint disabled; `reenable` then
+        submits the scenario's session transactions again (its ENABLE), as a new session
+        would. Call it from the loop's thread (or between steps); a signal handler calls
+        `request_estop`."""
+        t = self.session.submit(cat.Estop(txn=0, engage=cat.ESTOP_ENGAGE if engage else cat.ESTOP_RELEASE),
+                                urgent=True)
+        self.estops.append((engage, t))
+        if self.recorder is not None:
+            self.recorder.event(self.log_time(), "error" if engage else "warning",
+                                f"e-stop {'engage' if engage else 'release'} sent to the LLC (txn {t.txn})")
+        if not engage and reenable:
+            self.scenario.on_session(self.session)
+        return t
+
+    def request_estop(self, engage: bool = True) -> None:
+        """Ask for an e-stop engage or release (with the scenario's ENABLE again) from a signal
+        handler or another thread: taken at the start of the next step (within a period)."""
+        self._estop_requests.append(engage)
+
+    @contextmanager
+    def estop_on_signals(self) -> Iterator[None]:
+        """SIGUSR1: e-stop engage; SIGUSR2: release and the scenario's ENABLE again (`robot3
+        hlc`). Main thread only (Python's rule for signal handlers)."""
+        def engage(signum: int, frame: FrameType | None) -> None:
+            self.request_estop(True)
+
+        def release(signum: int, frame: FrameType | None) -> None:
+            self.request_estop(False)
+
+        previous = {signal.SIGUSR1: signal.signal(signal.SIGUSR1, engage),
+                    signal.SIGUSR2: signal.signal(signal.SIGUSR2, release)}
+        try:
+            yield
+        finally:
+            for sig, old in previous.items():
+                signal.signal(sig, old)
 
     def run(self, duration_s: float | None = None) -> dict[str, Any]:
         clock, period_ns = self.time_ns, self.period_ns
@@ -207,6 +255,9 @@ class HlcDaemon:
 
     def step(self, period: int) -> None:
         session = self.session
+        while self._estop_requests:  # first: before the scenario's commands of this period
+            engage = self._estop_requests.popleft()
+            self.estop(engage, reenable=not engage)
         if session.state == LinkState.RUNNING:
             if self.first_command_period is None:
                 self.first_command_period = period
@@ -267,6 +318,7 @@ class HlcDaemon:
             "txn_ok": c.txn_ok,
             "txn_failed": c.txn_failed,
             "txn_pending": len(self.session.transactions),
+            "estops": [{"engage": engage, "status": t.status} for engage, t in self.estops],
             "frames_in": c.frames_in,
             **self.sensors.summary(),
             "link": dataclasses.asdict(c),

@@ -194,6 +194,7 @@ class LlcLink:
         self.gains: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * len(cfg.robot.joints)
         self.hold = [0.0] * len(cfg.robot.joints)  # a position joint's set-point until JOINT_SETPOINTS
         self.positional = isinstance(law, CommandedLaw)  # the position modes are available
+        self.estopped = False  # ESTOP engaged by the HLC: latched until an ESTOP release, across sessions
         self._logged_faults = [0] * len(cfg.robot.joints)  # the spring law's faults last logged
         self.params = (LlcParams(law, [j.name for j in cfg.robot.joints], self._param_changed)
                        if isinstance(law, CommandedLaw) else None)
@@ -367,6 +368,7 @@ class LlcLink:
                 "link": {**dataclasses.asdict(self.session.counters), **self.receiver.counters(),
                          **self.writer.counters()},
                 "log_dropped": self.log.sink.dropped,
+                "estop": self.estopped,
                 # the whole lateness histogram once a second (it costs ~0.1 ms of the GIL)
                 **({"late_histogram": {"edges_us": list(LATE_EDGES_US),
                                        "counts": hist.bucket_counts(LATE_EDGES_US)}}
@@ -382,7 +384,7 @@ class LlcLink:
 
     def _publish(self) -> None:
         session = self.session
-        if session.safe:
+        if session.safe or self.estopped:  # an e-stop: no command reaches the law until released
             self.modes = [cat.MODE_DISABLED] * len(self.modes)
             if self._published is not None:
                 self.law.publish_safe()
@@ -425,12 +427,39 @@ class LlcLink:
         jc = self.cfg.robot.joints[joint]
         return jc.angle_of_counts(self.loop.scheduler.raw[jc.pot_channel], self.cfg.robot.adc.bits)
 
+    def _estop(self, message: cat.Estop) -> cat.TxnResult:
+        """ESTOP engage: the scheduler stops every valve (from the next tick it starts, at the
+        latest the second: `TickScheduler.estop` says why that holds while the tick thread runs
+        concurrently), every joint goes to disabled, and it latches: a new session does not
+        clear it, only ESTOP release does. Release re-arms the scheduler and leaves every joint
+        disabled: the HLC must ENABLE again. Both are idempotent (answered ok again)."""
+        engage = message.engage == cat.ESTOP_ENGAGE
+        if engage:
+            self.loop.scheduler.estop()  # first: the valves, before any bookkeeping
+            self.modes = [cat.MODE_DISABLED] * len(self.modes)
+            self.law.publish_safe()
+            self._published = None
+        elif self.estopped:
+            self.loop.scheduler.release()
+        if engage != self.estopped and self.log is not None:
+            what = ("e-stop engaged by HLC: every valve de-energized, every joint disabled" if engage
+                    else "e-stop released by HLC: every joint disabled until ENABLE")
+            self.log.recorder.event(self.log_time(self.time_ns()), "error" if engage else "warning", what)
+        self.estopped = engage
+        return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
+
     def transaction(self, message: object) -> cat.TxnResult | cat.ParamValue:
         """The session's transaction handler. ENABLE takes every mode when the law is the
         `CommandedLaw` (disabled and open-loop only with the bare open-loop law); GAINS sets
         a joint's (or all joints') stiffness, damping and feed-forward; parameters are not
-        implemented yet."""
+        implemented yet. ESTOP (`_estop`) overrides all of it: while it is engaged ENABLE of
+        any mode but disabled is refused (STATUS_ESTOPPED), and GAINS, parameters and the
+        latest-value commands are kept but reach no valve (`_publish` keeps the law safe)."""
+        if isinstance(message, cat.Estop):
+            return self._estop(message)
         if isinstance(message, cat.Enable):
+            if self.estopped and message.mode != cat.MODE_DISABLED:
+                return cat.TxnResult(txn=message.txn, status=cat.STATUS_ESTOPPED)
             joints = len(self.modes)
             if message.joint_mask >> joints:
                 return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNKNOWN_JOINT)
@@ -495,6 +524,8 @@ class LlcLink:
             faults |= cat.FAULT_CREDIT
         if isinstance(self.law, CommandedLaw) and any(self.law.spring.faults):
             faults |= cat.FAULT_SENSOR_RANGE  # a joint the spring law disabled for its sensor
+        if self.estopped:
+            faults |= cat.FAULT_ESTOP  # for as long as it is engaged
         p99_us = min(hist.percentile_ns(0.99) / 1000.0, 65000.0)  # F16 tops out at 65504
         m32 = 0xFFFFFFFF
         return cat.LlcStatus(

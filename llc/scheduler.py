@@ -53,6 +53,26 @@ def make_engine(scheme: str, plan: SlotPlan, valve_of_joint: Sequence[tuple[int,
 
 
 class TickScheduler:
+    """The functional core of the tick (module docstring), one instance per LLC.
+
+    Duty dithering (`llc.duty_dither`, off by default): the valves run at whole-percent duty
+    (one tick of a 100-tick period), so a law asking 30.4 % gets 30 % for ever, and on a steep
+    valve one percent of duty is more than 5 % of the force (issue 6). With dithering on, each
+    valve's fractional duty is diffused over its PWM periods (first-order sigma-delta): the
+    law's float duty plus that valve's carried residual is rounded to whole percent (halves
+    up), and the residual (wanted minus driven, in [-0.5, 0.5)) carries into the valve's next
+    period. Every period still drives a whole percent within 1 of the command (the hardware's
+    resolution); over N periods the driven duties average to the command within 1/N percent.
+    This works because the chamber volume low-passes the 80 Hz PWM far below 40 Hz (the
+    fastest dither alternation): the pressure, and so the force, follows the average of
+    30, 31, 30, 30, 31, ... %, not each period. The residual is 0 again whenever the joint is
+    disabled (None, or the law raised), and whenever a duty is commanded as exactly 0 or
+    100 %, NaN/garbage or out of range (clamped): a residual never makes a disabled, shut or
+    faulted valve fire. The frame's duty record is the whole percent actually driven. Off, the
+    masks are bit-identical to the plain quantiser's; with integer duties they are the same
+    either way. Not with `continuous` PWM, whose law runs every tick (refused by the config).
+    """
+
     def __init__(
         self,
         plan: SlotPlan,
@@ -62,6 +82,7 @@ class TickScheduler:
         law: ControlLaw,
         tick_hz: int,
         frame_queue: int = 64,
+        duty_dither: bool = False,
     ) -> None:
         self.plan = plan
         self.n = plan.ticks_per_period
@@ -87,6 +108,12 @@ class TickScheduler:
         self._all_disabled = [DISABLED] * engine.valves
         self._frame = self.frames.filling
         self._frame.tick_hz = tick_hz
+        if duty_dither and engine.every_tick:
+            raise SchedulerError("duty dithering is per PWM period: not with a law run every tick")
+        self._dither = duty_dither
+        # each valve's carried duty residual (percent, in [-0.5, 0.5)), preallocated: the tick
+        # only overwrites floats in place
+        self._residual = [0.0] * engine.valves
 
     @classmethod
     def from_config(cls, cfg: Robot3Config, law: ControlLaw) -> TickScheduler:
@@ -95,7 +122,7 @@ class TickScheduler:
         engine = make_engine(cfg.llc.pulse_scheme, plan, valve_of_joint, cfg.robot.valves,
                              cfg.llc.open_delay_ticks, cfg.llc.pfm_pulse_ticks)
         return cls(plan, valve_of_joint, cfg.robot.adc.channels, engine, law,
-                   cfg.llc.tick_hz, cfg.llc.frame_queue)
+                   cfg.llc.tick_hz, cfg.llc.frame_queue, cfg.llc.duty_dither)
 
     @property
     def samples_every_tick(self) -> bool:
@@ -111,6 +138,8 @@ class TickScheduler:
 
     def step(self, tick: int) -> int:
         """Everything tick `tick` computes; returns the mask for tick+1. Real-time."""
+        if self._estop_request is not self._estopped:  # estop()/release() asked (see estop)
+            self._apply_estop(tick)
         n = self.n
         slot = tick % n
         frame = self._frame
@@ -146,15 +175,56 @@ class TickScheduler:
             self._frame.tick_hz = self.tick_hz
         return self.output
 
+    # The e-stop hand-off. estop() and release() may be called from another thread (the LLC's
+    # link thread) while the tick thread is inside step(), so they only write a request, and
+    # the tick thread alone applies it, at the start of its next step (`_apply_estop`): the
+    # engine, `_enabled_mask` and the output are never written by two threads at once (the old
+    # estop() cleared the engine under a running step, and a step that had already loaded the
+    # full enabled mask could store a non-zero output after it). Class defaults, so __init__
+    # needs nothing: the instance attributes appear on the first request.
+    _estop_request = False  # written only by estop()/release() (any thread): the stop is wanted
+    _estopped = False  # written only by the tick thread (_apply_estop): the stop is in force
+    estop_tick: int | None = None  # the tick at whose start the stop took effect (the acknowledgment)
+
     def estop(self) -> None:
-        """All valves de-energized from the next write on, every pending pulse forgotten,
-        and nothing energized again until `release()`. Safe to call between ticks."""
-        self._enabled_mask = 0
-        self.engine.clear()
+        """All valves de-energized, every pending pulse forgotten, and nothing energized again
+        until `release()`. Safe from any thread, at any time; never waits.
+
+        Why it is safe under the GIL: the request is one attribute store (atomic), and it is
+        never written by the tick thread, so no interleaving can lose it. `output = 0` makes a
+        tick that has not started yet write 0 at once (the usual case: the tick thread sleeps
+        most of its 125 µs). A step that is already running past its first lines may still
+        store a non-zero output after that (it is written in the next tick); the step after it
+        reads the request first thing, clears the engine and masks every output with 0. So if
+        estop() returns while step(k) runs (or before it starts), every mask written from tick
+        k + 2 on is 0 (from k if no step was running), and every mask written after
+        `estop_tick` is 0."""
+        self._estop_request = True
         self.output = 0
 
+    def _apply_estop(self, tick: int) -> None:
+        """The tick thread takes a changed request (first lines of `step`). Real-time."""
+        if self._estop_request:
+            self._estopped = True
+            self._enabled_mask = 0
+            self.engine.clear()
+            self.output = 0
+            self.estop_tick = tick
+        else:
+            self._estopped = False
+            self._enabled_mask = (1 << self.engine.valves) - 1
+            self.estop_tick = None
+
+    @property
+    def estop_requested(self) -> bool:
+        """The stop is requested (in force from the next step on, or already: `estop_tick`)."""
+        return self._estop_request
+
     def release(self) -> None:
-        self._enabled_mask = (1 << self.engine.valves) - 1
+        """Re-arm: valves may be energized again from the next step on, as the law commands.
+        Safe from any thread (one store, as `estop`). A release before the tick thread has
+        taken a stop (no step between the two calls) cancels it: only the zeroed write stays."""
+        self._estop_request = False
 
     def _run_law(self, joint: int, tick: int, period: int) -> None:
         counters = self.counters
@@ -172,20 +242,48 @@ class TickScheduler:
             engine.disable(tick, ext)
             engine.disable(tick, flex)
             record[ext] = record[flex] = DISABLED
+            if self._dither:  # a disabled joint starts again without history
+                self._residual[ext] = self._residual[flex] = 0.0
             return
-        record[ext] = q_ext = self._quantise(duty[0])
-        record[flex] = q_flex = self._quantise(duty[1])
+        if self._dither:
+            record[ext] = q_ext = self._quantise(duty[0], ext)
+            record[flex] = q_flex = self._quantise(duty[1], flex)
+        else:
+            record[ext] = q_ext = self._quantise(duty[0])
+            record[flex] = q_flex = self._quantise(duty[1])
         engine.set_duty(tick, ext, q_ext)
         engine.set_duty(tick, flex, q_flex)
 
-    def _quantise(self, value: float) -> int:
-        """Whole percent, halves up; NaN/inf/garbage -> 0 (counted), out of range clamped."""
+    def _quantise(self, value: float, valve: int = -1) -> int:
+        """Whole percent, halves up; NaN/inf/garbage -> 0 (counted), out of range clamped.
+
+        With `valve` >= 0 (dithering), `value` plus the valve's residual is rounded and the
+        residual becomes wanted - driven; exactly 0 or 100, garbage, NaN and clamped values
+        drive as without dithering and zero the residual (class docstring). Real-time.
+        """
         try:
-            if 0.0 <= value <= 100.0:
-                return int(value + 0.5)
+            if 0.0 < value < 100.0:
+                if valve < 0:
+                    return int(value + 0.5)
+                residual = self._residual
+                wanted = value + residual[valve]  # in (-0.5, 100.5): driven is 0..100
+                driven = int(wanted + 0.5)
+                left = wanted - driven
+                # [-0.5, 0.5) exactly, but for a float rounding of wanted + 0.5 up to the next
+                # whole number
+                residual[valve] = left if left >= -0.5 else -0.5
+                return driven
+            if value == 0.0 or value == 100.0:
+                if valve >= 0:
+                    self._residual[valve] = 0.0
+                return int(value)
         except TypeError:
+            if valve >= 0:
+                self._residual[valve] = 0.0
             self.counters.bad_duty += 1
             return 0
+        if valve >= 0:
+            self._residual[valve] = 0.0
         if value != value or math.isinf(value):
             self.counters.bad_duty += 1
             return 0

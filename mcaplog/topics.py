@@ -122,6 +122,8 @@ LLC_STATUS_SCHEMA = _object("robot3.LlcStatus", {
 LLC_STATUS_SCHEMA["properties"]["late_histogram"] = {
     "type": "object", "description": "once a second: tick lateness counts since start, in [0, e0), "
     "[e0, e1), ... [e_last, inf) for edges_us (counts has one more entry than edges_us)"}
+LLC_STATUS_SCHEMA["properties"]["estop"] = {  # not required: logs from before ESTOP lack it
+    "type": "boolean", "description": "ESTOP engaged by the HLC (latched until released)"}
 HLC_STATE_SCHEMA = _object("robot3.HlcState", {
     "period": ("integer", "HLC period index"),
     "scenario": ("string", ""),

@@ -67,13 +67,18 @@ MODES = {MODE_DISABLED: "disabled (valves closed)", MODE_OPEN_LOOP: "open-loop d
          MODE_POSITION: "position (JOINT_SETPOINTS)", MODE_POSITION_FF: "position + feed-forward"}
 
 (STATUS_OK, STATUS_UNKNOWN_PARAM, STATUS_OUT_OF_RANGE, STATUS_BAD_STATE, STATUS_READ_ONLY,
- STATUS_UNKNOWN_JOINT, STATUS_BUSY, STATUS_FAULT, STATUS_UNSUPPORTED) = range(9)
+ STATUS_UNKNOWN_JOINT, STATUS_BUSY, STATUS_FAULT, STATUS_UNSUPPORTED, STATUS_ESTOPPED) = range(10)
 STATUSES = {
     STATUS_OK: "ok", STATUS_UNKNOWN_PARAM: "unknown param id", STATUS_OUT_OF_RANGE: "value out of range",
     STATUS_BAD_STATE: "not allowed in the current state", STATUS_READ_ONLY: "param is read-only",
     STATUS_UNKNOWN_JOINT: "no such joint", STATUS_BUSY: "busy, send again later",
     STATUS_FAULT: "failed: LLC fault", STATUS_UNSUPPORTED: "not supported by this LLC",
+    STATUS_ESTOPPED: "refused: emergency stop engaged (ESTOP release first)",
 }
+
+ESTOP_RELEASE, ESTOP_ENGAGE = 0, 1
+ESTOP_ACTIONS = {ESTOP_RELEASE: "release (re-arm; every joint stays disabled until ENABLE)",
+                 ESTOP_ENGAGE: "engage (every valve de-energized, latched)"}
 
 SEVERITY_DEBUG, SEVERITY_INFO, SEVERITY_WARNING, SEVERITY_ERROR, SEVERITY_FAULT = range(5)
 SEVERITIES = {SEVERITY_DEBUG: "debug", SEVERITY_INFO: "info", SEVERITY_WARNING: "warning",
@@ -334,10 +339,23 @@ class ParamGet(Message):
     param_id: int = field(metadata=wire(U16))
 
 
+@message(28, "ESTOP", Kind.TRANSACTION, Direction.DOWN)
+@dataclass(frozen=True, slots=True)
+class Estop(Message):
+    """Emergency stop, above every mode: engage de-energizes every valve within two ticks of
+    the LLC taking the frame, disables every joint and latches (ENABLE is refused with status
+    9 and no command energizes anything; a new HELLO does not clear it; the watchdog is
+    unchanged). Only release clears it, and leaves every joint disabled until an ENABLE.
+    Reported in LLC_STATUS as fault bit 5 for as long as it is engaged."""
+
+    txn: int = field(metadata=wire(U8, doc="transaction id"))
+    engage: int = field(metadata=wire(U8, values=ESTOP_ACTIONS))
+
+
 @message(32, "TXN_RESULT", Kind.REPLY, Direction.UP)
 @dataclass(frozen=True, slots=True)
 class TxnResult(Message):
-    """The outcome of ENABLE, GAINS or PARAM_SET."""
+    """The outcome of ENABLE, GAINS, PARAM_SET or ESTOP."""
 
     txn: int = field(metadata=wire(U8, doc="transaction id answered"))
     status: int = field(metadata=wire(U8, values=STATUSES))

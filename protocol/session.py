@@ -30,13 +30,15 @@ Two kinds of command.
 - Latest-value state (FOOT_FORCES, JOINT_SETPOINTS, DUTY_CYCLES): the HLC keeps only the
   newest value of each; the LLC keeps the newest it received. Nothing is ever queued behind
   an older value, and a lost one is simply superseded.
-- Transactions (ENABLE, GAINS, PARAM_SET, PARAM_GET): stop-and-wait, one outstanding at a
+- Transactions (ENABLE, GAINS, PARAM_SET, PARAM_GET, ESTOP): stop-and-wait, one outstanding at a
   time, each with a transaction id (`txn`, mod 256). The LLC executes a txn once, answers with
   TXN_RESULT (or PARAM_VALUE), and echoes the low 4 bits of the last txn it processed in the
   ack field of every frame it sends, so a lost answer is recovered from the next frame. The HLC
   retransmits after `retransmit_periods` without either, and reports the txn failed after
   `max_retries`; a retransmitted txn that the LLC already executed is answered again, not
-  executed twice. The control loop never waits on any of this.
+  executed twice. The control loop never waits on any of this. An urgent transaction (ESTOP)
+  goes to the front of the queue, behind only the one already in flight, and replaces any of
+  its type not yet sent (the newest request wins).
 
 Credit. The LLC advertises in every frame how many command frames it can still buffer until
 its next period boundary (`credit_window` minus those queued); the HLC never sends more
@@ -58,10 +60,10 @@ from protocol import catalog as cat
 from protocol.codec import Frame, encode
 
 StateMessage = cat.FootForces | cat.JointSetpoints | cat.DutyCycles
-TxnMessage = cat.Enable | cat.Gains | cat.ParamSet | cat.ParamGet
+TxnMessage = cat.Enable | cat.Gains | cat.ParamSet | cat.ParamGet | cat.Estop
 ReplyMessage = cat.TxnResult | cat.ParamValue
 STATE_TYPES = (cat.FootForces, cat.JointSetpoints, cat.DutyCycles)
-TXN_TYPES = (cat.Enable, cat.Gains, cat.ParamSet, cat.ParamGet)
+TXN_TYPES = (cat.Enable, cat.Gains, cat.ParamSet, cat.ParamGet, cat.Estop)
 REPLY_TYPES = (cat.TxnResult, cat.ParamValue)
 Received = Iterable[tuple[Frame, cat.Message]]
 ROLE_LLC, ROLE_HLC = cat.ROLE_LLC, cat.ROLE_HLC
@@ -334,7 +336,7 @@ class Transaction:
 
     message: TxnMessage
     txn: int
-    status: str = "queued"  # queued, sent, ok, refused, failed
+    status: str = "queued"  # queued, sent, ok, refused, failed, superseded (by a newer urgent one)
     reply: ReplyMessage | None = None
     sends: int = 0
     last_sent: int = 0
@@ -342,7 +344,7 @@ class Transaction:
 
     @property
     def done(self) -> bool:
-        return self.status in ("ok", "refused", "failed")
+        return self.status in ("ok", "refused", "failed", "superseded")
 
 
 class HlcSession(_Side):
@@ -370,17 +372,28 @@ class HlcSession(_Side):
             raise TypeError(f"{type(message).__name__} is not a latest-value state message")
         self.pending_state[type(message)] = message
 
-    def submit(self, message: TxnMessage) -> Transaction:
+    def submit(self, message: TxnMessage, urgent: bool = False) -> Transaction:
         """Queue a transaction (its `txn` field is assigned here). Refused when the queue is
-        full, so a stuck link cannot grow memory without bound."""
+        full, so a stuck link cannot grow memory without bound; an `urgent` one (ESTOP) is
+        never refused and jumps the queue: it goes next, behind only a txn already sent (whose
+        answer the ack tracking is waiting for), and replaces any not yet sent of its type
+        (the newest wins: an engage after a queued release is not undone by that release)."""
         if not isinstance(message, TXN_TYPES):
             raise TypeError(f"{type(message).__name__} is not a transaction message")
-        if len(self.transactions) >= self.max_pending:
+        if len(self.transactions) >= self.max_pending and not urgent:
             raise OverflowError(f"{self.max_pending} transactions already pending")
         txn = self._next_txn
         self._next_txn = (txn + 1) & 0xFF
         t = Transaction(dataclasses.replace(message, txn=txn), txn)
-        self.transactions.append(t)
+        if urgent:
+            kind = type(message)
+            for old in [o for o in self.transactions if o.status == "queued" and type(o.message) is kind]:
+                old.status = "superseded"
+                self.transactions.remove(old)
+            ahead = 1 if self.transactions and self.transactions[0].status == "sent" else 0
+            self.transactions.insert(ahead, t)
+        else:
+            self.transactions.append(t)
         return t
 
     def step(self, period: int, received: Received) -> list[Outgoing]:

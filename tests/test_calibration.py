@@ -34,6 +34,26 @@ def test_the_stand_gives_zero_shut_full_open_and_same_valves_same_curves() -> No
     assert min(half) > 0.0 and max(half) < 1.0
 
 
+def test_the_stand_through_the_llc_drives_what_the_quantiser_says() -> None:
+    """Through the LLC's scheduler the stand's force at a whole-percent duty is its own PWM's
+    (the same masks up to each joint's phase), and with dithering a fractional duty is driven
+    as its average, between the forces of the two whole percents around it."""
+    stand = ValveTestStand(load_config())
+    own = stand.run([40.0] * 48)
+    via = stand.run([40.0] * 48, llc=True)
+    assert via.duty == (40.0,) * 48
+    assert max(abs(a - b) for a, b in zip(own.force, via.force, strict=True)) < 2e-3
+    up = stand.run([41.0] * 48, llc=True)
+    plain = stand.run([40.3] * 48, llc=True)  # rounds to 40
+    dithered = stand.run([40.3] * 48, llc=True, dither=True)
+    assert plain.force == via.force
+    assert all(d == pytest.approx(40.3, abs=0.011) for d in dithered.duty)  # the 100-period mean
+    for k in range(48):
+        lo, hi, got = via.force[k], up.force[k], dithered.force[k]
+        assert lo < got < hi
+        assert got == pytest.approx(lo + 0.3 * (hi - lo), abs=0.1 * (hi - lo))
+
+
 def test_the_stand_refuses_a_wrong_duty_count() -> None:
     with pytest.raises(ValueError, match="47 duties for 48 valves"):
         ValveTestStand(load_config()).run([0.0] * 47)
@@ -44,7 +64,9 @@ def test_calibration_beats_eq21_on_spread_valves(tmp_path: Path) -> None:
     result = calibrate(cfg, GRID)
     s = result.summary()
     assert s["max_torque_error_pct_eq21"] > 40.0  # valves up to 40 % off, and the model is not Eq. (20)
-    assert s["max_torque_error_pct_calibrated"] < 8.0  # the 2 % grid; the command's 1 % grid gets ~5.3
+    # the 2 % grid; dithered through the LLC's quantiser (the check's default)
+    assert s["max_torque_error_pct_calibrated"] < 5.0
+    assert s["max_torque_error_pct_calibrated_no_dither"] < 8.0  # the command's 1 % grid gets ~5.3
     assert s["median_torque_error_pct_calibrated"] < 4.0
     assert len(s["per_valve"]) == 48 and s["targets"] == list(TARGETS)
     # the curves are the measured ones, monotone, and round-trip through the LLC's file
@@ -64,10 +86,16 @@ def test_the_command_writes_the_tables_and_prints_the_contract_keys(
     assert main(["calibrate", "valves", "--out", str(out), "--plot", str(png), "--json",
                  "--set", "sim.valve_variability=0.4"]) == 0
     s = json.loads(capsys.readouterr().out)
-    assert {"max_torque_error_pct_eq21", "max_torque_error_pct_calibrated"} <= set(s)
-    assert s["max_torque_error_pct_calibrated"] < s["max_torque_error_pct_eq21"] / 5
-    # the 1 % duty resolution is the floor, and the tables reach it
-    assert s["max_torque_error_pct_calibrated"] <= s["max_torque_error_pct_resolution_limit"] + 0.5
+    assert {"max_torque_error_pct_eq21", "max_torque_error_pct_calibrated",
+            "max_torque_error_pct_calibrated_no_dither", "max_torque_error_pct_resolution_limit"} <= set(s)
+    assert s["duty_dither"] is True
+    # issue 6: under 5 % with the LLC's duty dithering, where Eq. (21) is off by 40 % and more
+    assert s["max_torque_error_pct_eq21"] > 40.0
+    assert s["max_torque_error_pct_calibrated"] < 5.0
+    # without dithering the 1 % duty resolution is the floor (above 5 % at 0.3 F_max), and the
+    # tables reach it
+    assert s["max_torque_error_pct_calibrated_no_dither"] <= s["max_torque_error_pct_resolution_limit"] + 0.5
+    assert s["max_torque_error_pct_calibrated"] < s["max_torque_error_pct_resolution_limit"]
     assert ValveCurves.load(out).describe().count("table") == 48
     assert png.stat().st_size > 20_000
 

@@ -34,11 +34,11 @@ ALL = [cat.MESSAGES[t] for t in sorted(cat.MESSAGES)]
 # Stable ids and payload sizes: a change here is a change of the wire format.
 IDS = {"HELLO": 1, "HEARTBEAT": 2, "TEXT": 3, "SENSOR_FRAME": 8, "LLC_STATUS": 9, "FOOT_FORCES": 16,
        "JOINT_SETPOINTS": 17, "DUTY_CYCLES": 18, "ENABLE": 24, "GAINS": 25, "PARAM_SET": 26, "PARAM_GET": 27,
-       "TXN_RESULT": 32, "PARAM_VALUE": 33}
+       "ESTOP": 28, "TXN_RESULT": 32, "PARAM_VALUE": 33}
 PAYLOADS = {"HELLO": 24, "HEARTBEAT": 5, "TEXT": 1, "SENSOR_FRAME": 67, "LLC_STATUS": 45,
             "FOOT_FORCES": 36, "JOINT_SETPOINTS": 36, "DUTY_CYCLES": 48, "ENABLE": 6, "GAINS": 12,
-            "PARAM_SET": 7, "PARAM_GET": 3, "TXN_RESULT": 2, "PARAM_VALUE": 8}
-PINNED_SCHEMA_HASH = 0x715B7A73
+            "PARAM_SET": 7, "PARAM_GET": 3, "ESTOP": 2, "TXN_RESULT": 2, "PARAM_VALUE": 8}
+PINNED_SCHEMA_HASH = 0x7EFEE54F
 
 
 # --- strategies from the field specs ------------------------------------------------------------

@@ -5,7 +5,9 @@ to the seed's "40 % off"): the test stand of `sim_backend/test_stand.py` holds e
 still and measures each valve's steady force over duties 0..100 %, writes the tables to
 `--out` (the format of `llc.control.valve_curve.ValveCurves`), says how far each valve is from
 the seed's Eq. (20), and checks what the tables buy: the worst steady torque error of any
-joint over target forces 0.3..0.8 F_max, with Eq. (21) alone and with the tables. `--plot`
+joint over target forces 0.3..0.8 F_max, with Eq. (21) alone and with the tables, each duty
+driven through the LLC's scheduler with its duty dithering on (`llc.duty_dither`), and the
+tables once more with plain whole-percent rounding (the 1 % resolution's floor). `--plot`
 draws every valve's measured curve beside Eq. (20). On hardware (a load cell through the HAL)
 this arrives with the drivers (issue 8).
 """
@@ -59,7 +61,9 @@ def _print(s: dict[str, Any]) -> None:
         f"{s['valve_variability']})",
         f"  worst steady torque error over F/F_max {s['targets'][0]}..{s['targets'][-1]}: "
         f"Eq. (21) alone {s['max_torque_error_pct_eq21']:.1f} %, calibrated "
-        f"{s['max_torque_error_pct_calibrated']:.1f} %",
+        f"{s['max_torque_error_pct_calibrated']:.2f} % (LLC duty dithering on; without it "
+        f"{s['max_torque_error_pct_calibrated_no_dither']:.2f} %, whole-percent floor "
+        f"{s['max_torque_error_pct_resolution_limit']:.2f} %)",
         "  farthest from Eq. (20) (max |F - Eq.20| over the duty grid):",
         *(f"    valve {r['valve']:2d}: {r['distance_from_eq20']:.3f}   error Eq. (21) "
           f"{r['error_pct_eq21']:6.1f} %, calibrated {r['error_pct_calibrated']:4.1f} %" for r in rows[:6]),

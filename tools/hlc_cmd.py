@@ -3,7 +3,8 @@
 Scenario `sweep` (default) enables every joint open-loop and sweeps every valve's duty, with
 the posture loop's traffic beside it; `open-loop` plays the contract's `--duty-file`. Ends on
 SIGINT/SIGTERM or after `--duration`: nothing is sent after that, the port is closed and a
-summary printed. Exit status as `robot3 llc`.
+summary printed. SIGUSR1 sends ESTOP engage, SIGUSR2 ESTOP release and the scenario's ENABLE
+again (`HlcDaemon.estop_on_signals`). Exit status as `robot3 llc`.
 """
 
 from __future__ import annotations
@@ -77,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
             recorder.event(now, "info", f"hlc started: scenario {scenario.name}, port {transport.name}")
         daemon = HlcDaemon(cfg, transport, scenario, session_id=secrets.randbits(32), recorder=recorder)
         try:
-            with stop_on_signals(daemon.request_stop):
+            with stop_on_signals(daemon.request_stop), daemon.estop_on_signals():
                 summary = daemon.run(duration)
         finally:
             if recorder is not None:
