@@ -21,7 +21,7 @@ LATER = {
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("name", choices=["sim", "protocol", "logger", "hlc", "all"])
+    parser.add_argument("name", choices=["sim", "protocol", "logger", "control", "hlc", "all"])
     parser.add_argument("--seconds", type=float, default=None,
                         help="simulated seconds per repeat (bench sim: default 5; bench protocol "
                         "runs the posture loop for at least 10; bench logger: default 60)")
@@ -81,7 +81,15 @@ BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]]
     "sim": lambda cfg, args: bench_sim(cfg, args.seconds, args.repeats),
     "protocol": lambda cfg, args: _bench_protocol(cfg, args),
     "logger": lambda cfg, args: _bench_logger(cfg, args),
+    "control": lambda cfg, args: _bench_control(cfg, args),
 }
+
+
+def _bench_control(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
+    from tools.bench_control import bench_control
+
+    # --seconds: of ticks timed per repeat (default 5 s = 400 frames at 80 Hz)
+    return bench_control(cfg, frames=max(1, round(args.seconds * cfg.llc.pwm_hz)), repeats=args.repeats)
 
 
 def _bench_logger(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:

@@ -6,6 +6,10 @@
   sigmoid Eq. (20) fitted (Figure 13).
 - `pulse-schemes`: open-loop frequency response of the Figure 37 bench under each pulse
   scheme, magnitudes normalised with each scheme's own valve curve (Figure 39).
+- `joint-step`: a middle-leg joint's 10 deg step in air under the LLC's spring law: rise
+  time, overshoot, steady-state error and the stiffness reachable at damping ratio 0.5 for P,
+  P + coactivation, P + lead, both, and P under predicted PWM (issue 6; Figures 40-41,
+  section 6.2). `sim_backend.joint_study` gives the conditions.
 
 The computation is `sim_backend.studies` (its docstring gives every convention). `--json`
 prints exactly one JSON object; `--out DIR` writes `DIR/<study>.png` (Agg backend, no display).
@@ -24,7 +28,7 @@ from config import Robot3Config
 from tools.common import config_from, emit_json
 from tools.errors import UsageError
 
-STUDIES = ("valve-timing", "valve-curve", "pulse-schemes")
+STUDIES = ("valve-timing", "valve-curve", "pulse-schemes", "joint-step")
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
@@ -38,6 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help="pulse-schemes: drive frequencies (default 10 log-spaced, 0.5..20 Hz)")
     parser.add_argument("--amplitude", type=float, default=0.3,
                         help="pulse-schemes: force amplitude around 0.5 F_max (default 0.3)")
+    parser.add_argument("--joint", default="L2.ctf", help="joint-step: the stepped joint (default L2.ctf)")
+    parser.add_argument("--passive-damping", type=float, default=0.3, metavar="NMS",
+                        help="joint-step: the plant's passive joint damping, N m s/rad (default 0.3)")
+    parser.add_argument("--coactivation", type=float, default=35.0, metavar="PCT",
+                        help="joint-step: coactivation duty of the coactivated laws (default 35)")
 
 
 def compute(name: str, cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
@@ -49,10 +58,31 @@ def compute(name: str, cfg: Robot3Config, args: argparse.Namespace) -> dict[str,
         if not 50 <= args.pwm_hz <= 100 or cfg.llc.tick_hz % args.pwm_hz:
             raise UsageError(f"--pwm-hz must be 50..100 and divide llc.tick_hz {cfg.llc.tick_hz}")
         return studies.valve_curve(cfg, pwm_hz=args.pwm_hz)
+    if name == "joint-step":
+        return _joint_step(cfg, args)
     if not 0.0 < args.amplitude <= 0.5:
         raise UsageError("--amplitude must be in (0, 0.5]")
     freqs = studies.DEFAULT_FREQS_HZ if args.freqs is None else _freqs(args.freqs)
     return studies.pulse_schemes(cfg, freqs_hz=freqs, amplitude=args.amplitude)
+
+
+def _joint_step(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
+    from sim_backend.joint_study import joint_step_study
+    from tools.progress import ProgressBar
+
+    if args.joint not in {j.name for j in cfg.robot.joints}:
+        raise UsageError(f"--joint {args.joint!r}: no such joint in the config")
+    if not 0.0 <= args.passive_damping <= 10.0:
+        raise UsageError("--passive-damping must be 0..10 N m s/rad")
+    if not 0.0 <= args.coactivation <= 100.0:
+        raise UsageError("--coactivation must be 0..100 %")
+    bar = ProgressBar("joint-step", unit="sweeps")
+    try:
+        return joint_step_study(cfg, joint=args.joint, passive_damping=args.passive_damping,
+                                coactivation=args.coactivation,
+                                progress=lambda done, total: bar.update(done, total))
+    finally:
+        bar.close()
 
 
 def _freqs(text: str) -> tuple[float, ...]:
@@ -102,6 +132,22 @@ def _print(name: str, fig: dict[str, Any]) -> None:
         for p in fig["points"]:
             if p["duty"] % 5 == 0:
                 print(f"{p['duty']:7d} % {p['force']:8.4f}")
+    elif name == "joint-step":
+        print(f"{fig['joint']} {fig['step_deg']:g} deg step in air, {fig['pwm_hz']} Hz PWM, plant passive "
+              f"damping {fig['passive_damping']:g} N m s/rad, coactivation {fig['coactivation']:g} %, "
+              f"lead zero/pole {fig['lead'][0]:g}/{fig['lead'][1]:g} rad/s")
+        print(f"{'law':>14} {'K@zeta>=0.5':>12} {'rise s':>8} {'overshoot %':>12} {'error deg':>10}"
+              f"   at K={fig['common_stiffness']:g}: {'rise s':>7} {'os %':>6} {'err':>6}")
+        for law, k in fig["reachable_stiffness"].items():
+            r = fig["at_reachable"][law] or {}
+            c = fig["at_common_stiffness"][law]
+            print(f"{law:>14} {_num(k):>12} {_num(r.get('rise_time_s')):>8} "
+                  f"{_num(r.get('overshoot_pct')):>12} "
+                  f"{_num(r.get('steady_state_error_deg')):>10}   {'':>8}{_num(c['rise_time_s']):>7} "
+                  f"{_num(c['overshoot_pct']):>6} {_num(c['steady_state_error_deg']):>6}")
+        print(f"lead: {_num(fig['lead_stiffness_ratio'])}x the stiffness (coactivated: "
+              f"{_num(fig['lead_stiffness_ratio_coactivated'])}x); predicted vs simple PWM: "
+              f"{_num(fig['predicted_vs_simple_stiffness_ratio'])}x")
     else:
         print("phase (deg) / normalised magnitude vs frequency")
         keys = list(fig["phase_deg"])
@@ -223,6 +269,30 @@ def plot_pulse_schemes(fig: dict[str, Any], path: Path) -> None:
     plt.close(figure)
 
 
+def plot_joint_step(fig: dict[str, Any], path: Path) -> None:
+    plt = _pyplot()
+    figure, axes = plt.subplots(1, 2, figsize=(12, 5), sharey=True)
+    for ax, suffix, title in ((axes[0], "@reachable", "each law at its reachable stiffness (zeta 0.5)"),
+                              (axes[1], "@common", f"all at K = {fig['common_stiffness']:g} N m/rad")):
+        for name, trace in fig["traces"].items():
+            if not name.endswith(suffix):
+                continue
+            law = name[: -len(suffix)]
+            k = fig["reachable_stiffness"][law] if suffix == "@reachable" else fig["common_stiffness"]
+            ax.plot(trace["t_s"], trace["angle_deg"], label=f"{law} (K={k:g})")
+        ax.axhline(fig["step_deg"], color="k", lw=0.6, ls="--")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("time after the step (s)")
+        ax.grid(True, alpha=0.4)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel(f"{fig['joint']} angle change (deg)")
+    figure.suptitle(f"{fig['joint']}: {fig['step_deg']:g} deg step in air under the LLC's spring law "
+                    "(cf. seed Figures 40-41)", fontsize=11)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
 def _nan(v: float | None) -> float:
     return math.nan if v is None else float(v)
 
@@ -231,4 +301,5 @@ PLOTS = {
     "valve-timing": plot_valve_timing,
     "valve-curve": plot_valve_curve,
     "pulse-schemes": plot_pulse_schemes,
+    "joint-step": plot_joint_step,
 }
