@@ -208,6 +208,9 @@ class LlcLink:
         self.status_sent = 0
         self.credit_exceeded = 0  # command frames beyond the credit window in one period
         self.duty_updates = 0  # distinct DUTY_CYCLES messages applied
+        self.foot_force_updates = 0  # distinct FOOT_FORCES handed to the background work
+        self.foot_forces_refused = 0  # ... refused (non-finite or beyond the bound: no torque)
+        self._forces_seen: object = None  # the FOOT_FORCES message last handed over
         self._last_sensor_tick = -1
         self._stop = False
         self._inbox: list[tuple[Frame, cat.Message]] = []
@@ -387,9 +390,12 @@ class LlcLink:
         if session.safe or self.estopped:  # an e-stop: no command reaches the law until released
             self.modes = [cat.MODE_DISABLED] * len(self.modes)
             if self._published is not None:
-                self.law.publish_safe()
+                self.law.publish_safe()  # also drops the foot forces' feed-forward
                 self._published = None
+            self._forces_seen = None
             return
+        if isinstance(self.law, CommandedLaw):
+            self._feed_background(self.law, session.commanded.get(cat.FootForces))
         duty = session.commanded.get(cat.DutyCycles)
         setpoints = session.commanded.get(cat.JointSetpoints) if self.positional else None
         coactivation = tuple(self.law.coactivation) if isinstance(self.law, CommandedLaw) else ()
@@ -403,6 +409,23 @@ class LlcLink:
         self.law.publish(duties, self.open_loop)
         if isinstance(self.law, CommandedLaw):
             self.law.publish_position(self.modes, self._setpoints(setpoints), self.gains)
+
+    def _feed_background(self, law: CommandedLaw, forces: object) -> None:
+        """Once per period: the newest FOOT_FORCES to the background work (validated there: a
+        refused one is counted and logged, and the previous forces stay), then the background
+        step at the latest pot readings (Jacobians, moment arms, -J^T F for the tick)."""
+        if forces is not self._forces_seen:
+            self._forces_seen = forces
+            if isinstance(forces, cat.FootForces):
+                try:
+                    law.set_foot_forces(forces.force)
+                    self.foot_force_updates += 1
+                except ValueError as exc:
+                    self.foot_forces_refused += 1
+                    if self.log is not None:
+                        self.log.recorder.event(self.log_time(self.time_ns()), "error",
+                                                f"FOOT_FORCES refused: {exc}")
+        law.step_background(self.loop.scheduler.raw)
 
     @property
     def open_loop(self) -> list[bool]:

@@ -22,42 +22,25 @@ import numpy as np
 import numpy.typing as npt
 
 from config.schema import Robot3Config, RobotConfig
+from kinematics.geometry import FEMUR_OFFSET_RAD as FEMUR_OFFSET_RAD
+from kinematics.geometry import FOOT_RADIUS_M as FOOT_RADIUS_M
+from kinematics.geometry import JOINT_KINDS as JOINT_KINDS
+from kinematics.geometry import LEG_GEOMETRY as LEG_GEOMETRY
+from kinematics.geometry import STAND_DEPTH_M as STAND_DEPTH_M
+from kinematics.geometry import LegGeometry as LegGeometry
+from kinematics.geometry import joint_axis, leg_joints
+from kinematics.geometry import standing_angle as standing_angle
 
 FloatArray = npt.NDArray[np.float64]
 
+# The leg geometry, joint kinds and axes and the standing pose live in kinematics.geometry (shared
+# with the controllers; no MuJoCo there); the names above are re-exported as this module's.
 IN = 0.0254  # one inch in metres
 TOTAL_MASS_KG = 13.6  # 30 lb (seed chapter 1)
 BODY_LENGTH_M = 0.762  # 30 in (seed chapter 1)
 BODY_WIDTH_M = 0.152  # 6 in (this project's estimate, docs/ROBOT.md)
 BODY_HEIGHT_M = 0.076  # 3 in
-FOOT_RADIUS_M = 0.0125
 FOOT_FRICTION = 1.0
-STAND_DEPTH_M = 0.20  # shoulder above the foot centre in the default standing pose (~8 in)
-
-JOINT_KINDS = ("bc_gamma", "bc_beta", "bc_alpha", "ctf", "ft")
-
-
-@dataclass(frozen=True)
-class LegGeometry:
-    """One leg's shoulder position (left side; the right side mirrors y) and segment data."""
-
-    shoulder_x_m: float
-    shoulder_y_m: float
-    coxa_m: float
-    femur_m: float
-    tibia_m: float
-    coxa_kg: float
-    femur_kg: float
-    tibia_kg: float  # foot included
-
-
-# Index by leg number 1 (front), 2 (middle), 3 (rear). docs/ROBOT.md gives the reasoning.
-LEG_GEOMETRY: dict[int, LegGeometry] = {
-    1: LegGeometry(0.22, 0.076, 0.10, 0.11, 0.14, 0.35, 0.25, 0.25),
-    2: LegGeometry(0.03, 0.076, 0.10, 0.13, 0.16, 0.35, 0.30, 0.30),
-    3: LegGeometry(-0.16, 0.076, 0.10, 0.16, 0.19, 0.35, 0.35, 0.35),
-}
-FEMUR_OFFSET_RAD = math.radians(45.0)  # at ctf = 0 the femur points 45 deg below horizontal
 FOOT_KG = 0.02  # part of tibia_kg
 LEGS_KG = 2 * sum(g.coxa_kg + g.femur_kg + g.tibia_kg for g in LEG_GEOMETRY.values())
 BODY_KG = TOTAL_MASS_KG - LEGS_KG
@@ -148,50 +131,12 @@ def mj_joint_name(config_name: str) -> str:
     return config_name.replace(".", "_")
 
 
-def _leg_joints(robot: RobotConfig) -> list[tuple[str, list[str]]]:
-    """Legs in config order with their joint kinds, checked to be contiguous and chain-ordered."""
-    legs: list[tuple[str, list[str]]] = []
-    for joint in robot.joints:
-        leg, _, kind = joint.name.partition(".")
-        if leg != joint.leg or kind not in JOINT_KINDS:
-            raise ValueError(f"joint {joint.name}: name must be '<leg>.<{'|'.join(JOINT_KINDS)}>'")
-        if len(leg) != 2 or leg[0] not in "LR" or leg[1] not in "123":
-            raise ValueError(f"joint {joint.name}: leg must be L1..R3")
-        if not legs or legs[-1][0] != leg:
-            if any(name == leg for name, _ in legs):
-                raise ValueError(f"joints of leg {leg} must be contiguous in the config")
-            legs.append((leg, []))
-        kinds = legs[-1][1]
-        if kinds and JOINT_KINDS.index(kind) <= JOINT_KINDS.index(kinds[-1]):
-            raise ValueError(f"joint {joint.name}: a leg's joints must follow {JOINT_KINDS}")
-        kinds.append(kind)
-    for leg, kinds in legs:
-        if kinds[-2:] != ["ctf", "ft"] or len(kinds) < 3:
-            raise ValueError(f"leg {leg} needs a body-coxa joint, ctf and ft")
-    return legs
+_leg_joints = leg_joints  # the name this module has always used
 
 
 def _axis(kind: str, side: float) -> str:
-    """Joint axis in the segment's frame; signs make positive angles mean the same motion on both
-    sides: gamma positive = foot forward (protraction about the vertical), beta positive = foot
-    backward (retraction about the lateral axis), alpha positive = leg plane turned foot-backward
-    about the coxa, ctf positive = femur up, ft positive = tibia flexed down (0 = straight)."""
-    axes = {
-        "bc_gamma": (0.0, 0.0, -side),
-        "bc_beta": (0.0, 1.0, 0.0),
-        "bc_alpha": (0.0, 0.0, side),
-        "ctf": (side, 0.0, 0.0),
-        "ft": (-side, 0.0, 0.0),
-    }
-    return " ".join(f"{a:g}" for a in axes[kind])
-
-
-def standing_angle(leg: str, kind: str) -> float:
-    """The default standing pose: coxa vertical, tibia vertical, shoulder STAND_DEPTH_M above the
-    foot centre (femur elevation e above horizontal: ctf = e + FEMUR_OFFSET_RAD, ft = e + 90 deg)."""
-    g = LEG_GEOMETRY[int(leg[1])]
-    elevation = math.asin((g.coxa_m + g.tibia_m - STAND_DEPTH_M) / g.femur_m)
-    return {"ctf": elevation + FEMUR_OFFSET_RAD, "ft": elevation + math.pi / 2}.get(kind, 0.0)
+    """Joint axis in the segment's frame as MJCF text (`kinematics.geometry.joint_axis`)."""
+    return " ".join(f"{a:g}" for a in joint_axis(kind, side))
 
 
 def build_mjcf(robot: RobotConfig, options: MechanicsOptions) -> str:

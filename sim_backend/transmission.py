@@ -1,96 +1,10 @@
-"""Joint transmissions: how each joint's cylinder length, and so its piston position and
-moment arm, follows from the joint angle. Vectorised over all joints (numpy arrays).
-
-Linkage model (this project's choice; the seed gives no linkage drawings). The cylinder is
-pinned at two points: on a crank of radius a fixed to the distal segment, and on the proximal
-segment at distance b = k a from the joint axis (k = BASE_TO_CRANK = 4, a typical clevis
-layout). With theta the angle between the two radii (the law of cosines),
-
-    cylinder length   L(theta) = a l(theta),   l(theta) = sqrt(1 + k^2 - 2 k cos theta)
-    moment arm        r(theta) = dL/dtheta = a k sin(theta) / l(theta)
-
-r is largest where the cylinder is perpendicular to the crank, cos theta = 1/k; the joint
-angle q maps to theta = theta_c + (q - q_mid) with theta_c = arccos(1/k) = 75.5 deg and q_mid
-the middle of the joint's range, so the moment arm peaks at mid-range and falls off towards
-the ends (for the widest range, 120 deg, to 0.35 of its peak at the low end and 0.59 at
-the high end; every configured
-range keeps theta inside (0, pi), so r > 0). a is chosen so that the joint's whole range
-uses the stroke less a `margin` fraction at each end:
-
-    a (l(theta_max) - l(theta_min)) = (1 - 2 margin) stroke
-
-and the piston position (extension from fully retracted, 0..stroke) is
-x(q) = margin stroke + L(theta(q)) - L(theta_min), increasing with q: the extensor chamber
-(cap side, pressure extends) drives q up, the flexor drives it down. Beyond the joint range
-the geometry is held at the limit (the mechanics' joint limits stop the joint).
-
-Sign convention: positive force extends the cylinder, positive torque increases q, and
-torque = force x r(q) exactly (virtual work: F dx = F r dq).
+"""Joint transmissions of the simulated plant: the cylinder linkages of `kinematics.linkage`
+(moved there, unchanged, so that the LLC computes its moment arms from the same robot
+description without depending on the simulator). `Transmissions` documents the linkage model
+and its sign convention (positive force extends the cylinder, torque = force x r(q)).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
-
-import numpy as np
-import numpy.typing as npt
-
-from config.schema import JointConfig
-
-Array = npt.NDArray[np.float64]
-
-
-BASE_TO_CRANK = 4.0  # k = b / a
-
-
-class Transmissions:
-    """The linkage of every joint, in arrays indexed by joint."""
-
-    def __init__(self, joints: Sequence[JointConfig], margin: float) -> None:
-        k = BASE_TO_CRANK
-        lo = np.array([j.min_rad for j in joints])
-        hi = np.array([j.max_rad for j in joints])
-        self.stroke_m: Array = np.array([j.cylinder.stroke_m for j in joints])
-        self.min_rad: Array = lo
-        self.max_rad: Array = hi
-        self.mid_rad: Array = (lo + hi) / 2.0
-        self.theta_c = math.acos(1.0 / k)
-        th_lo = self.theta_c - (hi - lo) / 2.0
-        th_hi = self.theta_c + (hi - lo) / 2.0
-        if np.any(th_lo <= 0.0) or np.any(th_hi >= math.pi):
-            raise ValueError("a joint range is too wide for the cylinder linkage (over about 150 deg)")
-        usable = (1.0 - 2.0 * margin) * self.stroke_m
-        self.crank_m: Array = usable / (self._l(th_hi) - self._l(th_lo))
-        self.l_min_m: Array = self.crank_m * self._l(th_lo)
-        self.margin_m: Array = margin * self.stroke_m
-        self._offset: Array = self.theta_c - self.mid_rad
-        self._k2_plus_1 = 1.0 + k * k
-        self._two_k = 2.0 * k
-        self._x0: Array = self.margin_m - self.l_min_m
-        self._crank_k: Array = self.crank_m * k
-
-    @staticmethod
-    def _l(theta: Array) -> Array:
-        k = BASE_TO_CRANK
-        result: Array = np.sqrt(1.0 + k * k - 2.0 * k * np.cos(theta))
-        return result
-
-    def theta(self, q: Array) -> Array:
-        result: Array = np.minimum(np.maximum(q, self.min_rad), self.max_rad) + self._offset
-        return result
-
-    def piston_position(self, q: Array) -> Array:
-        """Piston extension from fully retracted (m), 0..stroke, per joint."""
-        return self.geometry(q)[0]
-
-    def moment_arm(self, q: Array) -> Array:
-        """dx/dq (m per rad), positive, per joint."""
-        return self.geometry(q)[1]
-
-    def geometry(self, q: Array) -> tuple[Array, Array]:
-        """(piston position, moment arm) with one pass of the trigonometry (the tick path)."""
-        th = self.theta(q)
-        ell = np.sqrt(self._k2_plus_1 - self._two_k * np.cos(th))
-        x = self.crank_m * ell + self._x0
-        return x, self._crank_k * np.sin(th) / ell
+from kinematics.linkage import BASE_TO_CRANK as BASE_TO_CRANK
+from kinematics.linkage import Transmissions as Transmissions

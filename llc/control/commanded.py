@@ -11,18 +11,19 @@ Open-loop joints go through `OpenLoopDuty`, not through `SpringLaw`'s open-loop 
 purpose: `SpringLaw` faults a joint whose pot reads at a rail, and an open-loop sweep drives
 joints onto their stops, where that reading is normal.
 
-Not yet: the feed-forward from the posture controller's foot forces (tau = J^T F, with the
-Jacobians from the LLC's background work) — `publish_position` takes the feed-forward torques
-as given (GAINS' feedforward for now).
+The background work (`llc.control.background.BackgroundKinematics`, stepped once per PWM
+period by the link thread or the lockstep loop) supplies the spring law's moment arms r(q)
+(a table lookup in the tick, no linkage geometry) and, for joints in position + feed-forward,
+the posture controller's torque tau = -J^T F from the newest FOOT_FORCES (`set_foot_forces`),
+added to GAINS' feed-forward.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-import numpy as np
-
+from llc.control.background import BackgroundKinematics
 from llc.control.filters import LeadCompensator
 from llc.control.joint_law import MODE_DISABLED, MODE_POSITION, MODE_POSITION_FF, SpringLaw
 from llc.laws import Duty, OpenLoopDuty
@@ -33,23 +34,6 @@ if TYPE_CHECKING:
 POSITION_MODES = (MODE_POSITION, MODE_POSITION_FF)
 
 
-def linkage_moment_arm(cfg: Robot3Config) -> Callable[[int, float], float]:
-    """The moment arm r(q) of joint j's cylinder linkage, m: the robot's geometry, which the
-    simulator's plant uses too (`sim_backend.transmission`; it moves to a robot-description
-    module of its own when the LLC's background work computes the Jacobians). Not real-time
-    in the strict sense: one vectorised evaluation per call (a few µs)."""
-    from sim_backend.transmission import Transmissions
-
-    tr = Transmissions(cfg.robot.joints, cfg.sim.pneumatics.stroke_margin)
-    q = np.array(tr.mid_rad, dtype=float)
-
-    def moment_arm(joint: int, angle: float) -> float:
-        q[joint] = angle
-        return float(tr.geometry(q)[1][joint])
-
-    return moment_arm
-
-
 class CommandedLaw:
     def __init__(self, open_loop: OpenLoopDuty, spring: SpringLaw) -> None:
         self.open_loop = open_loop
@@ -58,12 +42,16 @@ class CommandedLaw:
         self._positional: tuple[bool, ...] = (False,) * self.joints  # replaced whole
         self.lead: LeadCompensator | None = None  # the seed's lead compensation, per joint
         self.coactivation = [0.0] * self.joints  # % on both sides of a position joint
+        self.background: BackgroundKinematics | None = None  # moment arms, J^T F
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> CommandedLaw:
+        background = BackgroundKinematics.from_config(cfg)
         # the supply pressure the curves are normalised to: the plant's (100 psig by default)
-        spring = SpringLaw.from_config(cfg, linkage_moment_arm(cfg), cfg.sim.pneumatics.supply_pa)
+        spring = SpringLaw.from_config(cfg, background.moment_arm, cfg.sim.pneumatics.supply_pa)
+        spring.feedforward = background.tau_ff
         law = cls(OpenLoopDuty.from_config(cfg), spring)
+        law.background = background
         law.lead = LeadCompensator(cfg.llc.pwm_hz, len(cfg.robot.joints))  # off for every joint
         spring.error_filter = law.lead.step
         return law

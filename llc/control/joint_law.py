@@ -18,8 +18,10 @@ floats and the returned tuple), for joint j:
    per period; a ramp of slope s is followed with error s (1-alpha)^k. The first period after
    start or a fault clear has no previous reading and estimates qdot = 0.
 4. Torque (modes `MODE_POSITION`, `MODE_POSITION_FF`): tau = K (q_set - q) - B qdot + tau_ff
-   (tau_ff only in MODE_POSITION_FF). Positive torque increases q (the extensor extends the
-   cylinder, `sim_backend.transmission`).
+   (tau_ff only in MODE_POSITION_FF: the commanded one plus the posture controller's
+   tau = -J^T F of the joint's foot force, the `feedforward` hook, computed by the
+   background work). Positive torque increases q (the extensor extends the cylinder,
+   `kinematics.linkage`).
 5. Joint limits (no command can override): within `limit_margin_rad` (default 5 deg, at most a
    quarter of the range) of a limit, torque toward that limit is scaled by distance/margin,
    reaching 0 at the limit; at or beyond the limit, torque toward it is dropped and a restoring
@@ -137,6 +139,10 @@ class SpringLaw:
         # the position error's filter, once per period per joint (`llc.control.filters.
         # LeadCompensator.step`); None: the error as it is
         self.error_filter: Callable[[int, float], float] | None = None
+        # the posture controller's feed-forward torque of a joint (tau = -J^T F from the
+        # background work, `llc.control.background.BackgroundKinematics.tau_ff`), added in
+        # MODE_POSITION_FF on top of the commanded tau_ff; None: only the commanded one
+        self.feedforward: Callable[[int], float] | None = None
         self.names = tuple(j.name for j in joints)
         self.max_stiffness, self.max_damping, self.max_torque = max_stiffness, max_damping, max_torque
         self.pwm_hz = float(pwm_hz)
@@ -261,6 +267,12 @@ class SpringLaw:
         tau = k * error - b * qdot
         if mode == MODE_POSITION_FF:
             tau += tau_ff
+            posture = self.feedforward
+            if posture is not None:
+                ff = posture(joint)
+                if ff != ff:  # NaN cannot come from validated forces; never let it reach a valve
+                    return self._fault(joint, FAULT_NUMERIC)
+                tau += ff
 
         # joint limits: ramp torque toward a near limit to zero; restore beyond it
         if q >= hi - m:
