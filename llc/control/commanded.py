@@ -99,7 +99,21 @@ class CommandedLaw:
         previous reading would look like a slipped pot)."""
         self.spring.clear_faults(joint)
 
+    def step_background(self, raw: Sequence[int]) -> None:
+        """The background work of one PWM period at the latest pot readings (link thread or
+        lockstep loop; not the tick)."""
+        if self.background is not None:
+            self.background.step(raw)
+
+    def set_foot_forces(self, forces: Sequence[float]) -> None:
+        """The newest FOOT_FORCES; ValueError (naming leg and component) if unusable."""
+        if self.background is not None:
+            self.background.set_foot_forces(forces)
+
     def publish_safe(self) -> None:
+        if self.background is not None:
+            self.background.clear_foot_forces()
         self._positional = (False,) * self.joints
         self.spring.disable_all()
         self.open_loop.publish_safe()
+
