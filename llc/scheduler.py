@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from config.schema import Robot3Config
 from config.slots import SlotPlan, build_slot_plan
 from llc.errors import SchedulerError
-from llc.frames import DISABLED, FrameQueue
+from llc.frames import DISABLED, NAN, FrameQueue, LawRecord
 from llc.laws import ControlLaw
 from llc.pulse import PulseEngine, PulseFrequency, SawtoothPWM, WindowPWM
 
@@ -104,7 +104,12 @@ class TickScheduler:
         self._first = plan.joint_first_period
         self._all_joints = tuple(range(len(self.valve_of_joint)))
         capacity = sum(len(chs) for chs in self._slot_channels)
-        self.frames = FrameQueue(frame_queue, self.n, capacity, engine.valves)
+        self.frames = FrameQueue(frame_queue, self.n, capacity, engine.valves, len(self.valve_of_joint))
+        # the law's optional per-joint record hook (`llc.frames.LawRecord`), looked up once: a
+        # law without one (ConstantDuty, OpenLoopDuty, the replay's RecordedDuty) gets mode 0
+        # or 1 from its duty and NaN/0 for the rest
+        self._law_record: LawRecord | None = getattr(law, "record_joint", None)
+        self.record_errors = 0  # the hook raised (the duty stands; that joint's fields are reset)
         self._all_disabled = [DISABLED] * engine.valves
         self._frame = self.frames.filling
         self._frame.tick_hz = tick_hz
@@ -231,13 +236,28 @@ class TickScheduler:
         counters.law_runs += 1
         ext, flex = self.valve_of_joint[joint]
         engine = self.engine
+        frame = self._frame
         try:
             duty = self.law.duty(joint, tick, period, self.raw)
         except Exception:
             # a faulty law never drives a valve: the joint is off for this period
             counters.law_errors += 1
             duty = None
-        record = self._frame.duty  # what the log shows was commanded (issue 5)
+            frame.mode[joint] = frame.fault[joint] = 0  # nothing known of what it did
+            frame.setpoint[joint] = frame.torque[joint] = frame.velocity[joint] = NAN
+        else:
+            # what the law did, in the same tick: its hook, else 0 (disabled) or 1 (open-loop)
+            hook = self._law_record
+            if hook is None:
+                frame.mode[joint] = 0 if duty is None else 1
+            else:
+                try:
+                    hook(joint, frame.mode, frame.setpoint, frame.torque, frame.velocity, frame.fault)
+                except Exception:
+                    self.record_errors += 1
+                    frame.mode[joint] = frame.fault[joint] = 0
+                    frame.setpoint[joint] = frame.torque[joint] = frame.velocity[joint] = NAN
+        record = frame.duty  # what the log shows was commanded (issue 5)
         if duty is None:
             engine.disable(tick, ext)
             engine.disable(tick, flex)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import platform
 import sys
@@ -154,9 +155,18 @@ class LlcRecorder(_Recorder):
         duty = rec.duty
         ext = [duty[e] for e, _ in self._valves]
         flex = [duty[f] for _, f in self._valves]
-        mode = [0 if e == DISABLED else 1 for e in ext]
+        # the law's own per-joint record of this frame (`FrameRecord.mode` ...: written in the
+        # tick that ran it); a record without them (joints=0) as before: 0 disabled, 1 open-loop
+        if len(rec.mode) == len(ext):
+            mode, setpoint, torque = rec.mode, rec.setpoint, rec.torque
+            velocity, fault = rec.velocity, rec.fault
+        else:
+            mode = [0 if e == DISABLED else 1 for e in ext]
+            setpoint = torque = velocity = [math.nan] * len(ext)
+            fault = [0] * len(ext)
         self.sink.put("/llc/joints", t, self._joints.encode(
-            (rec.first_tick, pot, angle, [latest[ch] for ch in self._strain], ext, flex, mode)))
+            (rec.first_tick, pot, angle, [latest[ch] for ch in self._strain], ext, flex, mode,
+             setpoint, torque, velocity, fault)))
         self.frames += 1
 
     def status(self, time_ns: int, body: dict[str, Any]) -> None:

@@ -7,6 +7,11 @@ config fed the recorded analog samples (`llc.replay.ReplayHal`):
   direction 0, raw bytes, bad ones too, so the decoder sees what the recorded one saw)
   through a scripted port, each at the period boundary that processed it. It steps exactly
   as `tools.sim_lockstep.run_lockstep` does: receive, `step_period(p)`, N ticks, sensor frame.
+  Its law is the LLC daemon's own, built the same way from the run's resolved config
+  (`CommandedLaw.from_config`: open-loop joints, and the spring law with the config's valve
+  curves, moment arms and lead compensator for ENABLE's position modes, GAINS and
+  JOINT_SETPOINTS; PARAM_SET reaches it through the link as it did in the run), so a
+  position-mode run replays as exactly as an open-loop one.
 - **duties**: the scheduler alone, its law returning the duty `/llc/joints` says was
   commanded per joint and frame (`RecordedDuty`). It needs no link at all.
 
@@ -201,8 +206,8 @@ class LlcReplay:
 
     def __init__(self, cfg: Robot3Config, clock: RunClock) -> None:
         from llc.clock import VirtualClock, VirtualTime
+        from llc.control.commanded import CommandedLaw
         from llc.daemon import LlcLink, SensorTap
-        from llc.laws import OpenLoopDuty
         from llc.rtclock import RealTimeClock
         from llc.runner import TickLoop
         from llc.scheduler import TickScheduler
@@ -211,7 +216,7 @@ class LlcReplay:
         self.cfg = cfg
         self.n = cfg.llc.ticks_per_period
         self.tick_ns = 1_000_000_000 // clock.tick_hz
-        self.law = OpenLoopDuty.from_config(cfg)
+        self.law = CommandedLaw.from_config(cfg)  # as `llc.daemon` builds the LLC's law
         self.scheduler = TickScheduler.from_config(cfg, self.law)
         sampling = [s for s in range(self.n) if self.scheduler.channels(s)]
         self.slot = max(sampling) if sampling else 0

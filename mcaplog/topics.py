@@ -34,8 +34,19 @@ JOINT_PERIOD = MessageDef("robot3/JointPeriod", (
     Field("strain_raw", "uint16", 0, "per strain channel (config order, 3 per leg): counts"),
     Field("duty_extensor", "uint8", 0, "per joint: commanded duty (%) of the extensor valve"),
     Field("duty_flexor", "uint8", 0, "per joint: commanded duty (%) of the flexor valve"),
-    Field("mode", "uint8", 0, "per joint: 0 disabled, 1 open-loop duty (more with issue 6)"),
-), "Per PWM period and joint: sensors raw and scaled, what the law commanded.")
+    Field("mode", "uint8", 0, "per joint: the law's mode, 0 disabled, 1 open-loop, 2 position, "
+          "3 position + feed-forward (ENABLE's MODE_*; logs before the set-points: 0 or 1)"),
+    # appended with the position law (issue 6); older logs end after `mode` (`decode` reads them)
+    Field("setpoint", "float32", 0, "per joint: rad, the position set-point the law used; NaN "
+          "outside the position modes"),
+    Field("torque", "float32", 0, "per joint: N m, the torque the law commanded after the joint "
+          "limits; NaN outside the position modes and when faulted"),
+    Field("velocity", "float32", 0, "per joint: rad/s, the law's filtered velocity estimate; NaN "
+          "when the spring law did not run for the joint (open-loop, disabled) or faulted"),
+    Field("fault", "uint8", 0, "per joint: the spring law's latched fault, 0 none, 1 pot at 0, 2 pot "
+          "at full scale, 3 jump (slipped pot), 4 numeric; 0 outside the position modes"),
+), "Per PWM period and joint: sensors raw and scaled, what the law commanded and why: mode, "
+   "set-point, torque, velocity estimate and fault, captured in the tick that ran the law.")
 
 LINK_FRAME = MessageDef("robot3/LinkFrame", (
     Field("direction", "uint8", comment="0 received, 1 sent"),
@@ -224,6 +235,14 @@ def topics_of(process: Process) -> tuple[Topic, ...]:
 
 _CODECS: dict[str, CdrCodec] = {}
 
+# Messages that grew by appending fields: name -> how many fields the older versions had, newest
+# first. `decode` reads an older message with that prefix and gives the appended sequences as
+# empty lists (scalars as None), so readers that index fields by name keep working on old logs.
+_OLDER: dict[str, tuple[int, ...]] = {
+    JOINT_PERIOD.name: (7,),  # before setpoint, torque, velocity, fault
+}
+_OLDER_CODECS: dict[tuple[str, int], CdrCodec] = {}
+
 
 def codec(topic: Topic) -> CdrCodec:
     """The (cached) CDR codec of a CDR topic."""
@@ -259,6 +278,24 @@ def validate_json(schema: dict[str, Any], value: Any, where: str = "") -> None:
                 validate_json(sub, value[key], f"{where}.{key}" if where else key)
 
 
+def _decode_older(message: MessageDef, data: bytes | memoryview) -> dict[str, Any] | None:
+    """`data` as an older version of `message` (`_OLDER`), with the appended fields filled in
+    (sequences empty, scalars None); None if it is no older version either."""
+    for count in _OLDER.get(message.name, ()):
+        key = (message.name, count)
+        found = _OLDER_CODECS.get(key)
+        if found is None:
+            found = _OLDER_CODECS[key] = CdrCodec(MessageDef(message.name, message.fields[:count]))
+        try:
+            value = found.decode(data)
+        except SchemaError:
+            continue
+        for f in message.fields[count:]:
+            value[f.name] = None if f.length is None else []
+        return value
+    return None
+
+
 def encode_json(topic: Topic, value: dict[str, Any]) -> bytes:
     return json.dumps(value, separators=(",", ":")).encode()
 
@@ -266,7 +303,13 @@ def encode_json(topic: Topic, value: dict[str, Any]) -> bytes:
 def decode(topic: Topic, data: bytes | memoryview) -> dict[str, Any]:
     """Decode and validate one message of `topic` (SchemaError if it does not fit)."""
     if topic.message is not None:
-        return codec(topic).decode(data)
+        try:
+            return codec(topic).decode(data)
+        except SchemaError:
+            older = _decode_older(topic.message, data)
+            if older is None:
+                raise
+            return older
     assert topic.json_schema is not None
     try:
         value = json.loads(bytes(data))

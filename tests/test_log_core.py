@@ -333,6 +333,27 @@ def test_kill_9_of_the_writer_leaves_a_readable_prefix(tmp_path: Path) -> None:
     assert values == [float(i) for i in range(len(values))]  # a prefix, in order, no gap
 
 
+def test_joint_period_carries_the_law_record_and_older_messages_still_decode() -> None:
+    topic = T.BY_NAME["/llc/joints"]
+    names = [f.name for f in T.JOINT_PERIOD.fields]
+    assert names[6:] == ["mode", "setpoint", "torque", "velocity", "fault"]  # appended after mode
+    nan = float("nan")
+    body = {"first_tick": 100, "pot_raw": [2000, 2100], "angle": [0.5, 0.75], "strain_raw": [1, 2, 3],
+            "duty_extensor": [30, 255], "duty_flexor": [0, 255], "mode": [3, 0], "setpoint": [0.25, nan],
+            "torque": [-1.5, nan], "velocity": [0.125, nan], "fault": [0, 0]}
+    got = T.decode(topic, T.codec(topic).encode(body))
+    assert got["mode"] == [3, 0] and got["fault"] == [0, 0]
+    assert got["setpoint"][0] == 0.25 and got["torque"][0] == -1.5 and got["velocity"][0] == 0.125
+    assert all(v != v for v in (got["setpoint"][1], got["torque"][1], got["velocity"][1]))
+    # a message of a log written before the law's record: the appended fields come back empty
+    old = CdrCodec(MessageDef(T.JOINT_PERIOD.name, T.JOINT_PERIOD.fields[:7]))
+    older = T.decode(topic, old.encode({k: body[k] for k in names[:7]}))
+    assert older["mode"] == [3, 0] and older["angle"] == [0.5, 0.75]
+    assert older["setpoint"] == older["torque"] == older["velocity"] == older["fault"] == []
+    with pytest.raises(SchemaError):  # neither version: still refused
+        T.decode(topic, old.encode({k: body[k] for k in names[:7]})[:-3])
+
+
 def test_docs_logs_md_is_the_catalog() -> None:
     from mcaplog.docgen import render
 

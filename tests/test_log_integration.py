@@ -161,7 +161,8 @@ def test_mcap_ros2_reads_the_written_files_as_we_logged_them(lockstep_run: Path)
                 if isinstance(value, list):
                     got = list(got)
                     if value and isinstance(value[0], float):
-                        assert got == pytest.approx(value, rel=1e-6), (topic, field)
+                        # NaN: a per-joint law value the law did not have (/llc/joints)
+                        assert got == pytest.approx(value, rel=1e-6, nan_ok=True), (topic, field)
                     else:
                         assert [type(v)(g) for g, v in zip(got, value, strict=True)] == value, (topic, field)
                 else:

@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 
 from mcaplog import topics as T
+from mcaplog.cdr import CdrCodec, MessageDef
 from mcaplog.clock import estimate_offset
 from mcaplog.reader import scan_file
 from mcaplog.writer import Attachment, RunLogWriter, WriterOptions
@@ -21,6 +22,11 @@ FRAME_NS = 12_500_000  # 80 Hz
 TICKS_PER_FRAME = 100
 JOINTS = 24
 FAST_FLUSH = WriterOptions(flush_interval_ns=50_000_000)  # many small chunks: truncation keeps some
+
+
+# /llc/joints as logs before the law's per-joint record wrote it (mode the last field): the tools
+# must keep reading those
+OLD_JOINT_PERIOD = CdrCodec(MessageDef(T.JOINT_PERIOD.name, T.JOINT_PERIOD.fields[:7]))
 
 
 def enc(topic: str, values: Any) -> bytes:
@@ -64,7 +70,7 @@ def write_run(d: Path, frames: int = 20, gap_at: int | None = None, bad_body: bo
             llc.write("/llc/ticks", t, ticks_frame(i, tick))
             tick += TICKS_PER_FRAME
             angles = [0.1 * j + 0.01 * i for j in range(JOINTS)]
-            llc.write("/llc/joints", t, enc("/llc/joints", {
+            llc.write("/llc/joints", t, OLD_JOINT_PERIOD.encode({
                 "first_tick": tick, "pot_raw": [2000] * JOINTS, "angle": angles, "strain_raw": [100] * 18,
                 "duty_extensor": [50] * JOINTS, "duty_flexor": [0] * JOINTS, "mode": [1] * JOINTS}))
             sim.write("/sim/joints", t + 1000, enc("/sim/joints", {
@@ -251,6 +257,7 @@ def test_export_writes_one_csv_per_topic(tmp_path: Path, capsys: pytest.CaptureF
     assert air[1][2:] == ["1.0", "1.0", "", ""] and air[4][2:] == ["1.0"] * 4
     joints = read_csv(out / "llc_joints.csv")
     assert joints[0][:3] == ["log_time_ns", "first_tick", "pot_raw_0"] and "angle_23" in joints[0]
+    assert "mode_23" in joints[0] and "setpoint_0" not in joints[0]  # an older log: no law record
     status_rows = read_csv(out / "llc_status.csv")
     assert {"link.crc", "link.rx.ok", "frames_dropped"} <= set(status_rows[0])
     assert status_rows[2][status_rows[0].index("link.rx.ok")] == "600"

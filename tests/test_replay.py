@@ -3,23 +3,29 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
 import pytest
 
+from config import load_config
+from config.schema import Robot3Config
+from hlc.scenarios import Command
 from llc.replay import ReplayHal, ReplaySampleMissing
 from mcaplog import topics as T
-from mcaplog.reader import LoggedMessage, scan_file
+from mcaplog.reader import LoggedMessage, iter_run, scan_file
 from mcaplog.replay_hlc import load_hlc
 from mcaplog.replay_run import open_process
 from mcaplog.writer import RunLogWriter
 from protocol import catalog as cat
 from protocol.codec import decode_frame, decode_message, encode
+from protocol.session import HlcSession
 from tools.cli import main
 from tools.progress import ProgressBar, render
 from tools.replay_cmd import KeyControl, KeyReader, Pacer
+from tools.sim_lockstep import run_lockstep
 
 TICKS_PER_SECOND = 8000
 
@@ -85,6 +91,64 @@ def test_llc_replay_of_a_predicted_pwm_run_has_no_difference(tmp_path: Path,
     run = _record(tmp_path / "run", "--set", "llc.pulse_scheme=predicted")
     assert open_process(run, "llc").config.llc.pulse_scheme == "predicted"
     _assert_llc_clean(run, capsys)
+
+
+class _TwoJointsInPosition:
+    """L2.ctf in position mode, R1.ctf in position + feed-forward (GAINS, ENABLE, then the
+    same JOINT_SETPOINTS every period); every other joint disabled (tests/test_position_mode.py)."""
+
+    name = "position-two"
+
+    def __init__(self, cfg: Robot3Config) -> None:
+        names = [j.name for j in cfg.robot.joints]
+        self.joints = {names.index("L2.ctf"): cat.MODE_POSITION, names.index("R1.ctf"): cat.MODE_POSITION_FF}
+        # 12-bit set-points: mid-range for the others, 60 % / 35 % of the range for these two
+        self.position = [2048] * len(names)
+        for k, fraction in zip(self.joints, (0.6, 0.5), strict=True):
+            self.position[k] = round(fraction * 4095)
+        self.stiffness, self.damping = 10.0, 1.0
+
+    def on_session(self, session: HlcSession) -> None:
+        for k, mode in self.joints.items():
+            session.submit(cat.Gains(txn=0, joint=k, stiffness=self.stiffness, damping=self.damping,
+                                     feedforward=0.25 if mode == cat.MODE_POSITION_FF else 0.0))
+            session.submit(cat.Enable(txn=0, joint_mask=1 << k, mode=mode))
+
+    def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Command]:
+        return [cat.JointSetpoints(position=tuple(self.position))]
+
+
+def test_llc_replay_of_a_position_mode_run_has_no_difference_and_logs_the_law(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The link check's law is the LLC's own (CommandedLaw.from_config): ENABLE's position
+    modes, GAINS and JOINT_SETPOINTS replay tick for tick, and /llc/joints shows per frame what
+    the spring law did (mode, set-point, torque, velocity, fault)."""
+    cfg = load_config(None, ["sim.suspended=true"])
+    scenario = _TwoJointsInPosition(cfg)
+    run = tmp_path / "run"
+    result = run_lockstep(cfg, scenario, 1.0, consume=lambda f: None, log_dir=run)
+    assert result.hlc.session.counters.txn_ok >= 4  # both joints' GAINS and ENABLE
+    _assert_llc_clean(run, capsys)
+
+    spec = T.BY_NAME["/llc/joints"]
+    frames = [T.decode(spec, m.data) for m in iter_run(run, topics=["/llc/joints"])]
+    assert len(frames) == 80
+    others = [j for j in range(len(cfg.robot.joints)) if j not in scenario.joints]
+    for k, mode in scenario.joints.items():
+        jc = cfg.robot.joints[k]
+        want = jc.min_rad + (jc.max_rad - jc.min_rad) * scenario.position[k] / 4095.0
+        on = [i for i, f in enumerate(frames) if f["mode"][k] != cat.MODE_DISABLED]
+        assert on and on == list(range(on[0], 80)) and on[0] < 20  # from its ENABLE on, for good
+        for f in frames[on[0]:]:
+            assert f["mode"][k] == mode and f["fault"][k] == 0
+            assert f["setpoint"][k] == pytest.approx(want, abs=1e-6)  # float32 of the command
+            assert math.isfinite(f["torque"][k]) and math.isfinite(f["velocity"][k])
+        for f in frames[:on[0]]:  # disabled: no set-point, torque or velocity of the law
+            assert math.isnan(f["setpoint"][k]) and math.isnan(f["torque"][k]) and f["fault"][k] == 0
+        # the torque is the spring law's own: it changes as the joint moves toward its set-point
+        assert len({round(f["torque"][k], 4) for f in frames[on[0]:]}) > 10
+    for f in frames:
+        assert all(f["mode"][j] == cat.MODE_DISABLED and math.isnan(f["setpoint"][j]) for j in others)
 
 
 def test_a_flipped_mask_bit_is_reported_at_its_tick(simple_run: Path, tmp_path: Path,

@@ -117,3 +117,21 @@ class CommandedLaw:
         self.spring.disable_all()
         self.open_loop.publish_safe()
 
+    def record_joint(self, joint: int, mode: list[int], setpoint: list[float], torque: list[float],
+                     velocity: list[float], fault: list[int], *, nan: float = float("nan")) -> None:
+        """What `duty` just did for `joint` (`llc.frames.LawRecord`: the scheduler calls this in
+        the same tick, for `/llc/joints`). A position joint: the spring law's
+        (`SpringLaw.record_joint`: mode 2 or 3, set-point, torque after the limits, velocity
+        estimate, fault; torque and velocity NaN once faulted). Any other joint went through
+        `OpenLoopDuty`: mode 1 (open-loop) when it had a duty, 0 when disabled (or the link is
+        safe); set-point, torque and velocity NaN (that law has none), fault 0. The link thread
+        may replace the command between `duty` and this call (a few µs in a realtime run; never
+        in lockstep or replay): then the new command's mode shows a period early. Real-time:
+        reads and stores only (`nan` is bound once, nothing is allocated)."""
+        if self._positional[joint]:
+            self.spring.record_joint(joint, mode, setpoint, torque, velocity, fault)
+            return
+        snap = self.open_loop.snapshot
+        mode[joint] = MODE_DISABLED if snap is None or snap[joint] is None else 1  # 1: MODE_OPEN_LOOP
+        setpoint[joint] = torque[joint] = velocity[joint] = nan
+        fault[joint] = 0

@@ -331,6 +331,26 @@ class SpringLaw:
         self.fault_counts[joint] += 1
         return None
 
+    # ---- read-only: what the tick just did, for the log -----------------------------------
+    def record_joint(self, joint: int, mode: list[int], setpoint: list[float], torque: list[float],
+                     velocity: list[float], fault: list[int]) -> None:
+        """Element `joint` of each list: what `duty` did for `joint` in the period it just ran
+        (`llc.frames.LawRecord`, called by the scheduler in the same tick). Mode: the command's;
+        set-point (rad): the command's in the position modes, else NaN; torque (N m, after the
+        limit ramp): in the position modes, else NaN; velocity (rad/s): the estimate in every
+        mode; fault: the latched `FAULT_*` (a faulted joint's torque and velocity are NaN: none
+        was computed in this period). Real-time: reads and stores only, no allocation."""
+        cmd = self._commands[joint]
+        m = cmd[0]
+        f = self.faults[joint]
+        mode[joint] = m
+        fault[joint] = f
+        position = m >= MODE_POSITION  # MODE_POSITION or MODE_POSITION_FF (publish allows 0..3)
+        nan = math.nan  # one float object: nothing allocated
+        setpoint[joint] = cmd[1] if position else nan
+        torque[joint] = self.torque[joint] if position and not f else nan
+        velocity[joint] = nan if f else self.qdot[joint]
+
 
 def _positive(name: str, value: float) -> None:
     if not (math.isfinite(value) and value > 0):
