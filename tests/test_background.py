@@ -204,9 +204,15 @@ def test_a_reader_thread_never_sees_a_mixed_table() -> None:
     stop = threading.Event()
     seen: list[KinematicsTable] = []
 
+    want = [0]  # every 10th step the writer waits (bounded) until the reader has seen it
+    caught_up = threading.Event()
+
     def reader() -> None:
         while not stop.is_set() and len(seen) < 1_000_000:
-            seen.append(bg.published)
+            table = bg.published
+            seen.append(table)
+            if table.seq >= want[0]:
+                caught_up.set()
 
     interval = sys.getswitchinterval()
     sys.setswitchinterval(1e-6)  # switch threads as often as possible: mid-step included
@@ -215,13 +221,18 @@ def test_a_reader_thread_never_sees_a_mixed_table() -> None:
     try:
         for k in range(1, 301):
             bg.set_foot_forces(forces(k))
+            if k % 10 == 0:
+                want[0] = k  # first: from now on only table k or later sets the event
+                caught_up.clear()
             bg.step_angles(angles(k))
+            if k % 10 == 0:
+                assert caught_up.wait(timeout=30.0), f"the reader never saw table {k}"
     finally:
         stop.set()
         thread.join()
         sys.setswitchinterval(interval)
     tables = {t.seq: t for t in seen if t.seq > 0}
-    assert len(tables) > 10
+    assert len(tables) >= 30  # at least the 30 the writer waited for
     for seq, t in tables.items():
         assert t.q == tuple(angles(seq).tolist())
         assert t.forces == tuple(forces(seq))
