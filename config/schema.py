@@ -175,6 +175,9 @@ class LlcConfig:
     # diffuse each valve's fractional duty over its PWM periods (sigma-delta, llc/scheduler.py):
     # every period whole percent, the average the law's float duty; off = plain rounding
     duty_dither: bool = False
+    # the per-valve curve tables (`robot3 calibrate valves --out PATH` writes them); "" = the
+    # seed's Eq. (21) for every valve. A relative path is taken from the working directory.
+    valve_curves: str = ""
     slots: SlotConfig = field(default_factory=SlotConfig)
 
     def __post_init__(self) -> None:

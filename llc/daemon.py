@@ -38,6 +38,7 @@ relay beside it); a real-time link thread is not preempted by ordinary processes
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import sys
 import threading
@@ -50,6 +51,8 @@ from config.schema import RealtimeConfig, Robot3Config
 from hal.base import Hal
 from llc.control.commanded import POSITION_MODES, CommandedLaw
 from llc.control.joint_law import FAULT_JUMP, FAULT_NUMERIC, FAULT_RAIL_HIGH, FAULT_RAIL_LOW
+from llc.control.valve_curve import ATTACHMENT_NAME as CURVES_ATTACHMENT
+from llc.control.valve_curve import ValveCurves
 from llc.frames import FrameQueue, FrameRecord
 from llc.laws import OpenLoopDuty
 from llc.params import LlcParams
@@ -624,14 +627,22 @@ class LlcLog:
 
 def open_llc_log(directory: str | Path | None, cfg: Robot3Config, hal: Hal, frames: FrameQueue | None,
                  source: str, time0_ns: int = 0, blocking: bool = False,
-                 writer_cpus: frozenset[int] | None = None, live_port: int | None = None) -> LlcLog:
+                 writer_cpus: frozenset[int] | None = None, live_port: int | None = None,
+                 curves: ValveCurves | None = None) -> LlcLog:
     """The LLC's `llc.mcap` in `directory`, and the plant's `sim.mcap` when the HAL is the
-    simulator (it runs in this process, so its truth is logged from here)."""
+    simulator (it runs in this process, so its truth is logged from here). `curves`: the law's
+    valve curves, attached to `llc.mcap` as `valve_curves.json` when any valve has a table (the
+    active curve set is part of the logged config; the replay runs on it)."""
     from mcaplog.recorders import LlcRecorder, SimRecorder, make_sink
     from mcaplog.writer import Attachment
 
     clock = {"source": source, "time0_ns": str(time0_ns), "tick_hz": str(cfg.llc.tick_hz)}
-    sink = make_sink(directory, "llc", cfg, clock, blocking=blocking, cpus=writer_cpus, live_port=live_port)
+    llc_attachments = []
+    if curves is not None and curves.tables():
+        llc_attachments.append(Attachment(CURVES_ATTACHMENT, "application/json",
+                                          json.dumps(curves.to_json()).encode()))
+    sink = make_sink(directory, "llc", cfg, clock, attachments=llc_attachments, blocking=blocking,
+                     cpus=writer_cpus, live_port=live_port)
     truth: TruthSource | None = None
     ring = getattr(hal, "truth_recorder", None)
     if ring is not None:
@@ -675,7 +686,7 @@ class LlcDaemon:
 
         cpus = writer_cpus((cfg.realtime.cpu,) if cfg.realtime.cpu >= 0 else ())
         self.log = (open_llc_log(log_dir, cfg, hal, self.scheduler.frames, "realtime", writer_cpus=cpus,
-                                 live_port=live_port)
+                                 live_port=live_port, curves=self.law.spring.curves)
                     if log_dir is not None or live_port is not None else None)
         self.link = LlcLink(cfg, transport, self.law, self.tap, self.loop, self.clock, session_id=session_id,
                             log=self.log)

@@ -146,3 +146,15 @@ def read_metadata(path: str | Path | Iterable[Path]) -> dict[str, dict[str, str]
         for name, values in scan.metadata.items():
             out.setdefault(name, values)
     return out
+
+
+def read_attachment(files: Iterable[Path], name: str) -> bytes | None:
+    """The data of the first attachment called `name` in the given files, or None."""
+    for f in files:
+        scan = Scan(f)
+        for _ in _stream(f, scan, False):
+            pass
+        for attachment in scan.attachments:
+            if attachment.name == name:
+                return bytes(attachment.data)
+    return None

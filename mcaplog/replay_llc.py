@@ -41,11 +41,13 @@ scheduler's own differences (it was 0 on that run).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from config.schema import Robot3Config
+from llc.control.valve_curve import ValveCurveError, ValveCurves
 from llc.frames import DISABLED, FrameRecord
 from llc.laws import Duty
 from llc.replay import ReplayHal
@@ -204,7 +206,7 @@ class _Capture:
 class LlcReplay:
     """Both checks' controllers, stepped one recorded frame at a time (`step`)."""
 
-    def __init__(self, cfg: Robot3Config, clock: RunClock) -> None:
+    def __init__(self, cfg: Robot3Config, clock: RunClock, curves: ValveCurves | None = None) -> None:
         from llc.clock import VirtualClock, VirtualTime
         from llc.control.commanded import CommandedLaw
         from llc.daemon import LlcLink, SensorTap
@@ -216,7 +218,8 @@ class LlcReplay:
         self.cfg = cfg
         self.n = cfg.llc.ticks_per_period
         self.tick_ns = 1_000_000_000 // clock.tick_hz
-        self.law = CommandedLaw.from_config(cfg)  # as `llc.daemon` builds the LLC's law
+        # as `llc.daemon` builds the LLC's law, on the valve curves the run used (its attachment)
+        self.law = CommandedLaw.from_config(cfg, curves)
         self.scheduler = TickScheduler.from_config(cfg, self.law)
         sampling = [s for s in range(self.n) if self.scheduler.channels(s)]
         self.slot = max(sampling) if sampling else 0
@@ -281,6 +284,23 @@ class LlcReplay:
                 self.duty_check.duty_frames_differing += 1
 
 
+def recorded_curves(log: ProcessLog, cfg: Robot3Config) -> ValveCurves:
+    """The valve curves the run's LLC used: its `valve_curves.json` attachment, or Eq. (21)
+    for every valve when it has none (the LLC attaches them only when a valve has a table, so
+    the file `llc.valve_curves` named need not exist where the run is replayed)."""
+    from llc.control.valve_curve import ATTACHMENT_NAME
+    from mcaplog.reader import read_attachment
+
+    data = read_attachment(log.files[:1], ATTACHMENT_NAME)
+    if data is None:
+        return ValveCurves(cfg.robot.valves)
+    try:
+        return ValveCurves.from_json(json.loads(data), cfg.robot.valves,
+                                     f"{log.files[0]}: {ATTACHMENT_NAME}")
+    except (ValueError, ValveCurveError) as exc:
+        raise ReplayError(str(exc)) from None
+
+
 def replay_llc(log: ProcessLog, progress: Progress | None = None,
                should_stop: Callable[[], bool] = lambda: False) -> dict[str, Any]:
     """Replay the whole recording; the report (see `robot3 replay --into llc --json`)."""
@@ -291,7 +311,7 @@ def replay_llc(log: ProcessLog, progress: Progress | None = None,
         raise ReplayError(f"{log.files[0]}: the clock record says {clock.tick_hz} Hz, the config "
                           f"{cfg.llc.tick_hz} Hz")
     total = log.count("/llc/ticks")
-    replay = LlcReplay(cfg, clock)
+    replay = LlcReplay(cfg, clock, recorded_curves(log, cfg))
     periods = 0
     try:
         # a realtime link thread wakes at each boundary and again for the sensor frame: a frame

@@ -70,6 +70,8 @@ def _print(s: dict[str, Any]) -> None:
     ]
     if "plot" in s:
         lines.append(f"  plot: {s['plot']}")
+    lines.append(f"  use them: llc.valve_curves = \"{s['out']}\" in the config (or --set "
+                 f"llc.valve_curves={s['out']}); with llc.duty_dither = true for the dithered figure")
     print("\n".join(lines))
 
 

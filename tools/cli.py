@@ -16,6 +16,7 @@ from typing import Protocol, cast
 
 from config.errors import ConfigError
 from hal.errors import HalCapabilityError, HalUnavailableError
+from llc.control.valve_curve import ValveCurveError
 from protocol.auth import AuthKeyError
 from tools.errors import UsageError
 
@@ -79,7 +80,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         with contextlib.suppress(OSError):
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    except (ConfigError, UsageError, HalCapabilityError, HalUnavailableError, AuthKeyError) as exc:
+    except (ConfigError, UsageError, HalCapabilityError, HalUnavailableError, AuthKeyError,
+            ValveCurveError) as exc:  # a bad valve-curve file is the config's error
         if verbose:
             traceback.print_exc()
         print(f"robot3 {args.command}: {exc}", file=sys.stderr)

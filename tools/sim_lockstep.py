@@ -118,7 +118,7 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
         pinned = _pin_to_one_cpu()  # (what it had, what it has now)
         writers = frozenset(pinned[0] - pinned[1]) if pinned is not None else None
         llc_log = open_llc_log(log_dir, cfg, hal, None, "simulated", time0, blocking=log_blocking,
-                               writer_cpus=writers, live_port=live_port)
+                               writer_cpus=writers, live_port=live_port, curves=law.spring.curves)
         clock_meta = {"source": "simulated", "time0_ns": str(time0), "tick_hz": str(cfg.llc.tick_hz)}
         hlc_rec = HlcRecorder(make_sink(log_dir, "hlc", cfg, clock_meta, blocking=log_blocking, cpus=writers,
                                         live_port=live_port), time0, cfg.llc.tick_hz)

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 from llc.control.background import BackgroundKinematics
 from llc.control.filters import LeadCompensator
 from llc.control.joint_law import MODE_DISABLED, MODE_POSITION, MODE_POSITION_FF, SpringLaw
+from llc.control.valve_curve import ValveCurves, curves_from_config
 from llc.laws import Duty, OpenLoopDuty
 
 if TYPE_CHECKING:
@@ -45,10 +46,13 @@ class CommandedLaw:
         self.background: BackgroundKinematics | None = None  # moment arms, J^T F
 
     @classmethod
-    def from_config(cls, cfg: Robot3Config) -> CommandedLaw:
+    def from_config(cls, cfg: Robot3Config, curves: ValveCurves | None = None) -> CommandedLaw:
+        """The LLC's law; `curves`: the valve curves (None: those `llc.valve_curves` names,
+        Eq. (21) if none; a ValveCurveError names a bad file)."""
         background = BackgroundKinematics.from_config(cfg)
         # the supply pressure the curves are normalised to: the plant's (100 psig by default)
-        spring = SpringLaw.from_config(cfg, background.moment_arm, cfg.sim.pneumatics.supply_pa)
+        spring = SpringLaw.from_config(cfg, background.moment_arm, cfg.sim.pneumatics.supply_pa,
+                                       curves if curves is not None else curves_from_config(cfg))
         spring.feedforward = background.tau_ff
         law = cls(OpenLoopDuty.from_config(cfg), spring)
         law.background = background

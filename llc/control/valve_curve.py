@@ -35,9 +35,12 @@ import math
 from bisect import bisect_right
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from llc.errors import LlcError
+
+if TYPE_CHECKING:
+    from config.schema import Robot3Config
 
 # The seed's Eq. (20) fit (chapter 4.2, text under Figure 13).
 SEED_A = 1.03
@@ -284,3 +287,15 @@ class ValveCurves:
         new = list(self.curves)
         new[valve] = curve
         self.curves = tuple(new)
+
+
+ATTACHMENT_NAME = "valve_curves.json"  # the active curve set in the LLC's log (llc.mcap)
+
+
+def curves_from_config(cfg: Robot3Config) -> ValveCurves:
+    """The curve set `llc.valve_curves` names (ValveCurveError naming the file and what is
+    wrong), or Eq. (21) for every valve when it is empty."""
+    path = cfg.llc.valve_curves
+    if not path:
+        return ValveCurves(cfg.robot.valves)
+    return ValveCurves.load(path, cfg.robot.valves)
