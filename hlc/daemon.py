@@ -114,6 +114,11 @@ class SensorStats:
         }
 
 
+def fault_names(bits: int) -> str:
+    """LLC_STATUS fault bits as words (catalog FAULT_BITS), comma separated."""
+    return ", ".join(name for bit, name in cat.FAULT_BITS.items() if bits & (1 << bit))
+
+
 class HlcDaemon:
     """The whole HLC side of the link. The shell opens the port, calls `run`, closes the port."""
 
@@ -153,6 +158,9 @@ class HlcDaemon:
         # deque.append and popleft are atomic, so a request is never lost or half-seen
         self._estop_requests: deque[bool] = deque()
         self.estops: list[tuple[bool, Transaction]] = []  # (engage, its txn) of every ESTOP, newest last
+        self.llc_faults = 0  # the newest LLC_STATUS's fault bits (catalog FAULT_BITS)
+        self.llc_faults_seen = 0  # every bit any LLC_STATUS of the run carried
+        self._faults_logged = 0
 
     def request_stop(self) -> None:
         """End the loop at its next pass (from a signal handler or another thread); nothing
@@ -251,6 +259,9 @@ class HlcDaemon:
                 if isinstance(message, cat.SensorFrame):
                     stats.arrived(message.tick, now)
                     self._sensor_pending = True
+                elif isinstance(message, cat.LlcStatus):
+                    self.llc_faults = message.faults
+                    self.llc_faults_seen |= message.faults
             self._inbox.extend(got)
 
     def step(self, period: int) -> None:
@@ -292,6 +303,13 @@ class HlcDaemon:
             level = "warning" if state == LinkState.LINK_LOST else "info"
             rec.event(now, level, f"link {LinkState(before).name.lower()} -> {LinkState(state).name.lower()} "
                                   f"at period {period}")
+        if self.llc_faults != self._faults_logged:  # the LLC's faults, as its status says them
+            raised, cleared = self.llc_faults & ~self._faults_logged, self._faults_logged & ~self.llc_faults
+            if raised:
+                rec.event(now, "error", f"LLC reports: {fault_names(raised)} (period {period})")
+            if cleared:
+                rec.event(now, "info", f"LLC no longer reports: {fault_names(cleared)} (period {period})")
+            self._faults_logged = self.llc_faults
         plan = getattr(self.scenario, "plan", None)
         rec.state(now, {
             "period": period, "scenario": self.scenario.name, "link_state": LinkState(state).name.lower(),
@@ -319,6 +337,7 @@ class HlcDaemon:
             "txn_failed": c.txn_failed,
             "txn_pending": len(self.session.transactions),
             "estops": [{"engage": engage, "status": t.status} for engage, t in self.estops],
+            "llc_faults_seen": fault_names(self.llc_faults_seen).split(", ") if self.llc_faults_seen else [],
             "frames_in": c.frames_in,
             **self.sensors.summary(),
             "link": dataclasses.asdict(c),

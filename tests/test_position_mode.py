@@ -73,9 +73,14 @@ def test_a_saturated_pot_disables_its_joint_reports_it_and_logs_why(tmp_path: Pa
     assert law.spring.faults[k] != 0  # latched
     assert law.duty(k, 0, 0, [0] * 42) is None  # no valve driven on a bad reading
     assert result.llc._status(80).faults & cat.FAULT_SENSOR_RANGE  # reaches the HLC in LLC_STATUS
+    assert result.hlc.llc_faults & cat.FAULT_SENSOR_RANGE  # ... and the HLC has it
+    assert "sensor reading out of range" in result.hlc.summary()["llc_faults_seen"]
     events = [json.loads(m.data) for m in iter_run(tmp_path / "run", topics=["/llc/events"])]
     errors = [e["message"] for e in events if e["level"] >= 4]
     assert any("L2.ctf disabled: pot at full scale" in e for e in errors)
+    hlc_events = [json.loads(m.data) for m in iter_run(tmp_path / "run", topics=["/hlc/events"])]
+    assert any("LLC reports: sensor reading out of range" in e["message"] for e in hlc_events
+               if e["level"] >= 4)
 
 
 def test_the_lead_compensator_shapes_the_position_error_only_when_enabled() -> None:
