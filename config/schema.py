@@ -8,7 +8,7 @@ A `ValueError` raised here is reported by the loader with the file and the dotte
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 PulseScheme = Literal["simple", "predicted", "continuous", "pfm"]
@@ -95,6 +95,49 @@ class JointConfig:
         return self.min_rad + (self.max_rad - self.min_rad) * counts / ((1 << bits) - 1)
 
 
+# Counts per newton of foot force (fx, fy, fz in the leg frame), one row per gage (IPF, IPT,
+# OPT), before the full-scale factor; sim_backend.sensors documents the choice.
+DEFAULT_STRAIN_MATRIX: tuple[tuple[float, float, float], ...] = (
+    (0.30, 0.00, 1.00),
+    (0.80, 0.00, 0.45),
+    (0.10, 1.00, 0.15),
+)
+
+
+def _check_strain_calibration(matrix: tuple[tuple[float, ...], ...], full_scale_n: float,
+                              prefix: str) -> None:
+    """3 x 3, invertible (relative determinant above 1e-6), finite; full scale 1..1e5 N."""
+    _require(1.0 <= full_scale_n <= 1e5, f"{prefix}full_scale_n must be 1..1e5 N")
+    _require(len(matrix) == 3, f"{prefix}matrix must have 3 rows (IPF, IPT, OPT)")
+    for row in matrix:
+        _require(len(row) == 3, f"each {prefix}matrix row must have 3 numbers (fx, fy, fz)")
+    m = matrix
+    det = (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
+    scale = max(abs(v) for row in m for v in row) ** 3
+    _require(scale > 0 and abs(det) > 1e-6 * scale, f"{prefix}matrix must be invertible")
+
+
+@dataclass(frozen=True)
+class StrainConfig:
+    """The strain gages' calibration, the same for every leg (`robot.strain`): the robot's,
+    so the LLC can turn a leg's three counts into its foot force (`llc.control.strain`), and
+    the simulator's gage model reads through the same numbers (`sim_backend.sensors`).
+
+    counts = mid + (mid / full_scale_n) M f, mid = (2^bits - 1) / 2, f the foot force (N) in
+    the leg frame (`Mechanics.leg_frame_forces`: fixed to the coxa, x outward, y forward, z up
+    the coxa); rows of M: IPF, IPT, OPT. A unit row reads half scale at `full_scale_n`."""
+
+    full_scale_n: float = 200.0
+    matrix: tuple[tuple[float, float, float], ...] = DEFAULT_STRAIN_MATRIX
+
+    def __post_init__(self) -> None:
+        _check_strain_calibration(self.matrix, self.full_scale_n, "")
+
+
 @dataclass(frozen=True)
 class RobotConfig:
     name: str = "Robot 3"
@@ -102,6 +145,7 @@ class RobotConfig:
     adc: AdcConfig = field(default_factory=AdcConfig)
     legs: tuple[LegConfig, ...] = ()
     joints: tuple[JointConfig, ...] = ()
+    strain: StrainConfig = field(default_factory=StrainConfig)  # the gages' calibration
 
     def __post_init__(self) -> None:
         _require(1 <= self.valves <= 64, f"valves must be 1..64 (one output mask), got {self.valves}")
@@ -366,21 +410,16 @@ class SensorFaultConfig:
         _require(abs(self.offset_counts) <= 1e5, "fault offset_counts must be within +-1e5")
 
 
-# Counts per newton of foot force (fx, fy, fz in the leg frame), one row per gage (IPF, IPT,
-# OPT), before the full-scale factor; sim_backend.sensors documents the choice.
-DEFAULT_STRAIN_MATRIX: tuple[tuple[float, float, float], ...] = (
-    (0.30, 0.00, 1.00),
-    (0.80, 0.00, 0.45),
-    (0.10, 1.00, 0.15),
-)
-
-
 @dataclass(frozen=True)
 class SensorsConfig:
     """The robot's pots and strain gages through the 12-bit ADC (`sim_backend.sensors`)."""
 
-    strain_full_scale_n: float = 200.0  # a unit row of strain_matrix reads +-half scale at this force
-    strain_matrix: tuple[tuple[float, float, float], ...] = DEFAULT_STRAIN_MATRIX
+    # The simulated gages' true response. Unset (0 / empty, the default): the robot's calibration
+    # `robot.strain` (Robot3Config fills them in, so gages and LLC agree by construction); set:
+    # gages that differ from what the LLC was told (a miscalibration). A unit row of the matrix
+    # reads +-half scale at the full-scale force.
+    strain_full_scale_n: float = 0.0
+    strain_matrix: tuple[tuple[float, float, float], ...] = ()
     noise_counts: float = 0.0  # Gaussian ADC noise, standard deviation in counts (seeded)
     pot_offset_counts: float = 0.0  # added to every pot reading
     strain_offset_counts: float = 0.0  # added to every strain reading
@@ -389,18 +428,11 @@ class SensorsConfig:
     faults: tuple[SensorFaultConfig, ...] = ()
 
     def __post_init__(self) -> None:
-        _require(1.0 <= self.strain_full_scale_n <= 1e5, "strain_full_scale_n must be 1..1e5 N")
-        _require(len(self.strain_matrix) == 3, "strain_matrix must have 3 rows (IPF, IPT, OPT)")
-        for row in self.strain_matrix:
-            _require(len(row) == 3, "each strain_matrix row must have 3 numbers (fx, fy, fz)")
-        m = self.strain_matrix
-        det = (
-            m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-        )
-        scale = max(abs(v) for row in m for v in row) ** 3
-        _require(scale > 0 and abs(det) > 1e-6 * scale, "strain_matrix must be invertible")
+        if self.strain_full_scale_n != 0.0:  # 0: the robot's
+            _require(1.0 <= self.strain_full_scale_n <= 1e5,
+                     "strain_full_scale_n must be 1..1e5 N (0: robot.strain's)")
+        if self.strain_matrix:  # empty: the robot's
+            _check_strain_calibration(self.strain_matrix, 1.0, "strain_")
         _require(0.0 <= self.noise_counts <= 1000.0, "noise_counts must be 0..1000")
         _require(abs(self.pot_offset_counts) <= 1e5, "pot_offset_counts must be within +-1e5")
         _require(abs(self.strain_offset_counts) <= 1e5, "strain_offset_counts must be within +-1e5")
@@ -490,6 +522,26 @@ class LogConfig:
 
 
 @dataclass(frozen=True)
+class CalibrationConfig:
+    """`robot3 calibrate valves --hal NAME` on hardware (`llc.load_cell_stand`): the load cell in
+    line with the fixed joint's cylinder, read as one more analog channel."""
+
+    load_cell_channel: int = -1  # ADC channel of the load cell; -1: none wired
+    load_cell_newtons_per_count: float = 1.0  # N per count, positive = the cylinder pushing
+    load_cell_offset_counts: float = 2048.0  # the reading at zero force
+    settle_periods: int = 40  # PWM periods at each duty before averaging (0.5 s at 80 Hz)
+    average_periods: int = 40  # whole periods the force is averaged over
+
+    def __post_init__(self) -> None:
+        _require(self.load_cell_channel >= -1, "load_cell_channel must be a channel number, or -1 for none")
+        _require(math.isfinite(self.load_cell_newtons_per_count) and self.load_cell_newtons_per_count != 0.0,
+                 "load_cell_newtons_per_count must be finite and not 0")
+        _require(math.isfinite(self.load_cell_offset_counts), "load_cell_offset_counts must be finite")
+        _require(1 <= self.settle_periods <= 10_000, "settle_periods must be 1..10000")
+        _require(1 <= self.average_periods <= 10_000, "average_periods must be 1..10000")
+
+
+@dataclass(frozen=True)
 class Robot3Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
     llc: LlcConfig = field(default_factory=LlcConfig)
@@ -499,3 +551,16 @@ class Robot3Config:
     sim: SimConfig = field(default_factory=SimConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+
+    def __post_init__(self) -> None:
+        # The simulated gages default to the robot's calibration: fill the unset sim keys in,
+        # so everything reading `sim.sensors` sees the matrix the gages really have. (A later
+        # dataclasses.replace of `robot.strain` alone does not reach them: load the config.)
+        sensors = self.sim.sensors
+        if sensors.strain_matrix and sensors.strain_full_scale_n:
+            return
+        strain = self.robot.strain
+        filled = replace(sensors, strain_matrix=sensors.strain_matrix or strain.matrix,
+                         strain_full_scale_n=sensors.strain_full_scale_n or strain.full_scale_n)
+        object.__setattr__(self, "sim", replace(self.sim, sensors=filled))

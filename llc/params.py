@@ -4,11 +4,18 @@
 |---|---|---|
 | 0x0100 + j | lead compensation of joint j's position error (`llc.control.filters`) | 0 off, 1 on |
 | 0x0200 + j | coactivation of joint j in the position modes: both valves' base duty | 0..100 % |
+| 0x0300 + j | positive load feedback gain G_f of joint j (seed 7.1.4, `llc.control.strain`) | 0..1 (0 off) |
 
 A set is validated where it enters (an unknown id gets STATUS_UNKNOWN_PARAM, a value outside its
 range STATUS_OUT_OF_RANGE, and nothing changes); a change is reported to `on_change(name, old,
 new)` for the log. Only with the `CommandedLaw` (the position modes); the bare open-loop law
 has no parameters.
+
+Load feedback (0x0300 + j): G_f > 1 (the seed keeps G_f <= 1: beyond it stability needs a free
+mass and passive damping), below 0 or NaN is STATUS_OUT_OF_RANGE. Off (0) by default for every
+joint. Only the CTF joints have a non-zero default lever (the leg's vertical load at the
+standing pose, `llc.control.strain`); on any other joint a gain is accepted and stored but
+gives no torque until that joint is configured with a direction and lever.
 """
 
 from __future__ import annotations
@@ -17,10 +24,13 @@ import math
 from collections.abc import Callable, Sequence
 
 from llc.control.commanded import CommandedLaw
+from llc.control.strain import LegLoadFeedback
 from protocol import catalog as cat
 
 LEAD_BASE = 0x0100
 COACTIVATION_BASE = 0x0200
+LOAD_FEEDBACK_BASE = 0x0300
+_KINDS = {LEAD_BASE: "lead", COACTIVATION_BASE: "coactivation", LOAD_FEEDBACK_BASE: "load_feedback"}
 
 OnChange = Callable[[str, float, float], None]
 
@@ -34,9 +44,12 @@ class LlcParams:
 
     def _lookup(self, param_id: int) -> tuple[str, int] | None:
         base, joint = param_id & 0xFF00, param_id & 0x00FF
-        if joint >= len(self.names) or base not in (LEAD_BASE, COACTIVATION_BASE):
+        kind = _KINDS.get(base)
+        if joint >= len(self.names) or kind is None:
             return None
-        return ("lead" if base == LEAD_BASE else "coactivation"), joint
+        if kind == "load_feedback" and self._load() is None:
+            return None  # a law built without the hook
+        return kind, joint
 
     def get(self, message: cat.ParamGet) -> cat.ParamValue:
         found = self._lookup(message.param_id)
@@ -52,13 +65,22 @@ class LlcParams:
             return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNKNOWN_PARAM)
         kind, joint = found
         value = message.value
-        ok = (value in (0.0, 1.0)) if kind == "lead" else (math.isfinite(value) and 0.0 <= value <= 100.0)
+        if kind == "lead":
+            ok = value in (0.0, 1.0)
+        elif kind == "load_feedback":
+            ok = 0.0 <= value <= 1.0  # NaN fails too
+        else:
+            ok = math.isfinite(value) and 0.0 <= value <= 100.0
         if not ok:
             return cat.TxnResult(txn=message.txn, status=cat.STATUS_OUT_OF_RANGE)
         old = self._value(kind, joint)
         if kind == "lead":
             assert self.law.lead is not None
             self.law.lead.enable(joint, value == 1.0)
+        elif kind == "load_feedback":
+            load = self._load()
+            assert load is not None
+            load.set_gain(joint, value)
         else:
             self.law.coactivation[joint] = value
         if self.on_change is not None and old != value:
@@ -68,4 +90,11 @@ class LlcParams:
     def _value(self, kind: str, joint: int) -> float:
         if kind == "lead":
             return 1.0 if self.law.lead is not None and self.law.lead.enabled(joint) else 0.0
+        if kind == "load_feedback":
+            load = self._load()
+            return 0.0 if load is None else load.gain(joint)
         return float(self.law.coactivation[joint])
+
+    def _load(self) -> LegLoadFeedback | None:
+        hook = self.law.spring.load_feedback
+        return hook if isinstance(hook, LegLoadFeedback) else None

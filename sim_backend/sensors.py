@@ -15,8 +15,13 @@ with the body-coxa joints and the body). The model is one constant calibration m
 
     counts = mid + C f,   C = (half_scale / strain_full_scale_n) M     (counts per N)
 
-with mid = half_scale = (2^bits - 1) / 2 and M = `sim.sensors.strain_matrix`, rows IPF, IPT,
-OPT. The default M is this project's choice, shaped after Figure 2: the in-plane gages (IPF,
+with mid = half_scale = (2^bits - 1) / 2 and M, rows IPF, IPT, OPT, and the full-scale force
+from the robot's calibration `robot.strain` (`matrix`, `full_scale_n`), which the LLC converts
+counts back to force with (`llc.control.strain`), so gages and controller agree by
+construction. `sim.sensors.strain_matrix` / `strain_full_scale_n`, when set, replace them for
+the simulated gages only: a robot whose gages differ from its calibration. (`Robot3Config`
+fills the unset sim keys in from `robot.strain`; this module reads `sim.sensors`.) The default M
+is this project's choice, shaped after Figure 2: the in-plane gages (IPF,
 IPT) see only in-plane forces, IPF mostly the vertical load (long femur lever) and IPT mostly
 the in-plane horizontal one; the out-of-plane gage (OPT) mostly the out-of-plane force:
 
@@ -26,8 +31,9 @@ the in-plane horizontal one; the out-of-plane gage (OPT) mostly the out-of-plane
 
 so a foot force of `strain_full_scale_n` (200 N, 1.5 robot weights) along a unit row reads
 half scale. The foot force is recovered by the inverse: f = C^-1 (counts - mid)
-(`foot_force_from_strain`), the inverse of the seed's calibration; a reading error of half a
-count becomes at most ||C^-1||_inf / 2 newtons (0.11 N by default).
+(`foot_force_from_strain`, numpy, for tests and tools; the LLC's real-time version is
+`llc.control.strain.StrainCalibration`), the inverse of the seed's calibration; a reading error
+of half a count becomes at most ||C^-1||_inf / 2 newtons (0.11 N by default).
 
 The ADC chain per sample, in this order: analog value (counts, float) + offset
 (`pot_offset_counts` / `strain_offset_counts`) -> first-order low-pass (`lpf_time_constant_s`;

@@ -58,6 +58,11 @@ class CommandedLaw:
         law.background = background
         law.lead = LeadCompensator(cfg.llc.pwm_hz, len(cfg.robot.joints))  # off for every joint
         spring.error_filter = law.lead.step
+        # positive load feedback from the strain gages (seed 7.1.4): G_f 0 for every joint, so
+        # the hook returns exactly 0.0 until PARAM_SET switches a joint on (`llc.params`)
+        from llc.control.strain import LegLoadFeedback
+
+        spring.load_feedback = LegLoadFeedback.from_config(cfg)
         return law
 
     # ---- the tick (real-time) --------------------------------------------------------------

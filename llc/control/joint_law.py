@@ -20,8 +20,10 @@ floats and the returned tuple), for joint j:
 4. Torque (modes `MODE_POSITION`, `MODE_POSITION_FF`): tau = K (q_set - q) - B qdot + tau_ff
    (tau_ff only in MODE_POSITION_FF: the commanded one plus the posture controller's
    tau = -J^T F of the joint's foot force, the `feedforward` hook, computed by the
-   background work). Positive torque increases q (the extensor extends the cylinder,
-   `kinematics.linkage`).
+   background work), plus in both position modes the `load_feedback` hook's torque (positive
+   load feedback from the leg's strain gages, seed 7.1.4, `llc.control.strain`; exactly 0.0
+   while off, NaN/inf faults the joint FAULT_NUMERIC). Positive torque increases q (the
+   extensor extends the cylinder, `kinematics.linkage`).
 5. Joint limits (no command can override): within `limit_margin_rad` (default 5 deg, at most a
    quarter of the range) of a limit, torque toward that limit is scaled by distance/margin,
    reaching 0 at the limit; at or beyond the limit, torque toward it is dropped and a restoring
@@ -143,6 +145,9 @@ class SpringLaw:
         # background work, `llc.control.background.BackgroundKinematics.tau_ff`), added in
         # MODE_POSITION_FF on top of the commanded tau_ff; None: only the commanded one
         self.feedforward: Callable[[int], float] | None = None
+        # positive load feedback torque of a joint from the raw counts (its leg's strain gages,
+        # `llc.control.strain.LegLoadFeedback`), added in both position modes; None: none
+        self.load_feedback: Callable[[int, Sequence[int]], float] | None = None
         self.names = tuple(j.name for j in joints)
         self.max_stiffness, self.max_damping, self.max_torque = max_stiffness, max_damping, max_torque
         self.pwm_hz = float(pwm_hz)
@@ -273,6 +278,13 @@ class SpringLaw:
                 if ff != ff:  # NaN cannot come from validated forces; never let it reach a valve
                     return self._fault(joint, FAULT_NUMERIC)
                 tau += ff
+        load = self.load_feedback
+        if load is not None:  # positive load feedback (seed 7.1.4): exactly 0.0 while off
+            lf = load(joint, raw)
+            if lf != 0.0:  # off adds nothing, not even +0.0 (tau stays bit for bit)
+                if lf - lf != 0.0:  # NaN or inf: never let it reach a valve
+                    return self._fault(joint, FAULT_NUMERIC)
+                tau += lf
 
         # joint limits: ramp torque toward a near limit to zero; restore beyond it
         if q >= hi - m:
