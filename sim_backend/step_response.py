@@ -15,6 +15,8 @@ Figures, from the true joint angle relative to its angle at the step:
 - steady-state error: step - final change, deg (final: mean over the last `settle_window_s`);
 - settled: the joint was still before the step and is still at the end (peak-to-peak within
   `STILL_FRACTION` of the step in both windows); a limit cycle is not a response;
+- faulted: every joint the law disabled during the run (a faulted stepped joint is not
+  settled; the study's JSON shows the others, which should be none);
 - damping ratio: from the overshoot of a second-order system, zeta = -ln(OS) / sqrt(pi^2 +
   ln^2(OS)) (1.0 for no overshoot; None when not settled). zeta >= 0.5 <=> OS <= 16.3 %.
 """
@@ -74,6 +76,7 @@ class StepResult:
     damping_ratio: float | None
     times_s: tuple[float, ...]
     angle_deg: tuple[float, ...]  # the true angle minus its value at the step
+    faulted: tuple[str, ...] = ()  # joints the law disabled on a sensor fault during the run
 
     def figures(self) -> dict[str, Any]:
         s = self.setup
@@ -82,7 +85,7 @@ class StepResult:
                 "lead": list(s.lead) if s.lead else None, "step_deg": s.step_deg,
                 "rise_time_s": self.rise_time_s, "overshoot_pct": round(self.overshoot_pct, 2),
                 "steady_state_error_deg": round(self.steady_state_error_deg, 3),
-                "settled": self.settled,
+                "settled": self.settled, "faulted_joints": list(self.faulted),
                 "damping_ratio": None if self.damping_ratio is None else round(self.damping_ratio, 3)}
 
 
@@ -159,8 +162,10 @@ def step_response(cfg: Robot3Config, setup: StepSetup | None = None, curves: Val
     settled = (max(before[-window:]) - min(before[-window:]) <= still
                and max(y[-window:]) - min(y[-window:]) <= still
                and abs(setup.step_deg - error) >= 0.2 * abs(setup.step_deg))  # it moved
+    faulted = tuple(name for name, code in zip(names, law.fault_counts, strict=True) if code)
+    settled = settled and setup.joint not in faulted  # a disabled joint is not a response
     zeta = damping_ratio(overshoot) if settled else None
-    return StepResult(setup, rise, overshoot, error, settled, zeta, tuple(t), tuple(y))
+    return StepResult(setup, rise, overshoot, error, settled, zeta, tuple(t), tuple(y), faulted)
 
 
 def _figures(t: Sequence[float], y: Sequence[float], step: float,

@@ -100,6 +100,11 @@ def test_the_command_writes_the_tables_and_prints_the_contract_keys(
     assert png.stat().st_size > 20_000
 
 
-def test_the_command_is_refused_off_the_simulator(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def test_off_the_simulator_the_command_needs_a_joint_with_a_load_cell(capsys: pytest.CaptureFixture[str],
+                                                                      tmp_path: Path) -> None:
     assert main(["calibrate", "valves", "--out", str(tmp_path / "x.json"), "--set", "llc.hal=bench"]) == 2
-    assert "simulator only" in capsys.readouterr().err
+    assert "needs --joint" in capsys.readouterr().err
+    out = str(tmp_path / "x.json")
+    assert main(["calibrate", "valves", "--out", out, "--hal", "bench", "--joint", "L2.ctf",
+                 "--yes"]) == 2  # no load cell configured: the stand refuses, nothing energized
+    assert "load_cell_channel is not set" in capsys.readouterr().err

@@ -50,6 +50,7 @@ def test_figures_of_a_hand_made_response() -> None:
 def test_the_law_steps_the_joint_both_ways_and_the_run_is_deterministic(curves) -> None:  # type: ignore[no-untyped-def]
     up = step_response(CFG, StepSetup(stiffness=8.0), curves)
     assert up.settled and up.rise_time_s is not None and up.rise_time_s < 0.3
+    assert up.faulted == ()  # the soft hold keeps every other joint fault-free
     assert abs(up.steady_state_error_deg) < 2.0
     down = step_response(CFG, StepSetup(stiffness=8.0, step_deg=-10.0), curves)
     assert down.settled and min(down.angle_deg) < -9.0  # the flexor side drives it back

@@ -8,16 +8,23 @@ the seed's Eq. (20), and checks what the tables buy: the worst steady torque err
 joint over target forces 0.3..0.8 F_max, with Eq. (21) alone and with the tables, each duty
 driven through the LLC's scheduler with its duty dithering on (`llc.duty_dither`), and the
 tables once more with plain whole-percent rounding (the 1 % resolution's floor). `--plot`
-draws every valve's measured curve beside Eq. (20). On hardware (a load cell through the HAL)
-this arrives with the drivers (issue 8).
+draws every valve's measured curve beside Eq. (20).
+
+On hardware, `--hal NAME --joint J` (`llc.load_cell_stand`): joint J fixed in a fixture with a
+load cell in line with its cylinder, wired to `calibration.load_cell_channel`; both of its
+valves swept through the HAL on the real-time clock, the two tables merged into `--out` (the
+file's other valves kept, so a robot is calibrated joint by joint), a progress bar, and how far
+each is from Eq. (20). It energizes valves: it asks for "yes" first unless `--yes`.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
+from config import Robot3Config
 from tools.common import config_from, report
 from tools.errors import UsageError
 
@@ -27,16 +34,27 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--out", metavar="PATH", required=True, help="the valve-curve file to write (JSON)")
     parser.add_argument("--plot", metavar="PNG", default=None, help="also plot every valve beside Eq. (20)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--hal", metavar="NAME", default=None,
+                        help="calibrate on hardware through this HAL backend, with a load cell "
+                        "(needs --joint)")
+    parser.add_argument("--joint", metavar="NAME", default=None, help="--hal: the joint in the fixture")
+    parser.add_argument("--duty-step", type=int, default=5, metavar="PCT",
+                        help="--hal: duty grid step, percent (default 5: 0, 5, ..., 100)")
+    parser.add_argument("--yes", action="store_true", help="--hal: do not ask before energizing valves")
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = config_from(args)
-    if cfg.llc.hal != "sim":
-        raise UsageError(f"calibrate valves: on the simulator only for now (llc.hal = {cfg.llc.hal!r}); "
-                         "hardware with a load cell arrives with the drivers (issue 8)")
     out = Path(args.out)
     if out.is_dir():
         raise UsageError(f"--out {out}: is a directory")
+    hal = args.hal if args.hal is not None else cfg.llc.hal
+    if hal != "sim":  # hardware (or any other backend): a load cell on one joint
+        args.hal = hal
+        return _run_load_cell(cfg, args, out)
+    if args.joint is not None:
+        raise UsageError("--joint is for --hal NAME (a load cell on one joint); the simulator's stand "
+                         "measures all 48 valves at once")
     from sim_backend.calibration import calibrate
     from tools.progress import ProgressBar
 
@@ -101,3 +119,68 @@ def _plot(result: Any, path: Path) -> str:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return str(path)
+
+
+def _run_load_cell(cfg: Robot3Config, args: argparse.Namespace, out: Path) -> int:
+    from hal.registry import create_hal
+    from llc.control.valve_curve import ValveCurves, eq20
+    from llc.load_cell_stand import LoadCellStand
+    from llc.rtclock import RealTimeClock
+    from tools.progress import ProgressBar
+
+    if args.joint is None:
+        raise UsageError("--hal NAME needs --joint NAME: the joint in the fixture with the load cell")
+    if not 1 <= args.duty_step <= 50:
+        raise UsageError("--duty-step must be 1..50 %")
+    names = [j.name for j in cfg.robot.joints]
+    if args.joint not in names:
+        raise UsageError(f"--joint {args.joint!r}: no such joint (one of {', '.join(names)})")
+    if not args.yes:
+        if not sys.stdin.isatty():
+            raise UsageError("this energizes valves: give --yes when not at a terminal")
+        answer = input(f"joint {args.joint} fixed, load cell on channel {cfg.calibration.load_cell_channel}; "
+                       "energize its valves? type yes: ")
+        if answer.strip().lower() != "yes":
+            print("not calibrated", file=sys.stderr)
+            return 1
+    curves = ValveCurves.load(out, cfg.robot.valves) if out.exists() else ValveCurves(cfg.robot.valves)
+    duties = [float(d) for d in range(0, 101, args.duty_step)]
+    if duties[-1] != 100.0:
+        duties.append(100.0)
+    hal = create_hal(args.hal, cfg)
+    clock = RealTimeClock(cfg.llc.tick_hz, cfg.realtime.spin_s)
+    bar = ProgressBar("calibrate valves", unit="duties")
+    try:
+        hal.open(clock)
+        clock.start()
+        stand = LoadCellStand(cfg, hal, clock)
+        got = stand.measure(args.joint, duties, progress=bar)
+    finally:
+        bar.close()
+        hal.close()
+    for valve, forces in ((got.extensor_valve, got.extensor), (got.flexor_valve, got.flexor)):
+        mono, best = [], 0.0
+        for f in forces:  # non-decreasing, as the LLC's tables must be (noise on a flat run)
+            best = max(best, f)
+            mono.append(best)
+        curves.set_table(valve, duties, mono)
+    curves.save(out)
+    summary: dict[str, Any] = {
+        "out": str(out), "hal": args.hal, "joint": args.joint, "duties": duties,
+        "valves": {side: {"valve": v, "force": [round(f, 4) for f in forces],
+                          "distance_from_eq20": round(max(abs(f - eq20(d)) for d, f in zip(duties, forces,
+                                                                                           strict=True)), 4)}
+                   for side, v, forces in (("extensor", got.extensor_valve, got.extensor),
+                                           ("flexor", got.flexor_valve, got.flexor))},
+    }
+    report(summary, args.json, _print_load_cell)
+    return 0
+
+
+def _print_load_cell(s: dict[str, Any]) -> None:
+    lines = [f"robot3 calibrate valves: joint {s['joint']} through HAL {s['hal']}: 2 tables merged "
+             f"into {s['out']}"]
+    for side, v in s["valves"].items():
+        lines.append(f"  {side} valve {v['valve']:2d}: max |F - Eq.20| {v['distance_from_eq20']:.3f}; "
+                     f"F/F_max at 50 % {v['force'][len(v['force']) // 2]:.3f}")
+    print("\n".join(lines))

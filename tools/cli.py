@@ -17,6 +17,7 @@ from typing import Protocol, cast
 from config.errors import ConfigError
 from hal.errors import HalCapabilityError, HalUnavailableError
 from llc.control.valve_curve import ValveCurveError
+from llc.load_cell_stand import StandError
 from protocol.auth import AuthKeyError
 from tools.errors import UsageError
 
@@ -81,7 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except (ConfigError, UsageError, HalCapabilityError, HalUnavailableError, AuthKeyError,
-            ValveCurveError) as exc:  # a bad valve-curve file is the config's error
+            ValveCurveError, StandError) as exc:  # a bad curve file or stand setup: the config's
         if verbose:
             traceback.print_exc()
         print(f"robot3 {args.command}: {exc}", file=sys.stderr)
