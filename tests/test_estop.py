@@ -369,3 +369,34 @@ def test_a_concurrent_estop_never_leaves_an_energized_write_after_it_is_acknowle
             assert not any(written[k0 + 2:])
     finally:
         sys.setswitchinterval(switch)
+
+
+def test_the_watchdog_de_energizes_every_valve_at_the_next_tick_and_a_new_session_drives_again() -> None:
+    """Issue 6: the watchdog's safe state, like ESTOP, at the next tick — not at each joint's
+    next period start (with DUTY % pulses in flight that would be up to a PWM period later)."""
+    pair = Pair()
+    pair.run(20)
+    written, _ = pair.masks_from(10 * pair.n)
+    assert any(written)
+    silent = pair.cfg.link.watchdog_periods + 5
+    tick_ns = 1_000_000_000 // pair.cfg.llc.tick_hz
+    lost_at = None
+    for _ in range(silent):  # the HLC falls silent
+        p = pair.period
+        pair.vt.now_ns = p * pair.n * tick_ns
+        pair.llc.receive()
+        pair.llc.step_period(p)
+        if lost_at is None and pair.llc.session.safe:
+            lost_at = p * pair.n  # the boundary that took the watchdog's decision
+        pair.llc.writer.flush()
+        pair.loop.run(pair.n, consume=pair._frame)
+        pair.llc.send_sensor_frames()
+        pair.llc.writer.flush()
+        pair.period += 1
+    assert lost_at is not None and pair.llc.session.counters.link_lost == 1
+    assert not any(pair.masks_from(lost_at)[0])  # from the very next tick on, nothing energized
+    assert not any(pair.masks_from(lost_at)[1])
+    pair.run(60)  # the HLC opens a new session, ENABLEs and commands again
+    assert pair.llc.session.counters.handshakes >= 2 and not pair.llc.estopped
+    written, _ = pair.masks_from((pair.period - 10) * pair.n)
+    assert any(written)  # re-armed: the new session's commands drive the valves
