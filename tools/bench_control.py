@@ -6,8 +6,9 @@ the velocity filter, both valve sides and the limit ramp all work) stepped tick 
 
 - `disabled`: every joint disabled (the law returns None): the scheduler's own cost;
 - `full`: `llc.control.commanded.CommandedLaw` as the LLC daemon builds it, every joint in
-  position + feed-forward with coactivation and the lead compensator on, the moment arms
-  from the linkage geometry.
+  position + feed-forward with coactivation, the lead compensator and positive load feedback
+  on, foot forces given (tau = -J^T F), moment arms and feed-forward from the background table
+  (stepped once per frame, outside the timed ticks, as the link thread does).
 
 Per slot (the tick's position in the PWM frame; the worst slot starts the most joints'
 periods) the median and p99 step time of each; the law's addition is full minus disabled,
@@ -24,6 +25,7 @@ from config import Robot3Config
 from config.slots import build_slot_plan
 from llc.control.commanded import CommandedLaw
 from llc.control.joint_law import MODE_POSITION_FF
+from llc.control.strain import LegLoadFeedback
 from llc.scheduler import TickScheduler
 
 
@@ -42,6 +44,12 @@ def _full_law(cfg: Robot3Config) -> CommandedLaw:
     modes = [MODE_POSITION_FF] * n
     setpoints = [j.min_rad * 0.4 + j.max_rad * 0.6 for j in cfg.robot.joints]
     law.publish_position(modes, setpoints, [(20.0, 0.5, 0.3)] * n)
+    feedback = law.spring.load_feedback
+    if isinstance(feedback, LegLoadFeedback):  # positive load feedback on for every joint too
+        for j in range(n):
+            feedback.set_gain(j, 0.5)
+    law.set_foot_forces([0.0, 0.0, 20.0] * len(cfg.robot.legs))
+    assert law.background is not None
     return law
 
 
@@ -71,6 +79,9 @@ def bench_control(cfg: Robot3Config, frames: int = 400, repeats: int = 3) -> dic
             tick[name] = t
             while (rec := sched.frames.pop()) is not None:
                 sched.frames.release(rec)
+            law = laws[name]
+            if isinstance(law, CommandedLaw):
+                law.step_background(raw)  # the link thread's work between frames
     full_law = laws["full"]
     assert isinstance(full_law, CommandedLaw)
     faults = [f for f in full_law.spring.faults if f]
