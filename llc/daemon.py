@@ -783,6 +783,12 @@ class LlcDaemon:
             "watchdog_trips": session.counters.link_lost,
             "duty_updates": link.duty_updates,
             "joints_open_loop": sum(link.open_loop),
+            "joints_position": sum(m in POSITION_MODES for m in link.modes),
+            "joint_faults": {self.cfg.robot.joints[j].name: int(code)
+                             for j, code in enumerate(self.law.spring.faults) if code},
+            "foot_force_updates": link.foot_force_updates,
+            "foot_forces_refused": link.foot_forces_refused,
+            "estop_engaged": link.estopped,
             "final_state": state.name.lower(),
             "valves_safe_at_end": self.hal.last_mask == 0 and self.scheduler.output == 0,
             "periods_stepped": link.periods_stepped,
