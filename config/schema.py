@@ -542,6 +542,83 @@ class CalibrationConfig:
 
 
 @dataclass(frozen=True)
+class GaitConfig:
+    """Cruse leg coordination (`hlc/gait/`, seed Appendix). Positions along the step axis are
+    normalised: 1 = AEP, 0 = nominal PEP, so one unit = `stance_length_m`. PEP shifts are in the
+    same units, anterior positive. Formulas and sources: hlc/gait/cruse.py."""
+
+    stance_length_m: float = 0.12  # AEP to nominal PEP along the step axis
+    swing_duration_s: float = 0.30  # PEP -> AEP return time
+    lift_height_m: float = 0.05  # swing apex above the stance line
+    posterior_limit: float = -0.25  # stance never goes behind this; an inhibited leg waits there
+    min_stance: float = 0.30  # a leg swings no sooner than this far behind its AEP
+    m1_ipsi: float = 3.0  # mechanism 1, caudal -> rostral: PEP shift back while the sender swings
+    m1_contra: float = 3.0  # mechanism 1 between the legs of a segment
+    m1_caudal: float = 3.0  # mechanism 1 rostral -> caudal too (an addition to Cruse's network)
+    m2_ipsi: float = 0.5  # mechanism 2, caudal -> rostral: PEP shift forward after touch-down
+    m2_contra: float = 0.3
+    m2_window_s: float = 0.10  # how long after the sender's touch-down mechanism 2 acts
+    m3_ipsi: float = 0.5  # mechanism 3, rostral -> caudal: PEP shift forward late in the sender's stance
+    m3_contra: float = 0.3
+    m3_threshold: float = 0.5  # sender's stance progress (0 at AEP, 1 at PEP) where mechanism 3 starts
+
+    def __post_init__(self) -> None:
+        _require(0.01 <= self.stance_length_m <= 0.5, "gait.stance_length_m must be 0.01..0.5 m")
+        _require(0.05 <= self.swing_duration_s <= 5.0, "gait.swing_duration_s must be 0.05..5 s")
+        _require(0.0 <= self.lift_height_m <= 0.3, "gait.lift_height_m must be 0..0.3 m")
+        _require(-1.0 <= self.posterior_limit <= 0.0, "gait.posterior_limit must be -1..0")
+        _require(0.0 <= self.min_stance < 1.0 - self.posterior_limit,
+                 "gait.min_stance must be 0.. the AEP-to-posterior-limit distance")
+        for name in ("m1_ipsi", "m1_contra", "m1_caudal", "m2_ipsi", "m2_contra", "m3_ipsi", "m3_contra"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and 0.0 <= value <= 10.0, f"gait.{name} must be 0..10, got {value}")
+        _require(0.0 <= self.m2_window_s <= 5.0, "gait.m2_window_s must be 0..5 s")
+        _require(0.0 <= self.m3_threshold < 1.0, "gait.m3_threshold must be 0..<1")
+
+
+@dataclass(frozen=True)
+class PostureConfig:
+    """Posture control (`hlc/posture/`, seed chapter 3): the virtual springs and dampers from the
+    body to its target pose, and the force distribution's limits. Stiffness N/m or N m/rad,
+    damping N s/m or N m s/rad. Formulas: hlc/posture/virtual_model.py, distribution.py."""
+
+    weight_n: float = 133.4  # feed-forward vertical force: the robot's weight (13.6 kg)
+    k_height: float = 2000.0  # spring on height error
+    d_height: float = 200.0
+    k_lateral: float = 1000.0  # y, body heading frame
+    d_lateral: float = 150.0
+    k_fore: float = 1000.0  # x (fore-aft), body heading frame
+    d_fore: float = 150.0
+    k_roll: float = 150.0
+    d_roll: float = 15.0
+    k_pitch: float = 150.0
+    d_pitch: float = 15.0
+    k_yaw: float = 50.0
+    d_yaw: float = 5.0
+    min_fz_n: float = 10.0  # F_z is clamped to min_fz_n..max_fz_n before distribution
+    max_fz_n: float = 400.0
+    max_push_ratio: float = 1.0  # |(c*_x, c*_y)| cap on the minimum-torque push direction
+    ramp_s: float = 0.15  # a leg's stance weight ramps 0 <-> 1 over this time (seed 4.2)
+
+    def __post_init__(self) -> None:
+        for name in ("weight_n", "k_height", "d_height", "k_lateral", "d_lateral", "k_fore", "d_fore",
+                     "k_roll", "d_roll", "k_pitch", "d_pitch", "k_yaw", "d_yaw", "max_push_ratio"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and 0.0 <= value <= 1e6,
+                     f"posture.{name} must be 0..1e6, got {value}")
+        _require(0.0 < self.min_fz_n < self.max_fz_n <= 1e4, "posture: need 0 < min_fz_n < max_fz_n <= 1e4 N")
+        _require(0.0 <= self.ramp_s <= 10.0, "posture.ramp_s must be 0..10 s")
+
+
+@dataclass(frozen=True)
+class HlcConfig:
+    """The HLC's controllers (one sub-section each)."""
+
+    gait: GaitConfig = field(default_factory=GaitConfig)
+    posture: PostureConfig = field(default_factory=PostureConfig)
+
+
+@dataclass(frozen=True)
 class Robot3Config:
     robot: RobotConfig = field(default_factory=RobotConfig)
     llc: LlcConfig = field(default_factory=LlcConfig)
@@ -552,6 +629,7 @@ class Robot3Config:
     link: LinkConfig = field(default_factory=LinkConfig)
     log: LogConfig = field(default_factory=LogConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    hlc: HlcConfig = field(default_factory=HlcConfig)
 
     def __post_init__(self) -> None:
         # The simulated gages default to the robot's calibration: fill the unset sim keys in,

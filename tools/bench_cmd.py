@@ -15,9 +15,7 @@ from config import Robot3Config
 from tools.common import config_from, emit_json, machine
 from tools.errors import UsageError
 
-LATER = {
-    "hlc": "issue 7 (the HLC)",
-}
+LATER: dict[str, str] = {}
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
@@ -82,7 +80,14 @@ BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]]
     "protocol": lambda cfg, args: _bench_protocol(cfg, args),
     "logger": lambda cfg, args: _bench_logger(cfg, args),
     "control": lambda cfg, args: _bench_control(cfg, args),
+    "hlc": lambda cfg, args: _bench_hlc(cfg, args),
 }
+
+
+def _bench_hlc(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
+    from tools.bench_hlc import bench_hlc
+
+    return bench_hlc(cfg, repeats=args.repeats)
 
 
 def _bench_control(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:

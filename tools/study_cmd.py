@@ -10,6 +10,10 @@
   time, overshoot, steady-state error and the stiffness reachable at damping ratio 0.5 for P,
   P + coactivation, P + lead, both, and P under predicted PWM (issue 6; Figures 40-41,
   section 6.2). `sim_backend.joint_study` gives the conditions.
+- `gait`: the footfall pattern (swing bars per leg) of the Cruse leg coordination (seed
+  Appendix) at a fast speed (a tripod, Figure 23) and a slow one (`hlc.gait.study`).
+- `ik-srm`: the seed's simple redundant manipulator (section 5.4): the loci of Figure 16 and the
+  paths of Figure 17's methods and of the exact MMP method (`hlc.ik.srm.srm_study`).
 
 The computation is `sim_backend.studies` (its docstring gives every convention). `--json`
 prints exactly one JSON object; `--out DIR` writes `DIR/<study>.png` (Agg backend, no display).
@@ -28,7 +32,7 @@ from config import Robot3Config
 from tools.common import config_from, emit_json
 from tools.errors import UsageError
 
-STUDIES = ("valve-timing", "valve-curve", "pulse-schemes", "joint-step")
+STUDIES = ("valve-timing", "valve-curve", "pulse-schemes", "joint-step", "ik-srm", "gait")
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
@@ -60,6 +64,10 @@ def compute(name: str, cfg: Robot3Config, args: argparse.Namespace) -> dict[str,
         return studies.valve_curve(cfg, pwm_hz=args.pwm_hz)
     if name == "joint-step":
         return _joint_step(cfg, args)
+    if name == "ik-srm":
+        return _ik_srm()
+    if name == "gait":
+        return _gait(cfg)
     if not 0.0 < args.amplitude <= 0.5:
         raise UsageError("--amplitude must be in (0, 0.5]")
     freqs = studies.DEFAULT_FREQS_HZ if args.freqs is None else _freqs(args.freqs)
@@ -83,6 +91,26 @@ def _joint_step(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
                                 progress=lambda done, total: bar.update(done, total))
     finally:
         bar.close()
+
+
+def _ik_srm() -> dict[str, Any]:
+    """`ik-srm`: the seed's simple redundant manipulator, Figures 16-17 (hlc.ik.srm.srm_study)."""
+    from hlc.ik.srm import srm_study
+
+    return srm_study()
+
+
+def _gait(cfg: Robot3Config) -> dict[str, Any]:
+    """`gait`: the Cruse network's footfall pattern at two speeds (hlc.gait.study)."""
+    from hlc.gait.study import gait_study
+
+    return gait_study(cfg.hlc.gait)
+
+
+def plot_gait(fig: dict[str, Any], path: Path) -> None:
+    from hlc.gait.study import plot_gait_study
+
+    plot_gait_study(fig, path)
 
 
 def _freqs(text: str) -> tuple[float, ...]:
@@ -117,7 +145,13 @@ def run(args: argparse.Namespace) -> int:
 
 # ---- text output ----------------------------------------------------------------------------
 def _print(name: str, fig: dict[str, Any]) -> None:
-    if name == "valve-timing":
+    if name == "gait":
+        from hlc.gait.study import format_gait_study
+
+        print(format_gait_study(fig))
+    elif name == "ik-srm":
+        _print_ik_srm(fig)
+    elif name == "valve-timing":
         print(f"valve timing at {fig['pwm_hz']} Hz (fractions of the period after energize)")
         print(f"{'duty %':>7} {'open':>8} {'close':>8}")
         for p in fig["points"]:
@@ -155,6 +189,21 @@ def _print(name: str, fig: dict[str, Any]) -> None:
         for i, f in enumerate(fig["freq_hz"]):
             cells = [f"{fig['phase_deg'][k][i]:8.1f}/{fig['magnitude'][k][i]:6.3f}" for k in keys]
             print(f"{f:7.3f} " + " ".join(f"{c:>16}" for c in cells))
+
+
+def _print_ik_srm(fig: dict[str, Any]) -> None:
+    m = fig["mmp"]
+    print(f"SRM (seed section 5.4): x_d {fig['params']['x_start']:g} -> {fig['params']['x_goal']:g}; MMP "
+          f"max deviation from the primary locus {m['max_deviation_from_primary_rad']:.2e} rad, "
+          f"max |phi| {m['max_abs_phi']:.2e}, max Eq. (25) residual {m['max_equilibrium_residual']:.2e}")
+    for s in fig["ja_singular"]:
+        print(f"J_A singular on the secondary locus at theta = ({s['theta'][0]:.3f}, {s['theta'][1]:.3f}), "
+              f"x = {s['x']:.3f}")
+    print(f"{'method':>20} {'final theta':>18} {'x':>8} {'max dev':>8} {'final dev':>9} ends on")
+    for name, r in fig["methods"].items():
+        th = r["final_theta"]
+        print(f"{name:>20} ({th[0]:7.4f},{th[1]:7.4f}) {r['final_x']:8.4f} {r['max_distance_primary']:8.4f} "
+              f"{r['final_distance_primary']:9.2e} {r['ends_on']}")
 
 
 def _num(v: float | None) -> str:
@@ -293,6 +342,49 @@ def plot_joint_step(fig: dict[str, Any], path: Path) -> None:
     plt.close(figure)
 
 
+def plot_ik_srm(fig: dict[str, Any], path: Path) -> None:
+    """Figures 16-17 in one: the x manifolds (Eq. 27), both loci, the J_A singularity, the paths."""
+    import numpy as np
+
+    plt = _pyplot()
+    prm = fig["params"]
+    t1 = np.linspace(prm["theta1_range"][0], prm["theta1_range"][1], 241)
+    t2 = np.linspace(prm["theta2_range"][0], prm["theta2_range"][1], 241)
+    g1, g2 = np.meshgrid(t1, t2)
+    x = prm["l1"] * np.cos(g1) + prm["l2"] * np.cos(g1 + g2)
+    figure, ax = plt.subplots(figsize=(8, 8))
+    cs = ax.contour(g1, g2, x, levels=np.arange(-1.8, 1.81, 0.2), colors="lightgray", linewidths=0.8)
+    ax.clabel(cs, fmt="%.1f", fontsize=7)
+    styles = (("primary", dict(color="black", lw=2.5)), ("secondary", dict(color="gray", lw=2.5, ls="--")))
+    for key, style in styles:
+        pts = np.array(fig["loci"][key])
+        if len(pts):
+            ax.plot(pts[:, 0], pts[:, 1], label=f"{key} locus (Eq. 33)", **style)
+    for s in fig["ja_singular"]:
+        ax.plot(*s["theta"], marker="X", ms=11, color="tab:red", ls="none",
+                label=f"J_A singular (x = {s['x']:.2f})")
+    colors = {"quasi_static": "tab:blue", "seraji": "tab:green", "min_joint_velocity": "tab:orange",
+              "mmp": "tab:purple"}
+    for name, r in fig["methods"].items():
+        pts = np.array(r["path"])
+        ax.plot(pts[:, 0], pts[:, 1], color=colors.get(name), lw=1.5, ls=":" if name == "mmp" else "-",
+                label=f"{name} (ends {r['final_distance_primary']:.1e} rad from primary)")
+    ax.plot(*prm["theta_bar"], "ko", ms=6, label="unloaded equilibrium (x = 1)")
+    ax.set_xlim(*prm["theta1_range"])
+    ax.set_ylim(*prm["theta2_range"])
+    ax.set_xlabel("theta1 (rad)")
+    ax.set_ylabel("theta2 (rad)")
+    dev = fig["mmp"]["max_deviation_from_primary_rad"]
+    ax.set_title(f"SRM: x = {prm['x_start']:g} -> {prm['x_goal']:g}, k1 = k2 = 1 (cf. seed Figures 16-17)\n"
+                 f"MMP max deviation from the primary locus {dev:.1e} rad",
+                 fontsize=10)
+    ax.legend(fontsize=8, loc="lower left")
+    ax.grid(True, alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
 def _nan(v: float | None) -> float:
     return math.nan if v is None else float(v)
 
@@ -302,4 +394,6 @@ PLOTS = {
     "valve-curve": plot_valve_curve,
     "pulse-schemes": plot_pulse_schemes,
     "joint-step": plot_joint_step,
+    "ik-srm": plot_ik_srm,
+    "gait": plot_gait,
 }

@@ -1,0 +1,148 @@
+"""The somatosensory body estimate (seed section 3.2): body pose from the feet alone.
+
+Frames. Body frame: `kinematics.legs` (+x forward, +y left, +z up, origin at the body centre).
+Heading frame: the body frame turned by roll and pitch back to level, z up along gravity (the
+seed's C_N1 without its yaw, Eq. 11): p = C_h W with C_h = Ry(pitch) Rx(roll). World frame:
+the reference foothold frame, level, in which the body sits at (x, y) with yaw psi, so a
+world point q and its heading-frame coordinates p satisfy q = Rz(psi) p + (x, y, .).
+
+From the joint angles, through each leg's forward kinematics, the foot centres W_l in the
+body frame; then, as the seed describes:
+
+- roll and pitch from the support plane: the least-squares plane z = a x + b y + c through the
+  stance feet (a 3x3 normal-equation solve; any 3..6 stance legs), whose upward normal in the
+  body frame is u = (-a, -b, 1)/|.| = C_1N e_z = (-sin pitch, sin roll cos pitch,
+  cos roll cos pitch), so roll = atan2(u_y, u_z), pitch = atan2(-u_x, hypot(u_y, u_z));
+- height as the mean of -z of the stance feet in the heading frame (of the foot centres: the
+  body origin's height above the plane through the foot-sphere centres; the ground is
+  FOOT_RADIUS_M lower);
+- x, y and yaw from ALL feet regardless of state ("average the x, y and yaw locations of all
+  the feet"), relative to a reference foothold set r_l (world xy, default: the standing
+  pose's feet): the least-squares planar rigid fit r_l ~ Rz(psi) p_l + t, i.e. psi is the
+  radius-weighted circular mean of each foot's angle about the feet's centroid relative to
+  its reference, psi = atan2(sum p~ x r~, sum p~ . r~), and t = mean(r) - Rz(psi) mean(p):
+  the body's (x, y). It is exact when the feet sit rigidly on their reference footholds.
+
+With fewer than 3 stance feet the plane is undetermined: roll, pitch and height are then taken
+from `previous` (zero for the first call) and `plane_ok` is False.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+from kinematics.geometry import standing_angle
+
+if TYPE_CHECKING:
+    from kinematics.legs import LegKinematics, Rows
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class BodyEstimate:
+    """Body pose from the feet: x, y (m) and yaw (rad) in the reference foothold frame; height
+    (m) above the stance feet's plane; roll, pitch (rad) of the body relative to that plane."""
+
+    x: float
+    y: float
+    height: float
+    roll: float
+    pitch: float
+    yaw: float
+    plane_ok: bool = True
+
+    def as_array(self) -> Array:
+        """(x, y, height, roll, pitch, yaw)."""
+        return np.array((self.x, self.y, self.height, self.roll, self.pitch, self.yaw))
+
+
+ZERO_ESTIMATE = BodyEstimate(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+
+
+def heading_rotation(roll: float, pitch: float) -> Array:
+    """C_h = Ry(pitch) Rx(roll): body-frame vectors to the heading frame (3 x 3)."""
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    return np.array(((cp, sp * sr, sp * cr),
+                     (0.0, cr, -sr),
+                     (-sp, cp * sr, cp * cr)))
+
+
+def standing_angles(kin: LegKinematics) -> list[float]:
+    """Config-order joint angles of the default standing pose (`kinematics.geometry`)."""
+    q = [0.0] * kin.n_joints
+    for leg, kinds, index in zip(kin.legs, kin.kinds, kin.joint_index, strict=True):
+        for kind, j in zip(kinds, index, strict=True):
+            q[j] = standing_angle(leg, kind)
+    return q
+
+
+def reference_footholds(kin: LegKinematics) -> Array:
+    """(legs, 2) default reference footholds: the standing pose's feet, body at the origin."""
+    return kin.foot_positions(standing_angles(kin))[:, :2].copy()
+
+
+def estimate_from_feet(feet: Array, stance: npt.ArrayLike, reference_xy: Array,
+                       previous: BodyEstimate = ZERO_ESTIMATE) -> tuple[BodyEstimate, Array]:
+    """The estimate from (legs, 3) body-frame foot centres and a stance mask, plus the
+    (legs, 3) feet in the heading frame (what the force distribution uses)."""
+    mask = np.asarray(stance, dtype=bool)
+    sf = feet[mask]
+    if len(sf) >= 3:
+        x, y, z = sf[:, 0], sf[:, 1], sf[:, 2]
+        sxx, sxy, syy = x @ x, x @ y, y @ y
+        sx, sy, nn = x.sum(), y.sum(), float(len(sf))
+        normal = np.array(((sxx, sxy, sx), (sxy, syy, sy), (sx, sy, nn)))
+        rhs = np.array((x @ z, y @ z, z.sum()))
+        try:
+            a, b, _ = np.linalg.solve(normal, rhs)
+            plane_ok = True
+        except np.linalg.LinAlgError:  # collinear stance feet
+            plane_ok = False
+    else:
+        plane_ok = False
+    if plane_ok:
+        # u = (-a, -b, 1) / |.|: roll = atan2(u_y, u_z), pitch = atan2(-u_x, hypot(u_y, u_z))
+        roll = math.atan2(-b, 1.0)
+        pitch = math.atan2(a, math.hypot(b, 1.0))
+    else:
+        roll, pitch = previous.roll, previous.pitch
+    level = feet @ heading_rotation(roll, pitch).T
+    height = float(-level[mask, 2].mean()) if plane_ok else previous.height
+    # planar rigid fit of all feet to the reference footholds
+    p = level[:, :2]
+    pc, rc = p.mean(axis=0), reference_xy.mean(axis=0)
+    pt, rt = p - pc, reference_xy - rc
+    cross = float(pt[:, 0] @ rt[:, 1] - pt[:, 1] @ rt[:, 0])
+    dot = float((pt * rt).sum())
+    yaw = math.atan2(cross, dot)
+    cy, sy_ = math.cos(yaw), math.sin(yaw)
+    tx = rc[0] - (cy * pc[0] - sy_ * pc[1])
+    ty = rc[1] - (sy_ * pc[0] + cy * pc[1])
+    return BodyEstimate(float(tx), float(ty), height, roll, pitch, yaw, plane_ok), level
+
+
+class BodyEstimator:
+    """`estimate_from_feet` fed by forward kinematics, remembering the previous estimate."""
+
+    def __init__(self, kin: LegKinematics, reference_xy: Array | None = None) -> None:
+        self.kin = kin
+        self.reference_xy = (reference_footholds(kin) if reference_xy is None
+                             else np.asarray(reference_xy, dtype=np.float64).reshape(len(kin.legs), 2))
+        self.previous = ZERO_ESTIMATE
+
+    def step(self, joint_angles: npt.ArrayLike, stance: npt.ArrayLike
+             ) -> tuple[BodyEstimate, Array, Array, tuple[Rows, ...]]:
+        """(estimate, body-frame feet (legs, 3), heading-frame feet (legs, 3), each leg's foot
+        Jacobian rows from the same FK pass) at config-order joint angles."""
+        q = np.asarray(joint_angles, dtype=np.float64).tolist()
+        feet_t, jacs = self.kin.solve(q)
+        feet = np.array(feet_t, dtype=np.float64)
+        est, level = estimate_from_feet(feet, stance, self.reference_xy, self.previous)
+        self.previous = est
+        return est, feet, level, jacs
