@@ -611,11 +611,24 @@ class PostureConfig:
 
 
 @dataclass(frozen=True)
+class IkConfig:
+    """Inverse kinematics (`hlc/ik/`, seed section 5.7): the trained network file that
+    `robot3 ik train` writes and `robot3 ik eval` reads (hlc/ik/network.py)."""
+
+    weights: str = ""  # path of the network's JSON weights; "" = none
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.weights, str) and "\0" not in self.weights,
+                 "ik.weights must be a path string")
+
+
+@dataclass(frozen=True)
 class HlcConfig:
     """The HLC's controllers (one sub-section each)."""
 
     gait: GaitConfig = field(default_factory=GaitConfig)
     posture: PostureConfig = field(default_factory=PostureConfig)
+    ik: IkConfig = field(default_factory=IkConfig)
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "log": ("tools.log_cmd", "inspect, check, export, plot and merge MCAP logs"),
     "replay": ("tools.replay_cmd", "replay a recorded run into the LLC or the HLC"),
     "calibrate": ("tools.calibrate_cmd", "calibrate per-valve curves (on the simulator's test stand)"),
-    "ik": ("tools.later_cmd", "inverse kinematics tables and network"),
+    "ik": ("tools.ik_cmd", "inverse kinematics tables and network (train, eval)"),
     "hal": ("tools.later_cmd", "probe and exercise a HAL backend"),
 }
 

@@ -7,10 +7,6 @@ import argparse
 from tools.errors import UsageError
 
 OWNERS: dict[str, str] = {
-    "log": "issue 5 (MCAP logging and replay)",
-    "replay": "issue 5 (MCAP logging and replay)",
-    "calibrate": "issue 6 (the LLC's local control and valve curves)",
-    "ik": "issue 7 (the HLC: posture, inverse kinematics, gait)",
     "hal": "issue 8 (real DAQ and digital-I/O drivers)",
 }
 

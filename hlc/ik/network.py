@@ -1,0 +1,329 @@
+"""The single-hidden-layer inverse kinematics network of seed section 5.7, trained with numpy.
+
+Form (Eq. 55), per leg with N joints and H = 3 N hidden sigmoid neurons ("three of these
+neurons for each joint-space DOF"), inputs and outputs scaled to +-1 as the seed does:
+
+    s = (p_foot/d - c_in) / h_in                       (input scaling, c/h from the table's box)
+    net = W_I [s; 1]                                   (H x 4: the offsets are the 4th column)
+    y = W_O sig(net),  sig(x) = 1 / (1 + exp(-x))      (N x H, no output bias, as Eq. 55)
+    q = c_out + h_out * y                              (output rescaling to joint angles)
+
+Folding the scalings into the weight layers gives exactly Eq. (55) (plus the constant rescale
+offset c_out). Its derivative, Eq. (56)-(58), is the approximate pseudoinverse
+
+    J* = dq/dp = diag(h_out) W_O DSIG(net) W_I' diag(1 / h_in)   (N x 3, rad/m)
+
+with W_I' the first three columns of W_I. `IKNetwork.forward` / `pinv` evaluate both for one
+point or a batch.
+
+Training (`train`): Levenberg-Marquardt on all table points (a deterministic seed picks the
+best of a few random starts, `starts`, then polishes it). The seed fitted the joint angles by
+back-propagation; here the residual per point is the joint error weighted by the table's own
+foot Jacobian, J_i h_out (y - y_i) in mm (the linearised foot error, what the robot feels),
+plus `joint_weight` times the scaled joint error (which keeps the null-space motion on the
+minimum strain energy solution). `joint_weight` alone (`foot_weight = 0`) is the seed's pure
+joint-angle fit. `neurons_per_joint` other than 3 is an option beyond the seed's form.
+
+File (`save` / `load`): JSON `{"format": "robot3-ik-network", "version": 1, "legs": {leg:
+{...}}, "meta": {...}}`; `load` checks every field (shapes, finiteness, the leg's joint kinds)
+and raises `NetworkFileError` naming the file and the problem. The config key `hlc.ik.weights`
+names the file ("" = none).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from hlc.ik.tables import IKTable
+
+Array = npt.NDArray[np.float64]
+FORMAT = "robot3-ik-network"
+VERSION = 1
+SEED_NEURONS_PER_JOINT = 3
+
+
+class NetworkFileError(ValueError):
+    """A network file that cannot be used (named, with the reason)."""
+
+
+def sig(x: Array) -> Array:
+    return np.asarray(0.5 * (1.0 + np.tanh(0.5 * x)), dtype=np.float64)  # = 1/(1+exp(-x)), no overflow
+
+
+@dataclass(frozen=True)
+class IKNetwork:
+    leg: str
+    kinds: tuple[str, ...]
+    w_in: Array  # (H, 4), on scaled inputs
+    w_out: Array  # (N, H), to scaled outputs
+    in_centre: Array  # (3,) m
+    in_half: Array  # (3,) m
+    out_centre: Array  # (N,) rad
+    out_half: Array  # (N,) rad
+
+    @property
+    def n(self) -> int:
+        return len(self.kinds)
+
+    @property
+    def hidden(self) -> int:
+        return int(self.w_in.shape[0])
+
+    def _net(self, p: npt.ArrayLike) -> tuple[Array, bool]:
+        p = np.asarray(p, dtype=np.float64)
+        one = p.ndim == 1
+        s = (np.atleast_2d(p) - self.in_centre) / self.in_half
+        return s @ self.w_in[:, :3].T + self.w_in[:, 3], one
+
+    def forward(self, p: npt.ArrayLike) -> Array:
+        """Joint angles (N,) for a foot position (3,), or (P, N) for (P, 3) (Eq. 55)."""
+        net, one = self._net(p)
+        q = self.out_centre + self.out_half * (sig(net) @ self.w_out.T)
+        return q[0] if one else q
+
+    def pinv(self, p: npt.ArrayLike) -> Array:
+        """The approximate pseudoinverse J* = dq/dp (N, 3) at a desired foot position, or
+        (P, N, 3) for (P, 3) (Eq. 58)."""
+        net, one = self._net(p)
+        s = sig(net)
+        ds = s * (1.0 - s)  # dsig, the diagonal of DSIG (Eq. 57)
+        wi = self.w_in[:, :3] / self.in_half  # W_I' with the input scaling folded in
+        js = np.einsum("jh,ph,hk->pjk", self.w_out, ds, wi) * self.out_half[None, :, None]
+        return np.asarray(js[0] if one else js, dtype=np.float64)
+
+    def velocity(self, p: npt.ArrayLike, pdot: npt.ArrayLike) -> Array:
+        """Joint rates for a desired foot velocity (Eq. 56)."""
+        return np.asarray(self.pinv(p) @ np.asarray(pdot, dtype=np.float64), dtype=np.float64)
+
+    # ---- file form ---------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {"kinds": list(self.kinds), "hidden": self.hidden,
+                "w_in": self.w_in.tolist(), "w_out": self.w_out.tolist(),
+                "in_centre_m": self.in_centre.tolist(), "in_half_m": self.in_half.tolist(),
+                "out_centre_rad": self.out_centre.tolist(), "out_half_rad": self.out_half.tolist()}
+
+    @classmethod
+    def from_dict(cls, leg: str, d: Any) -> IKNetwork:
+        """Checked: raises ValueError naming the first bad field."""
+        if not isinstance(d, dict):
+            raise ValueError(f"leg {leg}: expected an object")
+        kinds = d.get("kinds")
+        if not isinstance(kinds, list) or not kinds or not all(isinstance(k, str) for k in kinds):
+            raise ValueError(f"leg {leg}: 'kinds' must be a non-empty list of joint kinds")
+        n = len(kinds)
+        hidden = d.get("hidden")
+        if not isinstance(hidden, int) or isinstance(hidden, bool) or not 1 <= hidden <= 1000:
+            raise ValueError(f"leg {leg}: 'hidden' must be an integer 1..1000")
+
+        def arr(key: str, shape: tuple[int, ...], positive: bool = False) -> Array:
+            if key not in d:
+                raise ValueError(f"leg {leg}: missing '{key}'")
+            try:
+                a = np.array(d[key], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"leg {leg}: '{key}' must be numbers of shape {shape}") from None
+            if a.shape != shape:
+                raise ValueError(f"leg {leg}: '{key}' has shape {a.shape}, expected {shape}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"leg {leg}: '{key}' has non-finite values")
+            if positive and not np.all(a > 0):
+                raise ValueError(f"leg {leg}: '{key}' must be > 0")
+            return a
+
+        return cls(leg=leg, kinds=tuple(kinds), w_in=arr("w_in", (hidden, 4)),
+                   w_out=arr("w_out", (n, hidden)),
+                   in_centre=arr("in_centre_m", (3,)), in_half=arr("in_half_m", (3,), True),
+                   out_centre=arr("out_centre_rad", (n,)), out_half=arr("out_half_rad", (n,), True))
+
+    def mirrored(self, leg: str) -> IKNetwork:
+        """The network of the mirror-image leg (y -> -y; joint angles mean the same motion on
+        both sides, `kinematics.geometry.joint_axis`)."""
+        w_in = self.w_in.copy()
+        w_in[:, 1] *= -1.0
+        c = self.in_centre.copy()
+        c[1] *= -1.0
+        return IKNetwork(leg, self.kinds, w_in, self.w_out.copy(), c, self.in_half.copy(),
+                         self.out_centre.copy(), self.out_half.copy())
+
+
+def save(nets: dict[str, IKNetwork], path: str | Path, meta: dict[str, Any] | None = None) -> None:
+    doc = {"format": FORMAT, "version": VERSION, "meta": meta or {},
+           "legs": {leg: net.to_dict() for leg, net in nets.items()}}
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=1) + "\n")
+    tmp.replace(p)
+
+
+def load(path: str | Path, expect_kinds: dict[str, tuple[str, ...]] | None = None) -> dict[str, IKNetwork]:
+    """The networks of a file `save` wrote; with `expect_kinds` (leg -> joint kinds, e.g. from
+    `LegKinematics`), every leg must be present with those joints. Raises NetworkFileError."""
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise NetworkFileError(f"IK network file {p}: not found (run `robot3 ik train`)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise NetworkFileError(f"IK network file {p}: cannot read: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise NetworkFileError(f"IK network file {p}: not JSON ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise NetworkFileError(f"IK network file {p}: not a {FORMAT} file")
+    if doc.get("version") != VERSION:
+        raise NetworkFileError(f"IK network file {p}: version {doc.get('version')!r}, "
+                               f"this code reads {VERSION}")
+    legs = doc.get("legs")
+    if not isinstance(legs, dict) or not legs:
+        raise NetworkFileError(f"IK network file {p}: 'legs' must be a non-empty object")
+    out: dict[str, IKNetwork] = {}
+    for leg, d in legs.items():
+        try:
+            out[leg] = IKNetwork.from_dict(leg, d)
+        except ValueError as exc:
+            raise NetworkFileError(f"IK network file {p}: {exc}") from None
+    if expect_kinds is not None:
+        for leg, kinds in expect_kinds.items():
+            if leg not in out:
+                raise NetworkFileError(f"IK network file {p}: no network for leg {leg}")
+            if out[leg].kinds != tuple(kinds):
+                raise NetworkFileError(f"IK network file {p}: leg {leg} has joints {out[leg].kinds}, "
+                                       f"the config's are {tuple(kinds)}")
+    return out
+
+
+# ---- training --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrainResult:
+    net: IKNetwork
+    iterations: int
+    rms_start: float  # rms residual (see `train`) before and after
+    rms_end: float
+
+
+def _scales(table: IKTable) -> tuple[Array, Array, Array, Array]:
+    lo, hi = table.box.lo, table.box.hi
+    qlo, qhi = table.q.min(axis=0), table.q.max(axis=0)
+    qh = np.maximum((qhi - qlo) / 2.0, 1e-3)
+    return (lo + hi) / 2.0, (hi - lo) / 2.0, (qlo + qhi) / 2.0, qh
+
+
+def train(table: IKTable, *, neurons_per_joint: int = SEED_NEURONS_PER_JOINT, iterations: int = 300,
+          starts: int = 4, start_iterations: int = 30, seed: int = 1, foot_weight: float = 1.0,
+          joint_weight: float = 1.0, max_points: int | None = None,
+          progress: Callable[[int, int | None], None] | None = None) -> TrainResult:
+    """Fit Eq. (55) to a table (see the module doc); deterministic for a given `seed`."""
+    if len(table.p) < 8:
+        raise ValueError(f"{table.leg}: table has {len(table.p)} points, too few to train on")
+    rng = np.random.default_rng(seed)
+    c_in, h_in, c_out, h_out = _scales(table)
+    idx = np.arange(len(table.p))
+    if max_points is not None and len(idx) > max_points:
+        idx = np.sort(rng.choice(idx, max_points, replace=False))
+    x = np.hstack([(table.p[idx] - c_in) / h_in, np.ones((len(idx), 1))])  # (P, 4)
+    yt = (table.q[idx] - c_out) / h_out  # (P, N)
+    n = table.n
+    h = neurons_per_joint * n
+    # A_i: residual rows per point, applied to (y - yt): foot rows (mm) and joint rows
+    rows = []
+    if foot_weight > 0:
+        rows.append(foot_weight * 1e3 * table.jac[idx] * h_out[None, None, :])
+    if joint_weight > 0:
+        rows.append(np.broadcast_to(joint_weight * np.eye(n), (len(idx), n, n)))
+    if not rows:
+        raise ValueError("foot_weight and joint_weight cannot both be 0")
+    a = np.concatenate(rows, axis=1)  # (P, R, N)
+    total = starts * start_iterations + iterations
+    count = [0]
+
+    def tick() -> None:
+        count[0] += 1
+        if progress is not None:
+            progress(count[0], total)
+
+    best: tuple[float, Array, Array] | None = None
+    for _ in range(starts):
+        w_in = np.hstack([rng.normal(0.0, 1.5, (h, 3)), rng.normal(0.0, 0.5, (h, 1))])
+        w_out = _best_output(x, yt, a, w_in)
+        w_in, w_out, cost = _lm(x, yt, a, w_in, w_out, start_iterations, tick)
+        if best is None or cost < best[0]:
+            best = (cost, w_in, w_out)
+    assert best is not None
+    cost0 = best[0]
+    w_in, w_out, cost = _lm(x, yt, a, best[1], best[2], iterations, tick)
+    net = IKNetwork(table.leg, table.kinds, w_in, w_out, c_in, h_in, c_out, h_out)
+    rr = a.shape[0] * a.shape[1]
+    return TrainResult(net, total, math.sqrt(cost0 / rr), math.sqrt(cost / rr))
+
+
+def _best_output(x: Array, yt: Array, a: Array, w_in: Array) -> Array:
+    """W_O minimising the residual for fixed W_I (linear least squares)."""
+    s = sig(x @ w_in.T)  # (P, H)
+    n, h = yt.shape[1], s.shape[1]
+    # r_p = A_p (W_O s_p - yt_p): linear in vec(W_O) (row-major: index j*H + h)
+    m = np.einsum("prj,ph->prjh", a, s).reshape(-1, n * h)
+    rhs = np.einsum("prj,pj->pr", a, yt).reshape(-1)
+    sol = np.linalg.lstsq(m, rhs, rcond=None)[0]
+    return np.asarray(sol.reshape(n, h), dtype=np.float64)
+
+
+def _residual(x: Array, yt: Array, a: Array, w_in: Array, w_out: Array) -> Array:
+    y = sig(x @ w_in.T) @ w_out.T
+    return np.asarray(np.einsum("prj,pj->pr", a, y - yt), dtype=np.float64)
+
+
+def _lm(x: Array, yt: Array, a: Array, w_in: Array, w_out: Array, iterations: int,
+        tick: Callable[[], None], chunk: int = 4096) -> tuple[Array, Array, float]:
+    h, n = w_in.shape[0], w_out.shape[0]
+    n_in = h * 4
+    n_theta = n_in + n * h
+    r = _residual(x, yt, a, w_in, w_out)
+    cost = float(np.sum(r * r))
+    mu = 1e-3
+    rel = 1.0
+    for _ in range(iterations):
+        tick()
+        jtj = np.zeros((n_theta, n_theta))
+        jtr = np.zeros(n_theta)
+        for lo in range(0, len(x), chunk):
+            xc, ac = x[lo:lo + chunk], a[lo:lo + chunk]
+            s = sig(xc @ w_in.T)
+            ds = s * (1.0 - s)
+            # dy_j/dW_I[h,k] = W_O[j,h] ds_h x_k ; dy_j/dW_O[j',h] = delta_jj' s_h
+            g_in = np.einsum("jh,ph,pk->pjhk", w_out, ds, xc).reshape(len(xc), n, n_in)
+            g_out = np.einsum("jl,ph->pjlh", np.eye(n), s).reshape(len(xc), n, n * h)
+            g = np.concatenate([g_in, g_out], axis=2)  # (P, N, theta)
+            jr = np.einsum("prj,pjt->prt", ac, g).reshape(-1, n_theta)
+            jtj += jr.T @ jr
+            jtr += jr.T @ r[lo:lo + chunk].reshape(-1)
+        diag = np.diag(jtj).copy()
+        improved = False
+        for _ in range(12):
+            try:
+                step = np.linalg.solve(jtj + mu * np.diag(diag + 1e-12 * (1.0 + diag.max())), -jtr)
+            except np.linalg.LinAlgError:
+                mu *= 10.0
+                continue
+            wi = w_in + step[:n_in].reshape(h, 4)
+            wo = w_out + step[n_in:].reshape(n, h)
+            r_new = _residual(x, yt, a, wi, wo)
+            c_new = float(np.sum(r_new * r_new))
+            if c_new < cost:
+                w_in, w_out, r, improved = wi, wo, r_new, True
+                rel = (cost - c_new) / cost
+                cost = c_new
+                mu = max(mu / 3.0, 1e-12)
+                break
+            mu *= 4.0
+        if not improved or rel < 1e-10:
+            break
+    return w_in, w_out, cost

@@ -1,0 +1,173 @@
+"""hlc.ik.tables / hlc.ik.network / `robot3 ik`: the section 5.7 network (issue 7). Tiny grids."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from config import load_config
+from hlc.ik import network, tables
+from hlc.ik.network import IKNetwork, NetworkFileError
+from hlc.ik.strain_energy import leg_models, mmp
+from tools.cli import main
+
+CFG = load_config()
+LEGS = leg_models(CFG.robot)
+
+
+def _small_box(leg_name: str, half: tuple[float, float, float] = (0.04, 0.04, 0.02)) -> tables.WorkspaceBox:
+    c = tables.standing_foot(LEGS[leg_name])
+    return tables.WorkspaceBox((float(c[0]), float(c[1]), float(c[2])), half)
+
+
+@pytest.fixture(scope="module")
+def small_table() -> tables.IKTable:
+    return tables.build_table(LEGS["L1"], 0.02, box=_small_box("L1"))
+
+
+@pytest.fixture(scope="module")
+def trained(small_table: tables.IKTable) -> network.TrainResult:
+    return network.train(small_table, iterations=40, starts=2, start_iterations=5, seed=3)
+
+
+def _random_net(leg: str = "L1", seed: int = 0) -> IKNetwork:
+    rng = np.random.default_rng(seed)
+    n = LEGS[leg].n
+    return IKNetwork(leg, LEGS[leg].kinds, rng.normal(0, 1, (3 * n, 4)), rng.normal(0, 1, (n, 3 * n)),
+                     np.array([0.2, 0.18, -0.2]), np.array([0.14, 0.14, 0.07]),
+                     LEGS[leg].q_mr, (LEGS[leg].upper - LEGS[leg].lower) / 2)
+
+
+def test_table_points_are_minimum_strain_energy_solutions_in_range(small_table: tables.IKTable) -> None:
+    t = small_table
+    assert t.grid_points == 5 * 5 * 3 and len(t.p) + t.out_of_range + t.unreachable == t.grid_points
+    assert len(t.p) > 40
+    leg = LEGS["L1"]
+    assert np.all(t.q >= leg.lower - 1e-12) and np.all(t.q <= leg.upper + 1e-12)
+    for i in (0, len(t.p) // 2, len(t.p) - 1):  # continuation = MMP from q_mr (the primary locus)
+        assert np.linalg.norm(leg.fk(t.q[i]) - t.p[i]) < 1e-6
+        assert np.max(np.abs(mmp(leg, t.p[i]).q - t.q[i])) < 1e-6
+
+
+def test_table_cache_round_trips(small_table: tables.IKTable, tmp_path: Path) -> None:
+    path = tmp_path / "t.npz"
+    tables.save([small_table], path)
+    back = tables.load(path)["L1"]
+    assert np.array_equal(back.q, small_table.q) and np.array_equal(back.p, small_table.p)
+    assert back.kinds == small_table.kinds and back.out_of_range == small_table.out_of_range
+
+
+def test_network_file_round_trips(tmp_path: Path) -> None:
+    nets = {"L1": _random_net("L1"), "L2": _random_net("L2", 1)}
+    path = tmp_path / "w.json"
+    network.save(nets, path, {"note": "x"})
+    back = network.load(path, {"L1": LEGS["L1"].kinds, "L2": LEGS["L2"].kinds})
+    p = np.array([[0.21, 0.17, -0.19], [0.25, 0.2, -0.22]])
+    for leg in nets:
+        assert np.array_equal(back[leg].forward(p), nets[leg].forward(p))
+        assert back[leg].kinds == nets[leg].kinds
+
+
+@pytest.mark.parametrize(("mutate", "words"), [
+    (lambda d: d.update(format="other"), "not a robot3-ik-network"),
+    (lambda d: d.update(version=99), "version 99"),
+    (lambda d: d["legs"]["L1"].update(w_in=[[1.0, 2.0]]), "'w_in' has shape"),
+    (lambda d: d["legs"]["L1"].update(w_out="abc"), "'w_out'"),
+    (lambda d: d["legs"]["L1"].pop("in_half_m"), "missing 'in_half_m'"),
+    (lambda d: d["legs"]["L1"].update(in_half_m=[0.1, 0.0, 0.1]), "'in_half_m' must be > 0"),
+    (lambda d: d["legs"]["L1"]["w_in"][0].__setitem__(0, float("nan")), "non-finite"),
+])
+def test_bad_network_files_are_refused_with_clear_errors(tmp_path: Path, mutate: object, words: str) -> None:
+    path = tmp_path / "w.json"
+    network.save({"L1": _random_net()}, path)
+    doc = json.loads(path.read_text())
+    mutate(doc)  # type: ignore[operator]
+    path.write_text(json.dumps(doc))
+    with pytest.raises(NetworkFileError, match=str(path).replace("\\", "\\\\")) as exc:
+        network.load(path)
+    assert words in str(exc.value)
+
+
+def test_missing_leg_wrong_joints_and_non_json_are_refused(tmp_path: Path) -> None:
+    path = tmp_path / "w.json"
+    network.save({"L1": _random_net()}, path)
+    with pytest.raises(NetworkFileError, match="no network for leg L2"):
+        network.load(path, {"L1": LEGS["L1"].kinds, "L2": LEGS["L2"].kinds})
+    with pytest.raises(NetworkFileError, match="leg L1 has joints"):
+        network.load(path, {"L1": LEGS["L2"].kinds})
+    path.write_text("{not json")
+    with pytest.raises(NetworkFileError, match="not JSON"):
+        network.load(path)
+    with pytest.raises(NetworkFileError, match="not found"):
+        network.load(tmp_path / "none.json")
+
+
+def test_analytic_pseudoinverse_equals_finite_differences() -> None:
+    net = _random_net()
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        p = np.array([0.2, 0.18, -0.2]) + rng.uniform(-0.1, 0.1, 3)
+        h = 1e-6
+        fd = np.stack([(net.forward(p + e) - net.forward(p - e)) / (2 * h) for e in np.eye(3) * h], axis=1)
+        assert np.allclose(net.pinv(p), fd, rtol=1e-6, atol=1e-6)
+    batch = np.array([0.2, 0.18, -0.2]) + rng.uniform(-0.1, 0.1, (4, 3))
+    assert np.allclose(net.pinv(batch)[2], net.pinv(batch[2]))
+    assert np.allclose(net.velocity(batch[1], [1.0, 0, 0]), net.pinv(batch[1])[:, 0])
+
+
+def test_mirrored_network_mirrors_the_foot() -> None:
+    net = _random_net("L1")
+    r = net.mirrored("R1")
+    p = np.array([0.22, 0.18, -0.2])
+    assert np.allclose(r.forward(p * [1, -1, 1]), net.forward(p))
+
+
+def test_training_reduces_the_error_and_jjstar_is_near_identity(small_table: tables.IKTable,
+                                                                trained: network.TrainResult) -> None:
+    assert trained.rms_end < trained.rms_start
+    leg, net = LEGS["L1"], trained.net
+    start = network.train(small_table, iterations=1, starts=1, start_iterations=1, seed=3).net
+    def med(n: IKNetwork) -> float:
+        q = n.forward(small_table.p)
+        e = [np.linalg.norm(leg.fk(a) - b) for a, b in zip(q, small_table.p, strict=True)]
+        return float(np.median(e))
+    assert med(net) < med(start)
+    assert med(net) < 2e-3  # 2 mm on the small box after a short run
+    for i in (len(small_table.p) // 3, len(small_table.p) // 2):
+        p = small_table.p[i]
+        jj = leg.jacobian(net.forward(p)) @ net.pinv(p)
+        assert np.linalg.norm(jj - np.eye(3), ord=2) < 0.5  # the seed: ~0.3 (Eq. 59)
+
+
+def test_ik_train_and_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                               monkeypatch: pytest.MonkeyPatch) -> None:
+    # a tiny workspace so the whole command runs in seconds
+    monkeypatch.setattr(tables, "HALF_XY_M", 0.03)
+    monkeypatch.setattr(tables, "HALF_Z_M", 0.015)
+    out = tmp_path / "w.json"
+    assert main(["ik", "train", "--out", str(out), "--spacing-mm", "15", "--iterations", "5",
+                 "--legs", "L1,R1", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["out"] == str(out) and s["legs"]["R1"] == {"mirrored_from": "L1"}
+    assert set(network.load(out)) == {"L1", "R1"}
+    assert main(["ik", "eval", "--weights", str(out), "--json"]) == 0
+    e = json.loads(capsys.readouterr().out)
+    for key in ("median_error_mm", "max_error_mm", "circle_max_z_error_mm", "square_max_z_error_mm",
+                "jjstar_minus_i_median", "jjstar_minus_i_max"):
+        assert isinstance(e[key], float) and np.isfinite(e[key])
+    assert e["held_out_points"] > 0 and set(e["legs"]) == {"L1", "R1"}
+    # config key names the weights
+    assert main(["ik", "eval", "--set", f"hlc.ik.weights={out}", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["median_error_mm"] == e["median_error_mm"]
+
+
+def test_ik_eval_refuses_missing_and_bad_weights(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["ik", "eval", "--json"]) == 2
+    assert "hlc.ik.weights" in capsys.readouterr().err
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "robot3-ik-network", "version": 7}')
+    assert main(["ik", "eval", "--weights", str(bad)]) == 2
+    assert "version 7" in capsys.readouterr().err
