@@ -24,10 +24,16 @@ def _require(ok: bool, reason: str) -> None:
 class AdcConfig:
     channels: int = 42
     bits: int = 12
+    # how far each pot's electrical travel reaches beyond its joint's mechanical range, at
+    # each end (rad): with 0 a joint resting on a stop reads the rail, which the LLC cannot
+    # tell from a broken lead or a saturated channel
+    pot_margin_rad: float = 0.0
 
     def __post_init__(self) -> None:
         _require(1 <= self.channels <= 64, f"adc.channels must be 1..64, got {self.channels}")
         _require(8 <= self.bits <= 24, f"adc.bits must be 8..24, got {self.bits}")
+        _require(math.isfinite(self.pot_margin_rad) and 0.0 <= self.pot_margin_rad <= 0.5,
+                 f"adc.pot_margin_rad must be 0..0.5 rad, got {self.pot_margin_rad}")
 
     @property
     def max_count(self) -> int:
@@ -89,10 +95,16 @@ class JointConfig:
             f"joint {self.name}: extensor and flexor valves must differ",
         )
 
-    def angle_of_counts(self, counts: float, bits: int) -> float:
-        """The pot's reading in rad: 0 .. 2^bits - 1 counts span min_rad .. max_rad (lesson
-        7.3.2, pot travel = joint range; the simulator's sensors map the other way)."""
-        return self.min_rad + (self.max_rad - self.min_rad) * counts / ((1 << bits) - 1)
+    def pot_span(self, margin_rad: float = 0.0) -> tuple[float, float]:
+        """The angles the pot's 0 and full-scale counts read (rad): the joint range widened by
+        `margin_rad` (`robot.adc.pot_margin_rad`) at each end."""
+        return self.min_rad - margin_rad, self.max_rad + margin_rad
+
+    def angle_of_counts(self, counts: float, bits: int, margin_rad: float = 0.0) -> float:
+        """The pot's reading in rad: 0 .. 2^bits - 1 counts span `pot_span(margin_rad)` (lesson
+        7.3.2: pot travel = joint range, with margin 0; the simulator's sensors map the other way)."""
+        lo, hi = self.pot_span(margin_rad)
+        return lo + (hi - lo) * counts / ((1 << bits) - 1)
 
 
 # Counts per newton of foot force (fx, fy, fz in the leg frame), one row per gage (IPF, IPT,

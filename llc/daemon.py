@@ -460,7 +460,8 @@ class LlcLink:
     def _angle_now(self, joint: int) -> float:
         """Joint `joint`'s angle from its pot's latest count (the scheduler's raw samples)."""
         jc = self.cfg.robot.joints[joint]
-        return jc.angle_of_counts(self.loop.scheduler.raw[jc.pot_channel], self.cfg.robot.adc.bits)
+        adc = self.cfg.robot.adc
+        return jc.angle_of_counts(self.loop.scheduler.raw[jc.pot_channel], adc.bits, adc.pot_margin_rad)
 
     def _estop(self, message: cat.Estop) -> cat.TxnResult:
         """ESTOP engage: the scheduler stops every valve (from the next tick it starts, at the

@@ -135,6 +135,7 @@ class LlcRecorder(_Recorder):
         self._strain = [ch for leg in cfg.robot.legs for ch in leg.strain_channels]
         self._joint_cfg = joints
         self._bits = cfg.robot.adc.bits
+        self._pot_margin = cfg.robot.adc.pot_margin_rad
         self._valves = [(j.extensor_valve, j.flexor_valve) for j in joints]
         self._latest = [0] * cfg.robot.adc.channels  # counts carried over frames (a slot may skip one)
         self.frames = 0
@@ -151,7 +152,8 @@ class LlcRecorder(_Recorder):
             latest[ch] = raw
         pot = [latest[ch] for ch in self._pot]
         bits = self._bits
-        angle = [j.angle_of_counts(c, bits) for c, j in zip(pot, self._joint_cfg, strict=True)]
+        margin = self._pot_margin
+        angle = [j.angle_of_counts(c, bits, margin) for c, j in zip(pot, self._joint_cfg, strict=True)]
         duty = rec.duty
         ext = [duty[e] for e, _ in self._valves]
         flex = [duty[f] for _, f in self._valves]

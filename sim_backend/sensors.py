@@ -83,8 +83,9 @@ class Sensors:
         for j, joint in enumerate(cfg.robot.joints):
             ch = joint.pot_channel
             self.kind[ch], self.index[ch] = _POT, j
-            self.lo[ch] = joint.min_rad
-            self.gain[ch] = self.max_count / (joint.max_rad - joint.min_rad)
+            lo, hi = joint.pot_span(cfg.robot.adc.pot_margin_rad)
+            self.lo[ch] = lo
+            self.gain[ch] = self.max_count / (hi - lo)
             self.offset[ch] = sc.pot_offset_counts
         per_newton = self.mid / sc.strain_full_scale_n
         self.matrix: Array = per_newton * np.array(sc.strain_matrix, dtype=float)  # C, counts per N

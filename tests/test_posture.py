@@ -132,7 +132,7 @@ def test_active_set_matches_enumeration_of_active_sets(problem: tuple[np.ndarray
             if np.allclose(a @ x, b, atol=1e-10) and (x >= -1e-12).all():
                 best = min(best, 0.5 * float(((x - n_star) ** 2).sum()))
     e = 0.5 * float(((res.x - n_star) ** 2).sum())
-    assert e <= best + 1e-12
+    assert e <= best * (1 + 1e-9) + 1e-12  # equal to rounding (the KKT solves differ)
 
 
 def test_level_feet_reproduce_all_six_components() -> None:

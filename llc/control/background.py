@@ -167,8 +167,9 @@ class BackgroundKinematics:
         self.names = tuple(j.name for j in robot.joints)
         full = (1 << robot.adc.bits) - 1
         self._channels = np.array([j.pot_channel for j in robot.joints], dtype=np.intp)
-        self._min_rad = np.array([j.min_rad for j in robot.joints])
-        self._rad_per_count = np.array([(j.max_rad - j.min_rad) / full for j in robot.joints])
+        spans = [j.pot_span(robot.adc.pot_margin_rad) for j in robot.joints]
+        self._min_rad = np.array([lo for lo, _ in spans])
+        self._rad_per_count = np.array([(hi - lo) / full for lo, hi in spans])
         self._forces: tuple[float, ...] = self.feedforward.zero  # replaced whole (link thread)
         self._seq = 0
         self.published: KinematicsTable = self._compute(np.array(self.transmissions.mid_rad))

@@ -3,8 +3,9 @@
 Once per joint PWM period (inside the 125 us tick; real-time: no I/O, no allocation beyond
 floats and the returned tuple), for joint j:
 
-1. Pot -> angle. counts 0 .. 2^bits - 1 map linearly onto min_rad .. max_rad (as
-   `sim_backend.sensors` maps them, lesson 7.3.2: pot travel = joint range).
+1. Pot -> angle. counts 0 .. 2^bits - 1 map linearly onto the pot's span, the joint range
+   widened by `robot.adc.pot_margin_rad` at each end (`JointConfig.pot_span`; as
+   `sim_backend.sensors` maps them; margin 0: lesson 7.3.2's pot travel = joint range).
 2. Sensor check (latched faults, `FAULT_*`): a reading at a rail (<= `rail_counts` from 0 or
    from full scale: saturated channel, broken wiper or lead) or a change larger than
    `max_jump_rad` since the previous period (a pot slipping on its shaft) disables the joint
@@ -29,7 +30,7 @@ floats and the returned tuple), for joint j:
    reaching 0 at the limit; at or beyond the limit, torque toward it is dropped and a restoring
    torque `limit_stiffness` x overshoot is added. The limits are the config's range moved in by
    `limit_inset_rad` (default 0: with the pot spanning the range exactly, "beyond" reads as a
-   rail and faults first; an inset gives the restoring torque room to act).
+   rail and faults first; a pot margin or an inset gives the restoring torque room to act).
 6. Torque -> cylinder force F = tau / r(q), r = `moment_arm(j, q)` (m, positive; injected so the
    LLC does not depend on the simulator). F > 0 is the extensor's job, F <= 0 the flexor's
    (`sim_backend.pneumatics`: F = p_ext A_ext - p_flex A_flex).
@@ -127,6 +128,7 @@ class SpringLaw:
         max_stiffness: float = 1000.0,  # publish refuses K, B, |tau_ff| above these
         max_damping: float = 100.0,
         max_torque: float = 200.0,
+        pot_margin_rad: float = 0.0,  # `robot.adc.pot_margin_rad`: the pots read beyond the range
     ) -> None:
         _positive("supply_pa", supply_pa)
         _positive("pwm_hz", pwm_hz)
@@ -163,13 +165,16 @@ class SpringLaw:
             lo, hi = j.min_rad + limit_inset_rad, j.max_rad - limit_inset_rad
             if not lo < hi:
                 raise ValueError(f"joint {j.name}: limit_inset_rad {limit_inset_rad} leaves no range")
-            scale = (j.max_rad - j.min_rad) / full
+            pot_lo, pot_hi = j.pot_span(pot_margin_rad)
+            scale = (pot_hi - pot_lo) / full
             consts.append(_Joint(
-                j.pot_channel, j.min_rad, scale, full, j.extensor_valve, j.flexor_valve,
+                j.pot_channel, pot_lo, scale, full, j.extensor_valve, j.flexor_valve,
                 supply_pa * j.cylinder.extensor_area_m2, supply_pa * j.cylinder.flexor_area_m2,
                 lo, hi, min(limit_margin_rad, (hi - lo) / 4.0), max_jump_rad / scale,
             ))
         self._joints = tuple(consts)
+        # the joint's own range, widened by a rounding's worth (min + 1.0 (max - min) > max)
+        self._setpoint_range = tuple((j.min_rad - 1e-9, j.max_rad + 1e-9) for j in joints)
         n = len(consts)
         # Preallocated per-joint state. The link thread only replaces `_commands[j]` and calls
         # clear_faults; everything else belongs to the tick thread.
@@ -186,6 +191,7 @@ class SpringLaw:
     @classmethod
     def from_config(cls, cfg: Robot3Config, moment_arm: MomentArm, supply_pa: float,
                     curves: ValveCurves | None = None, **options: Any) -> SpringLaw:
+        options.setdefault("pot_margin_rad", cfg.robot.adc.pot_margin_rad)
         return cls(cfg.robot.joints, cfg.robot.adc.bits, cfg.llc.pwm_hz, supply_pa, moment_arm,
                    curves if curves is not None else ValveCurves(cfg.robot.valves),
                    **options)
@@ -203,9 +209,7 @@ class SpringLaw:
         name = f"joint {joint} ({self.names[joint]})"
         if mode not in (MODE_DISABLED, MODE_OPEN_LOOP, MODE_POSITION, MODE_POSITION_FF):
             raise ValueError(f"{name}: mode {mode!r} is not one of 0..3 {MODES}")
-        c = self._joints[joint]
-        lo = c.min_rad
-        hi = c.min_rad + c.rad_per_count * c.full
+        lo, hi = self._setpoint_range[joint]
         if q_set is None:
             q_set = (lo + hi) / 2.0
         cmd = JointCommand(

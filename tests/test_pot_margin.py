@@ -1,0 +1,66 @@
+"""`robot.adc.pot_margin_rad`: pots whose travel reaches beyond the joint's stops, so a joint
+resting on a stop reads inside the rails (issue 7's stand-up from rest needs it)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from config import load_config
+from llc.control.joint_law import FAULT_NONE, FAULT_RAIL_HIGH, MODE_POSITION, SpringLaw
+from sim_backend.sensors import Sensors
+
+MARGIN = 0.05
+CFG = load_config(None, [f"robot.adc.pot_margin_rad={MARGIN}"])
+PLAIN = load_config()
+
+
+def _arm(joint: int, q: float) -> float:
+    return 0.02
+
+
+def test_the_simulators_pots_and_the_llcs_mapping_agree() -> None:
+    sensors = Sensors.from_config(CFG)
+    forces = np.zeros((6, 3))
+    for jc in CFG.robot.joints[:6]:
+        for q in (jc.min_rad - MARGIN / 2, jc.min_rad, (jc.min_rad + jc.max_rad) / 2, jc.max_rad):
+            angles = np.array([(j.min_rad + j.max_rad) / 2 for j in CFG.robot.joints])
+            angles[CFG.robot.joints.index(jc)] = q
+            counts = sensors.analog(jc.pot_channel, angles, forces)
+            assert jc.angle_of_counts(counts, 12, MARGIN) == pytest.approx(q, abs=1e-9)
+            assert 0 < counts < 4095  # on and a little beyond its stops: inside the rails
+    jc = PLAIN.robot.joints[0]
+    assert jc.angle_of_counts(4095, 12) == pytest.approx(jc.max_rad)  # margin 0: as before
+
+
+@pytest.mark.parametrize("cfg, faults", [(PLAIN, True), (CFG, False)])
+def test_a_joint_on_its_stop_faults_only_without_a_margin(cfg, faults) -> None:  # type: ignore[no-untyped-def]
+    law = SpringLaw.from_config(cfg, _arm, cfg.sim.pneumatics.supply_pa)
+    jc = cfg.robot.joints[3]
+    raw = [2048] * cfg.robot.adc.channels
+    lo, hi = jc.pot_span(cfg.robot.adc.pot_margin_rad)
+    raw[jc.pot_channel] = round((jc.max_rad - lo) / (hi - lo) * 4095)  # resting on the upper stop
+    law.publish(3, MODE_POSITION, q_set=(jc.min_rad + jc.max_rad) / 2, stiffness=10.0)
+    duty = law.duty(3, 0, 0, raw)
+    if faults:
+        assert duty is None and law.faults[3] == FAULT_RAIL_HIGH
+    else:
+        assert duty is not None and law.faults[3] == FAULT_NONE
+        assert law.torque[3] < 0.0  # driven back off the stop, toward the set-point
+
+
+def test_beyond_a_limit_the_restoring_torque_acts_and_set_points_stay_in_the_range() -> None:
+    law = SpringLaw.from_config(CFG, _arm, CFG.sim.pneumatics.supply_pa)
+    jc = CFG.robot.joints[3]
+    lo, hi = jc.pot_span(MARGIN)
+    raw = [2048] * CFG.robot.adc.channels
+    raw[jc.pot_channel] = round((jc.max_rad + MARGIN / 2 - lo) / (hi - lo) * 4095)  # past the stop
+    law.publish(3, MODE_POSITION, q_set=jc.max_rad, stiffness=0.0)  # no spring: the limit alone
+    assert law.duty(3, 0, 0, raw) is not None
+    assert law.torque[3] == pytest.approx(-law.limit_stiffness * (law.q[3] - jc.max_rad))
+    assert law.torque[3] < 0.0
+    with pytest.raises(ValueError, match="q_set"):
+        law.publish(3, MODE_POSITION, q_set=jc.max_rad + MARGIN / 2)  # beyond the joint's range
+    assert math.isfinite(law.q[3])
