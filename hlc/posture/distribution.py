@@ -209,12 +209,11 @@ def push_directions(n: Array, xy: Array, c_star: Array, fx_fz: float, fy_fz: flo
         r = np.array((fx_fz, fy_fz)) - g @ cs
     else:
         r = np.array((fx_fz, fy_fz, mz_fz)) - g @ cs
-    gg = g @ g.T
-    try:
-        lam = np.linalg.solve(gg, r)
-    except np.linalg.LinAlgError:
-        lam = np.linalg.lstsq(gg, r, rcond=None)[0]
-    return (cs + g.T @ lam).reshape(d, 2)
+    # the least change of c from c* meeting g c = r: the minimum-norm solution of g delta = r,
+    # by least squares on g itself (the normal equations g g^T would square its condition
+    # number: a leg carrying a sliver of load made them lose the force rows at 1e-6)
+    delta = np.linalg.lstsq(g, r, rcond=None)[0]
+    return (cs + delta).reshape(d, 2)
 
 
 @dataclass(frozen=True, slots=True)
