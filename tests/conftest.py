@@ -1,0 +1,11 @@
+"""Test-wide settings. Hypothesis runs derandomized by default, so the README's test command
+(and CI) sees the same examples every run; `pytest --hypothesis-profile=explore` draws fresh
+random examples to look for new failures (run it when changing a property-tested core)."""
+
+from __future__ import annotations
+
+from hypothesis import settings
+
+settings.register_profile("default", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("default")
