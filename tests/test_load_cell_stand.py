@@ -129,10 +129,11 @@ def test_the_cli_merges_one_joints_tables_into_the_file(tmp_path: Path, monkeypa
     sets = [a for s in SETS for a in ("--set", s)]
     sets += ["--set", "calibration.settle_periods=24", "--set", "calibration.average_periods=4"]
     code = main(["calibrate", "valves", "--hal", "fake", "--joint", JOINT, "--out", str(out), "--yes",
-                 "--duty-step", "25", "--json", *sets])
+                 "--duty-step", "25", "--plot", str(tmp_path / "curves.png"), "--json", *sets])
     assert code == 0, capsys.readouterr().err
     report = json.loads(capsys.readouterr().out)
     assert report["joint"] == JOINT and report["hal"] == "fake"
+    assert (tmp_path / "curves.png").stat().st_size > 1000
     merged = ValveCurves.load(out)
     assert merged.curve(0).force(50.0) == pytest.approx(0.2)  # the other valve's table kept
     jc = next(j for j in CFG.robot.joints if j.name == JOINT)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +68,9 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] = {"out": str(out), "valve_variability": cfg.sim.valve_variability,
                                **result.summary()}
     if args.plot:
-        summary["plot"] = _plot(result, Path(args.plot))
+        summary["plot"] = _plot(result.grid, result.measured,
+                                "Valve curves on the simulator's test stand (joint held still, simple PWM)",
+                                Path(args.plot))
     report(summary, args.json, _print)
     return 0
 
@@ -93,7 +96,7 @@ def _print(s: dict[str, Any]) -> None:
     print("\n".join(lines))
 
 
-def _plot(result: Any, path: Path) -> str:
+def _plot(grid: Sequence[float], measured: Sequence[Sequence[float]], title: str, path: Path) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -102,15 +105,15 @@ def _plot(result: Any, path: Path) -> str:
     from llc.control.valve_curve import eq20
 
     fig, ax = plt.subplots(figsize=(9, 5.5))
-    grid = list(result.grid)
-    for k, forces in enumerate(result.measured):
+    grid = list(grid)
+    for k, forces in enumerate(measured):
         ax.plot(grid, forces, color="tab:blue", alpha=0.35, linewidth=0.8,
                 label="measured, one line per valve" if k == 0 else None)
     ax.plot(grid, [max(0.0, eq20(d)) for d in grid], color="black", linewidth=2.0,
             label="seed Eq. (20)")
     ax.set_xlabel("commanded duty cycle (%)")
     ax.set_ylabel("steady force F / F_max")
-    ax.set_title("Valve curves on the simulator's test stand (joint held still, simple PWM)")
+    ax.set_title(title)
     ax.set_xlim(0, 100)
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
@@ -173,6 +176,10 @@ def _run_load_cell(cfg: Robot3Config, args: argparse.Namespace, out: Path) -> in
                    for side, v, forces in (("extensor", got.extensor_valve, got.extensor),
                                            ("flexor", got.flexor_valve, got.flexor))},
     }
+    if args.plot:
+        summary["plot"] = _plot(duties, [got.extensor, got.flexor],
+                                f"Valve curves of {args.joint} through HAL {args.hal} (load cell)",
+                                Path(args.plot))
     report(summary, args.json, _print_load_cell)
     return 0
 
