@@ -72,6 +72,7 @@ class Transmissions:
         self._two_k = 2.0 * k
         self._x0: Array = self.margin_m - self.l_min_m
         self._crank_k: Array = self.crank_m * k
+        self._scratch: Array = self.mid_rad.copy()  # moment_arm_at's angles
 
     @staticmethod
     def _l(theta: Array) -> Array:
@@ -97,6 +98,16 @@ class Transmissions:
         ell = np.sqrt(self._k2_plus_1 - self._two_k * np.cos(th))
         x = self.crank_m * ell + self._x0
         return x, self._crank_k * np.sin(th) / ell
+
+    def moment_arm_at(self, joint: int, angle: float) -> float:
+        """r of joint `joint` at `angle` (m), the others at mid-range: `geometry`'s value bit for
+        bit (a `SpringLaw` moment arm for tools and studies that run the law on the plant's own
+        linkage; one vectorised evaluation per call, a few µs, so not for the LLC's tick, which
+        reads `llc.control.background`'s table). Not thread-safe: one scratch vector."""
+        q = self._scratch
+        q[:] = self.mid_rad
+        q[joint] = angle
+        return float(self.geometry(q)[1][joint])
 
     def moment_arm_and_slope(self, q: Array) -> tuple[Array, Array]:
         """(r, dr/dq) per joint, one pass of the trigonometry; r is `geometry`'s, bit for bit.

@@ -29,8 +29,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from config.schema import PulseScheme, Robot3Config
 from llc.clock import VirtualClock
 from llc.control.filters import DEFAULT_POLE_RAD_S, DEFAULT_ZERO_RAD_S, LeadCompensator
@@ -111,14 +109,8 @@ def step_response(cfg: Robot3Config, setup: StepSetup | None = None, curves: Val
         raise ValueError(f"no joint {setup.joint!r} (one of {', '.join(names)})")
     target = names.index(setup.joint)
     hal = SimHal(cfg)
-    tr = hal.pneumatics.transmissions
-    qv = np.array(tr.mid_rad, dtype=float)
-
-    def moment_arm(j: int, q: float) -> float:
-        qv[j] = q
-        return float(tr.geometry(qv)[1][j])
-
-    law = SpringLaw.from_config(cfg, moment_arm, cfg.sim.pneumatics.supply_pa, curves)
+    law = SpringLaw.from_config(cfg, hal.pneumatics.transmissions.moment_arm_at,
+                                cfg.sim.pneumatics.supply_pa, curves)
     if setup.lead is not None:
         lead = LeadCompensator(cfg.llc.pwm_hz, len(names))
         lead.configure(target, *setup.lead)

@@ -165,3 +165,15 @@ def test_linkage_slope_is_the_derivative_of_the_moment_arm() -> None:
         inside = (q > LO + h) & (q < HI - h)
         np.testing.assert_allclose(slope[inside], fd[inside], rtol=0, atol=1e-8)
         assert np.all(slope[(q < LO) | (q > HI)] == 0.0)
+
+
+def test_moment_arm_at_is_the_linkage_geometry_bit_for_bit() -> None:
+    from config import load_config
+    from kinematics.linkage import Transmissions
+
+    cfg = load_config()
+    tr = Transmissions(cfg.robot.joints, cfg.sim.pneumatics.stroke_margin)
+    rng = np.random.default_rng(3)
+    q = rng.uniform(tr.min_rad, tr.max_rad)
+    arms = tr.geometry(q)[1]
+    assert [tr.moment_arm_at(j, float(q[j])) for j in range(len(q))] == arms.tolist()

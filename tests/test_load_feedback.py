@@ -237,14 +237,7 @@ def _pushed_front_foot(gain: float, seconds: float = 1.0) -> tuple[float, float,
     femur pushed up), L1's true foot force up the leg N)."""
     cfg = load_config(None, ["sim.suspended=true", "sim.terrain_steps=[[0.15, 0.195]]"])
     hal = SimHal(cfg)
-    tr = hal.pneumatics.transmissions
-    qv = np.array(tr.mid_rad, dtype=float)
-
-    def moment_arm(j: int, q: float) -> float:
-        qv[j] = q
-        return float(tr.geometry(qv)[1][j])
-
-    law = SpringLaw.from_config(cfg, moment_arm, cfg.sim.pneumatics.supply_pa)
+    law = SpringLaw.from_config(cfg, hal.pneumatics.transmissions.moment_arm_at, cfg.sim.pneumatics.supply_pa)
     hook = LegLoadFeedback.from_config(cfg)
     law.load_feedback = hook
     k = NAMES.index("L1.ctf")
