@@ -12,7 +12,7 @@ import pytest
 
 from config import load_config
 from config.schema import Robot3Config
-from hal.base import Capabilities, Hal
+from hal.null import NullHal
 from llc.clock import VirtualClock
 from llc.control.valve_curve import TableCurve, ValveCurves
 from llc.load_cell_stand import LoadCellStand, StandError
@@ -25,7 +25,7 @@ CFG = load_config(None, SETS)
 JOINT = "L2.ctf"
 
 
-class FakeCylinderHal(Hal):
+class FakeCylinderHal(NullHal):
     """One joint's cylinder on a fixture: each chamber's pressure (fraction of supply) moves
     toward 1 while its valve is energized and toward 0 while not (time constant `tau_ticks`,
     60 ms), so the steady mean pressure is the energized fraction of the period; the load
@@ -38,7 +38,7 @@ class FakeCylinderHal(Hal):
 
     def __init__(self, cfg: Robot3Config, joint: str, tau_ticks: float = 480.0,
                  amplifier_tau_ticks: float = 127.0) -> None:
-        super().__init__()
+        super().__init__(cfg.robot.adc.channels, cfg.robot.adc.bits, cfg.robot.valves)
         jc = next(j for j in cfg.robot.joints if j.name == joint)
         self.ext_bit, self.flex_bit = 1 << jc.extensor_valve, 1 << jc.flexor_valve
         p = cfg.sim.pneumatics.supply_pa
@@ -49,23 +49,10 @@ class FakeCylinderHal(Hal):
         self.beta = 1.0 / amplifier_tau_ticks
         self.p_ext = self.p_flex = self.cell = 0.0
         self.masks: list[int] = []
-        self._caps = Capabilities(analog_channels=cfg.robot.adc.channels, adc_bits=12, digital_outputs=48,
-                                  max_tick_hz=1_000_000, max_channels_per_slot=cfg.robot.adc.channels,
-                                  samples_all_channels_each_tick=True, has_hardware_safe_state=False)
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> Self:
         return cls(cfg, JOINT)
-
-    @property
-    def capabilities(self) -> Capabilities:
-        return self._caps
-
-    def _do_open(self) -> None:
-        pass
-
-    def _do_close(self) -> None:
-        pass
 
     def _do_write(self, tick: int, mask: int) -> None:
         self.masks.append(mask)
