@@ -198,7 +198,6 @@ class LlcLink:
         self.hold = [0.0] * len(cfg.robot.joints)  # a position joint's set-point until JOINT_SETPOINTS
         self.positional = isinstance(law, CommandedLaw)  # the position modes are available
         self.estopped = False  # ESTOP engaged by the HLC: latched until an ESTOP release, across sessions
-        self._watchdog_stop = False  # the scheduler stopped because the session went safe
         self._logged_faults = [0] * len(cfg.robot.joints)  # the spring law's faults last logged
         self.params = (LlcParams(law, [j.name for j in cfg.robot.joints], self._param_changed)
                        if isinstance(law, CommandedLaw) else None)
@@ -400,11 +399,11 @@ class LlcLink:
                     # the watchdog (or a session ended): every valve off at the next tick, not
                     # at each joint's next period start up to a PWM period later
                     self.loop.scheduler.estop()
-                    self._watchdog_stop = True
             self._forces_seen = None
             return
-        if self._watchdog_stop:  # a session again: the laws (all disabled now) may drive once enabled
-            self._watchdog_stop = False
+        if self.loop.scheduler.estop_requested:
+            # a session again and no ESTOP engaged, so the stop was the watchdog's: re-arm (the
+            # laws, all disabled now, drive once the HLC enables them)
             self.loop.scheduler.release()
         if isinstance(self.law, CommandedLaw):
             self._feed_background(self.law, session.commanded.get(cat.FootForces))
