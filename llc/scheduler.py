@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from config.schema import Robot3Config
 from config.slots import SlotPlan, build_slot_plan
 from llc.errors import SchedulerError
-from llc.frames import DISABLED, NAN, FrameQueue, LawRecord
+from llc.frames import DISABLED, NAN, FrameQueue, FrameRecord, LawRecord
 from llc.laws import ControlLaw
 from llc.pulse import PulseEngine, PulseFrequency, SawtoothPWM, WindowPWM
 
@@ -243,8 +243,7 @@ class TickScheduler:
             # a faulty law never drives a valve: the joint is off for this period
             counters.law_errors += 1
             duty = None
-            frame.mode[joint] = frame.fault[joint] = 0  # nothing known of what it did
-            frame.setpoint[joint] = frame.torque[joint] = frame.velocity[joint] = NAN
+            _record_unknown(frame, joint)
         else:
             # what the law did, in the same tick: its hook, else 0 (disabled) or 1 (open-loop)
             hook = self._law_record
@@ -255,8 +254,7 @@ class TickScheduler:
                     hook(joint, frame.mode, frame.setpoint, frame.torque, frame.velocity, frame.fault)
                 except Exception:
                     self.record_errors += 1
-                    frame.mode[joint] = frame.fault[joint] = 0
-                    frame.setpoint[joint] = frame.torque[joint] = frame.velocity[joint] = NAN
+                    _record_unknown(frame, joint)
         record = frame.duty  # what the log shows was commanded (issue 5)
         if duty is None:
             engine.disable(tick, ext)
@@ -309,3 +307,10 @@ class TickScheduler:
             return 0
         self.counters.clamped_duty += 1
         return 0 if value < 0.0 else 100
+
+
+def _record_unknown(frame: FrameRecord, joint: int) -> None:
+    """The /llc/joints record of a period nothing is known of (the law or its hook raised):
+    mode disabled, no fault code, no set-point, torque or velocity. Real-time."""
+    frame.mode[joint] = frame.fault[joint] = 0
+    frame.setpoint[joint] = frame.torque[joint] = frame.velocity[joint] = NAN
