@@ -1,7 +1,7 @@
 """Joint transmissions (the cylinder linkages): how each joint's cylinder length, and so its
 piston position and moment arm, follows from the joint angle. Vectorised over all joints
-(numpy arrays). Robot description, shared by the simulator's plant (`sim_backend.pneumatics`,
-through `sim_backend.transmission`) and the LLC's background work
+(numpy arrays). Robot description, shared by the simulator's plant (`sim_backend.pneumatics`)
+and the LLC's background work
 (`llc.control.background`); no MuJoCo, no simulator.
 
 Linkage model (this project's choice; the seed gives no linkage drawings). The cylinder is

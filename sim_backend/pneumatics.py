@@ -139,7 +139,7 @@ import numpy as np
 import numpy.typing as npt
 
 from config.schema import PneumaticsConfig, Robot3Config, ValveModelConfig
-from sim_backend.transmission import Transmissions
+from kinematics.linkage import Transmissions
 from sim_backend.valve import Valve, ValveParams
 
 Array = npt.NDArray[np.float64]

@@ -5,7 +5,7 @@ in position mode at its standing angle (`Hold`: a soft, well-damped hold, so the
 stay still), one joint's set-point stepped by `step_deg` after `hold_s`: the 8 kHz scheduler,
 the `sim` plant and the law in lockstep on the virtual clock (no link: the set-points are
 published directly, as the link thread would). The law's moment arm is the plant's own linkage
-(`sim_backend.transmission`). Valve curves: whatever the caller passes (the study measures the
+(`kinematics.linkage`). Valve curves: whatever the caller passes (the study measures the
 plant's own per valve and pulse scheme, `scheme_curves`), else Eq. (21).
 
 Figures, from the true joint angle relative to its angle at the step:

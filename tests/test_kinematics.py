@@ -16,7 +16,6 @@ import pytest
 
 import kinematics.geometry as geometry
 import sim_backend.mechanics as mechanics
-import sim_backend.transmission as transmission
 from config import load_config
 from kinematics.legs import LegKinematics
 from kinematics.linkage import Transmissions
@@ -141,7 +140,6 @@ def test_mechanics_takes_its_geometry_from_kinematics() -> None:
     assert mechanics.JOINT_KINDS is geometry.JOINT_KINDS
     assert mechanics.FOOT_RADIUS_M is geometry.FOOT_RADIUS_M
     assert mechanics.standing_angle is geometry.standing_angle
-    assert transmission.Transmissions is Transmissions
 
 
 def test_kinematics_and_the_background_work_import_without_mujoco_or_the_simulator() -> None:
