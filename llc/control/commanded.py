@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 from llc.control.background import BackgroundKinematics
 from llc.control.filters import LeadCompensator
 from llc.control.joint_law import MODE_DISABLED, MODE_POSITION, MODE_POSITION_FF, SpringLaw
+from llc.control.strain import LegLoadFeedback
 from llc.control.valve_curve import ValveCurves, curves_from_config
 from llc.laws import Duty, OpenLoopDuty
 
@@ -60,8 +61,6 @@ class CommandedLaw:
         spring.error_filter = law.lead.step
         # positive load feedback from the strain gages (seed 7.1.4): G_f 0 for every joint, so
         # the hook returns exactly 0.0 until PARAM_SET switches a joint on (`llc.params`)
-        from llc.control.strain import LegLoadFeedback
-
         spring.load_feedback = LegLoadFeedback.from_config(cfg)
         return law
 
