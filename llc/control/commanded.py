@@ -28,6 +28,7 @@ from llc.control.filters import LeadCompensator
 from llc.control.joint_law import MODE_DISABLED, MODE_POSITION, MODE_POSITION_FF, SpringLaw
 from llc.control.strain import LegLoadFeedback
 from llc.control.valve_curve import ValveCurves, curves_from_config
+from llc.frames import NAN
 from llc.laws import Duty, OpenLoopDuty
 
 if TYPE_CHECKING:
@@ -126,7 +127,7 @@ class CommandedLaw:
         self.open_loop.publish_safe()
 
     def record_joint(self, joint: int, mode: list[int], setpoint: list[float], torque: list[float],
-                     velocity: list[float], fault: list[int], *, nan: float = float("nan")) -> None:
+                     velocity: list[float], fault: list[int]) -> None:
         """What `duty` just did for `joint` (`llc.frames.LawRecord`: the scheduler calls this in
         the same tick, for `/llc/joints`). A position joint: the spring law's
         (`SpringLaw.record_joint`: mode 2 or 3, set-point, torque after the limits, velocity
@@ -135,11 +136,11 @@ class CommandedLaw:
         safe); set-point, torque and velocity NaN (that law has none), fault 0. The link thread
         may replace the command between `duty` and this call (a few µs in a realtime run; never
         in lockstep or replay): then the new command's mode shows a period early. Real-time:
-        reads and stores only (`nan` is bound once, nothing is allocated)."""
+        reads and stores only (NAN is one shared float, nothing is allocated)."""
         if self._positional[joint]:
             self.spring.record_joint(joint, mode, setpoint, torque, velocity, fault)
             return
         snap = self.open_loop.snapshot
         mode[joint] = MODE_DISABLED if snap is None or snap[joint] is None else 1  # 1: MODE_OPEN_LOOP
-        setpoint[joint] = torque[joint] = velocity[joint] = nan
+        setpoint[joint] = torque[joint] = velocity[joint] = NAN
         fault[joint] = 0
