@@ -201,7 +201,7 @@ def _newton_position(leg: LegModel, target: Array, q: Array, free: Array, iters:
     return q
 
 
-def _newton_equilibrium(leg: LegModel, target: Array, q: Array, force: Array, free: Array,
+def newton_equilibrium(leg: LegModel, target: Array, q: Array, force: Array, free: Array,
                         tol: float, iters: int = 40, max_step: float = 0.2) -> tuple[Array, Array, int]:
     """Solve K_f dq_f = J_f^T F (Eq. 25 over the free joints) and p(q) = target (Eq. 26) for
     (q_f, F), Newton with the Jacobian [[K_f - Gamma_ff, -J_f^T], [J_f, 0]]."""
@@ -302,7 +302,7 @@ def _exact_with_limits(leg: LegModel, p_d: Array, q: Array, force: Array,
             held[list(subset)] = True
             q_try = q.copy()
             q_try[held] = np.where(q[held] - lo[held] < hi[held] - q[held], lo[held], hi[held])
-            q_new, f_new, n = _newton_equilibrium(leg, p_d, q_try, force, ~held, tol_m)
+            q_new, f_new, n = newton_equilibrium(leg, p_d, q_try, force, ~held, tol_m)
             total += n
             if not np.all(np.isfinite(q_new)) or not leg.within(q_new, 1e-9):
                 continue
@@ -345,10 +345,10 @@ def mmp(leg: LegModel, target: npt.ArrayLike, *, step_m: float = 2e-3, correct: 
             q = q + jstar @ (path[k] - path[k - 1])  # Eq. (49)
             if correct:
                 force = foot_force(leg.jacobian(q), leg.k, q - leg.q_mr)
-                q, force, n = _newton_equilibrium(leg, path[k], q, force, free, tol_m, iters=8)
+                q, force, n = newton_equilibrium(leg, path[k], q, force, free, tol_m, iters=8)
                 iters += n
         force = foot_force(leg.jacobian(q), leg.k, q - leg.q_mr)
-        q, force, n = _newton_equilibrium(leg, p_d, q, force, free, tol_m)
+        q, force, n = newton_equilibrium(leg, p_d, q, force, free, tol_m)
         iters += n
     except np.linalg.LinAlgError:
         pass

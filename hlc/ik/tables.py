@@ -50,7 +50,7 @@ import numpy as np
 import numpy.typing as npt
 
 from hlc.ik.equilibrium import foot_force
-from hlc.ik.strain_energy import LegModel, _newton_equilibrium, mmp
+from hlc.ik.strain_energy import LegModel, mmp, newton_equilibrium
 from kinematics.geometry import standing_angle
 
 Array = npt.NDArray[np.float64]
@@ -193,7 +193,7 @@ def _solve_from(leg: LegModel, target: Array, q0: Array, free: Array) -> tuple[A
     """Eqs. (25)-(26) at `target` by Newton from a neighbour's solution q0."""
     try:
         force = foot_force(leg.jacobian(q0), leg.k, q0 - leg.q_mr) if leg.redundant else np.zeros(3)
-        q, _, _ = _newton_equilibrium(leg, target, q0, force, free, TOL_M)
+        q, _, _ = newton_equilibrium(leg, target, q0, force, free, TOL_M)
     except np.linalg.LinAlgError:
         return q0, False
     if not np.all(np.isfinite(q)):
