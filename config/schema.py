@@ -27,7 +27,7 @@ class AdcConfig:
     # how far each pot's electrical travel reaches beyond its joint's mechanical range, at
     # each end (rad): with 0 a joint resting on a stop reads the rail, which the LLC cannot
     # tell from a broken lead or a saturated channel
-    pot_margin_rad: float = 0.0
+    pot_margin_rad: float = 0.05
 
     def __post_init__(self) -> None:
         _require(1 <= self.channels <= 64, f"adc.channels must be 1..64, got {self.channels}")
@@ -95,14 +95,15 @@ class JointConfig:
             f"joint {self.name}: extensor and flexor valves must differ",
         )
 
-    def pot_span(self, margin_rad: float = 0.0) -> tuple[float, float]:
+    def pot_span(self, margin_rad: float) -> tuple[float, float]:
         """The angles the pot's 0 and full-scale counts read (rad): the joint range widened by
         `margin_rad` (`robot.adc.pot_margin_rad`) at each end."""
         return self.min_rad - margin_rad, self.max_rad + margin_rad
 
-    def angle_of_counts(self, counts: float, bits: int, margin_rad: float = 0.0) -> float:
+    def angle_of_counts(self, counts: float, bits: int, margin_rad: float) -> float:
         """The pot's reading in rad: 0 .. 2^bits - 1 counts span `pot_span(margin_rad)` (lesson
-        7.3.2: pot travel = joint range, with margin 0; the simulator's sensors map the other way)."""
+        7.3.2: pot travel = joint range, with margin 0; the simulator's sensors map the other way).
+        The margin has no default: a caller that forgets it reads every joint wrong."""
         lo, hi = self.pot_span(margin_rad)
         return lo + (hi - lo) * counts / ((1 << bits) - 1)
 
@@ -188,6 +189,12 @@ class RobotConfig:
         joint = self.joints[index]
         strain = self.leg(joint.leg).strain_channels if joint.uses_leg_strain else ()
         return (joint.pot_channel, *strain)
+
+    def joint_angles(self, raw: Sequence[float]) -> list[float]:
+        """Every joint's angle (rad) from a full set of ADC counts (`raw[channel]`), through its
+        pot's span with this robot's `adc.pot_margin_rad`."""
+        bits, margin = self.adc.bits, self.adc.pot_margin_rad
+        return [j.angle_of_counts(raw[j.pot_channel], bits, margin) for j in self.joints]
 
 
 def _claim(used: dict[int, str], number: int, owner: str, limit: int, what: str) -> None:
@@ -355,7 +362,7 @@ class PneumaticsConfig:
     dead_volume_m3: float = 2.0e-6  # per cylinder and chamber: ports, fittings, tube
     stroke_margin: float = 0.05  # fraction of the stroke left free at each end of the joint range
     substeps: int = 2  # explicit flow-integration steps per advance()
-    damping_n_m_s: float = 0.0  # passive viscous joint damping, N m per rad/s
+    damping_n_m_s: float = 0.3  # passive viscous joint damping, N m per rad/s
     friction_n: float = 0.0  # Coulomb/stiction force at the piston, N per cylinder
     friction_velocity_rad_s: float = 0.01  # friction is smoothed by tanh(qdot / this)
     seed: int = 1  # seeds the valve-to-valve spread (sim.valve_variability) and manifold_spread
@@ -461,6 +468,7 @@ class SimConfig:
     suspended: bool = False  # body held in the air (air-walking)
     payload_kg: float = 0.0  # a mass hanging on cables under the body (push-ups: 13.6)
     joint_damping: float = 0.0  # passive viscous damping of every joint, N·m·s/rad
+    rest_s: float = 0.0  # settle this long unpowered before t = 0: start at rest on the ground
     # external shoves on the body: (time_s, fx_n, fy_n, fz_n, duration_s), world frame
     shoves: tuple[tuple[float, float, float, float, float], ...] = ()
     terrain_steps: tuple[tuple[float, float], ...] = ()  # (x_m, height_m): ground height from x on
@@ -476,6 +484,7 @@ class SimConfig:
                  f"truth_hz must be 0 or divide mechanics_hz {self.mechanics_hz}, got {self.truth_hz}")
         _require(0.0 <= self.payload_kg <= 100.0, "payload_kg must be 0..100")
         _require(0.0 <= self.joint_damping <= 100.0, "joint_damping must be 0..100")
+        _require(math.isfinite(self.rest_s) and 0.0 <= self.rest_s <= 60.0, "rest_s must be 0..60 s")
         _require(not (self.suspended and self.payload_kg > 0), "suspended and payload_kg exclude each other")
         for i, (t, fx, fy, fz, d) in enumerate(self.shoves):
             _require(t >= 0 and d > 0, f"shoves[{i}]: time_s must be >= 0 and duration_s > 0")
@@ -635,12 +644,43 @@ class IkConfig:
 
 
 @dataclass(frozen=True)
+class JointGainsConfig:
+    """What the HLC's posture scenarios ask of every joint's LLC law (GAINS, PARAM_SET)."""
+
+    stiffness_n_m_rad: float = 10.0  # K of the joint springs about the IK's set-points
+    damping_n_m_s: float = 0.0  # B (the plant's passive damping and the air do the rest)
+    coactivation_pct: float = 40.0  # both valves' base duty (seed 7.1.1: stiffness and damping)
+
+    def __post_init__(self) -> None:
+        _require(math.isfinite(self.stiffness_n_m_rad) and 0.0 <= self.stiffness_n_m_rad <= 1e3,
+                 "joints.stiffness_n_m_rad must be 0..1000")
+        _require(math.isfinite(self.damping_n_m_s) and 0.0 <= self.damping_n_m_s <= 1e3,
+                 "joints.damping_n_m_s must be 0..1000")
+        _require(math.isfinite(self.coactivation_pct) and 0.0 <= self.coactivation_pct <= 100.0,
+                 "joints.coactivation_pct must be 0..100")
+
+
+@dataclass(frozen=True)
+class StandConfig:
+    """Standing (`hlc.behaviours`): the body's height above the feet and the rise from rest."""
+
+    height_m: float = 0.20
+    rise_s: float = 1.5
+
+    def __post_init__(self) -> None:
+        _require(math.isfinite(self.height_m) and 0.10 <= self.height_m <= 0.26, "stand.height_m must be 0.10..0.26")
+        _require(math.isfinite(self.rise_s) and 0.0 <= self.rise_s <= 30.0, "stand.rise_s must be 0..30 s")
+
+
+@dataclass(frozen=True)
 class HlcConfig:
     """The HLC's controllers (one sub-section each)."""
 
     gait: GaitConfig = field(default_factory=GaitConfig)
     posture: PostureConfig = field(default_factory=PostureConfig)
     ik: IkConfig = field(default_factory=IkConfig)
+    joints: JointGainsConfig = field(default_factory=JointGainsConfig)
+    stand: StandConfig = field(default_factory=StandConfig)
 
 
 @dataclass(frozen=True)

@@ -77,6 +77,9 @@ class MechanicsOptions:
     joint_damping: passive viscous damping of every joint, N m s/rad.
     initial_noise_rad: spread (uniform, +-) of the standing pose's joint angles, drawn from the
         reset seed; 0 = the exact standing pose.
+    rest_s: before t = 0 the robot settles this long from the standing pose with no joint
+        torque (valves vented), so a run starts at rest on the ground (stand-up scenarios); time
+        then restarts at 0. 0 = start in the standing pose, feet just above the ground.
     """
 
     suspended: bool = False
@@ -88,6 +91,7 @@ class MechanicsOptions:
     timestep_s: float = 1e-3
     joint_damping: float = 0.0
     initial_noise_rad: float = 0.0
+    rest_s: float = 0.0
 
     def __post_init__(self) -> None:
         def finite(name: str, value: float, low: float, strict: bool = False) -> None:
@@ -103,6 +107,9 @@ class MechanicsOptions:
             raise ValueError(f"timestep_s must be <= 0.01 s, got {self.timestep_s}")
         finite("joint_damping", self.joint_damping, 0.0)
         finite("initial_noise_rad", self.initial_noise_rad, 0.0)
+        finite("rest_s", self.rest_s, 0.0)
+        if self.rest_s > 60.0:
+            raise ValueError(f"rest_s must be <= 60 s, got {self.rest_s}")
         if self.suspended and self.payload_kg > 0.0:
             raise ValueError("payload_kg needs a free body: it cannot be combined with suspended")
         object.__setattr__(self, "shoves", tuple(_as_shove(s) for s in self.shoves))
@@ -340,6 +347,13 @@ class Mechanics:
         self.data.qpos[self._qadr] = q
         self._steps = 0
         mujoco.mj_forward(self.model, self.data)
+        if self.options.rest_s > 0.0:  # lie down unpowered, then restart the clock at rest
+            self.data.ctrl[:] = 0.0
+            for _ in range(round(self.options.rest_s / self.timestep_s)):
+                mujoco.mj_step(self.model, self.data)
+            self.data.time = 0.0
+            self.data.qvel[:] = 0.0
+            mujoco.mj_forward(self.model, self.data)
 
     def step(self, joint_torques: npt.ArrayLike, dt: float | None = None) -> None:
         """Advance one mechanics step (or `dt`, a whole number of steps) with the joint torques

@@ -39,7 +39,7 @@ def mechanics_options(cfg: Robot3Config) -> MechanicsOptions:
     shoves = tuple((t, (fx, fy, fz), d) for t, fx, fy, fz, d in sim.shoves)
     return MechanicsOptions(suspended=sim.suspended, payload_kg=sim.payload_kg, shoves=shoves,
                             terrain_steps=sim.terrain_steps, timestep_s=1.0 / sim.mechanics_hz,
-                            joint_damping=sim.joint_damping)
+                            joint_damping=sim.joint_damping, rest_s=sim.rest_s)
 
 
 class SimHal(PlantHal):

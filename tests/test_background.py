@@ -247,7 +247,7 @@ def test_moment_arm_table_matches_the_linkage() -> None:
     for _ in range(20):
         raw = rng.integers(1, FULL, CFG.robot.adc.channels)
         table = bg.step(raw.tolist())
-        q = np.array([jc.angle_of_counts(int(raw[jc.pot_channel]), CFG.robot.adc.bits) for jc in JOINTS])
+        q = np.array(CFG.robot.joint_angles([int(c) for c in raw]))
         np.testing.assert_allclose(table.q, q, rtol=0, atol=1e-12)
         arm = tr.moment_arm(np.array(table.q))
         assert table.moment_arm == tuple(arm.tolist())  # at the table's angles: bit for bit
@@ -257,7 +257,9 @@ def test_moment_arm_table_matches_the_linkage() -> None:
         dq = rng.uniform(-0.02, 0.02, 24)
         exact = tr.moment_arm(np.array(table.q) + dq)
         for j in range(24):
-            if LO[j] < table.q[j] + dq[j] < HI[j]:
+            # inside the stops at both angles (the pots read 0.05 rad beyond them, where the
+            # cylinder's stroke margin bends the linkage's curve)
+            if LO[j] < table.q[j] + dq[j] < HI[j] and LO[j] < table.q[j] < HI[j]:
                 assert bg.moment_arm(j, table.q[j] + dq[j]) == pytest.approx(exact[j], rel=2e-3)
 
 

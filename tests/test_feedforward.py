@@ -33,7 +33,7 @@ def _law_with_forces(forces: list[float]) -> tuple[CommandedLaw, list[int]]:
     raw = _mid_raw(CFG)
     law.set_foot_forces(forces)
     law.step_background(raw)
-    q = [j.angle_of_counts(raw[j.pot_channel], CFG.robot.adc.bits) for j in CFG.robot.joints]
+    q = CFG.robot.joint_angles(raw)
     law.publish_position([MODE_POSITION_FF] * N, q, [(0.0, 0.0, 0.0)] * N)  # no spring: ff only
     return law, raw
 
@@ -57,7 +57,7 @@ def test_the_law_applies_minus_j_transpose_f_in_position_ff_mode_only() -> None:
     others = [law.spring.torque[k] for k in range(N) if k not in l2]
     assert others == pytest.approx([0.0] * len(others), abs=1e-12)  # legs with no force
 
-    q = [j.angle_of_counts(raw[j.pot_channel], CFG.robot.adc.bits) for j in CFG.robot.joints]
+    q = CFG.robot.joint_angles(raw)
     law.publish_position([MODE_POSITION] * N, q, [(0.0, 0.0, 0.0)] * N)
     for j in range(N):
         law.duty(j, 0, 1, raw)
@@ -104,7 +104,7 @@ def test_foot_forces_over_the_link_move_the_joint_the_way_minus_j_transpose_f_sa
     k = [j.name for j in CFG.robot.joints].index("L2.ctf")
     angles = {}
     for fz in (0.0, 30.0):
-        result = run_lockstep(CFG, ForcesOnL2(CFG, fz), 1.0, consume=lambda f: None)
+        result = run_lockstep(CFG, ForcesOnL2(CFG, fz), 3.0, consume=lambda f: None)  # settled (the plant damps)
         assert result.llc.foot_force_updates >= 1 and result.llc.foot_forces_refused == 0
         angles[fz] = float(result.hal.q[k])  # type: ignore[attr-defined]
     # an upward ground reaction on the foot asks the leg to push down: -J^T F on the femur

@@ -31,7 +31,9 @@ from llc.control.valve_curve import ValveCurves, eq20
 from llc.scheduler import TickScheduler
 from sim_backend.sensors import Sensors
 
-CFG = load_config()
+# The hand computations below take a pot spanning exactly the joint range (counts 0 and 4095 at
+# its stops); tests/test_pot_margin.py covers the packaged robot's margin beyond them.
+CFG = load_config(None, ["robot.adc.pot_margin_rad=0"])
 P = 689_476.0
 ARM = 0.02  # m, a constant moment arm keeps the hand computation short
 J0 = CFG.robot.joints[0]  # L1.bc_gamma: -0.6981..0.6981 rad, pot 0, valves 0/1, 3/4" bore, 1/4" rod

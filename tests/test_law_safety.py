@@ -60,13 +60,14 @@ FULL = (1 << CFG.robot.adc.bits) - 1
 CHANNELS = CFG.robot.adc.channels
 POTS = [j.pot_channel for j in JOINTS]
 SUPPLY = CFG.sim.pneumatics.supply_pa
+MARGIN = CFG.robot.adc.pot_margin_rad  # the pots read this far beyond each stop
 INSET = 0.1  # rad: the variant whose limits lie inside the pot's span, so "beyond" is readable
 
 
 def build_law(inset: float) -> CommandedLaw:
     """The LLC's law (`CommandedLaw.from_config`); with `inset` > 0 its spring law rebuilt with
-    limits `inset` inside the range, wired as from_config wires it (default inset 0: every
-    reading at or beyond a limit is a rail and faults before the limit code runs)."""
+    limits `inset` inside the range, wired as from_config wires it (with inset 0 the pots'
+    margin still leaves readings beyond each limit, 0.05 rad of them, before the rails)."""
     law = CommandedLaw.from_config(CFG)
     if inset:
         old = law.spring
@@ -235,7 +236,8 @@ def do_period(law: CommandedLaw, model: Model, raw: list[int], period: int, back
         assert spring.faults[j] == FAULT_NONE
         cmd = spring.command(j)
         q, tau = spring.q[j], spring.torque[j]
-        assert q == pytest.approx(jc.min_rad + c * (jc.max_rad - jc.min_rad) / FULL, rel=1e-12, abs=1e-12)
+        pot_lo, pot_hi = jc.pot_span(MARGIN)
+        assert q == pytest.approx(pot_lo + c * (pot_hi - pot_lo) / FULL, rel=1e-12, abs=1e-12)
         lo, hi = jc.min_rad + inset, jc.max_rad - inset
         margin = min(math.radians(5.0), (hi - lo) / 4.0)
         tol = 1e-9 * SUPPLY * jc.cylinder.extensor_area_m2
@@ -464,7 +466,7 @@ def test_a_stuck_pot_is_not_detected_and_keeps_driving_the_valve(tmp_path: Path)
     fault_tick = round(0.1 * cfg.llc.tick_hz)
     held = {c for t, c in samples if t >= fault_tick}
     assert len(held) == 1  # the reading is frozen
-    stuck_q = JC.angle_of_counts(held.pop(), cfg.robot.adc.bits)
+    stuck_q = JC.angle_of_counts(held.pop(), cfg.robot.adc.bits, cfg.robot.adc.pot_margin_rad)
     assert stuck_q < target - math.radians(10.0)  # stuck well short of the set-point
     on = valve_on_ticks(ticks, (JC.extensor_valve,))
     assert on and max(on) > round(0.9 * RUN_S * cfg.llc.tick_hz)  # still driven at the end
@@ -490,7 +492,8 @@ def test_a_slip_below_the_jump_threshold_is_not_detected_and_shifts_the_joint(tm
     offset = 300.0
     cfg, result, run = run_with_fault(tmp_path, "slip", offset=offset)
     assert law_of(result).spring.faults[K] == FAULT_NONE
-    shift = offset * (JC.max_rad - JC.min_rad) / FULL
+    pot_lo, pot_hi = JC.pot_span(MARGIN)
+    shift = offset * (pot_hi - pot_lo) / FULL
     truth = [(row["tick"], row["angle"][K]) for row in decoded(run, "/sim/joints")]
     fault_tick = round(FAULT_S * cfg.llc.tick_hz)
     checked = 0
@@ -500,7 +503,7 @@ def test_a_slip_below_the_jump_threshold_is_not_detected_and_shifts_the_joint(tm
             continue
         (t0, q0), (t1, q1) = truth[later - 1], truth[later]
         q_true = q0 + (q1 - q0) * (tick - t0) / (t1 - t0)  # the plant at the sample's tick
-        error = JC.angle_of_counts(counts, cfg.robot.adc.bits) - q_true
+        error = JC.angle_of_counts(counts, cfg.robot.adc.bits, cfg.robot.adc.pot_margin_rad) - q_true
         assert error == pytest.approx(shift if tick >= fault_tick else 0.0, abs=0.01), (tick, error)
         checked += 1
     assert checked > 60
@@ -526,12 +529,12 @@ def test_spring_torque_from_a_reading_pair_by_hand() -> None:
     law.duty(0, 0, 0, raw)
     raw[0] = 2148  # 100 counts in one period
     law.duty(0, 100, 1, raw)
-    scale = 1.3962 / 4095  # rad per count
-    q = -0.6981 + 2148 * scale  # 0.034266 rad
+    scale = (1.3962 + 2 * 0.05) / 4095  # rad per count: the range and the pot's 0.05 rad margins
+    q = -0.7481 + 2148 * scale  # 0.036720 rad
     alpha = 1.0 - math.exp(-2.0 * math.pi * 10.0 / 80.0)  # 0.54406
-    qdot = alpha * 100 * scale * 80.0  # 1.48401 rad/s
-    tau = 10.0 * (0.2 - q) - 3.0 * qdot + 0.5  # 1.65734 - 4.45203 + 0.5
-    assert (q, qdot, tau) == pytest.approx((0.034266, 1.48401, -2.29469), rel=1e-4)
+    qdot = alpha * 100 * scale * 80.0  # 1.59028 rad/s
+    tau = 10.0 * (0.2 - q) - 3.0 * qdot + 0.5  # 1.63280 - 4.77084 + 0.5
+    assert (q, qdot, tau) == pytest.approx((0.036720, 1.59028, -2.63804), rel=1e-4)
     assert j0.min_rad == -0.6981 and law.q[0] == pytest.approx(q) and law.qdot[0] == pytest.approx(qdot)
     assert law.torque[0] == pytest.approx(tau)
-    assert law.force[0] == pytest.approx(tau / 0.02)  # -114.73 N: the flexor's side
+    assert law.force[0] == pytest.approx(tau / 0.02)  # -131.90 N: the flexor's side

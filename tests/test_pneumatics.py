@@ -226,7 +226,10 @@ def test_damping_and_friction_options() -> None:
     count = np.array([j.cylinder.count for j in CFG.robot.joints])
     expected = -2.0 * 0.5 - 10.0 * count * arm * math.tanh(0.5 / 0.01)
     assert np.allclose(tau, expected)
-    assert np.all(np.abs(Pneumatics.from_config(CFG).advance(8, q, qd)) < 1e-9)  # off by default
+    off = load_config(None, ["sim.pneumatics.damping_n_m_s=0"])  # friction is off by default
+    assert np.all(np.abs(Pneumatics.from_config(off).advance(8, q, qd)) < 1e-9)
+    packaged = Pneumatics.from_config(CFG).advance(8, q, qd)  # the packaged robot's 0.3 N m s/rad
+    assert np.allclose(packaged, -0.3 * 0.5)
 
 
 def test_coactivation_adds_damping() -> None:
@@ -344,7 +347,7 @@ PROBE = EXT[1]  # L1.bc_beta's extensor valve, chamber 1
 def golden_trace(overrides: list[str]) -> np.ndarray:
     """Pressures, torques and open fractions after each of 300 advances: random masks at
     random ticks, steps of 0..16 ticks, every joint swinging (beyond its range too)."""
-    pn = Pneumatics.from_config(load_config(None, overrides))
+    pn = Pneumatics.from_config(load_config(None, ["sim.pneumatics.damping_n_m_s=0", *overrides]))
     tr = pn.transmissions
     rng = np.random.default_rng(11)
     out, t = [], 0
@@ -363,7 +366,8 @@ def golden_trace(overrides: list[str]) -> np.ndarray:
 
 # sha256 of golden_trace(...).tobytes(), recorded from the model before the supply network
 # and the table lookup rewrite (numpy 2.4, x86-64): the ideal network must be that model
-# to the bit. (Another numpy or CPU may round psi's table or the geometry differently.)
+# to the bit. (Another numpy or CPU may round psi's table or the geometry differently.) The
+# traces were recorded without passive damping, then the default; golden_trace turns it off.
 GOLDEN = [
     ([], "0268e0da71e5c1336f3d4d151f59021546ed1d17b24d975d63721102a41f9027"),
     (["sim.pneumatics.substeps=1"], "df23a3981228d07aad1c6d9ffecaa156dc8e4dbaced85da9344876520d16781d"),

@@ -13,8 +13,12 @@ from llc.control.joint_law import FAULT_NONE, FAULT_RAIL_HIGH, MODE_POSITION, Sp
 from sim_backend.sensors import Sensors
 
 MARGIN = 0.05
-CFG = load_config(None, [f"robot.adc.pot_margin_rad={MARGIN}"])
-PLAIN = load_config()
+CFG = load_config()  # the packaged robot's pots reach MARGIN beyond each stop
+PLAIN = load_config(None, ["robot.adc.pot_margin_rad=0"])  # pot travel = joint range
+
+
+def test_the_packaged_robot_has_the_margin() -> None:
+    assert CFG.robot.adc.pot_margin_rad == MARGIN
 
 
 def _arm(joint: int, q: float) -> float:
@@ -32,7 +36,7 @@ def test_the_simulators_pots_and_the_llcs_mapping_agree() -> None:
             assert jc.angle_of_counts(counts, 12, MARGIN) == pytest.approx(q, abs=1e-9)
             assert 0 < counts < 4095  # on and a little beyond its stops: inside the rails
     jc = PLAIN.robot.joints[0]
-    assert jc.angle_of_counts(4095, 12) == pytest.approx(jc.max_rad)  # margin 0: as before
+    assert jc.angle_of_counts(4095, 12, 0.0) == pytest.approx(jc.max_rad)  # margin 0: as before
 
 
 @pytest.mark.parametrize("cfg, faults", [(PLAIN, True), (CFG, False)])

@@ -16,7 +16,10 @@ from config.errors import ConfigError
 from config.schema import SensorFaultConfig
 from sim_backend.sensors import Sensors
 
-CFG = load_config()
+# The mappings below are written for pots spanning exactly the joint range (0 and full scale at
+# its stops); tests/test_pot_margin.py covers the packaged robot's margin beyond them.
+PLAIN_POTS = "robot.adc.pot_margin_rad=0"
+CFG = load_config(None, [PLAIN_POTS])
 JOINTS = CFG.robot.joints
 LO = np.array([j.min_rad for j in JOINTS])
 HI = np.array([j.max_rad for j in JOINTS])
@@ -25,7 +28,7 @@ FULL = CFG.robot.adc.max_count
 
 
 def sensors(*overrides: str) -> Sensors:
-    return Sensors.from_config(load_config(None, list(overrides)))
+    return Sensors.from_config(load_config(None, [PLAIN_POTS, *overrides]))
 
 
 def test_pot_range_mapping_and_clipping() -> None:

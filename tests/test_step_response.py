@@ -69,7 +69,7 @@ def test_lead_damps_what_p_alone_rings_at_the_same_stiffness(curves) -> None:  #
 
 
 def test_without_passive_damping_p_control_limit_cycles(curves) -> None:  # type: ignore[no-untyped-def]
-    undamped = load_config(None, ["sim.suspended=true"])
+    undamped = load_config(None, ["sim.suspended=true", "sim.pneumatics.damping_n_m_s=0"])
     res = step_response(undamped, StepSetup(stiffness=11.0), curves)
     assert not res.settled and res.damping_ratio is None
 

@@ -87,14 +87,17 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
                  consume: Callable[[FrameRecord], None], pace: Callable[[int], None] | None = None,
                  should_stop: Callable[[], bool] = lambda: False,
                  log_dir: str | Path | None = None, log_blocking: bool = True,
-                 live_port: int | None = None) -> LockstepResult:
+                 live_port: int | None = None,
+                 observe: Callable[[int, Hal], None] | None = None) -> LockstepResult:
     """Run `duration_s` of simulated time. `consume` gets every frame record (the tally);
     `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run at a
     period boundary (Ctrl-C). With `log_dir`, the run directory gets llc.mcap, hlc.mcap and
     (for the `sim` plant) sim.mcap, all on one clock: the wall time at the start plus the
     simulated time (the contract's rule), written by three writer processes that this loop
     waits for rather than drop a record (there is no deadline to keep here), unless
-    `log_blocking` is False (`bench logger`: drops are then counted, as on the robot)."""
+    `log_blocking` is False (`bench logger`: drops are then counted, as on the robot).
+    `observe(period, hal)` runs after each period's HLC step (a scenario's judge reads the
+    plant's truth there)."""
     vt = VirtualTime()
     time0 = time.time_ns()
     up = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=1), label="uplink")
@@ -165,6 +168,8 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
             hlc.receive()
             hlc.step(p)
             hlc.writer.flush()
+            if observe is not None:
+                observe(p, hal)
             done = p + 1
             if pace is not None:
                 pace(done)

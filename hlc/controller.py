@@ -1,0 +1,94 @@
+"""The HLC's control step: sensor counts -> FOOT_FORCES and JOINT_SETPOINTS, once per PWM period.
+
+    q       = the joint angles from the sensor frame's pot counts (`RobotConfig.joint_angles`)
+    plan    = the behaviour's plan at time t (`hlc.behaviours`)
+    forces  = the posture controller's foot forces for the plan's stance legs and target
+              (`hlc.posture.controller`, seed chapter 3), or none when the plan says so
+    q_set   = each foot's set-point through the minimum strain energy IK (`hlc.ik.tracker`,
+              seed chapter 5), as JOINT_SETPOINTS counts (0..4095 over min_rad..max_rad)
+
+The LLC turns the forces into joint torques (tau = -J^T F) added to its joint springs about
+the set-points (`llc.control`). Pure and deterministic: the same counts give the same messages.
+No I/O; what it computed is kept in `last` for the log and the status line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from config.schema import Robot3Config
+from hlc.behaviours import Plan
+from hlc.ik.tracker import BodyIK
+from hlc.posture.controller import PostureController, PostureOutput
+from hlc.posture.estimate import BodyEstimate, reference_footholds, standing_angles
+from protocol import catalog as cat
+
+Array = npt.NDArray[np.float64]
+
+
+class Behaviour(Protocol):
+    name: str
+
+    def plan(self, t: float, est: BodyEstimate) -> Plan:
+        ...
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One period's inputs and outputs, for the log."""
+
+    t: float
+    q: Array
+    plan: Plan
+    posture: PostureOutput | None
+    estimate: BodyEstimate
+    q_set: Array
+    ik_error_max_m: float
+
+
+class HlcController:
+    """Posture + IK for one behaviour (see the module doc)."""
+
+    def __init__(self, cfg: Robot3Config, behaviour: Behaviour) -> None:
+        robot = cfg.robot
+        self.robot = robot
+        self.behaviour = behaviour
+        self.posture = PostureController(robot, cfg.hlc.posture)
+        self.kin = self.posture.kin
+        q0 = np.array(standing_angles(self.kin))
+        self.ik = BodyIK.for_robot(robot, self.kin.joint_index, q0)
+        self.reference_xy = reference_footholds(self.kin)
+        self._lo = np.array([j.min_rad for j in robot.joints])
+        self._hi = np.array([j.max_rad for j in robot.joints])
+        self._zero_forces = (0.0,) * (3 * len(self.kin.legs))
+        self.last: StepRecord | None = None
+        self.steps = 0
+
+    def setpoint_counts(self, q: Array) -> tuple[int, ...]:
+        frac = (np.clip(q, self._lo, self._hi) - self._lo) / (self._hi - self._lo)
+        return tuple(int(c) for c in np.rint(frac * 4095.0))
+
+    def step(self, counts: npt.ArrayLike, t: float, dt: float) -> tuple[cat.FootForces, cat.JointSetpoints]:
+        """One period at time `t` (s since the behaviour started), `dt` since the last step."""
+        q = np.asarray(self.robot.joint_angles(list(np.asarray(counts).tolist())), dtype=np.float64)
+        est = self.posture.estimator.previous if self.steps else self._estimate(q)
+        plan = self.behaviour.plan(t, est)
+        out: PostureOutput | None = None
+        if plan.posture:
+            out = self.posture.step(q, plan.stance, plan.target, dt)
+            est = out.estimate
+            forces = out.foot_forces
+        else:
+            forces = self._zero_forces
+        q_set, results = self.ik.solve(plan.feet)
+        self.steps += 1
+        self.last = StepRecord(t, q, plan, out, est, q_set, max(r.error_m for r in results))
+        return cat.FootForces(force=forces), cat.JointSetpoints(position=self.setpoint_counts(q_set))
+
+    def _estimate(self, q: Array) -> BodyEstimate:
+        est, _, _, _ = self.posture.estimator.step(q, np.ones(len(self.kin.legs), dtype=bool))
+        return est

@@ -1,0 +1,148 @@
+"""Run-time inverse kinematics: every leg's minimum strain energy posture, warm-started each period.
+
+The offline methods (`strain_energy.quasi_static`, `strain_energy.mmp`, the tables) solve one
+target from the unloaded posture; a walking controller asks for a foot target a few millimetres
+from the last one, 80 times a second. `LegTracker` continues from its previous solution: the
+exact equilibrium of Eqs. (25)-(26) over the free joints (`strain_energy.newton_equilibrium`,
+the Newton solve MMP uses for its corrections), so a target path traced slowly stays on the
+primary locus as MMP's does, with the joint limits handled the way the quasi-static method's
+Eq. (40) does — a joint that would leave its range is held at the limit and the others solve
+the equilibrium without it. A held joint is released once the equilibrium's generalised force
+on it points back into the range (the KKT sign), or the solution without it stays inside.
+
+A target that cannot be reached inside the limits (beyond the leg's reach) gets the nearest
+posture the position-only least-squares Newton finds inside them; `reached` says which, and
+`LegTracker.misses` counts them. Pure numpy, deterministic, no I/O. Cost: about 0.1 ms for a
+rear leg, 0.4-0.6 ms for a middle or front leg per solve on this project's machine.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from config.schema import RobotConfig
+from hlc.ik.equilibrium import Array, foot_force
+from hlc.ik.strain_energy import LegModel, leg_models, newton_equilibrium
+
+REACH_TOL_M = 5e-4  # a solve this close to its target counts as reached
+NEWTON_ITERS = 6  # per solve: a warm start converges in 2-4
+
+
+@dataclass(frozen=True, slots=True)
+class TrackResult:
+    q: Array  # the leg's joint angles, chain order (rad)
+    error_m: float  # |p(q) - target|
+    reached: bool
+    held: tuple[bool, ...]  # joints held at a limit
+
+
+class LegTracker:
+    """One leg's warm-started minimum strain energy IK (see the module doc)."""
+
+    def __init__(self, leg: LegModel, q0: npt.ArrayLike | None = None) -> None:
+        self.leg = leg
+        self.q = np.clip(leg.q_mr if q0 is None else np.asarray(q0, dtype=np.float64), leg.lower, leg.upper)
+        self.force = foot_force(leg.jacobian(self.q), leg.k, self.q - leg.q_mr)
+        self.held = np.zeros(leg.n, dtype=bool)
+        self.misses = 0
+
+    def reset(self, q: npt.ArrayLike) -> None:
+        """Continue from posture `q` (e.g. the measured joint angles)."""
+        leg = self.leg
+        self.q = np.clip(np.asarray(q, dtype=np.float64), leg.lower, leg.upper)
+        self.held[:] = False
+        self.force = foot_force(leg.jacobian(self.q), leg.k, self.q - leg.q_mr)
+
+    def solve(self, target: npt.ArrayLike) -> TrackResult:
+        leg = self.leg
+        p_d = np.asarray(target, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(p_d)):
+            raise ValueError(f"{leg.name}: foot target must be finite, got {p_d.tolist()}")
+        lo, hi = leg.lower, leg.upper
+        self._release()
+        q, force, held = self.q, self.force, self.held.copy()
+        for _ in range(leg.n):
+            q_try, f_try, _ = newton_equilibrium(leg, p_d, q, force, ~held, 1e-7, iters=NEWTON_ITERS)
+            if not np.all(np.isfinite(q_try)):
+                break
+            out = ~held & ((q_try < lo) | (q_try > hi))
+            if not out.any():
+                q, force = q_try, f_try
+                break
+            held |= out  # Eq. (40): stop the joints that would leave their range
+            q = q_try.copy()
+            q[held] = np.clip(q[held], lo[held], hi[held])
+        q = np.clip(q, lo, hi)
+        error = float(np.linalg.norm(leg.fk(q) - p_d))
+        reached = error <= REACH_TOL_M
+        if not reached:
+            q = self._nearest_inside(p_d, q)
+            error = float(np.linalg.norm(leg.fk(q) - p_d))
+            reached = error <= REACH_TOL_M
+            if not reached:
+                self.misses += 1
+            force = foot_force(leg.jacobian(q), leg.k, q - leg.q_mr)
+        self.q, self.force, self.held = q, force, held
+        return TrackResult(q.copy(), error, reached, tuple(bool(h) for h in held))
+
+    def _release(self) -> None:
+        """Free the held joints the equilibrium no longer pushes against their limit."""
+        if not self.held.any():
+            return
+        leg, q = self.leg, self.q
+        gen = leg.jacobian(q).T @ self.force - leg.k * (q - leg.q_mr)
+        at_hi = q >= leg.upper - 1e-9
+        inward = np.where(at_hi, gen < 0.0, gen > 0.0)
+        self.held &= ~inward
+
+    def _nearest_inside(self, p_d: Array, q: Array, iters: int = 20) -> Array:
+        """Position-only damped least squares inside the limits (no redundancy resolution)."""
+        leg = self.leg
+        q = q.copy()
+        for _ in range(iters):
+            e = p_d - leg.fk(q)
+            if float(np.linalg.norm(e)) < 1e-7:
+                break
+            jac = leg.jacobian(q)
+            step = jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(3), e)
+            q = np.clip(q + step, leg.lower, leg.upper)
+        return q
+
+
+class BodyIK:
+    """A `LegTracker` per leg: (legs, 3) body-frame foot targets -> config-order joint angles."""
+
+    def __init__(self, models: dict[str, LegModel], joint_index: Sequence[Sequence[int]],
+                 q0: npt.ArrayLike) -> None:
+        q0 = np.asarray(q0, dtype=np.float64)
+        self.index = [list(ix) for ix in joint_index]
+        self.trackers = [LegTracker(m, q0[ix]) for m, ix in zip(models.values(), self.index, strict=True)]
+        self.q = q0.copy()
+
+    @classmethod
+    def for_robot(cls, robot: RobotConfig, joint_index: Sequence[Sequence[int]], q0: npt.ArrayLike) -> BodyIK:
+        return cls(leg_models(robot), joint_index, q0)
+
+    def reset(self, q: npt.ArrayLike) -> None:
+        q = np.asarray(q, dtype=np.float64)
+        for tracker, ix in zip(self.trackers, self.index, strict=True):
+            tracker.reset(q[ix])
+        self.q = q.copy()
+
+    def solve(self, feet: npt.ArrayLike, legs: Sequence[int] | None = None) -> tuple[Array, list[TrackResult]]:
+        """Joint angles for foot targets `feet` (legs, 3); with `legs`, only those legs move."""
+        feet = np.asarray(feet, dtype=np.float64)
+        results = []
+        for i in range(len(self.trackers)) if legs is None else legs:
+            res = self.trackers[i].solve(feet[i])
+            self.q[self.index[i]] = res.q
+            results.append(res)
+        return self.q.copy(), results
+
+    @property
+    def misses(self) -> int:
+        return sum(t.misses for t in self.trackers)
