@@ -8,6 +8,7 @@ A `ValueError` raised here is reported by the loader with the file and the dotte
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -648,7 +649,7 @@ class JointGainsConfig:
     """What the HLC's posture scenarios ask of every joint's LLC law (GAINS, PARAM_SET)."""
 
     stiffness_n_m_rad: float = 10.0  # K of the joint springs about the IK's set-points
-    damping_n_m_s: float = 0.0  # B (the plant's passive damping and the air do the rest)
+    damping_n_m_s: float = 0.5  # B: damps the body's sway after a shove
     coactivation_pct: float = 40.0  # both valves' base duty (seed 7.1.1: stiffness and damping)
 
     def __post_init__(self) -> None:
@@ -668,7 +669,8 @@ class StandConfig:
     rise_s: float = 1.5
 
     def __post_init__(self) -> None:
-        _require(math.isfinite(self.height_m) and 0.10 <= self.height_m <= 0.26, "stand.height_m must be 0.10..0.26")
+        _require(math.isfinite(self.height_m) and 0.10 <= self.height_m <= 0.26,
+                 "stand.height_m must be 0.10..0.26")
         _require(math.isfinite(self.rise_s) and 0.0 <= self.rise_s <= 30.0, "stand.rise_s must be 0..30 s")
 
 

@@ -77,7 +77,8 @@ class StandBehaviour:
 
     def plan(self, t: float, est: BodyEstimate) -> Plan:
         if self.start_height is None:
-            self.start_height = min(max(est.height, 0.05), self.height) if math.isfinite(est.height) else self.height
+            known = math.isfinite(est.height)
+            self.start_height = min(max(est.height, 0.05), self.height) if known else self.height
         h = self.target_height(t)
         return Plan(Target(height=h), ALL_STANCE, standing_feet(self.reference_xy, h), True,
                     "rising" if t < self.rise_s else "standing")
@@ -90,7 +91,8 @@ class PushupBehaviour(StandBehaviour):
     name = "payload"
 
     def __init__(self, reference_xy: Array, height: float = 0.20, rise_s: float = 1.5,
-                 settle_s: float = 1.5, depth_m: float = 0.035, period_s: float = 3.0, count: int = 5) -> None:
+                 settle_s: float = 1.5, depth_m: float = 0.035, period_s: float = 3.0,
+                 count: int = 5) -> None:
         super().__init__(reference_xy, height, rise_s)
         self.start_s = rise_s + settle_s
         self.depth_m, self.period_s, self.count = depth_m, period_s, count

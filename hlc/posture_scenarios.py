@@ -7,7 +7,7 @@ the LLC must be told at every new session, in this order: GAINS for every joint 
 coactivation per joint. ENABLE goes before the 24 parameter sets: those take about 0.7 s of
 transaction round trips at 115200 bps, and the robot would hang limp meanwhile.
 
-`sim_overrides` is what the scenario needs of the simulated plant — shoves, a payload, the
+`sim_overrides(name)` is what the scenario needs of the simulated plant — shoves, a payload, the
 body suspended — which `robot3 sim` applies to the plant's config (the HLC cannot set them:
 on hardware they are the world's business). Pure: no I/O, no clock.
 """
@@ -15,24 +15,31 @@ on hardware they are the world's business). Pure: no I/O, no clock.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 from typing import Any
 
-from config.schema import Robot3Config
+from config.schema import JointGainsConfig, Robot3Config
 from hlc.behaviours import GaitBehaviour, PushupBehaviour, StandBehaviour
 from hlc.controller import Behaviour, HlcController
-from llc.params import COACTIVATION_BASE
+from llc.params import COACTIVATION_BASE, LEAD_BASE
 from protocol import catalog as cat
 from protocol.session import HlcSession
 
 POSTURE_SCENARIOS = ("stand", "shove", "payload", "airwalk", "walk")
 FROM_REST = "sim.rest_s=2.0"  # the robot starts lying on the ground, valves vented
 PAYLOAD_KG = 13.6  # 30 lb (seed Figure 10)
-SHOVE_N = 60.0  # lateral shove on the body (seed Figure 8: a push by hand)
-SHOVE_S = 0.2
-SHOVE_EVERY_S = 4.0
+SHOVE_N = 40.0  # lateral shove on the body (seed Figure 8: a push by hand; 6 N s, 0.45 m/s)
+SHOVE_S = 0.15
+SHOVE_EVERY_S = 3.0
 SHOVE_FIRST_S = 4.0
-AIRWALK_SPEED_M_S = 0.4  # the gait study's tripod speed
+# Air-walking: positions only, so stiffer joints than standing (measured: K = 10 trails the
+# path by 20-70 mm; K = 30 with lead makes the light front legs jump past the LLC's 0.25 rad a
+# period slip check and fault); a slower tripod than the gait study's 0.4 m/s and a 0.5 s swing
+AIRWALK_SPEED_M_S = 0.15
+AIRWALK_SWING_S = 0.5
+AIRWALK_STIFFNESS = 20.0
+AIRWALK_LEAD = False
 WALK_SPEED_M_S = 0.08
 
 
@@ -50,14 +57,13 @@ def shove_schedule(duration_s: float = 120.0) -> list[list[float]]:
 class PostureScenario:
     """A behaviour under posture control (see the module doc)."""
 
-    def __init__(self, cfg: Robot3Config, name: str, behaviour: Behaviour,
-                 sim_overrides: tuple[str, ...] = (), weight_n: float | None = None) -> None:
+    def __init__(self, cfg: Robot3Config, name: str, behaviour: Behaviour, weight_n: float | None = None,
+                 gains: JointGainsConfig | None = None, lead: bool = False) -> None:
         self.name = name
         self.cfg = cfg
-        self.sim_overrides = sim_overrides
+        self.gains = cfg.hlc.joints if gains is None else gains
+        self.lead = lead
         if weight_n is not None:  # the virtual model's feed-forward carries the payload too
-            import dataclasses
-
             posture = dataclasses.replace(cfg.hlc.posture, weight_n=weight_n)
             cfg = dataclasses.replace(cfg, hlc=dataclasses.replace(cfg.hlc, posture=posture))
         self.controller = HlcController(cfg, behaviour)
@@ -68,13 +74,16 @@ class PostureScenario:
         self._last: list[Any] = []
 
     def on_session(self, session: HlcSession) -> None:
-        g = self.cfg.hlc.joints
+        g = self.gains
         with contextlib.suppress(OverflowError):  # a full queue (a long-dead link): left as it is
             session.submit(cat.Gains(txn=0, joint=cat.JOINT_ALL, stiffness=g.stiffness_n_m_rad,
                                      damping=g.damping_n_m_s, feedforward=0.0))
             session.submit(cat.Enable(txn=0, joint_mask=(1 << self.joints) - 1, mode=cat.MODE_POSITION_FF))
             for j in range(self.joints):
                 session.submit(cat.ParamSet(txn=0, param_id=COACTIVATION_BASE + j, value=g.coactivation_pct))
+            if self.lead:
+                for j in range(self.joints):
+                    session.submit(cat.ParamSet(txn=0, param_id=LEAD_BASE + j, value=1.0))
 
     def time_s(self, period: int) -> float:
         if self._first is None:
@@ -96,13 +105,29 @@ class PostureScenario:
         out: dict[str, object] = {
             "phase": last.plan.phase, "t": last.t, "target_height": last.plan.target.height,
             "height": e.height, "x": e.x, "y": e.y, "roll_deg": math.degrees(e.roll),
-            "pitch_deg": math.degrees(e.pitch), "stance": "".join("1" if s else "0" for s in last.plan.stance),
+            "pitch_deg": math.degrees(e.pitch),
+            "stance": "".join("1" if s else "0" for s in last.plan.stance),
             "ik_error_max_mm": 1e3 * last.ik_error_max_m,
         }
         if last.posture is not None:
             out["fz"] = float(last.posture.force[2])
             out["cop"] = list(last.posture.cop)
         return out
+
+
+def sim_overrides(name: str) -> tuple[str, ...]:
+    """What scenario `name` needs of the simulated plant (config overrides, applied before the
+    user's --set)."""
+    if name == "shove":
+        rows = ",".join(f"[{t:g},{fx:g},{fy:g},{fz:g},{d:g}]" for t, fx, fy, fz, d in shove_schedule())
+        return (FROM_REST, f"sim.shoves=[{rows}]")
+    if name == "payload":
+        return (FROM_REST, f"sim.payload_kg={PAYLOAD_KG}")
+    if name == "airwalk":
+        return ("sim.suspended=true",)
+    if name in POSTURE_SCENARIOS:
+        return (FROM_REST,)
+    return ()
 
 
 def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
@@ -112,23 +137,20 @@ def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
 
     ref = reference_footholds(LegKinematics(cfg.robot))
     st = cfg.hlc.stand
-    if name == "stand":
-        return PostureScenario(cfg, name, StandBehaviour(ref, st.height_m, st.rise_s), sim_overrides=(FROM_REST,))
-    if name == "shove":
-        rows = ",".join(f"[{t:g},{fx:g},{fy:g},{fz:g},{d:g}]" for t, fx, fy, fz, d in shove_schedule())
-        return PostureScenario(cfg, name, StandBehaviour(ref, st.height_m, st.rise_s),
-                               sim_overrides=(FROM_REST, f"sim.shoves=[{rows}]"))
+    stand = StandBehaviour(ref, st.height_m, st.rise_s)
+    if name in ("stand", "shove"):
+        return PostureScenario(cfg, name, stand)
     if name == "payload":
-        weight = cfg.hlc.posture.weight_n + PAYLOAD_KG * 9.81
-        return PostureScenario(cfg, name, PushupBehaviour(ref, st.height_m, st.rise_s),
-                               sim_overrides=(FROM_REST, f"sim.payload_kg={PAYLOAD_KG}"), weight_n=weight)
+        weight = cfg.hlc.posture.weight_n + cfg.sim.payload_kg * 9.81  # what the cables hang on the body
+        return PostureScenario(cfg, name, PushupBehaviour(ref, st.height_m, st.rise_s), weight_n=weight)
     if name == "airwalk":
-        return PostureScenario(cfg, name, GaitBehaviour(ref, cfg.hlc.gait, AIRWALK_SPEED_M_S, height=st.height_m,
+        gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=AIRWALK_SWING_S)
+        gains = dataclasses.replace(cfg.hlc.joints, stiffness_n_m_rad=AIRWALK_STIFFNESS)
+        return PostureScenario(cfg, name, GaitBehaviour(ref, gait, AIRWALK_SPEED_M_S, height=st.height_m,
                                                         posture=False, start_s=0.5, name="airwalk"),
-                               sim_overrides=("sim.suspended=true",))
+                               gains=gains, lead=AIRWALK_LEAD)
     if name == "walk":
         return PostureScenario(cfg, name, GaitBehaviour(ref, cfg.hlc.gait, WALK_SPEED_M_S, height=st.height_m,
                                                         posture=True, start_s=st.rise_s + 1.5,
-                                                        rise_s=st.rise_s, name="walk"),
-                               sim_overrides=(FROM_REST,))
+                                                        rise_s=st.rise_s, name="walk"))
     raise ValueError(f"unknown posture scenario {name!r}")

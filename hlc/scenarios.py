@@ -20,8 +20,8 @@ from protocol.lockstep import posture_commands
 from protocol.session import HlcSession
 
 Command = cat.FootForces | cat.JointSetpoints | cat.DutyCycles  # the latest-value state messages
-SCENARIOS = ("sweep", "open-loop")
-SCENARIOS_LATER = ("stand", "shove", "payload", "airwalk", "walk")  # need the posture loop (issue 7)
+SCENARIOS = ("sweep", "open-loop", "stand", "shove", "payload", "airwalk", "walk")  # the last five:
+# hlc.posture_scenarios (posture control, IK, gait)
 
 
 class Scenario(Protocol):

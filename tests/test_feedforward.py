@@ -104,7 +104,8 @@ def test_foot_forces_over_the_link_move_the_joint_the_way_minus_j_transpose_f_sa
     k = [j.name for j in CFG.robot.joints].index("L2.ctf")
     angles = {}
     for fz in (0.0, 30.0):
-        result = run_lockstep(CFG, ForcesOnL2(CFG, fz), 3.0, consume=lambda f: None)  # settled (the plant damps)
+        # 3 s: settled (the plant's passive damping slows the joint)
+        result = run_lockstep(CFG, ForcesOnL2(CFG, fz), 3.0, consume=lambda f: None)
         assert result.llc.foot_force_updates >= 1 and result.llc.foot_forces_refused == 0
         angles[fz] = float(result.hal.q[k])  # type: ignore[attr-defined]
     # an upward ground reaction on the foot asks the leg to push down: -J^T F on the femur

@@ -16,7 +16,8 @@ from typing import Any
 
 from config.schema import Robot3Config
 from hlc.daemon import HlcDaemon
-from hlc.scenarios import SCENARIOS_LATER, OpenLoopScenario, Scenario, SweepScenario
+from hlc.posture_scenarios import POSTURE_SCENARIOS, build_posture_scenario
+from hlc.scenarios import SCENARIOS, OpenLoopScenario, Scenario, SweepScenario
 from llc.dutyfile import DutyFileError, read_duty_file
 from protocol.transport import open_port
 from tools.common import add_live_arguments, check_log_dir, config_from, report
@@ -28,8 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--port", metavar="URL", default=None,
                         help="pyserial URL or device path (default: link.port from the config)")
     parser.add_argument("--scenario", default="sweep",
-                        help="sweep (default) or open-loop (needs --duty-file); stand/shove/payload/"
-                             "airwalk/walk arrive with the posture controller (issue 7)")
+                        help="sweep (default), open-loop (needs --duty-file), or a posture scenario: "
+                             "stand, shove, payload, airwalk, walk")
     parser.add_argument("--duty-file", metavar="CSV", default=None,
                         help="open-loop duties per PWM period (scenario open-loop)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
@@ -52,9 +53,9 @@ def build_scenario(name: str, duty_file: str | None, cfg: Robot3Config) -> Scena
         raise UsageError("--duty-file goes with --scenario open-loop")
     if name == "sweep":
         return SweepScenario(cfg)
-    if name in SCENARIOS_LATER:
-        raise UsageError(f"scenario {name!r} needs the posture controller, which arrives with issue 7")
-    raise UsageError(f"unknown scenario {name!r} (sweep or open-loop)")
+    if name in POSTURE_SCENARIOS:
+        return build_posture_scenario(name, cfg)
+    raise UsageError(f"unknown scenario {name!r} ({', '.join(SCENARIOS)})")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -30,11 +30,13 @@ from types import FrameType
 from typing import Any
 
 from config import Robot3Config
+from hlc.posture_scenarios import PostureScenario, sim_overrides
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
 from tools.common import add_live_arguments, check_log_dir, config_from, parse_factor, report
 from tools.errors import UsageError
 from tools.hlc_cmd import build_scenario
+from tools.scenario_figures import Judge, judge_for
 from tools.sim_lockstep import run_lockstep
 from tools.sim_lockstep import summary as lockstep_summary
 
@@ -47,9 +49,9 @@ PR_SET_PDEATHSIG = 1
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--scenario", default="sweep",
-                        help="sweep (default: the HLC sweeps every valve's duty) or open-loop "
-                             "(needs --duty-file); stand/shove/payload/airwalk/walk arrive with "
-                             "the posture controller (issue 7)")
+                        help="stand, shove, payload, airwalk, walk (posture control, IK, gait; their "
+                             "figures are printed at the end), sweep (every valve's duty, the default) "
+                             "or open-loop (needs --duty-file)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help=f"simulated seconds (default {DEFAULT_DURATION_S:g})")
     parser.add_argument("--speed", default="realtime",
@@ -107,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0 < duration <= 7 * 24 * 3600:
         raise UsageError(f"--duration {duration}: must be > 0 s and at most a week")
     overrides = [f"llc.hal={args.hal}"] if args.hal else []
+    overrides += sim_overrides(args.scenario)  # the plant the scenario needs, before the user's --set
     cfg = config_from(args, overrides)
     scenario = build_scenario(args.scenario, args.duty_file, cfg)  # checked before anything starts
     if speed.realtime:
@@ -130,16 +133,18 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
             ahead = periods / cfg.llc.pwm_hz / speed.factor - (time.perf_counter() - wall0)
             if ahead > 0:
                 time.sleep(ahead)
-        if status and periods % cfg.llc.pwm_hz == 0:
-            sys.stderr.write(f"\r  sim {periods / cfg.llc.pwm_hz:7.2f} s  frames {tally.frames}  "
-                             f"valve edges {tally.edges}  ")
+        if status and periods % (cfg.llc.pwm_hz // 4 or 1) == 0:
+            sys.stderr.write(f"\r  sim {periods / cfg.llc.pwm_hz:7.2f} s  {status_line(scenario, tally)}  ")
             sys.stderr.flush()
 
+    judge = judge_for(scenario) if isinstance(scenario, PostureScenario) and cfg.llc.hal == "sim" else None
     previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         result = run_lockstep(cfg, scenario, duration, consume=tally, pace=pace,
                               should_stop=lambda: stop["requested"], log_dir=log_dir,
-                              live_port=args.live_port if args.live else None)
+                              live_port=args.live_port if args.live else None,
+                              observe=None if judge is None else judge.observe,
+                              closing_note=None if judge is None else lambda: figures_note(judge))
     finally:
         signal.signal(signal.SIGINT, previous)
         if status:
@@ -162,9 +167,27 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
         "law_errors": sched.counters.law_errors,
         "overruns": hist.overruns,
         "late_max_us": hist.max_ns / 1000.0,
+        **({"figures": judge.figures()} if judge is not None else {}),
     }
     report(summary, args.json, print_summary)
     return 0
+
+
+def status_line(scenario: Scenario, tally: FrameTally) -> str:
+    """The live line for a person: what the robot is doing (posture scenarios) or the I/O."""
+    if isinstance(scenario, PostureScenario):
+        p = scenario.plan(0)
+        if "height" not in p:
+            return f"{p['phase']:<12}"
+        return (f"{p['phase']:<12} height {p['height']:.3f} m (target {p['target_height']:.3f})  "
+                f"x {p['x']:+.3f} y {p['y']:+.3f} m  "
+                f"roll {p['roll_deg']:+5.1f} pitch {p['pitch_deg']:+5.1f} deg  "
+                f"stance {p['stance']}")
+    return f"frames {tally.frames}  valve edges {tally.edges}"
+
+
+def figures_note(judge: Judge) -> str:
+    return "figures: " + json.dumps(judge.figures(), sort_keys=True)
 
 
 def print_summary(s: dict[str, object]) -> None:
@@ -187,7 +210,20 @@ def print_summary(s: dict[str, object]) -> None:
         lines.append(f"  body at end: x {pose['x']:+.3f} y {pose['y']:+.3f} z {pose['z']:.3f} m, "
                      f"roll {math.degrees(pose['roll']):+.1f} pitch {math.degrees(pose['pitch']):+.1f} "
                      f"yaw {math.degrees(pose['yaw']):+.1f} deg")
+    figures = s.get("figures")
+    if isinstance(figures, dict):
+        verdict = "target reached" if figures.get("reached") else "target NOT reached"
+        lines.append(f"  scenario figures ({verdict}):")
+        lines += [f"    {k}: {_short(v)}" for k, v in sorted(figures.items()) if k != "reached"]
     print("\n".join(lines))
+
+
+def _short(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list | dict):
+        return json.dumps(value, default=lambda v: round(v, 4) if isinstance(v, float) else v)[:400]
+    return str(value)
 
 
 # ---- --speed realtime: the two daemons through the pty relay ---------------------------------
@@ -309,8 +345,10 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
                                        *common])
         _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
+            plant = [x for o in sim_overrides(args.scenario) for x in ("--set", o)]  # before the user's
             llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, "--hal", cfg.llc.hal, *log_args,
-                                           *llc_live, "--duration", repr(duration), "--json", *common])
+                                           *llc_live, "--duration", repr(duration), "--json", *plant,
+                                           *common])
             while llc.poll() is None and time.monotonic() < deadline:
                 time.sleep(0.02)
         if hlc.poll() is None:

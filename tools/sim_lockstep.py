@@ -88,7 +88,8 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
                  should_stop: Callable[[], bool] = lambda: False,
                  log_dir: str | Path | None = None, log_blocking: bool = True,
                  live_port: int | None = None,
-                 observe: Callable[[int, Hal], None] | None = None) -> LockstepResult:
+                 observe: Callable[[int, Hal], None] | None = None,
+                 closing_note: Callable[[], str] | None = None) -> LockstepResult:
     """Run `duration_s` of simulated time. `consume` gets every frame record (the tally);
     `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run at a
     period boundary (Ctrl-C). With `log_dir`, the run directory gets llc.mcap, hlc.mcap and
@@ -97,7 +98,7 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     waits for rather than drop a record (there is no deadline to keep here), unless
     `log_blocking` is False (`bench logger`: drops are then counted, as on the robot).
     `observe(period, hal)` runs after each period's HLC step (a scenario's judge reads the
-    plant's truth there)."""
+    plant's truth there); `closing_note()`, with a log, is written to /hlc/events at the end."""
     vt = VirtualTime()
     time0 = time.time_ns()
     up = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=1), label="uplink")
@@ -178,6 +179,8 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
         hal.close()
         if llc_log is not None and hlc_rec is not None:
             end = time0 + loop.next_tick * tick_ns
+            if closing_note is not None:
+                hlc_rec.event(end, "info", closing_note())
             hlc_rec.event(end, "info", f"lockstep run ended after {done} periods")
             hlc_rec.sink.end()  # the three writers finish in parallel
             llc_log.finish(end, f"lockstep run ended after {loop.next_tick} ticks; valves "

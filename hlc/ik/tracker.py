@@ -133,7 +133,8 @@ class BodyIK:
             tracker.reset(q[ix])
         self.q = q.copy()
 
-    def solve(self, feet: npt.ArrayLike, legs: Sequence[int] | None = None) -> tuple[Array, list[TrackResult]]:
+    def solve(self, feet: npt.ArrayLike,
+              legs: Sequence[int] | None = None) -> tuple[Array, list[TrackResult]]:
         """Joint angles for foot targets `feet` (legs, 3); with `legs`, only those legs move."""
         feet = np.asarray(feet, dtype=np.float64)
         results = []

@@ -1,0 +1,210 @@
+"""The HLC's posture scenarios: the run-time IK, the behaviours, the controller, the judges, and
+a short end-to-end `stand` from rest on the simulated robot (issue 7)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from config import load_config
+from hlc.behaviours import GaitBehaviour, PushupBehaviour, StandBehaviour
+from hlc.controller import HlcController
+from hlc.gait.cruse import neighbour_pairs
+from hlc.ik.equilibrium import equilibrium_residual
+from hlc.ik.strain_energy import leg_models
+from hlc.ik.tracker import LegTracker
+from hlc.posture.estimate import ZERO_ESTIMATE, reference_footholds, standing_angles
+from hlc.posture_scenarios import (
+    POSTURE_SCENARIOS,
+    PostureScenario,
+    build_posture_scenario,
+    shove_schedule,
+    sim_overrides,
+)
+from kinematics.legs import LegKinematics
+from llc.params import COACTIVATION_BASE
+from protocol import catalog as cat
+from tools.scenario_figures import ShoveJudge, distance_to_polyline, judge_for
+from tools.sim_lockstep import run_lockstep
+
+CFG = load_config()
+KIN = LegKinematics(CFG.robot)
+MODELS = leg_models(CFG.robot)
+REF = reference_footholds(KIN)
+Q0 = np.array(standing_angles(KIN))
+FEET0 = KIN.foot_positions(Q0)
+
+
+# ---- the run-time IK ---------------------------------------------------------------------------
+@pytest.mark.parametrize("leg", ["L1", "L2", "L3"])
+def test_tracker_follows_a_slow_path_on_the_equilibrium(leg: str) -> None:
+    i = KIN.legs.index(leg)
+    model = MODELS[leg]
+    tracker = LegTracker(model, Q0[list(KIN.joint_index[i])])
+    for s in np.linspace(0.0, 1.0, 41):  # 8 cm forward and 3 cm down, 2 mm steps
+        target = FEET0[i] + np.array([-0.04 + 0.08 * s, 0.0, -0.03 * s])
+        res = tracker.solve(target)
+        assert res.reached and res.error_m < 1e-6
+        assert model.within(res.q)
+        if not any(res.held) and model.redundant:  # the minimum strain energy posture: Eq. (25)
+            assert equilibrium_residual(model.jacobian(res.q), model.k, res.q - model.q_mr) < 1e-6
+
+
+def test_tracker_holds_a_joint_at_its_limit_and_never_leaves_the_range() -> None:
+    model = MODELS["L1"]
+    tracker = LegTracker(model)
+    far = FEET0[0] + np.array([0.0, 0.5, 0.0])  # half a metre sideways: out of reach
+    res = tracker.solve(far)
+    assert not res.reached and tracker.misses == 1
+    assert model.within(res.q)
+    with pytest.raises(ValueError, match="finite"):
+        tracker.solve([math.nan, 0.0, 0.0])
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.floats(-0.03, 0.03), min_size=3, max_size=3))
+def test_tracker_stays_inside_the_joint_range_for_any_nearby_target(offset: list[float]) -> None:
+    model = MODELS["L2"]
+    tracker = LegTracker(model, Q0[list(KIN.joint_index[2])])
+    res = tracker.solve(FEET0[2] + np.array(offset))
+    assert model.within(res.q)
+    assert res.reached == (res.error_m <= 5e-4)
+
+
+# ---- behaviours ---------------------------------------------------------------------------------
+def test_stand_rises_smoothly_from_where_the_body_starts() -> None:
+    b = StandBehaviour(REF, height=0.20, rise_s=1.5)
+    start = ZERO_ESTIMATE.__class__(0.0, 0.0, 0.14, 0.0, 0.0, 0.0)
+    heights = [b.plan(t, start).target.height for t in np.arange(0.0, 2.0, 1 / 80)]
+    assert heights[0] == pytest.approx(0.14) and heights[-1] == pytest.approx(0.20)
+    assert all(b2 >= b1 for b1, b2 in itertools.pairwise(heights))
+    plan = b.plan(1.0, start)
+    assert plan.posture and all(plan.stance)
+    np.testing.assert_allclose(plan.feet[:, 2], -plan.target.height)
+
+
+def test_pushups_dip_by_the_depth_and_count() -> None:
+    b = PushupBehaviour(REF, height=0.20, depth_m=0.035, period_s=3.0, count=5)
+    t = np.arange(b.start_s, b.end_s, 1 / 80)
+    h = np.array([b.target_height(x) for x in t])
+    assert h.max() == pytest.approx(0.20) and h.min() == pytest.approx(0.165, abs=1e-5)
+    assert b.target_height(b.end_s + 1.0) == pytest.approx(0.20)
+
+
+def test_gait_never_swings_two_neighbours_and_its_feet_move_continuously() -> None:
+    b = GaitBehaviour(REF, CFG.hlc.gait, 0.15, posture=True, start_s=0.5)
+    est = ZERO_ESTIMATE
+    last = None
+    swings = 0
+    for t in np.arange(0.0, 12.0, 1 / 80):
+        plan = b.plan(float(t), est)
+        swing = [not s for s in plan.stance]
+        swings += sum(swing)
+        for i, j in neighbour_pairs():
+            assert not (swing[i] and swing[j])
+        if last is not None:
+            step = float(np.max(np.linalg.norm(plan.feet - last, axis=1)))
+            assert step < 0.02  # a swing peaks at 11 mm a period; a jump to the AEP would be 12 cm
+        last = plan.feet
+    assert swings > 0
+
+
+# ---- the controller ----------------------------------------------------------------------------
+def counts_at(q: np.ndarray) -> list[int]:
+    raw = [2048] * CFG.robot.adc.channels
+    margin = CFG.robot.adc.pot_margin_rad
+    for j, jc in enumerate(CFG.robot.joints):
+        lo, hi = jc.pot_span(margin)
+        raw[jc.pot_channel] = round((q[j] - lo) / (hi - lo) * 4095)
+    return raw
+
+
+def test_controller_commands_the_weight_and_set_points_of_the_standing_pose() -> None:
+    ctl = HlcController(CFG, StandBehaviour(REF, 0.20, 0.0))
+    forces, setpoints = ctl.step(counts_at(Q0), 0.0, 1 / 80)
+    fz = np.array(forces.force).reshape(6, 3)[:, 2]
+    assert fz.sum() == pytest.approx(CFG.hlc.posture.weight_n, rel=0.05)  # standing still: the weight
+    assert len(setpoints.position) == 24 and all(0 <= c <= 4095 for c in setpoints.position)
+    q_set = ctl.last.q_set if ctl.last else None
+    assert q_set is not None
+    np.testing.assert_allclose(KIN.foot_positions(q_set), ctl.last.plan.feet, atol=1e-6)
+
+
+def test_air_walking_sends_no_foot_forces() -> None:
+    ctl = HlcController(CFG, GaitBehaviour(REF, CFG.hlc.gait, 0.15, posture=False))
+    forces, _ = ctl.step(counts_at(Q0), 0.0, 1 / 80)
+    assert forces.force == (0.0,) * 18
+
+
+# ---- the scenarios ----------------------------------------------------------------------------
+class Recorder:
+    def __init__(self) -> None:
+        self.submitted: list[object] = []
+
+    def submit(self, message: object) -> None:
+        self.submitted.append(message)
+
+
+def test_a_session_gets_gains_then_enable_then_coactivation() -> None:
+    sc = build_posture_scenario("stand", CFG)
+    rec = Recorder()
+    sc.on_session(rec)  # type: ignore[arg-type]
+    gains, enable, *params = rec.submitted
+    assert isinstance(gains, cat.Gains) and gains.joint == cat.JOINT_ALL
+    assert gains.stiffness == CFG.hlc.joints.stiffness_n_m_rad
+    assert isinstance(enable, cat.Enable) and enable.mode == cat.MODE_POSITION_FF
+    assert [p.param_id for p in params] == [COACTIVATION_BASE + j for j in range(24)]  # type: ignore[attr-defined]
+
+
+def test_every_contract_scenario_builds_and_says_what_the_plant_needs() -> None:
+    for name in POSTURE_SCENARIOS:
+        cfg = load_config(None, list(sim_overrides(name)))
+        assert isinstance(build_posture_scenario(name, cfg), PostureScenario)
+    assert "sim.suspended=true" in sim_overrides("airwalk")
+    assert any(o.startswith("sim.payload_kg=13.6") for o in sim_overrides("payload"))
+    assert load_config(None, list(sim_overrides("shove"))).sim.shoves[0][2] == pytest.approx(40.0)
+
+
+# ---- the judges ------------------------------------------------------------------------------
+def test_distance_to_a_polyline_by_hand() -> None:
+    line = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+    pts = np.array([[0.5, 0.3, 0.0], [2.0, 0.5, 0.0], [-1.0, 0.0, 0.0], [0.5, 0.0, 0.4]])
+    np.testing.assert_allclose(distance_to_polyline(pts, line), [0.3, 1.0, 1.0, 0.4])
+
+
+def test_shove_judge_measures_the_return_and_the_cop() -> None:
+    sc = build_posture_scenario("shove", load_config(None, list(sim_overrides("shove"))))
+    judge = ShoveJudge(sc)
+    t0, _, fy, _, _ = shove_schedule()[0]
+    for t in np.arange(0.0, t0 + 2.6, 1 / 80):
+        dt = t - t0
+        y = 0.02 * math.exp(-dt / 0.2) * math.sin(10 * dt) if dt >= 0 else 0.0  # back within 6 mm early
+        cop = 0.05 * math.copysign(1.0, fy) if 0 <= dt < 0.3 else 0.0
+        judge.rows.append((t, 0.0, y, 0.2, 0.0, 0.0, 0.0, 0.0, cop))
+    f = judge.figures()
+    assert len(f["shoves"]) == 1 and f["shoves"][0]["cop_toward_shove"]
+    assert 0.0 < f["return_s_max"] < 0.5 and f["reached"]
+
+
+# ---- end to end --------------------------------------------------------------------------------
+def test_stand_from_rest_on_the_simulated_robot() -> None:
+    """The robot lies on the ground with its valves vented (sim.rest_s), then the HLC stands it
+    up through the link and holds it: the CI's short end-to-end run."""
+    cfg = load_config(None, list(sim_overrides("stand")))
+    sc = build_posture_scenario("stand", cfg)
+    judge = judge_for(sc)
+    rows: list[float] = []
+    result = run_lockstep(cfg, sc, 4.0, consume=lambda f: None,
+                          observe=lambda p, hal: (judge.observe(p, hal), rows.append(hal.body_pose()[2])))
+    assert rows[0] < 0.16  # at rest: well below standing
+    f = judge.figures()
+    assert f["reached"], f
+    assert 0.19 < f["height_end_m"] < 0.23 and f["max_abs_roll_deg"] < 5 and f["max_abs_pitch_deg"] < 5
+    assert result.hlc.session.counters.txn_ok == 26 and result.hlc.session.counters.txn_failed == 0
+    assert result.llc.session.counters.link_lost == 0 and result.hlc.llc_faults_seen == 0
+    assert result.valves_safe_at_end

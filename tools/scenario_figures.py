@@ -1,0 +1,185 @@
+"""The posture scenarios' figures, measured on the simulated plant's truth (issue 7).
+
+A judge watches one lockstep run: after every period it reads the plant's truth (body pose,
+joint angles) and what the HLC commanded, and at the end returns its figures with the target
+each is held to and whether it was reached. `robot3 sim --scenario NAME --speed max` prints
+them and writes them to the HLC's log (/hlc/events, "figures: {...}").
+
+- stand: the body's height at the end and its spread over the last 2 s, |roll|, |pitch|.
+- shove: per shove, the largest excursion of the body (x, y) from where it stood before,
+  the time until it stays within 6 mm again (target <= 1.5 s), and whether the COP moved
+  toward the shove (its extreme in the first 0.3 s has the shove's sign, seed Figures 8-9).
+- payload: every push-up's depth (max - min body height over its cycle; target >= 25 mm).
+- airwalk: gait cycles (touch-downs of the leg with fewest; target >= 20) and every leg's
+  foot path error: the distance of the actual foot (forward kinematics of the plant's joint
+  angles, body frame) from the polyline of that leg's commanded foot set-points (target 5 mm).
+- walk: forward travel (target >= 1.5 m in 60 s), lowest height against half the standing
+  height, largest |roll| and |pitch| (target < 20 deg).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hal import Hal
+from hlc.posture_scenarios import PostureScenario, shove_schedule
+from kinematics.legs import LegKinematics
+
+Array = npt.NDArray[np.float64]
+RETURN_MM = 6.0
+
+
+class Judge:
+    """Collects truth rows; subclasses compute the figures."""
+
+    def __init__(self, scenario: PostureScenario) -> None:
+        self.scenario = scenario
+        self.dt = scenario.dt
+        self.rows: list[tuple[float, ...]] = []  # t, x, y, z, roll, pitch, yaw, cop_x, cop_y
+
+    def observe(self, period: int, hal: Hal) -> None:
+        x, y, z, roll, pitch, yaw = hal.body_pose()  # type: ignore[attr-defined]
+        last = self.scenario.controller.last
+        cop = last.posture.cop if last is not None and last.posture is not None else (math.nan, math.nan)
+        self.rows.append(((period + 1) * self.dt, x, y, z, roll, pitch, yaw, cop[0], cop[1]))
+
+    def array(self) -> Array:
+        return np.array(self.rows, dtype=np.float64).reshape(-1, 9)
+
+    def figures(self) -> dict[str, Any]:
+        a = self.array()
+        if not len(a):
+            return {"reached": False, "why": "no periods ran"}
+        last2 = a[a[:, 0] >= a[-1, 0] - 2.0]
+        out = {"height_end_m": float(a[-1, 3]), "height_spread_last_2s_mm": 1e3 * float(np.ptp(last2[:, 3])),
+               "max_abs_roll_deg": math.degrees(float(np.max(np.abs(a[:, 4])))),
+               "max_abs_pitch_deg": math.degrees(float(np.max(np.abs(a[:, 5]))))}
+        out["reached"] = out["height_end_m"] > 0.18 and out["height_spread_last_2s_mm"] < 6.0
+        return out
+
+
+class ShoveJudge(Judge):
+    def figures(self) -> dict[str, Any]:
+        a = self.array()
+        shoves = [s for s in shove_schedule() if s[0] + 2.0 <= a[-1, 0]] if len(a) else []
+        per = []
+        for t0, _, fy, _, _ in shoves:
+            before = a[(a[:, 0] >= t0 - 1.0) & (a[:, 0] < t0)]
+            after = a[(a[:, 0] >= t0) & (a[:, 0] < t0 + 2.5)]
+            if not len(before) or not len(after):
+                continue
+            home = before[:, 1:3].mean(axis=0)
+            dev = 1e3 * np.hypot(after[:, 1] - home[0], after[:, 2] - home[1])
+            outside = after[dev > RETURN_MM, 0]
+            back = float(outside[-1] - t0) if len(outside) else 0.0
+            early = after[after[:, 0] < t0 + 0.3, 8]
+            early = early[np.isfinite(early)]
+            cop_extreme = float(early[np.argmax(np.abs(early))]) if len(early) else math.nan
+            per.append({"time_s": t0, "force_y_n": fy, "max_excursion_mm": float(dev.max()),
+                        "return_s": back, "cop_y_extreme_m": cop_extreme,
+                        "cop_toward_shove": bool(math.copysign(1.0, cop_extreme) == math.copysign(1.0, fy))
+                        if math.isfinite(cop_extreme) else False})
+        worst = max((p["return_s"] for p in per), default=math.inf)
+        return {"shoves": per, "return_s_max": worst, "target_return_s": 1.5,
+                "cop_toward_every_shove": bool(per) and all(p["cop_toward_shove"] for p in per),
+                "reached": bool(per) and worst <= 1.5 and all(p["cop_toward_shove"] for p in per)}
+
+
+class PayloadJudge(Judge):
+    def figures(self) -> dict[str, Any]:
+        a = self.array()
+        b = self.scenario.behaviour
+        start, period, count = b.start_s, b.period_s, b.count  # type: ignore[attr-defined]
+        depths = []
+        for k in range(count):
+            seg = a[(a[:, 0] >= start + k * period) & (a[:, 0] < start + (k + 1) * period)]
+            if len(seg) > period / self.dt * 0.9:
+                depths.append(1e3 * float(np.ptp(seg[:, 3])))
+        stood = a[(a[:, 0] >= start - 1.0) & (a[:, 0] < start), 3]
+        return {"payload_kg": self.scenario.cfg.sim.payload_kg,
+                "standing_height_m": float(stood.mean()) if len(stood) else None,
+                "pushup_depths_mm": depths, "target_depth_mm": 25.0, "pushups": len(depths),
+                "reached": len(depths) >= 5 and min(depths) >= 25.0}
+
+
+class AirwalkJudge(Judge):
+    def __init__(self, scenario: PostureScenario) -> None:
+        super().__init__(scenario)
+        self.kin = LegKinematics(scenario.cfg.robot)
+        self.actual: list[Array] = []
+        self.commanded: list[Array] = []
+        self.swing: list[tuple[bool, ...]] = []
+
+    def observe(self, period: int, hal: Hal) -> None:
+        super().observe(period, hal)
+        last = self.scenario.controller.last
+        if last is None or not last.plan.phase.startswith("air"):
+            return
+        self.actual.append(self.kin.foot_positions(np.asarray(hal.q)))  # type: ignore[attr-defined]
+        self.commanded.append(np.asarray(last.plan.feet, dtype=np.float64).copy())
+        self.swing.append(tuple(not s for s in last.plan.stance))
+
+    def figures(self) -> dict[str, Any]:
+        if len(self.actual) < 10:
+            return {"reached": False, "why": "the gait did not run"}
+        act, cmd = np.array(self.actual), np.array(self.commanded)
+        sw = np.array(self.swing)
+        settle = round(1.0 / self.dt)  # the first second: the legs catch up with the gait
+        legs = self.kin.legs
+        per_leg, cycles = {}, []
+        for i, leg in enumerate(legs):
+            d = 1e3 * distance_to_polyline(act[settle:, i], cmd[:, i])
+            touchdowns = int(np.sum(sw[:-1, i] & ~sw[1:, i]))
+            cycles.append(touchdowns)
+            lag = 1e3 * np.linalg.norm(act[settle:, i] - cmd[settle:, i], axis=1)
+            per_leg[leg] = {"path_error_max_mm": float(d.max()),
+                            "path_error_p95_mm": float(np.percentile(d, 95)),
+                            "time_aligned_error_max_mm": float(lag.max()), "cycles": touchdowns}
+        worst = max(v["path_error_max_mm"] for v in per_leg.values())
+        return {"legs": per_leg, "gait_cycles": min(cycles), "path_error_max_mm": worst,
+                "target_path_error_mm": 5.0, "target_cycles": 20,
+                "reached": min(cycles) >= 20 and worst <= 5.0}
+
+
+class WalkJudge(Judge):
+    def figures(self) -> dict[str, Any]:
+        a = self.array()
+        start = self.scenario.behaviour.start_s  # type: ignore[attr-defined]
+        standing = a[(a[:, 0] >= start - 1.0) & (a[:, 0] < start), 3]
+        h0 = float(standing.mean()) if len(standing) else float(a[0, 3])
+        walking = a[a[:, 0] >= start]
+        travel = float(walking[-1, 1] - walking[0, 1]) if len(walking) else 0.0
+        low = float(walking[:, 3].min()) if len(walking) else math.nan
+        roll = math.degrees(float(np.max(np.abs(walking[:, 4])))) if len(walking) else math.nan
+        pitch = math.degrees(float(np.max(np.abs(walking[:, 5])))) if len(walking) else math.nan
+        fell = not (low > 0.5 * h0 and roll < 20.0 and pitch < 20.0)
+        seconds = float(walking[-1, 0] - walking[0, 0]) if len(walking) else 0.0
+        return {"walking_s": seconds, "travel_m": travel, "speed_m_s": travel / seconds if seconds else 0.0,
+                "standing_height_m": h0, "lowest_height_m": low, "max_abs_roll_deg": roll,
+                "max_abs_pitch_deg": pitch, "fell": fell, "target_travel_m": 1.5,
+                "reached": not fell and travel >= 1.5 and seconds >= 59.0}
+
+
+def distance_to_polyline(points: Array, line: Array) -> Array:
+    """Each point's distance to the polyline through `line`'s rows (both (n, 3))."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30)
+    out = np.empty(len(points))
+    for k, p in enumerate(points):
+        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / length2, 0.0, 1.0)
+        closest = a + t[:, None] * ab
+        out[k] = float(np.sqrt(np.min(np.einsum("ij,ij->i", p - closest, p - closest))))
+    return out
+
+
+JUDGES = {"stand": Judge, "shove": ShoveJudge, "payload": PayloadJudge, "airwalk": AirwalkJudge,
+          "walk": WalkJudge}
+
+
+def judge_for(scenario: PostureScenario) -> Judge:
+    return JUDGES[scenario.name](scenario)
