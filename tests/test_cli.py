@@ -33,7 +33,7 @@ def test_unknown_override_key_exit_2(capsys: pytest.CaptureFixture[str]) -> None
     assert "llc.nope" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv", [["hal", "probe"], ["sim", "--scenario", "walk"]])
+@pytest.mark.parametrize("argv", [["hal", "probe"]])
 def test_commands_of_later_issues_say_so_and_exit_2(argv: list[str],
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 2

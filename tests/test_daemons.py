@@ -377,7 +377,7 @@ def test_sim_reports_a_failed_daemons_last_stderr_line() -> None:
     (["llc", "--hal", "null", "--port", "nope://x"], 2, "unknown URL scheme"),
     (["hlc", "--port", "/nonexistent"], 1, "/nonexistent"),
     (["llc", "--log", "pyproject.toml"], 2, "not a directory"),
-    (["hlc", "--scenario", "walk"], 2, "issue 7"),
+    (["hlc", "--scenario", "fly"], 2, "unknown scenario 'fly' (sweep, open-loop, stand, shove"),
     (["hlc", "--scenario", "open-loop"], 2, "--duty-file"),
     (["llc", "--duration", "0"], 2, "--duration"),
 ])

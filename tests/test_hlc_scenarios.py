@@ -208,3 +208,14 @@ def test_stand_from_rest_on_the_simulated_robot() -> None:
     assert result.hlc.session.counters.txn_ok == 26 and result.hlc.session.counters.txn_failed == 0
     assert result.llc.session.counters.link_lost == 0 and result.hlc.llc_faults_seen == 0
     assert result.valves_safe_at_end
+
+
+def test_robot3_sim_prints_the_scenarios_figures(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from tools.cli import main
+
+    assert main(["sim", "--scenario", "stand", "--speed", "max", "--duration", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["scenario"] == "stand" and out["watchdog_trips"] == 0
+    assert out["figures"]["reached"] and out["figures"]["height_end_m"] > 0.19
