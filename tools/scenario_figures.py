@@ -5,7 +5,8 @@ joint angles) and what the HLC commanded, and at the end returns its figures wit
 each is held to and whether it was reached. `robot3 sim --scenario NAME --speed max` prints
 them and writes them to the HLC's log (/hlc/events, "figures: {...}").
 
-- stand: the body's height at the end and its spread over the last 2 s, |roll|, |pitch|.
+- stand: the body's height at the end and its spread over the last 2 s after the rise (or less,
+  in a shorter run), |roll|, |pitch|.
 - shove: per shove, the largest excursion of the body (x, y) from where it stood before,
   the time until it stays within 6 mm again (target <= 1.5 s), and whether the COP moved
   toward the shove (its extreme in the first 0.3 s has the shove's sign, seed Figures 8-9).
@@ -54,8 +55,9 @@ class Judge:
         a = self.array()
         if not len(a):
             return {"reached": False, "why": "no periods ran"}
-        last2 = a[a[:, 0] >= a[-1, 0] - 2.0]
-        out = {"height_end_m": float(a[-1, 3]), "height_spread_last_2s_mm": 1e3 * float(np.ptp(last2[:, 3])),
+        risen = getattr(self.scenario.behaviour, "rise_s", 0.0) + 0.5
+        hold = a[a[:, 0] >= max(a[-1, 0] - 2.0, min(risen, a[-1, 0]))]  # the last 2 s once up
+        out = {"height_end_m": float(a[-1, 3]), "height_spread_last_2s_mm": 1e3 * float(np.ptp(hold[:, 3])),
                "max_abs_roll_deg": math.degrees(float(np.max(np.abs(a[:, 4])))),
                "max_abs_pitch_deg": math.degrees(float(np.max(np.abs(a[:, 5]))))}
         out["reached"] = out["height_end_m"] > 0.18 and out["height_spread_last_2s_mm"] < 6.0
