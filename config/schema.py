@@ -583,6 +583,8 @@ class GaitConfig:
     m3_ipsi: float = 0.5  # mechanism 3, rostral -> caudal: PEP shift forward late in the sender's stance
     m3_contra: float = 0.3
     m3_threshold: float = 0.5  # sender's stance progress (0 at AEP, 1 at PEP) where mechanism 3 starts
+    swing_stiffness_n_m: float = 150.0  # Cartesian spring pulling a swinging foot to its set-point
+    swing_damping_n_s_m: float = 10.0  # and its damper, both through FOOT_FORCES (tau = -J^T F)
 
     def __post_init__(self) -> None:
         _require(0.01 <= self.stance_length_m <= 0.5, "gait.stance_length_m must be 0.01..0.5 m")
@@ -596,6 +598,10 @@ class GaitConfig:
             _require(math.isfinite(value) and 0.0 <= value <= 10.0, f"gait.{name} must be 0..10, got {value}")
         _require(0.0 <= self.m2_window_s <= 5.0, "gait.m2_window_s must be 0..5 s")
         _require(0.0 <= self.m3_threshold < 1.0, "gait.m3_threshold must be 0..<1")
+        _require(math.isfinite(self.swing_stiffness_n_m) and 0.0 <= self.swing_stiffness_n_m <= 1e4,
+                 "gait.swing_stiffness_n_m must be 0..10000")
+        _require(math.isfinite(self.swing_damping_n_s_m) and 0.0 <= self.swing_damping_n_s_m <= 1e3,
+                 "gait.swing_damping_n_s_m must be 0..1000")
 
 
 @dataclass(frozen=True)

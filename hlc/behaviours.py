@@ -64,6 +64,7 @@ class StandBehaviour:
     first estimate) to `height` over `rise_s`, then holds."""
 
     name = "stand"
+    walks = False  # the feet stay on their footholds
 
     def __init__(self, reference_xy: Array, height: float = 0.20, rise_s: float = 1.5) -> None:
         self.reference_xy = np.asarray(reference_xy, dtype=np.float64)
@@ -118,11 +119,15 @@ class GaitBehaviour:
     """The Cruse network's step cycles through the foot trajectories of `hlc.gait.trajectory`,
     each leg stepping on a line through its reference foothold at `height` below the
     shoulders, the body moving at `speed_m_s` relative to the stance feet (after `start_s`
-    of standing). `posture=False`: air-walking, positions only."""
+    of standing). `posture=False`: air-walking, positions only. The posture target runs
+    ahead at the same speed (the seed's "dog-track bunny"), from where the body was when the
+    gait started; the estimate tracks the footholds (`walks`)."""
+
+    walks = True
 
     def __init__(self, reference_xy: Array, gait: GaitConfig, speed_m_s: float, *, height: float = 0.20,
                  posture: bool, start_s: float = 0.0, rise_s: float = 0.0, name: str = "walk",
-                 positions: tuple[float, ...] | None = None) -> None:
+                 positions: tuple[float, ...] | None = None, lead_m: float = 0.02) -> None:
         self.name = name
         self.reference_xy = np.asarray(reference_xy, dtype=np.float64)
         self.gait = gait
@@ -140,6 +145,8 @@ class GaitBehaviour:
         self.commands: tuple[LegCommand, ...] = self.network.commands()
         self._t = -math.inf
         self.distance_m = 0.0  # stance travel commanded so far
+        self._x0: tuple[float, float] | None = None
+        self.lead_m = lead_m
 
     def feet(self) -> Array:
         return np.array([foot_target(f, c, self.gait.swing_duration_s)[0]
@@ -154,5 +161,10 @@ class GaitBehaviour:
             self.commands = self.network.step(dt, self.speed)
             self.distance_m += self.speed * dt
         stance = tuple(not c.swing for c in self.commands)
-        target = Target(height=self.height, vx=self.speed)
+        if self._x0 is None:
+            self._x0 = (est.x, est.y)
+        # the bunny runs at most `lead_m` ahead of the body: a body held back (a slipping foot,
+        # a stall) must not wind up the fore-aft spring into forces the feet cannot hold
+        ahead = min(max(self._x0[0] + self.distance_m - est.x, -self.lead_m), self.lead_m)
+        target = Target(x=est.x + ahead, y=self._x0[1], height=self.height, vx=self.speed)
         return Plan(target, stance, self.feet(), self.posture, "walking" if self.posture else "air-walking")

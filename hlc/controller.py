@@ -32,6 +32,7 @@ Array = npt.NDArray[np.float64]
 
 class Behaviour(Protocol):
     name: str
+    walks: bool  # the feet leave their footholds: the estimate tracks them (leg odometry)
 
     def plan(self, t: float, est: BodyEstimate) -> Plan:
         ...
@@ -57,7 +58,7 @@ class HlcController:
         robot = cfg.robot
         self.robot = robot
         self.behaviour = behaviour
-        self.posture = PostureController(robot, cfg.hlc.posture)
+        self.posture = PostureController(robot, cfg.hlc.posture, track_footholds=behaviour.walks)
         self.kin = self.posture.kin
         q0 = np.array(standing_angles(self.kin))
         self.ik = BodyIK.for_robot(robot, self.kin.joint_index, q0)
@@ -66,6 +67,10 @@ class HlcController:
         self._hi = np.array([j.max_rad for j in robot.joints])
         self._zero_forces = (0.0,) * (3 * len(self.kin.legs))
         self.last: StepRecord | None = None
+        self._k_swing = cfg.hlc.gait.swing_stiffness_n_m
+        self._d_swing = cfg.hlc.gait.swing_damping_n_s_m
+        self._last_feet: Array | None = None
+        self._last_targets: Array | None = None
         self.steps = 0
 
     def setpoint_counts(self, q: Array) -> tuple[int, ...]:
@@ -84,10 +89,31 @@ class HlcController:
             forces = out.foot_forces
         else:
             forces = self._zero_forces
+        if not all(plan.stance) or not plan.posture:
+            forces = self._swing_forces(q, plan, forces, dt)
         q_set, results = self.ik.solve(plan.feet)
         self.steps += 1
         self.last = StepRecord(t, q, plan, out, est, q_set, max(r.error_m for r in results))
         return cat.FootForces(force=forces), cat.JointSetpoints(position=self.setpoint_counts(q_set))
+
+    def _swing_forces(self, q: Array, plan: Plan, forces: tuple[float, ...], dt: float) -> tuple[float, ...]:
+        """A swinging foot (every foot, when air-walking) gets a Cartesian spring and damper to
+        its set-point on top of the joint springs: the joint springs alone lift and carry a leg
+        too slowly (measured: 1-13 mm of a 50 mm lift). As FOOT_FORCES are ground reactions,
+        the force on the foot is minus the entry."""
+        feet = self.kin.foot_positions(q)
+        vel = (feet - self._last_feet) / dt if self._last_feet is not None and dt > 0 else np.zeros_like(feet)
+        self._last_feet = feet
+        target_vel = (plan.feet - self._last_targets) / dt if self._last_targets is not None and dt > 0 \
+            else np.zeros_like(feet)
+        self._last_targets = np.array(plan.feet, dtype=np.float64)
+        out = np.array(forces, dtype=np.float64).reshape(-1, 3)
+        for i, stance in enumerate(plan.stance):
+            if plan.posture and stance:
+                continue
+            pull = self._k_swing * (plan.feet[i] - feet[i]) + self._d_swing * (target_vel[i] - vel[i])
+            out[i] = -pull
+        return tuple(out.reshape(-1).tolist())
 
     def _estimate(self, q: Array) -> BodyEstimate:
         est, _, _, _ = self.posture.estimator.step(q, np.ones(len(self.kin.legs), dtype=bool))

@@ -37,7 +37,9 @@ SHOVE_FIRST_S = 4.0
 # path by 20-70 mm; K = 30 with lead makes the light front legs jump past the LLC's 0.25 rad a
 # period slip check and fault); a slower tripod than the gait study's 0.4 m/s and a 0.5 s swing
 AIRWALK_SPEED_M_S = 0.15
-AIRWALK_SWING_S = 0.5
+SWING_S = 0.5  # the walking scenarios' swing time: in 0.3 s (hlc.gait's, the gait study's) the
+# swinging foot trails its path and the robot walks at half the speed (measured: 0.41 m against
+# 0.64 m in 12 s of walking)
 AIRWALK_STIFFNESS = 20.0
 AIRWALK_LEAD = False
 WALK_SPEED_M_S = 0.08
@@ -144,13 +146,14 @@ def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
         weight = cfg.hlc.posture.weight_n + cfg.sim.payload_kg * 9.81  # what the cables hang on the body
         return PostureScenario(cfg, name, PushupBehaviour(ref, st.height_m, st.rise_s), weight_n=weight)
     if name == "airwalk":
-        gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=AIRWALK_SWING_S)
+        gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S)
         gains = dataclasses.replace(cfg.hlc.joints, stiffness_n_m_rad=AIRWALK_STIFFNESS)
         return PostureScenario(cfg, name, GaitBehaviour(ref, gait, AIRWALK_SPEED_M_S, height=st.height_m,
                                                         posture=False, start_s=0.5, name="airwalk"),
                                gains=gains, lead=AIRWALK_LEAD)
     if name == "walk":
-        return PostureScenario(cfg, name, GaitBehaviour(ref, cfg.hlc.gait, WALK_SPEED_M_S, height=st.height_m,
+        gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S)
+        return PostureScenario(cfg, name, GaitBehaviour(ref, gait, WALK_SPEED_M_S, height=st.height_m,
                                                         posture=True, start_s=st.rise_s + 1.5,
                                                         rise_s=st.rise_s, name="walk"))
     raise ValueError(f"unknown posture scenario {name!r}")

@@ -54,11 +54,11 @@ class PostureController:
     """Estimate -> virtual model -> distribution, one call per HLC period."""
 
     def __init__(self, robot: RobotConfig, gains: PostureConfig | None = None,
-                 reference_xy: npt.ArrayLike | None = None) -> None:
+                 reference_xy: npt.ArrayLike | None = None, track_footholds: bool = False) -> None:
         self.kin = LegKinematics(robot)
         self.gains = gains if gains is not None else PostureConfig()
         ref = None if reference_xy is None else np.asarray(reference_xy, dtype=np.float64)
-        self.estimator = BodyEstimator(self.kin, ref)
+        self.estimator = BodyEstimator(self.kin, ref, track_footholds)
         self.model = VirtualModel(self.gains)
         self.legs = len(self.kin.legs)
         self.weights = np.zeros(self.legs)

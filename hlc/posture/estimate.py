@@ -23,6 +23,12 @@ body frame; then, as the seed describes:
   its reference, psi = atan2(sum p~ x r~, sum p~ . r~), and t = mean(r) - Rz(psi) mean(p):
   the body's (x, y). It is exact when the feet sit rigidly on their reference footholds.
 
+Walking (`BodyEstimator(track_footholds=True)`): the seed's rule assumes the feet stay on their
+reference footholds, which a walking robot's do not. With tracking on, each leg's reference is
+re-set where its foot touches down (its world position under the estimate of the period
+before), and the rigid fit uses the stance feet only: leg odometry, so x, y and yaw follow the
+body over the ground instead of snapping back with every step.
+
 With fewer than 3 stance feet the plane is undetermined: roll, pitch and height are then taken
 from `previous` (zero for the first call) and `plane_ok` is False.
 """
@@ -88,9 +94,11 @@ def reference_footholds(kin: LegKinematics) -> Array:
 
 
 def estimate_from_feet(feet: Array, stance: npt.ArrayLike, reference_xy: Array,
-                       previous: BodyEstimate = ZERO_ESTIMATE) -> tuple[BodyEstimate, Array]:
+                       previous: BodyEstimate = ZERO_ESTIMATE,
+                       fit: npt.ArrayLike | None = None) -> tuple[BodyEstimate, Array]:
     """The estimate from (legs, 3) body-frame foot centres and a stance mask, plus the
-    (legs, 3) feet in the heading frame (what the force distribution uses)."""
+    (legs, 3) feet in the heading frame (what the force distribution uses). `fit` selects the
+    feet of the planar rigid fit (default: all, the seed's rule)."""
     mask = np.asarray(stance, dtype=bool)
     sf = feet[mask]
     if len(sf) >= 3:
@@ -114,8 +122,12 @@ def estimate_from_feet(feet: Array, stance: npt.ArrayLike, reference_xy: Array,
         roll, pitch = previous.roll, previous.pitch
     level = feet @ heading_rotation(roll, pitch).T
     height = float(-level[mask, 2].mean()) if plane_ok else previous.height
-    # planar rigid fit of all feet to the reference footholds
-    p = level[:, :2]
+    # planar rigid fit of the feet (all, unless told otherwise) to the reference footholds
+    chosen = np.ones(len(feet), dtype=bool) if fit is None else np.asarray(fit, dtype=bool)
+    if chosen.sum() < 2:
+        chosen = np.ones(len(feet), dtype=bool)
+    p = level[chosen, :2]
+    reference_xy = reference_xy[chosen]
     pc, rc = p.mean(axis=0), reference_xy.mean(axis=0)
     pt, rt = p - pc, reference_xy - rc
     cross = float(pt[:, 0] @ rt[:, 1] - pt[:, 1] @ rt[:, 0])
@@ -130,11 +142,14 @@ def estimate_from_feet(feet: Array, stance: npt.ArrayLike, reference_xy: Array,
 class BodyEstimator:
     """`estimate_from_feet` fed by forward kinematics, remembering the previous estimate."""
 
-    def __init__(self, kin: LegKinematics, reference_xy: Array | None = None) -> None:
+    def __init__(self, kin: LegKinematics, reference_xy: Array | None = None,
+                 track_footholds: bool = False) -> None:
         self.kin = kin
         self.reference_xy = (reference_footholds(kin) if reference_xy is None
                              else np.asarray(reference_xy, dtype=np.float64).reshape(len(kin.legs), 2))
         self.previous = ZERO_ESTIMATE
+        self.track_footholds = track_footholds
+        self._stance: npt.NDArray[np.bool_] | None = None
 
     def step(self, joint_angles: npt.ArrayLike, stance: npt.ArrayLike
              ) -> tuple[BodyEstimate, Array, Array, tuple[Rows, ...]]:
@@ -143,6 +158,19 @@ class BodyEstimator:
         q = np.asarray(joint_angles, dtype=np.float64).tolist()
         feet_t, jacs = self.kin.solve(q)
         feet = np.array(feet_t, dtype=np.float64)
-        est, level = estimate_from_feet(feet, stance, self.reference_xy, self.previous)
+        mask = np.asarray(stance, dtype=bool)
+        fit = None
+        if self.track_footholds:
+            if self._stance is not None:
+                landed = mask & ~self._stance
+                if landed.any():  # where those feet are in the world, by the last estimate
+                    prev = self.previous
+                    level = feet[landed] @ heading_rotation(prev.roll, prev.pitch).T
+                    c, s = math.cos(prev.yaw), math.sin(prev.yaw)
+                    self.reference_xy[landed, 0] = c * level[:, 0] - s * level[:, 1] + prev.x
+                    self.reference_xy[landed, 1] = s * level[:, 0] + c * level[:, 1] + prev.y
+            self._stance = mask.copy()
+            fit = mask
+        est, level = estimate_from_feet(feet, stance, self.reference_xy, self.previous, fit)
         self.previous = est
         return est, feet, level, jacs
