@@ -19,7 +19,7 @@ import dataclasses
 import math
 from typing import Any
 
-from config.schema import JointGainsConfig, Robot3Config
+from config.schema import GaitConfig, JointGainsConfig, Robot3Config
 from hlc.behaviours import GaitBehaviour, PushupBehaviour, StandBehaviour
 from hlc.controller import Behaviour, HlcController
 from llc.params import COACTIVATION_BASE, LEAD_BASE
@@ -33,13 +33,15 @@ SHOVE_N = 40.0  # lateral shove on the body (seed Figure 8: a push by hand; 6 N 
 SHOVE_S = 0.15
 SHOVE_EVERY_S = 3.0
 SHOVE_FIRST_S = 4.0
-# Air-walking: positions only, so stiffer joints than standing (measured: K = 10 trails the
-# path by 20-70 mm; K = 30 with lead makes the light front legs jump past the LLC's 0.25 rad a
-# period slip check and fault); a slower tripod than the gait study's 0.4 m/s and a 0.5 s swing
-AIRWALK_SPEED_M_S = 0.15
-SWING_S = 0.5  # the walking scenarios' swing time: in 0.3 s (hlc.gait's, the gait study's) the
-# swinging foot trails its path and the robot walks at half the speed (measured: 0.41 m against
-# 0.64 m in 12 s of walking)
+# The walking scenarios' swing time: in hlc.gait's 0.3 s (the gait study's) the swinging foot
+# trails its path and the robot walks at two thirds of the speed (measured: 0.41 m against 0.64 m
+# in 12 s of walking).
+SWING_S = 0.5
+# Air-walking: a tripod (stance time = swing time: 0.12 m at 0.24 m/s in 0.5 s), positions only,
+# with stiffer joints than standing (K = 10 trails the path by 20-70 mm). K >= 30, with or
+# without the LLC's lead, makes the light front legs move more than the LLC's slip check allows
+# (0.25 rad a period) and fault (measured).
+AIRWALK_SPEED_M_S = 0.24
 AIRWALK_STIFFNESS = 20.0
 AIRWALK_LEAD = False
 WALK_SPEED_M_S = 0.08
@@ -132,6 +134,10 @@ def sim_overrides(name: str) -> tuple[str, ...]:
     return ()
 
 
+def with_gait(cfg: Robot3Config, gait: GaitConfig) -> Robot3Config:
+    return dataclasses.replace(cfg, hlc=dataclasses.replace(cfg.hlc, gait=gait))
+
+
 def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
     """The scenario by its contract name (one of POSTURE_SCENARIOS)."""
     from hlc.posture.estimate import reference_footholds
@@ -146,13 +152,19 @@ def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
         weight = cfg.hlc.posture.weight_n + cfg.sim.payload_kg * 9.81  # what the cables hang on the body
         return PostureScenario(cfg, name, PushupBehaviour(ref, st.height_m, st.rise_s), weight_n=weight)
     if name == "airwalk":
-        gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S)
+        # no Cartesian pull on the feet in the air: with its damper (10 N s/m) even 50 N/m makes
+        # the light, unloaded front legs trip the LLC's slip check on bc_beta and ctf; without
+        # the damper it changes the path error by 1-3 mm (measured)
+        gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S, swing_stiffness_n_m=0.0,
+                                   swing_damping_n_s_m=0.0)
+        cfg = with_gait(cfg, gait)
         gains = dataclasses.replace(cfg.hlc.joints, stiffness_n_m_rad=AIRWALK_STIFFNESS)
         return PostureScenario(cfg, name, GaitBehaviour(ref, gait, AIRWALK_SPEED_M_S, height=st.height_m,
                                                         posture=False, start_s=0.5, name="airwalk"),
                                gains=gains, lead=AIRWALK_LEAD)
     if name == "walk":
         gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S)
+        cfg = with_gait(cfg, gait)
         return PostureScenario(cfg, name, GaitBehaviour(ref, gait, WALK_SPEED_M_S, height=st.height_m,
                                                         posture=True, start_s=st.rise_s + 1.5,
                                                         rise_s=st.rise_s, name="walk"))

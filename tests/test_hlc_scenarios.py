@@ -17,8 +17,8 @@ from hlc.controller import HlcController
 from hlc.gait.cruse import neighbour_pairs
 from hlc.ik.equilibrium import equilibrium_residual
 from hlc.ik.strain_energy import leg_models
-from hlc.ik.tracker import LegTracker
-from hlc.posture.estimate import ZERO_ESTIMATE, reference_footholds, standing_angles
+from hlc.ik.tracker import BodyIK, LegTracker
+from hlc.posture.estimate import ZERO_ESTIMATE, BodyEstimator, reference_footholds, standing_angles
 from hlc.posture_scenarios import (
     POSTURE_SCENARIOS,
     PostureScenario,
@@ -136,7 +136,8 @@ def test_controller_commands_the_weight_and_set_points_of_the_standing_pose() ->
 
 
 def test_air_walking_sends_no_foot_forces() -> None:
-    ctl = HlcController(CFG, GaitBehaviour(REF, CFG.hlc.gait, 0.15, posture=False))
+    cfg = load_config(None, ["hlc.gait.swing_stiffness_n_m=0", "hlc.gait.swing_damping_n_s_m=0"])
+    ctl = HlcController(cfg, GaitBehaviour(REF, cfg.hlc.gait, 0.15, posture=False))
     forces, _ = ctl.step(counts_at(Q0), 0.0, 1 / 80)
     assert forces.force == (0.0,) * 18
 
@@ -219,3 +220,60 @@ def test_robot3_sim_prints_the_scenarios_figures(capsys: pytest.CaptureFixture[s
     out = json.loads(capsys.readouterr().out)
     assert out["scenario"] == "stand" and out["watchdog_trips"] == 0
     assert out["figures"]["reached"] and out["figures"]["height_end_m"] > 0.19
+
+
+# ---- walking: leg odometry and the swinging feet -------------------------------------------------
+def test_odometry_follows_the_body_over_planted_feet_through_a_step() -> None:
+    """The body walks 10 cm forward over feet planted in the world while one leg lifts and is
+    put down 10 cm further on: with foothold tracking the estimate's x follows the body; with
+    the seed's all-feet rule it falls back when the stepping foot moves."""
+    world = np.hstack([REF, np.full((6, 1), -0.20)])  # planted feet, body at x = 0
+    tracking, seed_rule = BodyEstimator(KIN, track_footholds=True), BodyEstimator(KIN)
+    ik = BodyIK.for_robot(CFG.robot, KIN.joint_index, Q0)
+    body_x = 0.0
+    for k in range(41):
+        body_x = 0.0025 * k
+        feet = world.copy()
+        feet[:, 0] -= body_x  # where the planted feet are in the body frame
+        stance = [True] * 6
+        if 10 <= k < 20:  # L1 swings: lifted, carried 10 cm forward in the world
+            stance[0] = False
+            feet[0, 0] += 0.10 * (k - 9) / 10
+            feet[0, 2] += 0.03
+        elif k >= 20:
+            feet[0, 0] += 0.10
+        q, _ = ik.solve(feet)
+        est_t = tracking.step(q, stance)[0]
+        est_s = seed_rule.step(q, stance)[0]
+    assert est_t.x == pytest.approx(body_x, abs=1e-6)
+    assert abs(est_s.x - body_x) > 0.01  # the seed's rule: the stepped foot pulls it back
+
+
+def test_swinging_feet_get_a_cartesian_pull_and_stance_feet_the_posture_forces() -> None:
+    b = GaitBehaviour(REF, CFG.hlc.gait, 0.15, posture=True, start_s=0.0)
+    ctl = HlcController(CFG, b)
+    k = CFG.hlc.gait.swing_stiffness_n_m
+    for step in range(200):  # until some leg swings
+        forces, _ = ctl.step(counts_at(Q0), step / 80, 1 / 80)
+        plan = ctl.last.plan if ctl.last else None
+        if plan is not None and not all(plan.stance) and step > 2:
+            break
+    assert plan is not None and not all(plan.stance)
+    f = np.array(forces.force).reshape(6, 3)
+    feet = KIN.foot_positions(ctl.last.q if ctl.last else Q0)
+    for i, stance in enumerate(plan.stance):
+        if not stance:  # minus the pull toward the set-point (a ground reaction), damper aside
+            pull = -f[i]
+            toward = plan.feet[i] - feet[i]
+            assert float(pull @ toward) > 0.0 or float(np.linalg.norm(toward)) < 1e-3
+            assert float(np.linalg.norm(pull)) <= k * float(np.linalg.norm(toward)) + 50.0
+        else:
+            assert f[i, 2] > 0.0  # stance legs carry the body
+
+
+def test_air_walking_uses_no_cartesian_pull_and_walking_the_configured_one() -> None:
+    air = build_posture_scenario("airwalk", load_config(None, list(sim_overrides("airwalk"))))
+    walk = build_posture_scenario("walk", load_config(None, list(sim_overrides("walk"))))
+    assert air.controller._k_swing == 0.0 and air.controller._d_swing == 0.0
+    assert walk.controller._k_swing == CFG.hlc.gait.swing_stiffness_n_m
+    assert air.gains.stiffness_n_m_rad == 20.0

@@ -163,12 +163,16 @@ class BodyEstimator:
         if self.track_footholds:
             if self._stance is not None:
                 landed = mask & ~self._stance
-                if landed.any():  # where those feet are in the world, by the last estimate
-                    prev = self.previous
-                    level = feet[landed] @ heading_rotation(prev.roll, prev.pitch).T
-                    c, s = math.cos(prev.yaw), math.sin(prev.yaw)
-                    self.reference_xy[landed, 0] = c * level[:, 0] - s * level[:, 1] + prev.x
-                    self.reference_xy[landed, 1] = s * level[:, 0] + c * level[:, 1] + prev.y
+                if landed.any():
+                    # where those feet are in the world: by this period's estimate from the feet
+                    # that were already down (the last period's would be one period behind)
+                    held = mask & self._stance
+                    now, _ = estimate_from_feet(feet, mask, self.reference_xy, self.previous,
+                                                held if held.sum() >= 2 else None)
+                    level = feet[landed] @ heading_rotation(now.roll, now.pitch).T
+                    c, s = math.cos(now.yaw), math.sin(now.yaw)
+                    self.reference_xy[landed, 0] = c * level[:, 0] - s * level[:, 1] + now.x
+                    self.reference_xy[landed, 1] = s * level[:, 0] + c * level[:, 1] + now.y
             self._stance = mask.copy()
             fit = mask
         est, level = estimate_from_feet(feet, stance, self.reference_xy, self.previous, fit)
