@@ -152,6 +152,7 @@ class HlcDaemon:
         self.interrupted = False
         self.wall_s = 0.0
         self._stop = False
+        self.on_period: Callable[[int], None] | None = None  # after each step (the status line)
         self._inbox: list[tuple[Frame, cat.Message]] = []
         self._sensor_pending = False  # a sensor frame arrived since the last step
         # e-stop requests from signal handlers (True engage, False release), taken by `step`:
@@ -238,6 +239,8 @@ class HlcDaemon:
                 self._sensor_pending = False
                 last_step = now
                 self.step(period)
+                if self.on_period is not None:
+                    self.on_period(period)
                 period += 1
             self.writer.flush()
             until = next_step if end is None else min(next_step, end)

@@ -100,6 +100,15 @@ class PostureScenario:
         self._last = list(self.controller.step(sensor.counts, self.time_s(period), self.dt))
         return self._last
 
+    def status(self) -> str:
+        """One line for a person: phase, estimated height and pose, stance legs."""
+        p = self.plan(0)
+        if "height" not in p:
+            return f"{p['phase']:<12}"
+        return (f"{p['phase']:<12} height {p['height']:.3f} m (target {p['target_height']:.3f})  "
+                f"x {p['x']:+.3f} y {p['y']:+.3f} m  "
+                f"roll {p['roll_deg']:+5.1f} pitch {p['pitch_deg']:+5.1f} deg  stance {p['stance']}")
+
     def plan(self, period: int) -> dict[str, object]:
         """For the log: the behaviour's phase, the estimate and the virtual force."""
         last = self.controller.last

@@ -457,10 +457,13 @@ class LlcLink:
                 for j, pos in zip(self.cfg.robot.joints, message.position, strict=True)]
 
     def _angle_now(self, joint: int) -> float:
-        """Joint `joint`'s angle from its pot's latest count (the scheduler's raw samples)."""
+        """Joint `joint`'s angle from its pot's latest count (the scheduler's raw samples),
+        clipped into its range: the pots read beyond the stops (`robot.adc.pot_margin_rad`), and
+        a set-point must not (the law refuses one, which would take the daemon down)."""
         jc = self.cfg.robot.joints[joint]
         adc = self.cfg.robot.adc
-        return jc.angle_of_counts(self.loop.scheduler.raw[jc.pot_channel], adc.bits, adc.pot_margin_rad)
+        q = jc.angle_of_counts(self.loop.scheduler.raw[jc.pot_channel], adc.bits, adc.pot_margin_rad)
+        return min(max(q, jc.min_rad), jc.max_rad)
 
     def _estop(self, message: cat.Estop) -> cat.TxnResult:
         """ESTOP engage: the scheduler stops every valve (from the next tick it starts, at the

@@ -68,3 +68,34 @@ def test_beyond_a_limit_the_restoring_torque_acts_and_set_points_stay_in_the_ran
     with pytest.raises(ValueError, match="q_set"):
         law.publish(3, MODE_POSITION, q_set=jc.max_rad + MARGIN / 2)  # beyond the joint's range
     assert math.isfinite(law.q[3])
+
+
+class EnableWithoutSetpoints:
+    """ENABLE position on a robot lying at rest, and no JOINT_SETPOINTS: the LLC holds each
+    joint where it is, and some rest beyond their stops (which the pots' margin reads)."""
+
+    name = "enable-only"
+
+    def __init__(self, joints: int) -> None:
+        self.joints = joints
+
+    def on_session(self, session) -> None:  # type: ignore[no-untyped-def]
+        from protocol import catalog as cat
+
+        session.submit(cat.Gains(txn=0, joint=cat.JOINT_ALL, stiffness=5.0, damping=0.5, feedforward=0.0))
+        session.submit(cat.Enable(txn=0, joint_mask=(1 << self.joints) - 1, mode=cat.MODE_POSITION))
+
+    def commands(self, period, sensor):  # type: ignore[no-untyped-def]
+        return []
+
+
+def test_a_joint_entering_position_mode_beyond_its_stop_holds_at_the_stop() -> None:
+    from tools.sim_lockstep import run_lockstep
+
+    cfg = load_config(None, ["sim.rest_s=2.0"])
+    result = run_lockstep(cfg, EnableWithoutSetpoints(len(cfg.robot.joints)), 0.5, consume=lambda f: None)
+    beyond = [jc.name for jc, q in zip(cfg.robot.joints, result.hal.q, strict=True)  # type: ignore[attr-defined]
+              if not jc.min_rad <= q <= jc.max_rad]
+    assert beyond  # the case happens: some joint lies past its stop
+    for jc, hold in zip(cfg.robot.joints, result.llc.hold, strict=True):
+        assert jc.min_rad <= hold <= jc.max_rad

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import argparse
 import secrets
+import sys
 import time
 from typing import Any
 
 from config.schema import Robot3Config
 from hlc.daemon import HlcDaemon
-from hlc.posture_scenarios import POSTURE_SCENARIOS, build_posture_scenario
+from hlc.posture_scenarios import POSTURE_SCENARIOS, PostureScenario, build_posture_scenario
 from hlc.scenarios import SCENARIOS, OpenLoopScenario, Scenario, SweepScenario
 from llc.dutyfile import DutyFileError, read_duty_file
 from protocol.transport import open_port
@@ -38,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--log", metavar="PATH", default=None, help="run directory for hlc.mcap")
     add_live_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.add_argument("--status", action="store_true",
+                        help="a status line (STATUS_PREFIX ...) on stderr four times a second: what the "
+                             "robot is doing (posture scenarios); `robot3 sim` shows it")
 
 
 def build_scenario(name: str, duty_file: str | None, cfg: Robot3Config) -> Scenario:
@@ -78,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
             recorder = HlcRecorder(sink, now, cfg.llc.tick_hz)
             recorder.event(now, "info", f"hlc started: scenario {scenario.name}, port {transport.name}")
         daemon = HlcDaemon(cfg, transport, scenario, session_id=secrets.randbits(32), recorder=recorder)
+        if args.status and isinstance(scenario, PostureScenario):
+            every = max(1, cfg.llc.pwm_hz // 4)
+            daemon.on_period = lambda p: _status(scenario, p, every)
         try:
             with stop_on_signals(daemon.request_stop), daemon.estop_on_signals():
                 summary = daemon.run(duration)
@@ -90,6 +97,15 @@ def run(args: argparse.Namespace) -> int:
     summary["transport_notes"] = transport.notes
     report(summary, args.json, print_summary)
     return 0
+
+
+STATUS_PREFIX = "status: "
+
+
+def _status(scenario: PostureScenario, period: int, every: int) -> None:
+    if period % every == 0:
+        sys.stderr.write(f"{STATUS_PREFIX}{scenario.status()}\n")
+        sys.stderr.flush()
 
 
 def print_summary(s: dict[str, Any]) -> None:

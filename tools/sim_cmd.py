@@ -35,7 +35,7 @@ from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
 from tools.common import add_live_arguments, check_log_dir, config_from, parse_factor, report
 from tools.errors import UsageError
-from tools.hlc_cmd import build_scenario
+from tools.hlc_cmd import STATUS_PREFIX, build_scenario
 from tools.scenario_figures import Judge, judge_for
 from tools.sim_lockstep import run_lockstep
 from tools.sim_lockstep import summary as lockstep_summary
@@ -176,13 +176,7 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
 def status_line(scenario: Scenario, tally: FrameTally) -> str:
     """The live line for a person: what the robot is doing (posture scenarios) or the I/O."""
     if isinstance(scenario, PostureScenario):
-        p = scenario.plan(0)
-        if "height" not in p:
-            return f"{p['phase']:<12}"
-        return (f"{p['phase']:<12} height {p['height']:.3f} m (target {p['target_height']:.3f})  "
-                f"x {p['x']:+.3f} y {p['y']:+.3f} m  "
-                f"roll {p['roll_deg']:+5.1f} pitch {p['pitch_deg']:+5.1f} deg  "
-                f"stance {p['stance']}")
+        return scenario.status()
     return f"frames {tally.frames}  valve edges {tally.edges}"
 
 
@@ -282,6 +276,47 @@ def _wait_port_open(proc: subprocess.Popen[str], path: str) -> None:
         time.sleep(0.01)
 
 
+class StatusReader:
+    """Reads the HLC daemon's stderr while it runs (so a chatty daemon never blocks on a full
+    pipe): its `--status` lines go to this terminal as one live line, the rest is kept for the
+    error report."""
+
+    def __init__(self, proc: subprocess.Popen[str], show: bool) -> None:
+        self.proc, self.show = proc, show
+        self.other = ""
+        self._partial = b""
+        self._shown = False
+
+    def poll(self, timeout_s: float) -> None:
+        stream = self.proc.stderr
+        if stream is None:
+            time.sleep(timeout_s)
+            return
+        ready, _, _ = select.select([stream], [], [], timeout_s)
+        if not ready:
+            return
+        chunk = os.read(stream.fileno(), 65536)
+        if not chunk:
+            time.sleep(timeout_s)  # closed: the daemon is ending
+            return
+        *lines, self._partial = (self._partial + chunk).split(b"\n")
+        for raw in lines:
+            line = raw.decode("utf-8", "replace")
+            if line.startswith(STATUS_PREFIX):
+                if self.show:
+                    sys.stderr.write(f"\r  {line[len(STATUS_PREFIX):]}  ")
+                    sys.stderr.flush()
+                    self._shown = True
+            else:
+                self.other += line + "\n"
+
+    def done(self) -> None:
+        if self._shown:
+            sys.stderr.write("\n")
+        self.other += self._partial.decode("utf-8", "replace")
+        self._partial = b""
+
+
 def _report(name: str, proc: subprocess.Popen[str], out: str, err: str) -> dict[str, Any]:
     if proc.returncode != 0:
         last = (err.strip().splitlines() or ["no output"])[-1]
@@ -342,7 +377,8 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
         backstop = repr(duration + MARGIN_S)
         hlc = daemons["HLC"] = _spawn([*cli, "hlc", "--port", port_b, "--scenario", args.scenario,
                                        *hlc_extra, *log_args, *hlc_live, "--duration", backstop, "--json",
-                                       *common])
+                                       "--status", *common])
+        hlc_err = StatusReader(hlc, show=sys.stderr.isatty() and not args.json)
         _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
             plant = [x for o in sim_overrides(args.scenario) for x in ("--set", o)]  # before the user's
@@ -350,16 +386,18 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
                                            *llc_live, "--duration", repr(duration), "--json", *plant,
                                            *common])
             while llc.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.02)
+                hlc_err.poll(0.02)
         if hlc.poll() is None:
             hlc.send_signal(signal.SIGTERM)  # the run is over: a clean stop, it still reports
         while hlc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.02)
+            hlc_err.poll(0.02)
+        hlc_err.done()
         for name, proc in daemons.items():
             if proc.poll() is None:
                 outputs[name] = _stop(proc)
                 raise DaemonFailed(f"the {name} daemon did not end within {duration + MARGIN_S:g} s")
-            outputs[name] = proc.communicate()
+            out, err = proc.communicate()
+            outputs[name] = (out, hlc_err.other + err) if name == "HLC" else (out, err)
         reports = {name: _report(name, daemons[name], *outputs[name]) for name in daemons}
         if "LLC" not in reports:
             raise DaemonFailed("interrupted before the LLC daemon started")
