@@ -347,7 +347,8 @@ def test_llc_and_hlc_cores_handshake_command_trip_the_watchdog_and_recover() -> 
 # ---- (c) two processes through the relay ---------------------------------------------------
 
 def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "2", "--json"],
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "2", "--json",
+                           "--scenario", "sweep"],
                           capture_output=True, text=True, timeout=90, cwd=REPO)
     assert done.returncode == 0, done.stderr
     lines = done.stdout.strip().splitlines()

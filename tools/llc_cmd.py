@@ -28,6 +28,7 @@ from llc.rtsetup import RealtimeSetup
 from protocol.transport import open_port
 from tools.common import add_live_arguments, check_log_dir, config_from, report
 from tools.errors import UsageError
+from tools.sim_lockstep import plant_summary
 
 # The tick waits for the GIL at most this long when the link thread holds it (CPython's
 # default, 5 ms, is 40 ticks). Lower costs the link thread more forced switches.
@@ -108,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
         sys.setswitchinterval(switch)
         transport.close()
     summary["switch_interval_us"] = SWITCH_INTERVAL_S * 1e6
+    summary.update(plant_summary(hal))  # where the simulated robot ended up (sim HAL only)
     summary["transport_notes"] = transport.notes
     report(summary, args.json, print_summary)
     return 0

@@ -2,14 +2,16 @@
 
 `--speed realtime` (the default) runs the deployed shape: the LLC and the HLC daemons as two
 processes (`robot3 llc`, `robot3 hlc`) joined by the link emulator's pty relay
-(`python -m protocol.relay`) at `link.baud`, the LLC on the `bench` HAL (the seed's Figure 37
-test bench, one per joint) until the robot simulator lands (issue 4). The HLC commands the
-scenario: `sweep` sweeps every valve's duty, `open-loop` plays a `--duty-file`. The summary
-combines both daemons' reports.
+(`python -m protocol.relay`) at `link.baud`, the LLC on the virtual Robot 3 (`--hal` picks
+another). The HLC commands the scenario: `walk` (the default) stands the robot up from rest
+and walks it; `stand`, `shove`, `payload`, `airwalk` are the other posture scenarios (the
+plant they need, `hlc.posture_scenarios.sim_overrides`, is set here); `sweep` sweeps every
+valve's duty open-loop; `open-loop` plays a `--duty-file`. On a terminal the HLC's status line
+shows what the robot is doing. The summary combines both daemons' reports.
 
-`--speed max` or a FACTOR runs the scheduler core in this process on the virtual clock
-(deterministic), commanded open-loop directly (the lockstep LLC+HLC through the emulator in
-virtual time is a later step). Ctrl-C ends either cleanly.
+`--speed max` or a FACTOR runs LLC, HLC, emulated line and plant in this process on the
+virtual clock (`tools.sim_lockstep`, deterministic); a posture scenario's figures
+(`tools.scenario_figures`) are measured there. Ctrl-C ends either cleanly.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from tools.scenario_figures import Judge, judge_for
 from tools.sim_lockstep import run_lockstep
 from tools.sim_lockstep import summary as lockstep_summary
 
-DEFAULT_DURATION_S = 10.0
+DEFAULT_DURATION_S = 20.0  # the default scenario: 3 s to stand up, then 17 s of walking
 RELAY_START_S = 10.0  # for the relay's first line (the pty paths)
 MARGIN_S = 30.0  # beyond --duration, for the daemons' start-up and summaries
 PORT_OPEN_S = 10.0  # for the HLC to have its port open before the LLC starts
@@ -48,10 +50,11 @@ PR_SET_PDEATHSIG = 1
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("--scenario", default="sweep",
-                        help="stand, shove, payload, airwalk, walk (posture control, IK, gait; their "
-                             "figures are printed at the end), sweep (every valve's duty, the default) "
-                             "or open-loop (needs --duty-file)")
+    parser.add_argument("--scenario", default="walk",
+                        help="walk (the default: stands up from rest, then walks), stand, shove, "
+                             "payload, airwalk (posture control, IK, gait; in lockstep runs their "
+                             "figures are printed at the end), sweep (every valve's duty open-loop) or "
+                             "open-loop (needs --duty-file)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help=f"simulated seconds (default {DEFAULT_DURATION_S:g})")
     parser.add_argument("--speed", default="realtime",
@@ -487,3 +490,8 @@ def print_two_process_summary(s: dict[str, Any]) -> None:
         f"transactions ok {s['txn_ok']}, failed {s['txn_failed']}",
         f"  valves safe at end: {'yes' if s['valves_safe_at_end'] else 'NO'}",
     ]))
+    pose = s["llc"].get("body_pose_end") if isinstance(s.get("llc"), dict) else None
+    if isinstance(pose, dict):
+        print(f"  body at end: x {pose['x']:+.3f} y {pose['y']:+.3f} z {pose['z']:.3f} m, "
+              f"roll {math.degrees(pose['roll']):+.1f} pitch {math.degrees(pose['pitch']):+.1f} deg "
+              "(the scenario's figures are measured in lockstep runs: --speed max)")
