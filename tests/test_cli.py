@@ -41,7 +41,8 @@ def test_commands_of_later_issues_say_so_and_exit_2(argv: list[str],
 
 
 def test_sim_runs_lockstep_and_ends_with_valves_safe(capsys: pytest.CaptureFixture[str]) -> None:
-    code = main(["sim", "--speed", "max", "--duration", "0.5", "--hal", "null", "--json", "--scenario", "sweep"])
+    code = main(["sim", "--speed", "max", "--duration", "0.5", "--hal", "null", "--json",
+                 "--scenario", "sweep"])
     assert code == 0
     s = _json(capsys)
     assert s["ticks"] == 4000 and s["frames"] == 40 and s["samples"] == 40 * 42
