@@ -1,4 +1,5 @@
-"""The high-level controller. Today: the HLC daemon (`hlc.daemon`) and its scenarios
-(`hlc.scenarios`: open-loop duty sweep and duty files) over the link. Posture control,
-inverse kinematics and gait arrive with issue 7 as further scenarios.
+"""The high-level controller: the HLC daemon (`hlc.daemon`) and its scenarios over the link —
+open-loop duties (`hlc.scenarios`) and the posture scenarios (`hlc.posture_scenarios`: stand,
+shove, payload, airwalk, walk), which run `hlc.controller` (posture control `hlc.posture`,
+inverse kinematics `hlc.ik`, gait `hlc.gait`, behaviours `hlc.behaviours`).
 """
