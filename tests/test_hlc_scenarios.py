@@ -277,3 +277,14 @@ def test_air_walking_uses_no_cartesian_pull_and_walking_the_configured_one() -> 
     assert air.controller._k_swing == 0.0 and air.controller._d_swing == 0.0
     assert walk.controller._k_swing == CFG.hlc.gait.swing_stiffness_n_m
     assert air.gains.stiffness_n_m_rad == 20.0
+
+
+def test_a_logged_stand_replays_into_the_hlc_and_the_llc_exactly(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    from tools.cli import main
+
+    run = tmp_path / "stand"
+    assert main(["sim", "--scenario", "stand", "--speed", "max", "--duration", "2", "--log", str(run)]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(run), "--into", "hlc"]) == 0  # exit 1 on any difference
+    assert "0 frames differ" in capsys.readouterr().out
+    assert main(["replay", str(run), "--into", "llc"]) == 0

@@ -31,7 +31,8 @@ TICKS_PER_SECOND = 8000
 
 
 def _record(directory: Path, *extra: str) -> Path:
-    assert main(["sim", "--speed", "max", "--duration", "1", "--log", str(directory), "--json", *extra]) == 0
+    assert main(["sim", "--speed", "max", "--duration", "1", "--log", str(directory), "--json",
+                 "--scenario", "sweep", *extra]) == 0
     return directory
 
 

@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from hal import Hal
+from hlc.ik.srm import distance_to_polyline
 from hlc.posture_scenarios import PostureScenario, shove_schedule
 from kinematics.legs import LegKinematics
 
@@ -164,19 +165,6 @@ class WalkJudge(Judge):
                 "standing_height_m": h0, "lowest_height_m": low, "max_abs_roll_deg": roll,
                 "max_abs_pitch_deg": pitch, "fell": fell, "target_travel_m": 1.5,
                 "reached": not fell and travel >= 1.5 and seconds >= 59.0}
-
-
-def distance_to_polyline(points: Array, line: Array) -> Array:
-    """Each point's distance to the polyline through `line`'s rows (both (n, 3))."""
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30)
-    out = np.empty(len(points))
-    for k, p in enumerate(points):
-        t = np.clip(np.einsum("ij,ij->i", p - a, ab) / length2, 0.0, 1.0)
-        closest = a + t[:, None] * ab
-        out[k] = float(np.sqrt(np.min(np.einsum("ij,ij->i", p - closest, p - closest))))
-    return out
 
 
 JUDGES = {"stand": Judge, "shove": ShoveJudge, "payload": PayloadJudge, "airwalk": AirwalkJudge,

@@ -265,7 +265,7 @@ class Srm:
 
 
 def distance_to_polyline(points: Array, line: Array) -> Array:
-    """Distance of each point (n, 2) to the polyline `line` (m, 2)."""
+    """Distance of each point (n, d) to the polyline `line` (m, d), any dimension d."""
     a, b = line[:-1], line[1:]
     ab = b - a
     len2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
