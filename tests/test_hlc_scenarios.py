@@ -288,3 +288,22 @@ def test_a_logged_stand_replays_into_the_hlc_and_the_llc_exactly(tmp_path, capsy
     assert main(["replay", str(run), "--into", "hlc"]) == 0  # exit 1 on any difference
     assert "0 frames differ" in capsys.readouterr().out
     assert main(["replay", str(run), "--into", "llc"]) == 0
+
+
+def test_walk_stands_up_and_moves_forward_without_falling() -> None:
+    """The walk scenario's first seconds in CI: up from rest, then 3 s of walking (the full
+    figure, 60 s, is `robot3 sim --scenario walk --speed max --duration 63`)."""
+    cfg = load_config(None, list(sim_overrides("walk")))
+    sc = build_posture_scenario("walk", cfg)
+    judge = judge_for(sc)
+    result = run_lockstep(cfg, sc, 6.0, consume=lambda f: None, observe=judge.observe)
+    f = judge.figures()
+    assert not f["fell"] and f["walking_s"] == pytest.approx(3.0, abs=0.1)
+    assert f["travel_m"] > 0.05, f  # 0.08 m/s commanded
+    assert result.llc.session.counters.link_lost == 0 and result.hlc.llc_faults_seen == 0
+
+
+def test_the_controller_benchmark_runs() -> None:
+    from tools.bench_hlc import controller_benchmark
+
+    assert 0.0 < controller_benchmark(CFG, steps=3, repeats=1) < 1e6
