@@ -108,6 +108,13 @@ class JointConfig:
         lo, hi = self.pot_span(margin_rad)
         return lo + (hi - lo) * counts / ((1 << bits) - 1)
 
+    def counts_of_angle(self, angle: float, bits: int, margin_rad: float) -> int:
+        """The pot's counts at `angle` (the inverse of `angle_of_counts`, rounded, clipped to
+        the ADC's range)."""
+        lo, hi = self.pot_span(margin_rad)
+        full = (1 << bits) - 1
+        return min(max(round((angle - lo) / (hi - lo) * full), 0), full)
+
 
 # Counts per newton of foot force (fx, fy, fz in the leg frame), one row per gage (IPF, IPT,
 # OPT), before the full-scale factor; sim_backend.sensors documents the choice.
@@ -611,6 +618,7 @@ class PostureConfig:
     damping N s/m or N m s/rad. Formulas: hlc/posture/virtual_model.py, distribution.py."""
 
     weight_n: float = 133.4  # feed-forward vertical force: the robot's weight (13.6 kg)
+    payload_kg: float = 0.0  # a load the body carries (a hanging payload): its weight is added
     k_height: float = 2000.0  # spring on height error
     d_height: float = 200.0
     k_lateral: float = 1000.0  # y, body heading frame
@@ -636,6 +644,13 @@ class PostureConfig:
                      f"posture.{name} must be 0..1e6, got {value}")
         _require(0.0 < self.min_fz_n < self.max_fz_n <= 1e4, "posture: need 0 < min_fz_n < max_fz_n <= 1e4 N")
         _require(0.0 <= self.ramp_s <= 10.0, "posture.ramp_s must be 0..10 s")
+        _require(math.isfinite(self.payload_kg) and 0.0 <= self.payload_kg <= 100.0,
+                 "posture.payload_kg must be 0..100 kg")
+
+    @property
+    def supported_n(self) -> float:
+        """The feed-forward F_z: the robot's weight and the payload's."""
+        return self.weight_n + 9.81 * self.payload_kg
 
 
 @dataclass(frozen=True)

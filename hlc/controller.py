@@ -8,7 +8,9 @@
               seed chapter 5), as JOINT_SETPOINTS counts (0..4095 over min_rad..max_rad)
 
 The LLC turns the forces into joint torques (tau = -J^T F) added to its joint springs about
-the set-points (`llc.control`). Pure and deterministic: the same counts give the same messages.
+the set-points (`llc.control`). Pure and deterministic: the same sequence of counts gives the
+same messages (the estimate, the IK's warm start and the behaviour carry state from period to
+period).
 No I/O; what it computed is kept in `last` for the log and the status line.
 """
 
@@ -89,8 +91,8 @@ class HlcController:
             forces = out.foot_forces
         else:
             forces = self._zero_forces
-        if not all(plan.stance) or not plan.posture:
-            forces = self._swing_forces(q, plan, forces, dt)
+            est = self._estimate(q)  # for the log and the status line only
+        forces = self._swing_forces(q, plan, forces, dt)
         q_set, results = self.ik.solve(plan.feet)
         self.steps += 1
         self.last = StepRecord(t, q, plan, out, est, q_set, max(r.error_m for r in results))
@@ -101,12 +103,15 @@ class HlcController:
         its set-point on top of the joint springs: the joint springs alone lift and carry a leg
         too slowly (measured: 1-13 mm of a 50 mm lift). As FOOT_FORCES are ground reactions,
         the force on the foot is minus the entry."""
+        # the velocities are differences over one period, so both are kept every period
         feet = self.kin.foot_positions(q)
         vel = (feet - self._last_feet) / dt if self._last_feet is not None and dt > 0 else np.zeros_like(feet)
         self._last_feet = feet
         target_vel = (plan.feet - self._last_targets) / dt if self._last_targets is not None and dt > 0 \
             else np.zeros_like(feet)
         self._last_targets = np.array(plan.feet, dtype=np.float64)
+        if plan.posture and all(plan.stance):
+            return forces
         out = np.array(forces, dtype=np.float64).reshape(-1, 3)
         for i, stance in enumerate(plan.stance):
             if plan.posture and stance:

@@ -7,9 +7,16 @@ the LLC must be told at every new session, in this order: GAINS for every joint 
 coactivation per joint. ENABLE goes before the 24 parameter sets: those take about 0.7 s of
 transaction round trips at 115200 bps, and the robot would hang limp meanwhile.
 
-`sim_overrides(name)` is what the scenario needs of the simulated plant — shoves, a payload, the
-body suspended — which `robot3 sim` applies to the plant's config (the HLC cannot set them:
-on hardware they are the world's business). Pure: no I/O, no clock.
+A new session (a link lost and found again, an e-stop released) starts the scenario over: the
+LLC vented every valve meanwhile, so the robot has sagged or fallen, and a behaviour picking up
+where it was (a stand target already at full height, a gait stepping the whole gap at once)
+would jump. The controller and the behaviour are built afresh, with time from the first period
+after the session began.
+
+`scenario_overrides(name)` is what the scenario needs of the config: of the simulated plant
+(shoves, a payload, the body suspended: on hardware the world's business) and of the HLC (the
+payload's weight in the posture feed-forward); `robot3 sim` applies them to both processes,
+before the user's --set. Pure: no I/O, no clock.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+from collections.abc import Callable
 from typing import Any
 
 from config.schema import GaitConfig, JointGainsConfig, Robot3Config
@@ -59,25 +67,31 @@ def shove_schedule(duration_s: float = 120.0) -> list[list[float]]:
 
 
 class PostureScenario:
-    """A behaviour under posture control (see the module doc)."""
+    """A behaviour under posture control (see the module doc). `make_behaviour` builds the
+    behaviour with fresh state, once per session."""
 
-    def __init__(self, cfg: Robot3Config, name: str, behaviour: Behaviour, weight_n: float | None = None,
+    def __init__(self, cfg: Robot3Config, name: str, make_behaviour: Callable[[], Behaviour],
                  gains: JointGainsConfig | None = None, lead: bool = False) -> None:
         self.name = name
         self.cfg = cfg
         self.gains = cfg.hlc.joints if gains is None else gains
         self.lead = lead
-        if weight_n is not None:  # the virtual model's feed-forward carries the payload too
-            posture = dataclasses.replace(cfg.hlc.posture, weight_n=weight_n)
-            cfg = dataclasses.replace(cfg, hlc=dataclasses.replace(cfg.hlc, posture=posture))
-        self.controller = HlcController(cfg, behaviour)
-        self.behaviour = behaviour
+        self.make_behaviour = make_behaviour
         self.joints = len(cfg.robot.joints)
         self.dt = 1.0 / cfg.llc.pwm_hz
+        self.sessions = 0
+        self._restart()
+
+    def _restart(self) -> None:
+        self.behaviour = self.make_behaviour()
+        self.controller = HlcController(self.cfg, self.behaviour)
         self._first: int | None = None
         self._last: list[Any] = []
 
     def on_session(self, session: HlcSession) -> None:
+        self.sessions += 1
+        if self.sessions > 1:
+            self._restart()
         g = self.gains
         with contextlib.suppress(OverflowError):  # a full queue (a long-dead link): left as it is
             session.submit(cat.Gains(txn=0, joint=cat.JOINT_ALL, stiffness=g.stiffness_n_m_rad,
@@ -128,14 +142,13 @@ class PostureScenario:
         return out
 
 
-def sim_overrides(name: str) -> tuple[str, ...]:
-    """What scenario `name` needs of the simulated plant (config overrides, applied before the
-    user's --set)."""
+def scenario_overrides(name: str) -> tuple[str, ...]:
+    """What scenario `name` needs of the config (see the module doc)."""
     if name == "shove":
         rows = ",".join(f"[{t:g},{fx:g},{fy:g},{fz:g},{d:g}]" for t, fx, fy, fz, d in shove_schedule())
         return (FROM_REST, f"sim.shoves=[{rows}]")
     if name == "payload":
-        return (FROM_REST, f"sim.payload_kg={PAYLOAD_KG}")
+        return (FROM_REST, f"sim.payload_kg={PAYLOAD_KG}", f"hlc.posture.payload_kg={PAYLOAD_KG}")
     if name == "airwalk":
         return ("sim.suspended=true",)
     if name in POSTURE_SCENARIOS:
@@ -154,27 +167,24 @@ def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
 
     ref = reference_footholds(LegKinematics(cfg.robot))
     st = cfg.hlc.stand
-    stand = StandBehaviour(ref, st.height_m, st.rise_s)
     if name in ("stand", "shove"):
-        return PostureScenario(cfg, name, stand)
-    if name == "payload":
-        weight = cfg.hlc.posture.weight_n + cfg.sim.payload_kg * 9.81  # what the cables hang on the body
-        return PostureScenario(cfg, name, PushupBehaviour(ref, st.height_m, st.rise_s), weight_n=weight)
+        return PostureScenario(cfg, name, lambda: StandBehaviour(ref, st.height_m, st.rise_s))
+    if name == "payload":  # the payload's weight: `hlc.posture.payload_kg` (scenario_overrides)
+        return PostureScenario(cfg, name, lambda: PushupBehaviour(ref, st.height_m, st.rise_s))
     if name == "airwalk":
         # no Cartesian pull on the feet in the air: with its damper (10 N s/m) even 50 N/m makes
         # the light, unloaded front legs trip the LLC's slip check on bc_beta and ctf; without
         # the damper it changes the path error by 1-3 mm (measured)
-        gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S, swing_stiffness_n_m=0.0,
-                                   swing_damping_n_s_m=0.0)
-        cfg = with_gait(cfg, gait)
+        air = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S, swing_stiffness_n_m=0.0,
+                                  swing_damping_n_s_m=0.0)
         gains = dataclasses.replace(cfg.hlc.joints, stiffness_n_m_rad=AIRWALK_STIFFNESS)
-        return PostureScenario(cfg, name, GaitBehaviour(ref, gait, AIRWALK_SPEED_M_S, height=st.height_m,
-                                                        posture=False, start_s=0.5, name="airwalk"),
+        return PostureScenario(with_gait(cfg, air), name,
+                               lambda: GaitBehaviour(ref, air, AIRWALK_SPEED_M_S, height=st.height_m,
+                                                     posture=False, start_s=0.5, name="airwalk"),
                                gains=gains, lead=AIRWALK_LEAD)
     if name == "walk":
         gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S)
-        cfg = with_gait(cfg, gait)
-        return PostureScenario(cfg, name, GaitBehaviour(ref, gait, WALK_SPEED_M_S, height=st.height_m,
-                                                        posture=True, start_s=st.rise_s + 1.5,
-                                                        rise_s=st.rise_s, name="walk"))
+        return PostureScenario(with_gait(cfg, gait), name,
+                               lambda: GaitBehaviour(ref, gait, WALK_SPEED_M_S, height=st.height_m, posture=True,
+                                                     start_s=st.rise_s + 1.5, rise_s=st.rise_s, name="walk"))
     raise ValueError(f"unknown posture scenario {name!r}")

@@ -337,7 +337,8 @@ class Mechanics:
 
     def reset(self, seed: int = 0) -> None:
         """Back to t = 0 in the standing pose (feet just above the ground; perturbed by
-        `initial_noise_rad` drawn from `seed`)."""
+        `initial_noise_rad` drawn from `seed`), or, with `rest_s`, lying where that pose
+        settles unpowered."""
         self.seed = int(seed)
         mujoco.mj_resetData(self.model, self.data)
         q = self.standing_pose()

@@ -21,10 +21,11 @@ from hlc.ik.tracker import BodyIK, LegTracker
 from hlc.posture.estimate import ZERO_ESTIMATE, BodyEstimator, reference_footholds, standing_angles
 from hlc.posture_scenarios import (
     POSTURE_SCENARIOS,
+    SHOVE_S,
     PostureScenario,
     build_posture_scenario,
+    scenario_overrides,
     shove_schedule,
-    sim_overrides,
 )
 from kinematics.legs import LegKinematics
 from llc.params import COACTIVATION_BASE
@@ -117,10 +118,9 @@ def test_gait_never_swings_two_neighbours_and_its_feet_move_continuously() -> No
 # ---- the controller ----------------------------------------------------------------------------
 def counts_at(q: np.ndarray) -> list[int]:
     raw = [2048] * CFG.robot.adc.channels
-    margin = CFG.robot.adc.pot_margin_rad
+    adc = CFG.robot.adc
     for j, jc in enumerate(CFG.robot.joints):
-        lo, hi = jc.pot_span(margin)
-        raw[jc.pot_channel] = round((q[j] - lo) / (hi - lo) * 4095)
+        raw[jc.pot_channel] = jc.counts_of_angle(q[j], adc.bits, adc.pot_margin_rad)
     return raw
 
 
@@ -164,11 +164,13 @@ def test_a_session_gets_gains_then_enable_then_coactivation() -> None:
 
 def test_every_contract_scenario_builds_and_says_what_the_plant_needs() -> None:
     for name in POSTURE_SCENARIOS:
-        cfg = load_config(None, list(sim_overrides(name)))
+        cfg = load_config(None, list(scenario_overrides(name)))
         assert isinstance(build_posture_scenario(name, cfg), PostureScenario)
-    assert "sim.suspended=true" in sim_overrides("airwalk")
-    assert any(o.startswith("sim.payload_kg=13.6") for o in sim_overrides("payload"))
-    assert load_config(None, list(sim_overrides("shove"))).sim.shoves[0][2] == pytest.approx(40.0)
+    assert "sim.suspended=true" in scenario_overrides("airwalk")
+    payload = load_config(None, list(scenario_overrides("payload")))
+    assert payload.sim.payload_kg == 13.6 and payload.hlc.posture.payload_kg == 13.6  # plant and HLC
+    assert payload.hlc.posture.supported_n == pytest.approx(133.4 + 13.6 * 9.81)
+    assert load_config(None, list(scenario_overrides("shove"))).sim.shoves[0][2] == pytest.approx(40.0)
 
 
 # ---- the judges ------------------------------------------------------------------------------
@@ -179,24 +181,29 @@ def test_distance_to_a_polyline_by_hand() -> None:
 
 
 def test_shove_judge_measures_the_return_and_the_cop() -> None:
-    sc = build_posture_scenario("shove", load_config(None, list(sim_overrides("shove"))))
+    sc = build_posture_scenario("shove", load_config(None, list(scenario_overrides("shove"))))
     judge = ShoveJudge(sc)
     t0, _, fy, _, _ = shove_schedule()[0]
+    assert list(sc.cfg.sim.shoves[0]) == [t0, 0.0, fy, 0.0, SHOVE_S]  # the judge reads the plant's
     for t in np.arange(0.0, t0 + 2.6, 1 / 80):
         dt = t - t0
         y = 0.02 * math.exp(-dt / 0.2) * math.sin(10 * dt) if dt >= 0 else 0.0  # back within 6 mm early
-        cop = 0.05 * math.copysign(1.0, fy) if 0 <= dt < 0.3 else 0.0
-        judge.rows.append((t, 0.0, y, 0.2, 0.0, 0.0, 0.0, 0.0, cop))
+        # the COP sits at -0.01 (a perceived lean) and moves +0.05 toward the shove
+        cop = -0.01 + (0.05 * math.copysign(1.0, fy) if 0 <= dt < 0.3 else 0.0)
+        judge.rows.append((t - 0.05, 0.0, y, 0.2, 0.0, 0.0, 0.0, 0.0, cop, t))  # behaviour, plant time
     f = judge.figures()
     assert len(f["shoves"]) == 1 and f["shoves"][0]["cop_toward_shove"]
+    assert f["shoves"][0]["cop_y_change_m"] == pytest.approx(0.05 * math.copysign(1.0, fy))
     assert 0.0 < f["return_s_max"] < 0.5 and f["reached"]
+    judge.rows = [r[:8] + (-0.01 - (r[8] + 0.01), r[9]) for r in judge.rows]  # the COP moves away
+    assert not judge.figures()["reached"]
 
 
 # ---- end to end --------------------------------------------------------------------------------
 def test_stand_from_rest_on_the_simulated_robot() -> None:
     """The robot lies on the ground with its valves vented (sim.rest_s), then the HLC stands it
     up through the link and holds it: the CI's short end-to-end run."""
-    cfg = load_config(None, list(sim_overrides("stand")))
+    cfg = load_config(None, list(scenario_overrides("stand")))
     sc = build_posture_scenario("stand", cfg)
     judge = judge_for(sc)
     rows: list[float] = []
@@ -252,28 +259,33 @@ def test_odometry_follows_the_body_over_planted_feet_through_a_step() -> None:
 def test_swinging_feet_get_a_cartesian_pull_and_stance_feet_the_posture_forces() -> None:
     b = GaitBehaviour(REF, CFG.hlc.gait, 0.15, posture=True, start_s=0.0)
     ctl = HlcController(CFG, b)
-    k = CFG.hlc.gait.swing_stiffness_n_m
-    for step in range(200):  # until some leg swings
+    k, d = CFG.hlc.gait.swing_stiffness_n_m, CFG.hlc.gait.swing_damping_n_s_m
+    previous = None
+    for step in range(200):  # until some leg swings (the joints held still at the standing pose)
+        plan_before = ctl.last.plan.feet.copy() if ctl.last else None
         forces, _ = ctl.step(counts_at(Q0), step / 80, 1 / 80)
         plan = ctl.last.plan if ctl.last else None
+        previous = plan_before
         if plan is not None and not all(plan.stance) and step > 2:
             break
-    assert plan is not None and not all(plan.stance)
+    assert plan is not None and not all(plan.stance) and previous is not None
     f = np.array(forces.force).reshape(6, 3)
-    feet = KIN.foot_positions(ctl.last.q if ctl.last else Q0)
+    assert ctl.last is not None
+    feet = KIN.foot_positions(ctl.last.q)  # held still: the foot velocity is 0, the set-point's is its change
+    swinging = 0
     for i, stance in enumerate(plan.stance):
-        if not stance:  # minus the pull toward the set-point (a ground reaction), damper aside
-            pull = -f[i]
-            toward = plan.feet[i] - feet[i]
-            assert float(pull @ toward) > 0.0 or float(np.linalg.norm(toward)) < 1e-3
-            assert float(np.linalg.norm(pull)) <= k * float(np.linalg.norm(toward)) + 50.0
+        if not stance:  # the entry is minus the force on the foot: k (p_set - p) + d v_set
+            swinging += 1
+            expected = k * (plan.feet[i] - feet[i]) + d * (plan.feet[i] - previous[i]) * 80
+            np.testing.assert_allclose(-f[i], expected, rtol=1e-9, atol=1e-9)
         else:
             assert f[i, 2] > 0.0  # stance legs carry the body
+    assert swinging
 
 
 def test_air_walking_uses_no_cartesian_pull_and_walking_the_configured_one() -> None:
-    air = build_posture_scenario("airwalk", load_config(None, list(sim_overrides("airwalk"))))
-    walk = build_posture_scenario("walk", load_config(None, list(sim_overrides("walk"))))
+    air = build_posture_scenario("airwalk", load_config(None, list(scenario_overrides("airwalk"))))
+    walk = build_posture_scenario("walk", load_config(None, list(scenario_overrides("walk"))))
     assert air.controller._k_swing == 0.0 and air.controller._d_swing == 0.0
     assert walk.controller._k_swing == CFG.hlc.gait.swing_stiffness_n_m
     assert air.gains.stiffness_n_m_rad == 20.0
@@ -293,7 +305,7 @@ def test_a_logged_stand_replays_into_the_hlc_and_the_llc_exactly(tmp_path, capsy
 def test_walk_stands_up_and_moves_forward_without_falling() -> None:
     """The walk scenario's first seconds in CI: up from rest, then 3 s of walking (the full
     figure, 60 s, is `robot3 sim --scenario walk --speed max --duration 63`)."""
-    cfg = load_config(None, list(sim_overrides("walk")))
+    cfg = load_config(None, list(scenario_overrides("walk")))
     sc = build_posture_scenario("walk", cfg)
     judge = judge_for(sc)
     result = run_lockstep(cfg, sc, 6.0, consume=lambda f: None, observe=judge.observe)
@@ -307,3 +319,27 @@ def test_the_controller_benchmark_runs() -> None:
     from tools.bench_hlc import controller_benchmark
 
     assert 0.0 < controller_benchmark(CFG, steps=3, repeats=1) < 1e6
+
+
+def test_a_new_session_starts_the_scenario_over() -> None:
+    """A link lost and found again (or an e-stop released) means the LLC vented the valves and
+    the robot sagged: the scenario must rise again from where the body is, not jump to the old
+    targets (and a gait must not step the whole gap at once)."""
+    sc = build_posture_scenario("stand", CFG)
+    session = Recorder()
+    sc.on_session(session)  # type: ignore[arg-type]
+    standing = cat.SensorFrame(tick=0, counts=tuple(counts_at(Q0)))
+    for period in range(200):  # 2.5 s: risen and standing
+        sc.commands(period, standing)
+    assert sc.controller.last is not None and sc.controller.last.plan.phase == "standing"
+    first = sc.behaviour
+    ik = BodyIK.for_robot(CFG.robot, KIN.joint_index, Q0)
+    sagged_q, _ = ik.solve(np.hstack([REF, np.full((6, 1), -0.15)]))  # the body 15 cm up
+    sagged = cat.SensorFrame(tick=0, counts=tuple(counts_at(sagged_q)))
+    sc.on_session(session)  # type: ignore[arg-type]
+    assert len(session.submitted) == 2 * (2 + 24)  # gains, enable, coactivation again
+    sc.commands(400, sagged)  # 2.5 s of link loss later
+    last = sc.controller.last
+    assert sc.behaviour is not first and last is not None
+    assert last.t == 0.0 and last.plan.phase == "rising"
+    assert last.plan.target.height == pytest.approx(0.15, abs=0.005)  # from where the body is

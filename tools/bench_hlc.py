@@ -30,7 +30,6 @@ def controller_benchmark(cfg: Robot3Config, steps: int = 400, repeats: int = 3) 
     robot = cfg.robot
     kin = LegKinematics(robot)
     ref, q0 = reference_footholds(kin), np.array(standing_angles(kin))
-    spans = [j.pot_span(robot.adc.pot_margin_rad) for j in robot.joints]
     medians = []
     for _ in range(repeats):
         ctl = HlcController(cfg, GaitBehaviour(ref, cfg.hlc.gait, 0.08, posture=True))
@@ -38,8 +37,8 @@ def controller_benchmark(cfg: Robot3Config, steps: int = 400, repeats: int = 3) 
         for k in range(steps):
             q = q0 + 0.01 * np.sin(0.05 * k + np.arange(len(q0)))
             raw = [2048] * robot.adc.channels
-            for i, (jc, (lo, hi)) in enumerate(zip(robot.joints, spans, strict=True)):
-                raw[jc.pot_channel] = round((q[i] - lo) / (hi - lo) * 4095)
+            for i, jc in enumerate(robot.joints):
+                raw[jc.pot_channel] = jc.counts_of_angle(q[i], robot.adc.bits, robot.adc.pot_margin_rad)
             t0 = time.perf_counter()
             ctl.step(raw, k / cfg.llc.pwm_hz, 1.0 / cfg.llc.pwm_hz)
             times.append(time.perf_counter() - t0)

@@ -7,15 +7,22 @@ them and writes them to the HLC's log (/hlc/events, "figures: {...}").
 
 - stand: the body's height at the end and its spread over the last 2 s after the rise (or less,
   in a shorter run), |roll|, |pitch|.
-- shove: per shove, the largest excursion of the body (x, y) from where it stood before,
-  the time until it stays within 6 mm again (target <= 1.5 s), and whether the COP moved
-  toward the shove (its extreme in the first 0.3 s has the shove's sign, seed Figures 8-9).
+- shove: per shove of the plant's `sim.shoves`, the largest excursion of the body (x, y) from
+  where it stood in the second before, the time until it stays within 6 mm again (target
+  <= 1.5 s), and whether the centre of pressure the HLC's force distribution realised (the
+  seed's "y cop" of Figures 8-9) moved toward the shove: its largest change in the first 0.3 s,
+  against its mean in the second before, has the sign of the shove's y force.
 - payload: every push-up's depth (max - min body height over its cycle; target >= 25 mm).
 - airwalk: gait cycles (touch-downs of the leg with fewest; target >= 20) and every leg's
   foot path error: the distance of the actual foot (forward kinematics of the plant's joint
   angles, body frame) from the polyline of that leg's commanded foot set-points (target 5 mm).
-- walk: forward travel (target >= 1.5 m in 60 s), lowest height against half the standing
-  height, largest |roll| and |pitch| (target < 20 deg).
+- walk: forward travel (target >= 1.5 m in 60 s of walking; a shorter run is reported, not
+  judged), lowest height against half the standing height, largest |roll| and |pitch| (target
+  < 20 deg).
+
+Two clocks: shoves happen in the plant's time (from its t = 0); the behaviours' windows (the
+rise, the push-ups, the start of walking) in the behaviour's, which starts at the first period
+the HLC commands. Each row carries both.
 """
 
 from __future__ import annotations
@@ -28,11 +35,12 @@ import numpy.typing as npt
 
 from hal import Hal
 from hlc.ik.srm import distance_to_polyline
-from hlc.posture_scenarios import PostureScenario, shove_schedule
+from hlc.posture_scenarios import PostureScenario
 from kinematics.legs import LegKinematics
 
 Array = npt.NDArray[np.float64]
 RETURN_MM = 6.0
+WINDOW_S = 2.5  # after a shove: the return is looked for this long
 
 
 class Judge:
@@ -41,16 +49,19 @@ class Judge:
     def __init__(self, scenario: PostureScenario) -> None:
         self.scenario = scenario
         self.dt = scenario.dt
-        self.rows: list[tuple[float, ...]] = []  # t, x, y, z, roll, pitch, yaw, cop_x, cop_y
+        # t (behaviour), x, y, z, roll, pitch, yaw, cop_x, cop_y, t (plant)
+        self.rows: list[tuple[float, ...]] = []
 
     def observe(self, period: int, hal: Hal) -> None:
         x, y, z, roll, pitch, yaw = hal.body_pose()  # type: ignore[attr-defined]
         last = self.scenario.controller.last
         cop = last.posture.cop if last is not None and last.posture is not None else (math.nan, math.nan)
-        self.rows.append(((period + 1) * self.dt, x, y, z, roll, pitch, yaw, cop[0], cop[1]))
+        t = last.t if last is not None else -math.inf
+        self.rows.append((t, x, y, z, roll, pitch, yaw, cop[0], cop[1], (period + 1) * self.dt))
 
     def array(self) -> Array:
-        return np.array(self.rows, dtype=np.float64).reshape(-1, 9)
+        a = np.array(self.rows, dtype=np.float64).reshape(-1, 10)
+        return a[np.isfinite(a[:, 0])]  # from the HLC's first command on
 
     def figures(self) -> dict[str, Any]:
         a = self.array()
@@ -68,22 +79,24 @@ class Judge:
 class ShoveJudge(Judge):
     def figures(self) -> dict[str, Any]:
         a = self.array()
-        shoves = [s for s in shove_schedule() if s[0] + 2.0 <= a[-1, 0]] if len(a) else []
+        tp = a[:, 9] if len(a) else a
+        shoves = [s for s in self.scenario.cfg.sim.shoves if s[0] + WINDOW_S <= tp[-1]] if len(a) else []
         per = []
         for t0, _, fy, _, _ in shoves:
-            before = a[(a[:, 0] >= t0 - 1.0) & (a[:, 0] < t0)]
-            after = a[(a[:, 0] >= t0) & (a[:, 0] < t0 + 2.5)]
+            before = a[(tp >= t0 - 1.0) & (tp < t0)]
+            after = a[(tp >= t0) & (tp < t0 + WINDOW_S)]
             if not len(before) or not len(after):
                 continue
             home = before[:, 1:3].mean(axis=0)
             dev = 1e3 * np.hypot(after[:, 1] - home[0], after[:, 2] - home[1])
-            outside = after[dev > RETURN_MM, 0]
+            outside = after[dev > RETURN_MM, 9]
             back = float(outside[-1] - t0) if len(outside) else 0.0
-            early = after[after[:, 0] < t0 + 0.3, 8]
-            early = early[np.isfinite(early)]
+            base = before[np.isfinite(before[:, 8]), 8]
+            early = after[after[:, 9] < t0 + 0.3, 8]
+            early = early[np.isfinite(early)] - (base.mean() if len(base) else 0.0)
             cop_extreme = float(early[np.argmax(np.abs(early))]) if len(early) else math.nan
             per.append({"time_s": t0, "force_y_n": fy, "max_excursion_mm": float(dev.max()),
-                        "return_s": back, "cop_y_extreme_m": cop_extreme,
+                        "return_s": back, "cop_y_change_m": cop_extreme,
                         "cop_toward_shove": bool(math.copysign(1.0, cop_extreme) == math.copysign(1.0, fy))
                         if math.isfinite(cop_extreme) else False})
         worst = max((p["return_s"] for p in per), default=math.inf)
@@ -106,7 +119,7 @@ class PayloadJudge(Judge):
         return {"payload_kg": self.scenario.cfg.sim.payload_kg,
                 "standing_height_m": float(stood.mean()) if len(stood) else None,
                 "pushup_depths_mm": depths, "target_depth_mm": 25.0, "pushups": len(depths),
-                "reached": len(depths) >= 5 and min(depths) >= 25.0}
+                "reached": len(depths) >= count and bool(depths) and min(depths) >= 25.0}
 
 
 class AirwalkJudge(Judge):
@@ -138,10 +151,9 @@ class AirwalkJudge(Judge):
             d = 1e3 * distance_to_polyline(act[settle:, i], cmd[:, i])
             touchdowns = int(np.sum(sw[:-1, i] & ~sw[1:, i]))
             cycles.append(touchdowns)
-            lag = 1e3 * np.linalg.norm(act[settle:, i] - cmd[settle:, i], axis=1)
             per_leg[leg] = {"path_error_max_mm": float(d.max()),
                             "path_error_p95_mm": float(np.percentile(d, 95)),
-                            "time_aligned_error_max_mm": float(lag.max()), "cycles": touchdowns}
+                            "cycles": touchdowns}
         worst = max(v["path_error_max_mm"] for v in per_leg.values())
         return {"legs": per_leg, "gait_cycles": min(cycles), "path_error_max_mm": worst,
                 "target_path_error_mm": 5.0, "target_cycles": 20,
@@ -161,10 +173,16 @@ class WalkJudge(Judge):
         pitch = math.degrees(float(np.max(np.abs(walking[:, 5])))) if len(walking) else math.nan
         fell = not (low > 0.5 * h0 and roll < 20.0 and pitch < 20.0)
         seconds = float(walking[-1, 0] - walking[0, 0]) if len(walking) else 0.0
-        return {"walking_s": seconds, "travel_m": travel, "speed_m_s": travel / seconds if seconds else 0.0,
-                "standing_height_m": h0, "lowest_height_m": low, "max_abs_roll_deg": roll,
-                "max_abs_pitch_deg": pitch, "fell": fell, "target_travel_m": 1.5,
-                "reached": not fell and travel >= 1.5 and seconds >= 59.0}
+        out: dict[str, Any] = {
+            "walking_s": seconds, "travel_m": travel, "speed_m_s": travel / seconds if seconds else 0.0,
+            "standing_height_m": h0, "lowest_height_m": low, "max_abs_roll_deg": roll,
+            "max_abs_pitch_deg": pitch, "fell": fell, "target_travel_m": 1.5}
+        if fell or seconds >= 59.0:
+            out["reached"] = not fell and travel >= 1.5
+        else:  # the figure is over 60 s of walking: a shorter run is reported, not judged
+            out["reached"] = None
+            out["why"] = "not judged: the figure needs 60 s of walking (--duration 63)"
+        return out
 
 
 JUDGES = {"stand": Judge, "shove": ShoveJudge, "payload": PayloadJudge, "airwalk": AirwalkJudge,

@@ -5,7 +5,7 @@ processes (`robot3 llc`, `robot3 hlc`) joined by the link emulator's pty relay
 (`python -m protocol.relay`) at `link.baud`, the LLC on the virtual Robot 3 (`--hal` picks
 another). The HLC commands the scenario: `walk` (the default) stands the robot up from rest
 and walks it; `stand`, `shove`, `payload`, `airwalk` are the other posture scenarios (the
-plant they need, `hlc.posture_scenarios.sim_overrides`, is set here); `sweep` sweeps every
+config they need, `hlc.posture_scenarios.scenario_overrides`, is set here for both daemons); `sweep` sweeps every
 valve's duty open-loop; `open-loop` plays a `--duty-file`. On a terminal the HLC's status line
 shows what the robot is doing. The summary combines both daemons' reports.
 
@@ -32,7 +32,7 @@ from types import FrameType
 from typing import Any
 
 from config import Robot3Config
-from hlc.posture_scenarios import PostureScenario, sim_overrides
+from hlc.posture_scenarios import PostureScenario, scenario_overrides
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
 from tools.common import add_live_arguments, check_log_dir, config_from, parse_factor, report
@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0 < duration <= 7 * 24 * 3600:
         raise UsageError(f"--duration {duration}: must be > 0 s and at most a week")
     overrides = [f"llc.hal={args.hal}"] if args.hal else []
-    overrides += sim_overrides(args.scenario)  # the plant the scenario needs, before the user's --set
+    overrides += scenario_overrides(args.scenario)  # what the scenario needs, before the user's --set
     cfg = config_from(args, overrides)
     scenario = build_scenario(args.scenario, args.duty_file, cfg)  # checked before anything starts
     if speed.realtime:
@@ -209,7 +209,8 @@ def print_summary(s: dict[str, object]) -> None:
                      f"yaw {math.degrees(pose['yaw']):+.1f} deg")
     figures = s.get("figures")
     if isinstance(figures, dict):
-        verdict = "target reached" if figures.get("reached") else "target NOT reached"
+        reached = figures.get("reached")
+        verdict = "not judged" if reached is None else "target reached" if reached else "target NOT reached"
         lines.append(f"  scenario figures ({verdict}):")
         lines += [f"    {k}: {_short(v)}" for k, v in sorted(figures.items()) if k != "reached"]
     print("\n".join(lines))
@@ -316,8 +317,14 @@ class StatusReader:
     def done(self) -> None:
         if self._shown:
             sys.stderr.write("\n")
+            self._shown = False
         self.other += self._partial.decode("utf-8", "replace")
         self._partial = b""
+
+    def rest(self, tail: str) -> str:
+        """Everything but status lines, with `tail` (what was still in the pipe at the end)."""
+        kept = [line for line in tail.splitlines(keepends=True) if not line.startswith(STATUS_PREFIX)]
+        return self.other + "".join(kept)
 
 
 def _report(name: str, proc: subprocess.Popen[str], out: str, err: str) -> dict[str, Any]:
@@ -378,15 +385,16 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
         port_a, port_b = _relay_ports(relay)
         deadline = time.monotonic() + duration + MARGIN_S
         backstop = repr(duration + MARGIN_S)
+        # what the scenario needs of the plant and of the HLC, before the user's --set, for both
+        scenario_sets = [x for o in scenario_overrides(args.scenario) for x in ("--set", o)]
         hlc = daemons["HLC"] = _spawn([*cli, "hlc", "--port", port_b, "--scenario", args.scenario,
                                        *hlc_extra, *log_args, *hlc_live, "--duration", backstop, "--json",
-                                       "--status", *common])
+                                       "--status", *scenario_sets, *common])
         hlc_err = StatusReader(hlc, show=sys.stderr.isatty() and not args.json)
         _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
-            plant = [x for o in sim_overrides(args.scenario) for x in ("--set", o)]  # before the user's
             llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, "--hal", cfg.llc.hal, *log_args,
-                                           *llc_live, "--duration", repr(duration), "--json", *plant,
+                                           *llc_live, "--duration", repr(duration), "--json", *scenario_sets,
                                            *common])
             while llc.poll() is None and time.monotonic() < deadline:
                 hlc_err.poll(0.02)
@@ -400,7 +408,7 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
                 outputs[name] = _stop(proc)
                 raise DaemonFailed(f"the {name} daemon did not end within {duration + MARGIN_S:g} s")
             out, err = proc.communicate()
-            outputs[name] = (out, hlc_err.other + err) if name == "HLC" else (out, err)
+            outputs[name] = (out, hlc_err.rest(err)) if name == "HLC" else (out, err)
         reports = {name: _report(name, daemons[name], *outputs[name]) for name in daemons}
         if "LLC" not in reports:
             raise DaemonFailed("interrupted before the LLC daemon started")

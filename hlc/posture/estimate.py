@@ -25,9 +25,10 @@ body frame; then, as the seed describes:
 
 Walking (`BodyEstimator(track_footholds=True)`): the seed's rule assumes the feet stay on their
 reference footholds, which a walking robot's do not. With tracking on, each leg's reference is
-re-set where its foot touches down (its world position under the estimate of the period
-before), and the rigid fit uses the stance feet only: leg odometry, so x, y and yaw follow the
-body over the ground instead of snapping back with every step.
+re-set where its foot touches down (its world position under this period's estimate from the
+feet that were already down; with fewer than two of those, under the last period's estimate),
+and the rigid fit uses the stance feet only: leg odometry, so x, y and yaw follow the body over
+the ground instead of snapping back with every step.
 
 With fewer than 3 stance feet the plane is undetermined: roll, pitch and height are then taken
 from `previous` (zero for the first call) and `plane_ok` is False.
@@ -145,8 +146,9 @@ class BodyEstimator:
     def __init__(self, kin: LegKinematics, reference_xy: Array | None = None,
                  track_footholds: bool = False) -> None:
         self.kin = kin
+        # a copy: foothold tracking writes into it
         self.reference_xy = (reference_footholds(kin) if reference_xy is None
-                             else np.asarray(reference_xy, dtype=np.float64).reshape(len(kin.legs), 2))
+                             else np.array(reference_xy, dtype=np.float64).reshape(len(kin.legs), 2))
         self.previous = ZERO_ESTIMATE
         self.track_footholds = track_footholds
         self._stance: npt.NDArray[np.bool_] | None = None
@@ -167,8 +169,8 @@ class BodyEstimator:
                     # where those feet are in the world: by this period's estimate from the feet
                     # that were already down (the last period's would be one period behind)
                     held = mask & self._stance
-                    now, _ = estimate_from_feet(feet, mask, self.reference_xy, self.previous,
-                                                held if held.sum() >= 2 else None)
+                    now = (estimate_from_feet(feet, mask, self.reference_xy, self.previous, held)[0]
+                           if held.sum() >= 2 else self.previous)
                     level = feet[landed] @ heading_rotation(now.roll, now.pitch).T
                     c, s = math.cos(now.yaw), math.sin(now.yaw)
                     self.reference_xy[landed, 0] = c * level[:, 0] - s * level[:, 1] + now.x

@@ -87,7 +87,7 @@ class VirtualModel:
         evx, evy = target.vx - vx, target.vy - vy
         force = np.array((k.k_fore * (cy * ex + sy * ey) + k.d_fore * (cy * evx + sy * evy),
                           k.k_lateral * (cy * ey - sy * ex) + k.d_lateral * (cy * evy - sy * evx),
-                          k.weight_n + k.k_height * (target.height - est.height) - k.d_height * vz))
+                          k.supported_n + k.k_height * (target.height - est.height) - k.d_height * vz))
         moment = np.array((k.k_roll * (target.roll - est.roll) - k.d_roll * vr,
                            k.k_pitch * (target.pitch - est.pitch) - k.d_pitch * vp,
                            k.k_yaw * wrap(target.yaw - est.yaw) + k.d_yaw * (target.yaw_rate - vyaw)))
