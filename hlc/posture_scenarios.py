@@ -185,6 +185,7 @@ def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
     if name == "walk":
         gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S)
         return PostureScenario(with_gait(cfg, gait), name,
-                               lambda: GaitBehaviour(ref, gait, WALK_SPEED_M_S, height=st.height_m, posture=True,
-                                                     start_s=st.rise_s + 1.5, rise_s=st.rise_s, name="walk"))
+                               lambda: GaitBehaviour(ref, gait, WALK_SPEED_M_S, height=st.height_m,
+                                                     posture=True, start_s=st.rise_s + 1.5,
+                                                     rise_s=st.rise_s, name="walk"))
     raise ValueError(f"unknown posture scenario {name!r}")
