@@ -6,8 +6,8 @@ processes (`robot3 llc`, `robot3 hlc`) joined by the link emulator's pty relay
 another). The HLC commands the scenario: `walk` (the default) stands the robot up from rest
 and walks it; `stand`, `shove`, `payload`, `airwalk` are the other posture scenarios (the
 config they need, `hlc.posture_scenarios.scenario_overrides`, is set here for both daemons);
-`sweep` sweeps every valve's duty open-loop; `open-loop` plays a `--duty-file`. On a terminal the HLC's status line
-shows what the robot is doing. The summary combines both daemons' reports.
+`sweep` sweeps every valve's duty open-loop; `open-loop` plays a `--duty-file`. On a terminal
+the HLC's status line shows what the robot is doing. The summary combines both daemons' reports.
 
 `--speed max` or a FACTOR runs LLC, HLC, emulated line and plant in this process on the
 virtual clock (`tools.sim_lockstep`, deterministic); a posture scenario's figures
