@@ -571,6 +571,34 @@ class CalibrationConfig:
 
 
 @dataclass(frozen=True)
+class GpiodConfig:
+    """The `gpiod` HAL backend (`hal/gpiod_backend.py`): valve outputs on Linux GPIO lines."""
+
+    chip: str = "/dev/gpiochip0"  # the GPIO character device
+    lines: tuple[int, ...] = ()  # line offset of valve 0, 1, ...; () = offsets 0 .. valves - 1
+    active_low: bool = False  # the valve drivers energize on a low line
+    write_path: Literal["ioctl", "binding"] = "ioctl"  # the direct line-set ioctl, or set_values
+    skip_unchanged: bool = True  # no system call for a tick whose mask equals the last one
+    consumer: str = "robot3-llc"  # the label the kernel shows for the requested lines
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.chip, str) and self.chip.startswith("/") and "\0" not in self.chip,
+                 "hal.gpiod.chip must be an absolute device path")
+        _require(all(isinstance(o, int) and 0 <= o < 65536 for o in self.lines),
+                 "hal.gpiod.lines must be line offsets 0..65535")
+        _require(len(set(self.lines)) == len(self.lines), "hal.gpiod.lines must not repeat an offset")
+        _require(self.write_path in ("ioctl", "binding"), "hal.gpiod.write_path must be ioctl or binding")
+        _require(0 < len(self.consumer) <= 31, "hal.gpiod.consumer must be 1..31 characters")
+
+
+@dataclass(frozen=True)
+class HalConfig:
+    """Settings of the hardware backends, one sub-section each (`llc.hal` picks the backend)."""
+
+    gpiod: GpiodConfig = field(default_factory=GpiodConfig)
+
+
+@dataclass(frozen=True)
 class GaitConfig:
     """Cruse leg coordination (`hlc/gait/`, seed Appendix). Positions along the step axis are
     normalised: 1 = AEP, 0 = nominal PEP, so one unit = `stance_length_m`. PEP shifts are in the
@@ -718,6 +746,7 @@ class Robot3Config:
     log: LogConfig = field(default_factory=LogConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     hlc: HlcConfig = field(default_factory=HlcConfig)
+    hal: HalConfig = field(default_factory=HalConfig)
 
     def __post_init__(self) -> None:
         # The simulated gages default to the robot's calibration: fill the unset sim keys in,

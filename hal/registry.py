@@ -16,6 +16,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "null": ("hal.null", "NullHal"),
     "bench": ("sim_backend.bench_hal", "BenchHal"),
     "sim": ("sim_backend.sim_hal", "SimHal"),
+    "gpiod": ("hal.gpiod_backend", "GpiodOutputs"),
 }
 
 

@@ -19,7 +19,7 @@ LATER: dict[str, str] = {}
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("name", choices=["sim", "protocol", "logger", "control", "hlc", "all"])
+    parser.add_argument("name", choices=["sim", "protocol", "logger", "control", "hlc", "gpiod", "all"])
     parser.add_argument("--seconds", type=float, default=None,
                         help="simulated seconds per repeat (bench sim: default 5; bench protocol "
                         "runs the posture loop for at least 10; bench logger: default 60)")
@@ -81,7 +81,14 @@ BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]]
     "logger": lambda cfg, args: _bench_logger(cfg, args),
     "control": lambda cfg, args: _bench_control(cfg, args),
     "hlc": lambda cfg, args: _bench_hlc(cfg, args),
+    "gpiod": lambda cfg, args: _bench_gpiod(cfg, args),
 }
+
+
+def _bench_gpiod(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
+    from tools.bench_gpiod import bench_gpiod
+
+    return bench_gpiod(cfg, repeats=args.repeats)
 
 
 def _bench_hlc(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
