@@ -33,12 +33,6 @@ def test_unknown_override_key_exit_2(capsys: pytest.CaptureFixture[str]) -> None
     assert "llc.nope" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv", [["hal", "probe"]])
-def test_commands_of_later_issues_say_so_and_exit_2(argv: list[str],
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(argv) == 2
-    assert "issue" in capsys.readouterr().err
-
 
 def test_sim_runs_lockstep_and_ends_with_valves_safe(capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["sim", "--speed", "max", "--duration", "0.5", "--hal", "null", "--json",

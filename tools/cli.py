@@ -33,7 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("tools.replay_cmd", "replay a recorded run into the LLC or the HLC"),
     "calibrate": ("tools.calibrate_cmd", "calibrate per-valve curves (on the simulator's test stand)"),
     "ik": ("tools.ik_cmd", "inverse kinematics tables and network (train, eval)"),
-    "hal": ("tools.later_cmd", "probe and exercise a HAL backend"),
+    "hal": ("tools.hal_cmd", "probe a HAL backend, or toggle its outputs one at a time"),
 }
 
 
