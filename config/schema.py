@@ -592,10 +592,37 @@ class GpiodConfig:
 
 
 @dataclass(frozen=True)
+class SpidevConfig:
+    """The `spidev` HAL backend (`hal/spidev_backend.py`): analog inputs from SPI ADCs, one
+    chip per SPI device; channel c is input c % 8 of chip `devices[c // 8]`."""
+
+    chip: Literal["mcp3208", "ads8688"] = "mcp3208"  # the ADC codec, the same for every chip
+    # (bus, chip select) of each chip: /dev/spidev<bus>.<cs>; 6 x 8 inputs >= robot.adc.channels
+    devices: tuple[tuple[int, int], ...] = ((0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (0, 5))
+    speed_hz: int = 0  # SPI clock; 0 = the chip's maximum (MCP3208 2 MHz at 5 V, ADS8688 17 MHz)
+    call_overhead_us: float = 20.0  # estimate: one SPI_IOC_MESSAGE ioctl's fixed cost
+    transfer_gap_us: float = 10.0  # chip select high between two conversions of one ioctl
+
+    def __post_init__(self) -> None:
+        _require(self.chip in ("mcp3208", "ads8688"), "hal.spidev.chip must be mcp3208 or ads8688")
+        _require(1 <= len(self.devices) <= 16, "hal.spidev.devices must list 1..16 [bus, cs] pairs")
+        _require(all(0 <= bus <= 255 and 0 <= cs <= 255 for bus, cs in self.devices),
+                 "hal.spidev.devices: bus and chip select must be 0..255")
+        _require(len(set(self.devices)) == len(self.devices), "hal.spidev.devices must not repeat a device")
+        _require(self.speed_hz == 0 or 10_000 <= self.speed_hz <= 100_000_000,
+                 "hal.spidev.speed_hz must be 0 (the chip's maximum) or 10000..100000000")
+        _require(math.isfinite(self.call_overhead_us) and 0.0 <= self.call_overhead_us <= 1000.0,
+                 "hal.spidev.call_overhead_us must be 0..1000 us")
+        _require(math.isfinite(self.transfer_gap_us) and 0.0 <= self.transfer_gap_us <= 1000.0,
+                 "hal.spidev.transfer_gap_us must be 0..1000 us")
+
+
+@dataclass(frozen=True)
 class HalConfig:
     """Settings of the hardware backends, one sub-section each (`llc.hal` picks the backend)."""
 
     gpiod: GpiodConfig = field(default_factory=GpiodConfig)
+    spidev: SpidevConfig = field(default_factory=SpidevConfig)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "bench": ("sim_backend.bench_hal", "BenchHal"),
     "sim": ("sim_backend.sim_hal", "SimHal"),
     "gpiod": ("hal.gpiod_backend", "GpiodOutputs"),
+    "spidev": ("hal.spidev_backend", "SpidevInputs"),
 }
 
 
