@@ -618,11 +618,26 @@ class SpidevConfig:
 
 
 @dataclass(frozen=True)
+class PairConfig:
+    """The `pair` HAL backend (`hal/paired.py`): one backend's inputs with another's outputs."""
+
+    inputs: str = "spidev"  # the backend whose analog channels are read
+    outputs: str = "gpiod"  # the backend whose digital outputs drive the valves
+
+    def __post_init__(self) -> None:
+        for side in ("inputs", "outputs"):
+            name = getattr(self, side)
+            _require(isinstance(name, str) and name != "" and name != "pair",
+                     f"hal.pair.{side} must name a backend other than pair, got {name!r}")
+
+
+@dataclass(frozen=True)
 class HalConfig:
     """Settings of the hardware backends, one sub-section each (`llc.hal` picks the backend)."""
 
     gpiod: GpiodConfig = field(default_factory=GpiodConfig)
     spidev: SpidevConfig = field(default_factory=SpidevConfig)
+    pair: PairConfig = field(default_factory=PairConfig)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "bench": ("sim_backend.bench_hal", "BenchHal"),
     "sim": ("sim_backend.sim_hal", "SimHal"),
     "gpiod": ("hal.gpiod_backend", "GpiodOutputs"),
+    "pair": ("hal.paired", "PairedHal"),
     "spidev": ("hal.spidev_backend", "SpidevInputs"),
 }
 
