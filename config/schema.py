@@ -21,6 +21,10 @@ def _require(ok: bool, reason: str) -> None:
         raise ValueError(reason)
 
 
+def _is_index(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
 @dataclass(frozen=True)
 class AdcConfig:
     channels: int = 42
@@ -618,6 +622,42 @@ class SpidevConfig:
 
 
 @dataclass(frozen=True)
+class ComediConfig:
+    """The `comedi` HAL backend (`hal/comedi_backend.py`): analog in and valve outputs on a
+    comedi data-acquisition card."""
+
+    device: str = "/dev/comedi0"  # the comedi device node
+    ai_subdevice: int = -1  # the analog input subdevice; -1 = the first of type AI
+    dio_subdevices: tuple[int, ...] = ()  # the valves' subdevices, in order; () = every DIO one
+    ai_range: int = 0  # the AI range index (comedi_get_range lists them); the same for every channel
+    aref: str = "ground"  # the analog reference: ground, common or diff
+    active_low: bool = False  # the valve drivers energize on a low line
+    conversion_us: float = 10.0  # ESTIMATE: one AI conversion, mux settling included
+    call_overhead_us: float = 10.0  # ESTIMATE: one comedi_do_insnlist ioctl beside the conversions
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.device, str) and self.device.startswith("/") and "\0" not in self.device,
+                 f"hal.comedi.device must be an absolute device path, got {self.device!r}")
+        _require(_is_index(self.ai_subdevice) and self.ai_subdevice >= -1,
+                 f"hal.comedi.ai_subdevice must be an index >= 0 or -1 (find), got {self.ai_subdevice!r}")
+        _require(all(_is_index(s) and 0 <= s < 256 for s in self.dio_subdevices),
+                 f"hal.comedi.dio_subdevices must be indices 0..255, got {list(self.dio_subdevices)}")
+        _require(len(set(self.dio_subdevices)) == len(self.dio_subdevices),
+                 f"hal.comedi.dio_subdevices must not repeat a subdevice, got {list(self.dio_subdevices)}")
+        _require(self.ai_subdevice not in self.dio_subdevices,
+                 f"hal.comedi.ai_subdevice {self.ai_subdevice} is also listed in dio_subdevices")
+        _require(_is_index(self.ai_range) and 0 <= self.ai_range <= 255,
+                 f"hal.comedi.ai_range must be a range index 0..255, got {self.ai_range!r}")
+        _require(self.aref in ("ground", "common", "diff"),
+                 f"hal.comedi.aref must be ground, common or diff, got {self.aref!r}")
+        _require(isinstance(self.active_low, bool), "hal.comedi.active_low must be true or false")
+        _require(math.isfinite(self.conversion_us) and 0.0 < self.conversion_us <= 10_000.0,
+                 f"hal.comedi.conversion_us must be > 0 and <= 10000 us, got {self.conversion_us}")
+        _require(math.isfinite(self.call_overhead_us) and 0.0 <= self.call_overhead_us <= 10_000.0,
+                 f"hal.comedi.call_overhead_us must be 0..10000 us, got {self.call_overhead_us}")
+
+
+@dataclass(frozen=True)
 class PairConfig:
     """The `pair` HAL backend (`hal/paired.py`): one backend's inputs with another's outputs."""
 
@@ -637,6 +677,7 @@ class HalConfig:
 
     gpiod: GpiodConfig = field(default_factory=GpiodConfig)
     spidev: SpidevConfig = field(default_factory=SpidevConfig)
+    comedi: ComediConfig = field(default_factory=ComediConfig)
     pair: PairConfig = field(default_factory=PairConfig)
 
 

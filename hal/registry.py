@@ -18,6 +18,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_backend.sim_hal", "SimHal"),
     "gpiod": ("hal.gpiod_backend", "GpiodOutputs"),
     "pair": ("hal.paired", "PairedHal"),
+    "comedi": ("hal.comedi_backend", "ComediIO"),
     "spidev": ("hal.spidev_backend", "SpidevInputs"),
 }
 
