@@ -658,6 +658,63 @@ class ComediConfig:
 
 
 @dataclass(frozen=True)
+class CanopenConfig:
+    """The `canopen` HAL backend (`hal/canopen_backend.py`): valves and analog inputs on one
+    CiA 401 I/O module over CAN (python-can + canopen)."""
+
+    interface: str = "socketcan"  # python-can interface name
+    channel: str = "can0"  # python-can channel
+    bitrate: int = 1_000_000  # bit/s; also the basis of max_tick_hz
+    node_id: int = 1  # the I/O module's CANopen node-ID
+    eds: str = ""  # the module's EDS file; "" = the built-in minimal CiA 401 dictionary
+    rpdo: int = 1  # the module's RPDO number carrying 0x6200 (the outputs)
+    tpdo_first: int = 1  # the module's first TPDO number carrying 0x6401 (the inputs)
+    tpdo_cob_ids: tuple[int, ...] = ()  # COB-ID of each input TPDO; () = the scheme above
+    sync_period_s: float = 0.0  # 0 = one SYNC per read_channels; > 0 = cyclic SYNC
+    sdo_timeout_s: float = 0.5  # one SDO transfer at open
+    sdo_setup: bool = True  # configure PDOs, 0x6206/0x6207 and 0x1016 by SDO at open
+    heartbeat_ms: int = 50  # master heartbeat period; the module times out at 3x; 0 = none
+    master_node_id: int = 127  # the node-ID of this host's heartbeat (COB-ID 0x700 + id)
+    close_state: Literal["PRE-OPERATIONAL", "STOPPED"] = "PRE-OPERATIONAL"  # NMT at close
+    analog_signed: bool = False  # read 0x6401 as INTEGER16 (negative -> 0), else as 16 raw bits
+    analog_shift: int = -1  # count = value >> analog_shift; -1 = 16 - robot.adc.bits
+    max_bus_load: float = 0.5  # the fraction of the bit rate the cyclic traffic may take
+    stale_reads: int = 50  # a read fails after this many reads with no TPDO; 0 = never
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.interface, str) and self.interface != "",
+                 "hal.canopen.interface must name a python-can interface (socketcan, pcan, ...)")
+        _require(isinstance(self.channel, str) and self.channel != "", "hal.canopen.channel must be set")
+        _require(10_000 <= self.bitrate <= 1_000_000,
+                 f"hal.canopen.bitrate must be 10000..1000000 bit/s, got {self.bitrate}")
+        _require(1 <= self.node_id <= 127, f"hal.canopen.node_id must be 1..127, got {self.node_id}")
+        _require(isinstance(self.eds, str) and "\0" not in self.eds, "hal.canopen.eds must be a path or \"\"")
+        _require(1 <= self.rpdo <= 512, f"hal.canopen.rpdo must be 1..512, got {self.rpdo}")
+        _require(1 <= self.tpdo_first <= 512, f"hal.canopen.tpdo_first must be 1..512, got {self.tpdo_first}")
+        _require(all(isinstance(c, int) and 0x181 <= c <= 0x57F for c in self.tpdo_cob_ids),
+                 "hal.canopen.tpdo_cob_ids must be 11-bit PDO COB-IDs 0x181..0x57F")
+        _require(len(set(self.tpdo_cob_ids)) == len(self.tpdo_cob_ids),
+                 "hal.canopen.tpdo_cob_ids must not repeat a COB-ID")
+        _require(math.isfinite(self.sync_period_s) and (self.sync_period_s == 0.0
+                                                       or 0.0005 <= self.sync_period_s <= 1.0),
+                 f"hal.canopen.sync_period_s must be 0 (one SYNC per read) or 0.0005..1 s, "
+                 f"got {self.sync_period_s}")
+        _require(math.isfinite(self.sdo_timeout_s) and 0.01 <= self.sdo_timeout_s <= 10.0,
+                 f"hal.canopen.sdo_timeout_s must be 0.01..10 s, got {self.sdo_timeout_s}")
+        _require(0 <= self.heartbeat_ms <= 20_000, f"hal.canopen.heartbeat_ms must be 0..20000, "
+                 f"got {self.heartbeat_ms}")
+        _require(1 <= self.master_node_id <= 127 and self.master_node_id != self.node_id,
+                 "hal.canopen.master_node_id must be 1..127 and differ from node_id")
+        _require(self.close_state in ("PRE-OPERATIONAL", "STOPPED"),
+                 "hal.canopen.close_state must be PRE-OPERATIONAL or STOPPED")
+        _require(self.analog_shift == -1 or 0 <= self.analog_shift <= 15,
+                 f"hal.canopen.analog_shift must be -1 (16 - adc bits) or 0..15, got {self.analog_shift}")
+        _require(math.isfinite(self.max_bus_load) and 0.05 <= self.max_bus_load <= 1.0,
+                 f"hal.canopen.max_bus_load must be 0.05..1, got {self.max_bus_load}")
+        _require(0 <= self.stale_reads <= 1_000_000, "hal.canopen.stale_reads must be 0..1000000")
+
+
+@dataclass(frozen=True)
 class PairConfig:
     """The `pair` HAL backend (`hal/paired.py`): one backend's inputs with another's outputs."""
 
@@ -678,6 +735,7 @@ class HalConfig:
     gpiod: GpiodConfig = field(default_factory=GpiodConfig)
     spidev: SpidevConfig = field(default_factory=SpidevConfig)
     comedi: ComediConfig = field(default_factory=ComediConfig)
+    canopen: CanopenConfig = field(default_factory=CanopenConfig)
     pair: PairConfig = field(default_factory=PairConfig)
 
 

@@ -19,6 +19,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "gpiod": ("hal.gpiod_backend", "GpiodOutputs"),
     "pair": ("hal.paired", "PairedHal"),
     "comedi": ("hal.comedi_backend", "ComediIO"),
+    "canopen": ("hal.canopen_backend", "CanopenIO"),
     "spidev": ("hal.spidev_backend", "SpidevInputs"),
 }
 
