@@ -104,3 +104,11 @@ def build_slot_plan(cfg: Robot3Config, source: str = "config") -> SlotPlan:
         joint_first_period=tuple(firsts),
         joint_last_sample=tuple(lasts),
     )
+
+
+def sampled_groups(cfg: Robot3Config) -> tuple[tuple[int, ...], ...]:
+    """The channel groups the scheduler samples together, one per tick of the slot table (every
+    channel at once under the `continuous` scheme): what an ADC backend prepares at open."""
+    if cfg.llc.pulse_scheme == "continuous":  # every channel every tick (llc.scheduler)
+        return (tuple(range(cfg.robot.adc.channels)),)
+    return tuple(tuple(g) for g in build_slot_plan(cfg).slot_channels)

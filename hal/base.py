@@ -27,6 +27,15 @@ if TYPE_CHECKING:
     from config.schema import Robot3Config
 
 
+SLOT_BUDGET_FRACTION = 0.5  # of the tick period, for one slot's sampling: the rest of the tick
+# holds the valve write, the scheduler's step (laws, pulse engine) and the wake-up jitter
+
+
+def slot_budget_us(tick_hz: int) -> float:
+    """What one slot's sampling may take at `tick_hz` (us): SLOT_BUDGET_FRACTION of the tick."""
+    return SLOT_BUDGET_FRACTION * 1e6 / tick_hz
+
+
 class TickClock(Protocol):
     """What a backend may ask of the clock: the current time in ns (not real-time safe to
     block on; reading it is)."""

@@ -81,7 +81,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 from config.schema import ComediConfig
-from hal.base import Capabilities, Hal
+from hal.base import SLOT_BUDGET_FRACTION, Capabilities, Hal, slot_budget_us
 from hal.errors import HalCapabilityError, HalError, HalUnavailableError
 
 if TYPE_CHECKING:
@@ -127,7 +127,6 @@ class ComediInsnlist(ctypes.Structure):
 LIBRARY = "libcomedi.so.0"
 MAX_INSNS_PER_SLOT = 16  # module docstring: the bound on one slot's reads
 MAX_LINES_PER_SUBDEVICE = 32  # one INSN_BITS word
-SLOT_BUDGET_FRACTION = 0.5  # of the tick period, for one slot's conversions (as spidev)
 
 
 # ---- the binding ------------------------------------------------------------------------------
@@ -223,13 +222,10 @@ class ComediIO(Hal):
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> Self:
-        from config.slots import build_slot_plan
+        from config.slots import sampled_groups
 
         channels = cfg.robot.adc.channels
-        if cfg.llc.pulse_scheme == "continuous":  # every channel every tick (llc.scheduler)
-            groups: Sequence[Sequence[int]] = (tuple(range(channels)),)
-        else:
-            groups = build_slot_plan(cfg).slot_channels
+        groups = sampled_groups(cfg)
         return cls(cfg.hal.comedi, channels, cfg.robot.valves, cfg.robot.adc.bits, cfg.llc.tick_hz,
                    slot_groups=groups, binding=Comedilib.load())
 
@@ -240,8 +236,8 @@ class ComediIO(Hal):
     # ---- the time budget (not real-time) ---------------------------------------------------
     @staticmethod
     def budget_us(tick_hz: int) -> float:
-        """What one slot may take at `tick_hz`: SLOT_BUDGET_FRACTION of the period (us)."""
-        return SLOT_BUDGET_FRACTION * 1e6 / tick_hz
+        """What one slot may take at `tick_hz` (us): `hal.base.slot_budget_us`."""
+        return slot_budget_us(tick_hz)
 
     def slot_time_us(self, n_channels: int) -> float:
         """The estimated time (us) of reading `n_channels` channels in one slot: one ioctl."""

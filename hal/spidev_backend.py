@@ -92,7 +92,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Self
 
 from config.schema import Robot3Config, SpidevConfig
-from hal.base import Capabilities, Hal
+from hal.base import SLOT_BUDGET_FRACTION, Capabilities, Hal, slot_budget_us
 from hal.errors import HalCapabilityError, HalError
 
 # linux/spi/spidev.h: SPI_IOC_MAGIC 'k'; _IOW(type, nr, size) = 1 << 30 | size << 16 | type << 8 | nr
@@ -121,7 +121,6 @@ def spi_ioc_message(n: int) -> int:
 
 
 _NO_OUTPUTS = "spidev: inputs only, no digital outputs (pair it with an output backend)"
-SLOT_BUDGET_FRACTION = 0.5  # of the tick period, for one slot's conversions (module docstring)
 
 OpenFn = Callable[[str, int], int]
 Ioctl = Callable[[int, int, bytearray, bool], Any]
@@ -281,13 +280,10 @@ class SpidevInputs(Hal):
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> Self:
-        from config.slots import build_slot_plan
+        from config.slots import sampled_groups
 
         channels = cfg.robot.adc.channels
-        if cfg.llc.pulse_scheme == "continuous":  # every channel every tick (llc.scheduler)
-            groups: Sequence[Sequence[int]] = (tuple(range(channels)),)
-        else:
-            groups = build_slot_plan(cfg).slot_channels
+        groups = sampled_groups(cfg)
         return cls(cfg.hal.spidev, channels, cfg.robot.adc.bits, cfg.llc.tick_hz, slot_groups=groups)
 
     @property
@@ -297,8 +293,8 @@ class SpidevInputs(Hal):
     # ---- the time budget (not real-time) ---------------------------------------------------
     @staticmethod
     def budget_us(tick_hz: int) -> float:
-        """What one slot may take at `tick_hz`: SLOT_BUDGET_FRACTION of the period (us)."""
-        return SLOT_BUDGET_FRACTION * 1e6 / tick_hz
+        """What one slot may take at `tick_hz` (us): `hal.base.slot_budget_us`."""
+        return slot_budget_us(tick_hz)
 
     def slot_time_us(self, n_inputs_on_chip: int) -> float:
         """The estimated time (us) of one chip's group of `n_inputs_on_chip` inputs: one ioctl."""
