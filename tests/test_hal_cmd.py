@@ -76,3 +76,15 @@ def test_bad_arguments_are_one_line_and_exit_2(argv: list[str], fragment: str,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     assert main(argv) == 2
     assert fragment in capsys.readouterr().err
+
+
+def test_latency_test_runs_an_outputs_only_backend_with_null_inputs(
+        fake_gpiod: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
+    """`robot3 latency-test --hal gpiod`: the gpiod lines are written every changed tick (the
+    fake ioctl counts them) and the inputs come from the null backend."""
+    assert main(["latency-test", "--hal", "gpiod", "--seconds", "0.05", "--json",
+                 "--set", "realtime.fifo_priority=0", "--set", "realtime.cpu=-1"]) == 0
+    r = _json(capsys)
+    assert r["hal"] == "gpiod" and r["null_side"] == "inputs" and r["ticks"] == 400
+    bits = [c[2] for c in fake_gpiod["ioctl"].calls]
+    assert len(bits) > 10 and any(bits) and bits[-1] == 0  # 50 % duties switched, then safe

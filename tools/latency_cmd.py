@@ -19,7 +19,11 @@ import time
 from types import FrameType
 from typing import Any
 
+from config.schema import Robot3Config
 from hal import create_hal
+from hal.base import Hal
+from hal.null import NullHal
+from hal.paired import PairedHal
 from llc.frames import FrameRecord
 from llc.latency import LatencyHistogram
 from llc.laws import ConstantDuty
@@ -59,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     ticks = max(1, round(args.seconds * tick_hz))
     law = ConstantDuty.uniform(len(cfg.robot.joints), DUTY_PERCENT, DUTY_PERCENT)
     sched = TickScheduler.from_config(cfg, law)
-    hal = create_hal(args.hal, cfg)
+    hal, completed = complete_with_null(create_hal(args.hal, cfg), cfg)
     clock = RealTimeClock(tick_hz, cfg.realtime.spin_s)
     loop = TickLoop(sched, hal, clock)  # refuses a schedule the HAL cannot run
     setup = RealtimeSetup(cfg.realtime, clock.tick_ns, mlock=args.mlock)
@@ -89,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGINT, previous)
 
     report = _report(args.hal, cfg.llc.pulse_scheme, result, clock, steps, wall, sched)
+    report["null_side"] = completed
     if baseline is not None:
         report["baseline"] = _lateness(baseline)
     if args.json:
@@ -96,6 +101,19 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_human(report, result.histogram, steps)
     return 130 if result.stopped_early else 0
+
+
+def complete_with_null(hal: Hal, cfg: Robot3Config) -> tuple[Hal, str | None]:
+    """A backend with outputs only (gpiod) or inputs only (spidev) paired with the null backend
+    for the side it lacks (`hal.paired`), so the loop runs and times what the backend does:
+    (the HAL to run, "inputs" / "outputs" for the side the null backend stands in, or None)."""
+    caps = hal.capabilities
+    null = NullHal(cfg.robot.adc.channels, cfg.robot.adc.bits, cfg.robot.valves)
+    if caps.analog_channels == 0 and caps.digital_outputs > 0:
+        return PairedHal(null, hal), "inputs"
+    if caps.digital_outputs == 0 and caps.analog_channels > 0:
+        return PairedHal(hal, null), "outputs"
+    return hal, None
 
 
 def bare_clock(clock: RealTimeClock, ticks: int, loop: TickLoop) -> LatencyHistogram:
@@ -146,7 +164,9 @@ def _print_human(report: dict[str, Any], hist: LatencyHistogram, steps: list[Ste
     tick_us = 1e6 / report["tick_hz"]
     out.write(
         f"robot3 latency-test: {report['ticks']} ticks at {report['tick_hz']} Hz "
-        f"({tick_us:g} us), hal {report['hal']}, {report['seconds']:.2f} s"
+        f"({tick_us:g} us), hal {report['hal']}"
+        f"{'' if report['null_side'] is None else ' (its missing ' + report['null_side'] + ' from null)'}, "
+        f"{report['seconds']:.2f} s"
         f"{' (stopped by Ctrl-C)' if report['stopped_early'] else ''}\n\n"
     )
     out.write("real-time settings:\n")
