@@ -256,7 +256,7 @@ class LlcConfig:
     slots: SlotConfig = field(default_factory=SlotConfig)
 
     def __post_init__(self) -> None:
-        _require(1000 <= self.tick_hz <= 50_000, f"tick_hz must be 1000..50000, got {self.tick_hz}")
+        _require(250 <= self.tick_hz <= 50_000, f"tick_hz must be 250..50000, got {self.tick_hz}")
         _require(50 <= self.pwm_hz <= 100, f"pwm_hz must be 50..100 (valve limits), got {self.pwm_hz}")
         _require(
             self.tick_hz % self.pwm_hz == 0,

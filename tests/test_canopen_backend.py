@@ -20,6 +20,7 @@ from can.interfaces.virtual import VirtualBus
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from config.errors import ConfigError
 from config.schema import CanopenConfig
 from hal.canopen_backend import CanopenIO, cia401_object_dictionary, max_tick_hz
 from hal.errors import HalCapabilityError, HalError
@@ -384,3 +385,25 @@ def test_from_config_takes_the_robots_channels_valves_and_bits() -> None:
     assert (caps.analog_channels, caps.digital_outputs, caps.adc_bits) == (42, 48, 12)
     assert hal.describe()["tpdo_cob_ids"] == [hex(0x180 + 0x100 * (i % 4) + 1 + i // 4) for i in range(11)]
     assert hal.describe()["nmt_state"] is None  # not open
+
+
+REDUCED_RATE = ["llc.tick_hz=300", "llc.pwm_hz=50", "llc.slots.per_tick=7", "llc.slots.spacing=1"]
+
+
+def test_the_reduced_rate_configuration_passes_the_check_and_the_llc_runs_at_it() -> None:
+    """The industrial path's LLC: 300 Hz ticks, 50 Hz PWM (6 ticks a period: duty in steps of
+    1/6), all 42 channels in 6 ticks — accepted by the config and by this backend, and the
+    whole LLC + HLC loop runs at it (on the null plant here)."""
+    from config import load_config
+    from hlc.scenarios import SweepScenario
+    from tools.sim_lockstep import run_lockstep
+
+    cfg = load_config(None, ["llc.hal=canopen", *REDUCED_RATE])
+    hal = CanopenIO(cfg.hal.canopen, cfg.robot.adc.channels, cfg.robot.valves, cfg.robot.adc.bits)
+    hal.check(cfg.llc.tick_hz, 7, False)  # does not raise
+    null = load_config(None, ["llc.hal=null", *REDUCED_RATE])
+    result = run_lockstep(null, SweepScenario(null), 2.0, consume=lambda f: None)
+    assert result.ticks == 600 and result.hlc.sensors.received == 100
+    assert result.llc.session.counters.link_lost == 0 and result.valves_safe_at_end
+    with pytest.raises(ConfigError, match=r"tick_hz must be 250\.\.50000"):
+        load_config(None, ["llc.tick_hz=200", "llc.pwm_hz=50"])
