@@ -234,11 +234,6 @@ class ComediIO(Hal):
         return self._caps
 
     # ---- the time budget (not real-time) ---------------------------------------------------
-    @staticmethod
-    def budget_us(tick_hz: int) -> float:
-        """What one slot may take at `tick_hz` (us): `hal.base.slot_budget_us`."""
-        return slot_budget_us(tick_hz)
-
     def slot_time_us(self, n_channels: int) -> float:
         """The estimated time (us) of reading `n_channels` channels in one slot: one ioctl."""
         if n_channels <= 0:
@@ -246,7 +241,7 @@ class ComediIO(Hal):
         return self.cfg.call_overhead_us + n_channels * self.cfg.conversion_us
 
     def _capabilities(self, analog_channels: int) -> Capabilities:
-        budget = self.budget_us(self.tick_hz)
+        budget = slot_budget_us(self.tick_hz)
         fit = 0
         while fit < min(MAX_INSNS_PER_SLOT, analog_channels) and self.slot_time_us(fit + 1) <= budget:
             fit += 1
@@ -257,7 +252,7 @@ class ComediIO(Hal):
             has_hardware_safe_state=False)
 
     def check(self, tick_hz: int, max_channels_per_slot: int, every_tick: bool) -> None:
-        budget = self.budget_us(tick_hz)
+        budget = slot_budget_us(tick_hz)
         numbers = (f"one channel takes {self.slot_time_us(1):.1f} us (call_overhead_us "
                    f"{self.cfg.call_overhead_us:g} + conversion_us {self.cfg.conversion_us:g}, estimates), "
                    f"a slot may take {budget:.1f} us ({SLOT_BUDGET_FRACTION:g} of the "
@@ -277,7 +272,7 @@ class ComediIO(Hal):
                 "dio": [{"subdevice": s, "lines": n, "first_valve": v} for s, n, v, _ in self._dio],
                 "active_low": self.cfg.active_low,
                 "slot_time_us": [round(self.slot_time_us(k), 2) for k in range(1, MAX_INSNS_PER_SLOT + 1)],
-                "slot_budget_us": round(self.budget_us(self.tick_hz), 2)}
+                "slot_budget_us": round(slot_budget_us(self.tick_hz), 2)}
 
     # ---- not real-time ----------------------------------------------------------------
     def _error(self, what: str) -> HalError:

@@ -78,7 +78,6 @@ class GpiodOutputs(Hal):
         self._tables: list[list[int]] = []
         self._identity = True
         self._written = -1  # nothing written yet
-        self._offsets: list[int] = []
         self._values: tuple[Any, Any] = (None, None)  # Value.INACTIVE, Value.ACTIVE
 
     @classmethod
@@ -110,7 +109,6 @@ class GpiodOutputs(Hal):
                              if 8 * byte + b < len(position) and value >> b & 1)
                          for value in range(256)] for byte in range((len(position) + 7) // 8)]
         self._fd = int(self._request.fd)
-        self._offsets = list(self.lines)
         self._values = (inactive, active)
         self._written = -1
 
@@ -145,7 +143,7 @@ class GpiodOutputs(Hal):
             self._ioctl(self._fd, GPIO_V2_LINE_SET_VALUES_IOCTL, self._buf, True)
         else:
             off, act = self._values
-            self._request.set_values({o: act if mask >> v & 1 else off for v, o in enumerate(self._offsets)})
+            self._request.set_values({o: act if mask >> v & 1 else off for v, o in enumerate(self.lines)})
         self._written = mask
 
     def _do_read(self, tick: int, channels: Sequence[int], out: list[int]) -> None:

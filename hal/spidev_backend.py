@@ -267,7 +267,7 @@ class SpidevInputs(Hal):
         self._close_fn: CloseFn = os.close if close_fn is None else close_fn
         self._fds: list[int] = []
         self._plans: dict[tuple[int, ...], _Plan] = {}
-        budget = self.budget_us(tick_hz)
+        budget = slot_budget_us(tick_hz)
         one = self.slot_time_us(1)
         fit = 0
         while fit < chips * codec.inputs_per_chip and self.worst_slot_time_us(fit + 1) <= budget:
@@ -291,11 +291,6 @@ class SpidevInputs(Hal):
         return self._caps
 
     # ---- the time budget (not real-time) ---------------------------------------------------
-    @staticmethod
-    def budget_us(tick_hz: int) -> float:
-        """What one slot may take at `tick_hz` (us): `hal.base.slot_budget_us`."""
-        return slot_budget_us(tick_hz)
-
     def slot_time_us(self, n_inputs_on_chip: int) -> float:
         """The estimated time (us) of one chip's group of `n_inputs_on_chip` inputs: one ioctl."""
         if n_inputs_on_chip <= 0:
@@ -326,7 +321,7 @@ class SpidevInputs(Hal):
         return sum(self.slot_time_us(n) for n in per_chip.values())
 
     def check(self, tick_hz: int, max_channels_per_slot: int, every_tick: bool) -> None:
-        budget = self.budget_us(tick_hz)
+        budget = slot_budget_us(tick_hz)
         numbers = (f"{self.codec.name} at {self.speed_hz / 1e6:g} MHz: one channel takes "
                    f"{self.slot_time_us(1):.1f} us, a slot may take {budget:.1f} us "
                    f"({SLOT_BUDGET_FRACTION:g} of the {1e6 / tick_hz:.1f} us tick)")
@@ -351,7 +346,7 @@ class SpidevInputs(Hal):
         return {**super().describe(), "chip": self.codec.name, "devices": list(self.paths),
                 "speed_hz": self.speed_hz, "spi_mode": self.codec.spi_mode,
                 "slot_time_us": [round(self.slot_time_us(n), 2) for n in range(1, per + 1)],
-                "slot_budget_us": round(self.budget_us(self.tick_hz), 2)}
+                "slot_budget_us": round(slot_budget_us(self.tick_hz), 2)}
 
     # ---- not real-time ----------------------------------------------------------------
     def _do_open(self) -> None:

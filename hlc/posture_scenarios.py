@@ -30,7 +30,7 @@ from typing import Any
 from config.schema import GaitConfig, JointGainsConfig, Robot3Config
 from hlc.behaviours import GaitBehaviour, PushupBehaviour, StandBehaviour
 from hlc.controller import Behaviour, HlcController
-from llc.params import COACTIVATION_BASE, LEAD_BASE
+from llc.params import COACTIVATION_BASE
 from protocol import catalog as cat
 from protocol.session import HlcSession
 
@@ -51,7 +51,6 @@ SWING_S = 0.5
 # (0.25 rad a period) and fault (measured).
 AIRWALK_SPEED_M_S = 0.24
 AIRWALK_STIFFNESS = 20.0
-AIRWALK_LEAD = False
 WALK_SPEED_M_S = 0.08
 
 
@@ -71,11 +70,10 @@ class PostureScenario:
     behaviour with fresh state, once per session."""
 
     def __init__(self, cfg: Robot3Config, name: str, make_behaviour: Callable[[], Behaviour],
-                 gains: JointGainsConfig | None = None, lead: bool = False) -> None:
+                 gains: JointGainsConfig | None = None) -> None:
         self.name = name
         self.cfg = cfg
         self.gains = cfg.hlc.joints if gains is None else gains
-        self.lead = lead
         self.make_behaviour = make_behaviour
         self.joints = len(cfg.robot.joints)
         self.dt = 1.0 / cfg.llc.pwm_hz
@@ -99,9 +97,6 @@ class PostureScenario:
             session.submit(cat.Enable(txn=0, joint_mask=(1 << self.joints) - 1, mode=cat.MODE_POSITION_FF))
             for j in range(self.joints):
                 session.submit(cat.ParamSet(txn=0, param_id=COACTIVATION_BASE + j, value=g.coactivation_pct))
-            if self.lead:
-                for j in range(self.joints):
-                    session.submit(cat.ParamSet(txn=0, param_id=LEAD_BASE + j, value=1.0))
 
     def time_s(self, period: int) -> float:
         if self._first is None:
@@ -181,7 +176,7 @@ def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
         return PostureScenario(with_gait(cfg, air), name,
                                lambda: GaitBehaviour(ref, air, AIRWALK_SPEED_M_S, height=st.height_m,
                                                      posture=False, start_s=0.5, name="airwalk"),
-                               gains=gains, lead=AIRWALK_LEAD)
+                               gains=gains)
     if name == "walk":
         gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S)
         return PostureScenario(with_gait(cfg, gait), name,

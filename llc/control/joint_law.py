@@ -119,6 +119,7 @@ class SpringLaw:
         moment_arm: MomentArm,
         curves: ValveCurves | None = None,
         *,
+        pot_margin_rad: float,  # `robot.adc.pot_margin_rad` (no default: see angle_of_counts)
         velocity_cutoff_hz: float = 10.0,
         limit_margin_rad: float = math.radians(5.0),
         limit_inset_rad: float = 0.0,
@@ -128,7 +129,6 @@ class SpringLaw:
         max_stiffness: float = 1000.0,  # publish refuses K, B, |tau_ff| above these
         max_damping: float = 100.0,
         max_torque: float = 200.0,
-        pot_margin_rad: float = 0.0,  # `robot.adc.pot_margin_rad`: the pots read beyond the range
     ) -> None:
         _positive("supply_pa", supply_pa)
         _positive("pwm_hz", pwm_hz)
