@@ -33,8 +33,8 @@ leg's joints in chain order (`JOINT_KINDS`).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -121,6 +121,16 @@ class LegKinematics:
         """Leg `leg`'s 3 x n_l foot Jacobian (m/rad, body frame) from its own joint angles."""
         return np.array(self._one(leg, q_leg)[1], dtype=np.float64)
 
+    def batch(self, leg: str, q_leg: npt.ArrayLike) -> tuple[Array, Array]:
+        """Leg `leg`'s feet (P, 3) and Jacobians (P, 3, n_l) at P configurations (P, n_l) of its
+        own angles, vectorised (the IK network's training evaluates thousands at once)."""
+        i = self.leg_index(leg)
+        q = np.asarray(q_leg, dtype=np.float64)
+        if q.ndim != 2 or q.shape[1] != len(self.slots[i]):
+            raise ValueError(f"leg {leg} has {len(self.slots[i])} joints {self.kinds[i]}, "
+                             f"expected (P, {len(self.slots[i])}) angles, got shape {q.shape}")
+        return self._params[i].batch(q)
+
 
 def _floats(q: npt.ArrayLike) -> list[float]:
     result: list[float] = np.asarray(q, dtype=np.float64).reshape(-1).tolist()
@@ -147,10 +157,15 @@ class _Leg:
 
     def solve(self, q: Sequence[float], own: bool = False) -> tuple[Vec3, Rows]:
         """Foot centre and Jacobian rows from config-order `q` (or the leg's own angles)."""
-        ang = [0.0] * 5
+        ang: list[Any] = [0.0] * 5
         for n, (j, k) in enumerate(zip(self.joints, self.slots, strict=True)):
             ang[k] = q[n] if own else q[j]
-        s, cos, sin = self.s, math.cos, math.sin
+        return self.chain(ang, math.cos, math.sin)
+
+    def chain(self, ang: list[Any], cos: Callable[[Any], Any], sin: Callable[[Any], Any]) -> tuple[Any, Any]:
+        """The chain of the module doc on the five slot angles `ang`: floats with math's cos and
+        sin (the real-time path), or arrays of many configurations with numpy's (`batch`)."""
+        s = self.s
         femur, tibia = self.femur, self.tibia
         e = ang[_C] - FEMUR_OFFSET_RAD  # femur elevation
         t = e - ang[_F]  # tibia elevation
@@ -183,3 +198,15 @@ class _Leg:
                 cols.append(rotate(s * tibia * st, -tibia * ct))
         rows = (tuple(c[0] for c in cols), tuple(c[1] for c in cols), tuple(c[2] for c in cols))
         return (self.sx + rx, self.sy + ry, rz), rows
+
+    def batch(self, q: Array) -> tuple[Array, Array]:
+        """Feet (P, 3) and Jacobians (P, 3, n_l) of P configurations of the leg's own angles
+        (P, n_l): the same chain on numpy arrays, for offline work over many points."""
+        ang: list[Any] = [np.zeros(len(q))] * 5
+        for n, k in enumerate(self.slots):
+            ang[k] = q[:, n]
+        foot, rows = self.chain(ang, np.cos, np.sin)
+        shape = (len(q),)
+        feet = np.stack([np.broadcast_to(v, shape) for v in foot], axis=1)
+        jac = np.stack([np.stack([np.broadcast_to(v, shape) for v in row], axis=1) for row in rows], axis=1)
+        return feet, jac

@@ -186,3 +186,44 @@ def test_the_reweighted_rounds_lower_the_median_foot_error_on_a_dense_table() ->
     plain = network.train(table, iterations=40, starts=2, start_iterations=5, seed=3, robust_rounds=0).net
     robust = network.train(table, iterations=40, starts=2, start_iterations=5, seed=3).net
     assert median_error(robust) < 0.5 * median_error(plain)  # measured: 0.05 against 0.16 mm
+
+
+def test_the_true_foot_rows_are_the_derivative_of_the_true_foot_error(small_table: tables.IKTable) -> None:
+    leg = LEGS["L1"]
+    rng = np.random.default_rng(5)
+    c_in, h_in, c_out, h_out = network._scales(small_table)
+    x = np.hstack([(small_table.p - c_in) / h_in, np.ones((len(small_table.p), 1))])
+    yt = (small_table.q - c_out) / h_out
+    fit = network._Fit(x, yt, None, 0.3, leg.batch, small_table.p, c_out, h_out,
+                       weights=rng.uniform(0.5, 2.0, len(x)))
+    w_in, w_out = rng.normal(0, 1, (15, 4)), rng.normal(0, 0.3, (5, 15))
+    r, a = fit.evaluate(w_in, w_out, rows=True)
+    assert a is not None and r.shape == (len(x), 3 + 5) and a.shape == (len(x), 8, 5)
+    s = network.sig(x @ w_in.T)
+    for j, hh in ((0, 2), (3, 9), (4, 14)):  # W_O[j, h] moves y_j by eps * s_h at every point
+        eps = 1e-6
+        up, down = w_out.copy(), w_out.copy()
+        up[j, hh] += eps
+        down[j, hh] -= eps
+        numeric = (fit.evaluate(w_in, up, rows=False)[0]
+                   - fit.evaluate(w_in, down, rows=False)[0]) / (2 * eps)
+        np.testing.assert_allclose(numeric, a[:, :, j] * s[:, hh][:, None], rtol=1e-5, atol=1e-6)
+    # the foot rows are the true foot error in mm, the joint rows the scaled joint error
+    feet, _ = leg.batch(c_out + h_out * (s @ w_out.T))
+    plain = fit.unweighted().evaluate(w_in, w_out, rows=False)[0]
+    np.testing.assert_allclose(plain[:, :3], 1e3 * (feet - small_table.p), rtol=1e-12)
+    np.testing.assert_allclose(plain[:, 3:], 0.3 * (s @ w_out.T - yt), rtol=1e-12)
+
+
+def test_training_on_the_true_foot_error_lowers_it_for_a_redundant_leg(small_table: tables.IKTable) -> None:
+    leg = LEGS["L1"]
+
+    def median_error_mm(n: IKNetwork) -> float:
+        feet, _ = leg.batch(n.forward(small_table.p))
+        return float(np.median(np.linalg.norm(feet - small_table.p, axis=1)) * 1e3)
+
+    linearised = network.train(small_table, iterations=40, starts=2, start_iterations=5, seed=3,
+                               robust_rounds=0).net
+    true = network.train(small_table, iterations=40, starts=2, start_iterations=5, seed=3, robust_rounds=0,
+                         kinematics=leg.batch, true_iterations=20).net
+    assert median_error_mm(true) < 0.97 * median_error_mm(linearised)  # measured: 0.085 against 0.093 mm

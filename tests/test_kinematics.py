@@ -99,6 +99,20 @@ def test_one_leg_api_matches_the_all_legs_pass() -> None:
         KIN.solve([0.0] * 23)
 
 
+def test_batch_equals_the_one_configuration_path_bit_for_bit() -> None:
+    rng = np.random.default_rng(9)
+    for i, leg in enumerate(KIN.legs):
+        cols = list(KIN.joint_index[i])
+        q = rng.uniform(LO[cols], HI[cols], (50, len(cols)))
+        feet, jacs = KIN.batch(leg, q)
+        assert feet.shape == (50, 3) and jacs.shape == (50, 3, len(cols))
+        for k in (0, 17, 49):
+            np.testing.assert_array_equal(feet[k], KIN.forward(leg, q[k]))
+            np.testing.assert_array_equal(jacs[k], KIN.jacobian(leg, q[k]))
+    with pytest.raises(ValueError, match=r"expected \(P, 4\) angles"):
+        KIN.batch("L2", np.zeros((3, 5)))
+
+
 def test_jacobian_is_the_derivative_of_fk() -> None:
     rng = np.random.default_rng(9)
     h = 1e-6

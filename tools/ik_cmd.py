@@ -143,7 +143,8 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
         bar = ProgressBar(f"train {name}", unit="LM steps")
         try:
             res = network.train(tab, neurons_per_joint=args.neurons_per_joint, iterations=args.iterations,
-                                seed=args.seed, max_points=args.max_points, progress=bar.update)
+                                seed=args.seed, max_points=args.max_points, kinematics=own[name].batch,
+                                progress=bar.update)
         finally:
             bar.close()
         nets[name] = res.net

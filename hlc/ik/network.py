@@ -16,12 +16,13 @@ offset c_out). Its derivative, Eq. (56)-(58), is the approximate pseudoinverse
 with W_I' the first three columns of W_I. `IKNetwork.forward` / `pinv` evaluate both for one
 point or a batch.
 
-Training (`train`): Levenberg-Marquardt on all table points (a deterministic seed picks the
-best of a few random starts, `starts`, then polishes it). The seed fitted the joint angles by
-back-propagation; here the residual per point is the joint error weighted by the table's own
-foot Jacobian, J_i h_out (y - y_i) in mm (the linearised foot error, what the robot feels),
-plus `joint_weight` times the scaled joint error (which keeps the null-space motion on the
-minimum strain energy solution). `joint_weight` alone (`foot_weight = 0`) is the seed's pure
+Training (`train`): Levenberg-Marquardt (a deterministic seed picks the best of a few random
+starts, `starts`, then polishes it). The seed fitted the joint angles by back-propagation; here
+the residual per point is first the joint error weighted by the table's own foot Jacobian,
+J_i h_out (y - y_i) in mm (the linearised foot error), then, given the leg's kinematics, the
+true foot error FK(q(p)) - p in mm, each plus `joint_weight` times the scaled joint error (which
+keeps the null-space motion near the minimum strain energy solution), then reweighted rounds
+toward least absolute foot error. `joint_weight` alone (`foot_weight = 0`) is the seed's pure
 joint-angle fit. `neurons_per_joint` other than 3 is an option beyond the seed's form.
 
 File (`save` / `load`): JSON `{"format": "robot3-ik-network", "version": 1, "legs": {leg:
@@ -203,6 +204,9 @@ def load(path: str | Path, expect_kinds: dict[str, tuple[str, ...]] | None = Non
 
 
 # ---- training --------------------------------------------------------------------------------
+Kinematics = Callable[[Array], tuple[Array, Array]]  # joint angles (P, N) -> feet (P, 3), J (P, 3, N)
+
+
 @dataclass(frozen=True)
 class TrainResult:
     net: IKNetwork
@@ -218,24 +222,93 @@ def _scales(table: IKTable) -> tuple[Array, Array, Array, Array]:
     return (lo + hi) / 2.0, (hi - lo) / 2.0, (qlo + qhi) / 2.0, qh
 
 
+class _Fit:
+    """A least-squares problem over the weights: residual rows r_p (P, R) and their derivative
+    with respect to the scaled outputs y_p, A_p (P, R, N), so that dr_p/dtheta = A_p dy_p/dtheta.
+
+    Linearised (`kinematics` None): r_p = A_p (y_p - yt_p) with A_p fixed, the table's foot
+    Jacobian rows (mm) over the joint rows. True: the foot rows are the foot error itself,
+    1e3 (FK(q(y_p)) - p_p) in mm, and A_p's foot rows the Jacobian at the network's own
+    output; the joint rows as before. `weights` scale each point's rows (the robust rounds)."""
+
+    def __init__(self, x: Array, yt: Array, foot_rows: Array | None, joint_weight: float,
+                 kinematics: Kinematics | None = None, targets: Array | None = None,
+                 out_centre: Array | None = None, out_half: Array | None = None,
+                 weights: Array | None = None) -> None:
+        self.x, self.yt, self.foot_rows, self.joint_weight = x, yt, foot_rows, joint_weight
+        self.kinematics, self.targets = kinematics, targets
+        self.out_centre, self.out_half = out_centre, out_half
+        n = yt.shape[1]
+        self.joint_rows = joint_weight * np.eye(n) if joint_weight > 0 else np.zeros((0, n))
+        self.root_w = None if weights is None else np.sqrt(weights)[:, None]
+
+    def reweighted(self, weights: Array) -> _Fit:
+        return _Fit(self.x, self.yt, self.foot_rows, self.joint_weight, self.kinematics, self.targets,
+                    self.out_centre, self.out_half, weights)
+
+    def evaluate(self, w_in: Array, w_out: Array, rows: bool) -> tuple[Array, Array | None]:
+        s = sig(self.x @ w_in.T)
+        y = s @ w_out.T
+        dy = y - self.yt
+        p = len(y)
+        parts_r, parts_a = [], []
+        if self.kinematics is not None:
+            assert self.targets is not None and self.out_centre is not None and self.out_half is not None
+            feet, jac = self.kinematics(self.out_centre + self.out_half * y)
+            parts_r.append(1e3 * (feet - self.targets))
+            parts_a.append(1e3 * jac * self.out_half[None, None, :])
+        elif self.foot_rows is not None:
+            parts_r.append(np.einsum("prj,pj->pr", self.foot_rows, dy))
+            parts_a.append(self.foot_rows)
+        if len(self.joint_rows):
+            parts_r.append(dy @ self.joint_rows.T)
+            parts_a.append(np.broadcast_to(self.joint_rows, (p, *self.joint_rows.shape)))
+        r = np.concatenate(parts_r, axis=1)
+        a = np.concatenate(parts_a, axis=1) if rows else None
+        if self.root_w is not None:
+            r = r * self.root_w
+            if a is not None:
+                a = a * self.root_w[:, :, None]
+        return r, a
+
+    def foot_error_mm(self, w_in: Array, w_out: Array) -> Array:
+        """Each point's foot error (mm, unweighted): true or linearised as the problem is."""
+        r, _ = self.unweighted().evaluate(w_in, w_out, rows=False)
+        return np.asarray(np.linalg.norm(r[:, :3], axis=1), dtype=np.float64)
+
+    def unweighted(self) -> _Fit:
+        return self if self.root_w is None else self.reweighted(np.ones(len(self.x)))
+
+
 def train(table: IKTable, *, neurons_per_joint: int = SEED_NEURONS_PER_JOINT, iterations: int = 300,
           starts: int = 4, start_iterations: int = 30, seed: int = 1, foot_weight: float = 1.0,
           joint_weight: float = 1.0, max_points: int | None = None, robust_rounds: int = 6,
           robust_iterations: int = 60, robust_floor_mm: float = 0.2,
+          kinematics: Kinematics | None = None, true_iterations: int = 60,
           progress: Callable[[int, int | None], None] | None = None) -> TrainResult:
     """Fit Eq. (55) to a table (see the module doc); deterministic for a given `seed`.
 
-    After the least-squares fit, `robust_rounds` of iteratively reweighted least squares: each
-    point's rows weighted by 1 / max(its foot error, `robust_floor_mm`), `robust_iterations`
-    LM iterations a round, so the fit tends to least absolute foot error rather than least
-    squares. Measured (L1, 7.5 mm table, held-out grid): median 1.30 -> 0.95 mm, max 28.6 ->
-    15.0 mm, the circle's worst z error 17.7 -> 8.9 mm; least squares alone sits in a minimum
-    where a few edge points cost the rest their accuracy. Only with at least
-    `ROBUST_POINTS_PER_WEIGHT` points per weight: on a sparse table the reweighting chases
-    individual points and the derivative, hence Eq. (58)'s J*, goes wild between them
-    (measured on a 2 cm test table: ||J J* - I|| 13.7)."""
+    Least squares on the linearised foot error first (the table's Jacobians: cheap, and it
+    puts the weights near the table's own postures). With the leg's `kinematics` (batch
+    forward kinematics and Jacobians, `LegModel.batch`), then `true_iterations` on the true
+    foot error FK(q(p)) - p: a redundant leg's network may then leave the table's posture along
+    its null space where that is easier to represent, which the linearised error cannot judge
+    (second order: 0.1 rad of null-space motion moves the foot ~1 mm). Measured (L1, 7.5 mm
+    table, held-out grid, after the robust rounds): median 0.95 -> 0.56 mm, max 15.0 -> 7.2
+    mm; the joint rows (`joint_weight`) keep the posture near the minimum strain energy one.
+
+    Then `robust_rounds` of iteratively reweighted least squares: each point's rows weighted
+    by 1 / max(its foot error, `robust_floor_mm`), `robust_iterations` LM iterations a round,
+    so the fit tends to least absolute foot error rather than least squares. Measured (L1,
+    linearised): median 1.30 -> 0.95 mm, max 28.6 -> 15.0 mm, the circle's worst z error
+    17.7 -> 8.9 mm; least squares alone sits in a minimum where a few edge points cost the
+    rest their accuracy. Only with at least `ROBUST_POINTS_PER_WEIGHT` points per weight: on a
+    sparse table the reweighting chases individual points and the derivative, hence Eq.
+    (58)'s J*, goes wild between them (measured on a 2 cm test table: ||J J* - I|| 13.7)."""
     if len(table.p) < 8:
         raise ValueError(f"{table.leg}: table has {len(table.p)} points, too few to train on")
+    if foot_weight <= 0 and joint_weight <= 0:
+        raise ValueError("foot_weight and joint_weight cannot both be 0")
     rng = np.random.default_rng(seed)
     c_in, h_in, c_out, h_out = _scales(table)
     idx = np.arange(len(table.p))
@@ -245,16 +318,14 @@ def train(table: IKTable, *, neurons_per_joint: int = SEED_NEURONS_PER_JOINT, it
     yt = (table.q[idx] - c_out) / h_out  # (P, N)
     n = table.n
     h = neurons_per_joint * n
-    # A_i: residual rows per point, applied to (y - yt): foot rows (mm) and joint rows
-    rows = []
-    if foot_weight > 0:
-        rows.append(foot_weight * 1e3 * table.jac[idx] * h_out[None, None, :])
-    if joint_weight > 0:
-        rows.append(np.broadcast_to(joint_weight * np.eye(n), (len(idx), n, n)))
-    if not rows:
-        raise ValueError("foot_weight and joint_weight cannot both be 0")
-    a = np.concatenate(rows, axis=1)  # (P, R, N)
-    total = starts * start_iterations + iterations + robust_rounds * robust_iterations
+    foot_rows = foot_weight * 1e3 * table.jac[idx] * h_out[None, None, :] if foot_weight > 0 else None
+    fit = _Fit(x, yt, foot_rows, joint_weight)
+    true_fit = None
+    if kinematics is not None and foot_weight > 0:
+        true_fit = _Fit(x, yt, None, joint_weight / foot_weight, kinematics, table.p[idx], c_out, h_out)
+    robust = foot_weight > 0 and len(idx) >= ROBUST_POINTS_PER_WEIGHT * h * (4 + n)
+    total = (starts * start_iterations + iterations + (true_iterations if true_fit else 0)
+             + (robust_rounds * robust_iterations if robust else 0))
     count = [0]
 
     def tick() -> None:
@@ -265,28 +336,31 @@ def train(table: IKTable, *, neurons_per_joint: int = SEED_NEURONS_PER_JOINT, it
     best: tuple[float, Array, Array] | None = None
     for _ in range(starts):
         w_in = np.hstack([rng.normal(0.0, 1.5, (h, 3)), rng.normal(0.0, 0.5, (h, 1))])
-        w_out = _best_output(x, yt, a, w_in)
-        w_in, w_out, cost = _lm(x, yt, a, w_in, w_out, start_iterations, tick)
+        w_out = _best_output(x, yt, fit.evaluate(w_in, np.zeros((n, h)), rows=True)[1], w_in)
+        w_in, w_out, cost = _lm(fit, w_in, w_out, start_iterations, tick)
         if best is None or cost < best[0]:
             best = (cost, w_in, w_out)
     assert best is not None
     cost0 = best[0]
-    w_in, w_out, cost = _lm(x, yt, a, best[1], best[2], iterations, tick)
-    if foot_weight > 0 and len(idx) >= ROBUST_POINTS_PER_WEIGHT * (w_in.size + w_out.size):
-        foot = a[:, :3, :]  # the foot rows (mm), the first three
+    w_in, w_out, cost = _lm(fit, best[1], best[2], iterations, tick)
+    final = fit
+    if true_fit is not None:
+        final = true_fit
+        w_in, w_out, cost = _lm(true_fit, w_in, w_out, true_iterations, tick)
+    if robust:
         for _ in range(robust_rounds):
-            e = np.linalg.norm(np.einsum("prj,pj->pr", foot, sig(x @ w_in.T) @ w_out.T - yt), axis=1)
-            w = 1.0 / np.maximum(e, robust_floor_mm)
-            w_in, w_out, _ = _lm(x, yt, a * np.sqrt(w / w.mean())[:, None, None], w_in, w_out,
-                                 robust_iterations, tick)
-        cost = float(np.sum(_residual(x, yt, a, w_in, w_out) ** 2))
+            w = 1.0 / np.maximum(final.foot_error_mm(w_in, w_out), robust_floor_mm)
+            w_in, w_out, _ = _lm(final.reweighted(w / w.mean()), w_in, w_out, robust_iterations, tick)
+        r, _ = final.evaluate(w_in, w_out, rows=False)
+        cost = float(np.sum(r * r))
     net = IKNetwork(table.leg, table.kinds, w_in, w_out, c_in, h_in, c_out, h_out)
-    rr = a.shape[0] * a.shape[1]
+    rr = len(x) * (3 * (foot_weight > 0) + n * (joint_weight > 0))
     return TrainResult(net, total, math.sqrt(cost0 / rr), math.sqrt(cost / rr))
 
 
-def _best_output(x: Array, yt: Array, a: Array, w_in: Array) -> Array:
-    """W_O minimising the residual for fixed W_I (linear least squares)."""
+def _best_output(x: Array, yt: Array, a: Array | None, w_in: Array) -> Array:
+    """W_O minimising the linearised residual for fixed W_I (linear least squares)."""
+    assert a is not None
     s = sig(x @ w_in.T)  # (P, H)
     n, h = yt.shape[1], s.shape[1]
     # r_p = A_p (W_O s_p - yt_p): linear in vec(W_O) (row-major: index j*H + h)
@@ -296,17 +370,14 @@ def _best_output(x: Array, yt: Array, a: Array, w_in: Array) -> Array:
     return np.asarray(sol.reshape(n, h), dtype=np.float64)
 
 
-def _residual(x: Array, yt: Array, a: Array, w_in: Array, w_out: Array) -> Array:
-    y = sig(x @ w_in.T) @ w_out.T
-    return np.asarray(np.einsum("prj,pj->pr", a, y - yt), dtype=np.float64)
-
-
-def _lm(x: Array, yt: Array, a: Array, w_in: Array, w_out: Array, iterations: int,
-        tick: Callable[[], None], chunk: int = 4096) -> tuple[Array, Array, float]:
+def _lm(fit: _Fit, w_in: Array, w_out: Array, iterations: int, tick: Callable[[], None],
+        chunk: int = 4096) -> tuple[Array, Array, float]:
+    x = fit.x
     h, n = w_in.shape[0], w_out.shape[0]
     n_in = h * 4
     n_theta = n_in + n * h
-    r = _residual(x, yt, a, w_in, w_out)
+    r, a = fit.evaluate(w_in, w_out, rows=True)
+    assert a is not None
     cost = float(np.sum(r * r))
     mu = 1e-3
     rel = 1.0
@@ -335,10 +406,12 @@ def _lm(x: Array, yt: Array, a: Array, w_in: Array, w_out: Array, iterations: in
                 continue
             wi = w_in + step[:n_in].reshape(h, 4)
             wo = w_out + step[n_in:].reshape(n, h)
-            r_new = _residual(x, yt, a, wi, wo)
+            r_new, _ = fit.evaluate(wi, wo, rows=False)
             c_new = float(np.sum(r_new * r_new))
             if c_new < cost:
-                w_in, w_out, r, improved = wi, wo, r_new, True
+                w_in, w_out, improved = wi, wo, True
+                r, a = fit.evaluate(w_in, w_out, rows=True)
+                assert a is not None
                 rel = (cost - c_new) / cost
                 cost = c_new
                 mu = max(mu / 3.0, 1e-12)

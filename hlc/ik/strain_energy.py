@@ -90,6 +90,10 @@ class LegModel:
     def jacobian(self, q: npt.ArrayLike) -> Array:
         return self.kin.jacobian(self.name, q)
 
+    def batch(self, q: npt.ArrayLike) -> tuple[Array, Array]:
+        """Feet (P, 3) and Jacobians (P, 3, n) at P configurations (P, n), vectorised."""
+        return self.kin.batch(self.name, q)
+
     def hessian(self, q: npt.ArrayLike, h: float = 1e-5) -> Array:
         """(3, n, n): d^2 p_k / dq_i dq_l by central differences of the analytic Jacobian."""
         q = np.asarray(q, dtype=np.float64)
