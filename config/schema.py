@@ -833,16 +833,26 @@ class PostureConfig:
         return self.weight_n + 9.81 * self.payload_kg
 
 
+IK_RUNTIMES = ("tracker", "network")
+
+
 @dataclass(frozen=True)
 class IkConfig:
-    """Inverse kinematics (`hlc/ik/`, seed section 5.7): the trained network file that
-    `robot3 ik train` writes and `robot3 ik eval` reads (hlc/ik/network.py)."""
+    """Inverse kinematics (`hlc/ik/`, seed chapter 5): the trained network file that `robot3 ik
+    train` writes and `robot3 ik eval` reads (hlc/ik/network.py), and which IK the HLC's
+    set-points come from: the exact minimum strain energy tracker (hlc/ik/tracker.py) or, as on
+    Robot 3, the network (hlc/ik/network_ik.py)."""
 
     weights: str = ""  # path of the network's JSON weights; "" = none
+    runtime: str = "tracker"  # "tracker" (exact) or "network" (needs weights)
 
     def __post_init__(self) -> None:
         _require(isinstance(self.weights, str) and "\0" not in self.weights,
                  "ik.weights must be a path string")
+        _require(self.runtime in IK_RUNTIMES, f"ik.runtime must be one of {', '.join(IK_RUNTIMES)}, "
+                 f"got {self.runtime!r}")
+        _require(self.runtime != "network" or bool(self.weights),
+                 "ik.runtime = \"network\" needs ik.weights (a file `robot3 ik train` wrote)")
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,9 @@
     forces  = the posture controller's foot forces for the plan's stance legs and target
               (`hlc.posture.controller`, seed chapter 3), or none when the plan says so
     q_set   = each foot's set-point through the minimum strain energy IK (`hlc.ik.tracker`,
-              seed chapter 5), as JOINT_SETPOINTS counts (0..4095 over min_rad..max_rad)
+              seed chapter 5; or its trained network, `hlc.ik.network_ik`, with
+              `hlc.ik.runtime = "network"`), as JOINT_SETPOINTS counts (0..4095 over
+              min_rad..max_rad)
 
 The LLC turns the forces into joint torques (tau = -J^T F) added to its joint springs about
 the set-points (`llc.control`). Pure and deterministic: the same sequence of counts gives the
@@ -24,6 +26,7 @@ import numpy.typing as npt
 
 from config.schema import Robot3Config
 from hlc.behaviours import Plan
+from hlc.ik.network_ik import NetworkBodyIK
 from hlc.ik.tracker import BodyIK
 from hlc.posture.controller import PostureController, PostureOutput
 from hlc.posture.estimate import BodyEstimate, reference_footholds, standing_angles
@@ -63,7 +66,11 @@ class HlcController:
         self.posture = PostureController(robot, cfg.hlc.posture, track_footholds=behaviour.walks)
         self.kin = self.posture.kin
         q0 = np.array(standing_angles(self.kin))
-        self.ik = BodyIK.for_robot(robot, self.kin.joint_index, q0)
+        self.ik: BodyIK | NetworkBodyIK
+        if cfg.hlc.ik.runtime == "network":
+            self.ik = NetworkBodyIK.for_robot(robot, cfg.hlc.ik.weights, self.kin.joint_index, q0)
+        else:
+            self.ik = BodyIK.for_robot(robot, self.kin.joint_index, q0)
         self.reference_xy = reference_footholds(self.kin)
         self._lo = np.array([j.min_rad for j in robot.joints])
         self._hi = np.array([j.max_rad for j in robot.joints])

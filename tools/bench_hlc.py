@@ -6,7 +6,9 @@
 - `controller_step_us`: `hlc.controller.HlcController.step` walking (the gait, the posture step
   over the stance legs, the swinging feet's pull, the run-time strain-energy IK of all six legs,
   the set-point counts) on sensor counts of the standing pose with a small wobble; median of
-  the repeats' medians. What one HLC period costs (the period is 12.5 ms at 80 Hz).
+  the repeats' medians. What one HLC period costs (the period is 12.5 ms at 80 Hz). With
+  `--set hlc.ik.runtime=network --set hlc.ik.weights=W.json` the IK is the trained network's
+  (`hlc.ik.network_ik`); `ik_runtime` says which was measured.
 """
 
 from __future__ import annotations
@@ -52,4 +54,5 @@ def bench_hlc(cfg: Robot3Config, steps: int = 2000, repeats: int = 3) -> dict[st
     us = benchmark(cfg.robot, steps=steps, repeats=repeats, quiet=True)
     return {"posture_step_us": us, "posture_steps_per_repeat": steps, "stance_legs": 6,
             "controller_step_us": controller_benchmark(cfg, repeats=repeats),
+            "ik_runtime": cfg.hlc.ik.runtime,
             "pwm_period_us": 1e6 / cfg.llc.pwm_hz}

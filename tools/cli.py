@@ -16,6 +16,7 @@ from typing import Protocol, cast
 
 from config.errors import ConfigError
 from hal.errors import HalCapabilityError, HalUnavailableError
+from hlc.ik.network import NetworkFileError
 from llc.control.valve_curve import ValveCurveError
 from llc.load_cell_stand import StandError
 from protocol.auth import AuthKeyError
@@ -82,7 +83,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except (ConfigError, UsageError, HalCapabilityError, HalUnavailableError, AuthKeyError,
-            ValveCurveError, StandError) as exc:  # a bad curve file or stand setup: the config's
+            ValveCurveError, StandError, NetworkFileError) as exc:
+        # the config's fault, or a file it names (a valve curve, an IK network, a stand setup)
         if verbose:
             traceback.print_exc()
         print(f"robot3 {args.command}: {exc}", file=sys.stderr)
