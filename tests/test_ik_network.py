@@ -149,16 +149,21 @@ def test_ik_train_and_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str
     monkeypatch.setattr(tables, "HALF_XY_M", 0.03)
     monkeypatch.setattr(tables, "HALF_Z_M", 0.015)
     out = tmp_path / "w.json"
+    assert main(["ik", "train", "--out", str(out), "--joint-weight", "0"]) == 2
+    assert "--joint-weight must be in (0, 100]" in capsys.readouterr().err and not out.exists()
     assert main(["ik", "train", "--out", str(out), "--spacing-mm", "15", "--iterations", "5",
-                 "--legs", "L1,R1", "--json"]) == 0
+                 "--legs", "L1,R1", "--joint-weight", "0.5", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["out"] == str(out) and s["legs"]["R1"] == {"mirrored_from": "L1"}
+    assert json.loads(out.read_text())["meta"]["joint_weight"] == 0.5
     assert set(network.load(out)) == {"L1", "R1"}
     assert main(["ik", "eval", "--weights", str(out), "--json"]) == 0
     e = json.loads(capsys.readouterr().out)
     for key in ("median_error_mm", "max_error_mm", "circle_max_z_error_mm", "square_max_z_error_mm",
-                "jjstar_minus_i_median", "jjstar_minus_i_max"):
+                "jjstar_minus_i_median", "jjstar_minus_i_max", "posture_deviation_deg_median",
+                "posture_deviation_deg_p95"):
         assert isinstance(e[key], float) and np.isfinite(e[key])
+    assert 0.0 <= e["posture_deviation_deg_median"] <= e["posture_deviation_deg_p95"]
     assert e["held_out_points"] > 0 and set(e["legs"]) == {"L1", "R1"}
     # config key names the weights
     assert main(["ik", "eval", "--set", f"hlc.ik.weights={out}", "--json"]) == 0

@@ -15,7 +15,9 @@
   x-y plane 6 in below the shoulder, centred on the standing foot, worst over the legs), with
   the signed +/- z errors per leg, the Figure 21 7 x 7 in square likewise, and
   `jjstar_minus_i_median` / `_max`: the spectral norm of J(net(x)) J*(x) - I (Eq. 58) over
-  the held-out grid.
+  the held-out grid; `posture_deviation_deg_median` / `_p95`: the largest joint's difference
+  from the minimum strain energy posture (what the training's joint weight trades for foot
+  accuracy on a redundant leg).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from tools.common import config_from, emit_json
 from tools.errors import UsageError
 
 DEFAULT_WEIGHTS = "ik_weights.json"
+DEFAULT_JOINT_WEIGHT = 1.0
 HELD_OUT_SPACING_FACTOR = 2.0  # held-out grid spacing / training spacing
 HELD_OUT_OFFSET = 0.25  # of the held-out spacing = half a training spacing: no shared points
 PATH_POINTS = 360
@@ -54,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     tr.add_argument("--iterations", type=int, default=200, metavar="N",
                     help="Levenberg-Marquardt iterations of the final polish (default 200)")
     tr.add_argument("--seed", type=int, default=1, help="random seed of the starts (default 1)")
+    tr.add_argument("--joint-weight", type=float, default=DEFAULT_JOINT_WEIGHT, metavar="W",
+                    help="weight of the scaled joint error beside the foot error in mm (default "
+                         f"{DEFAULT_JOINT_WEIGHT}: how closely a redundant leg keeps the minimum "
+                         "strain energy posture)")
     tr.add_argument("--max-points", type=int, default=4000, metavar="N",
                     help="train on a seeded random subset of this many table points per leg (default 4000)")
     tr.add_argument("--legs", default=None, metavar="L1,L2,...", help="only these legs (default all)")
@@ -115,6 +122,8 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
         raise UsageError("--neurons-per-joint must be 1..50")
     if not 1 <= args.iterations <= 100_000:
         raise UsageError("--iterations must be 1..100000")
+    if not 0.0 < args.joint_weight <= 100.0:
+        raise UsageError("--joint-weight must be in (0, 100]")
     out = Path(args.out or cfg.hlc.ik.weights or DEFAULT_WEIGHTS)
     spacing = args.spacing_mm / 1e3
     legs = _legs(cfg, args.legs)
@@ -143,7 +152,8 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
         bar = ProgressBar(f"train {name}", unit="LM steps")
         try:
             res = network.train(tab, neurons_per_joint=args.neurons_per_joint, iterations=args.iterations,
-                                seed=args.seed, max_points=args.max_points, kinematics=own[name].batch,
+                                seed=args.seed, max_points=args.max_points, joint_weight=args.joint_weight,
+                                kinematics=own[name].batch,
                                 progress=bar.update)
         finally:
             bar.close()
@@ -158,7 +168,7 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     train_s = time.perf_counter() - t1
     ordered = {n: nets[n] for n in legs}
     meta = {"spacing_m": spacing, "neurons_per_joint": args.neurons_per_joint, "iterations": args.iterations,
-            "seed": args.seed,
+            "seed": args.seed, "joint_weight": args.joint_weight,
             "form": "seed Eq. (55): q = c + h * W_O sig(W_I [s; 1]), s = (p - c_in) / h_in"}
     network.save(ordered, out, meta)
     return {"out": str(out), "legs": per_leg, "table_s": round(table_s, 2), "train_s": round(train_s, 2),
@@ -209,13 +219,14 @@ def evaluate(cfg: Robot3Config, nets: dict[str, Any], spacing_m: float, *, legs_
     if not names:
         raise UsageError("the network file has none of the config's legs")
     held = tables.tables_for({n: legs[n] for n in names}, spacing_m, HELD_OUT_OFFSET, cache=table_cache)
-    errs, norms, per_leg = [], [], {}
+    errs, norms, devs, per_leg = [], [], [], {}
     circle_worst, square_worst, circle_in = 0.0, 0.0, 0.0
     for n in names:
         leg, net, tab = legs[n], nets[n], held[n]
         q = net.forward(tab.p)
         feet = np.array([leg.fk(qq) for qq in q]).reshape(-1, 3)
         e = np.linalg.norm(feet - tab.p, axis=1) * 1e3
+        dev = np.degrees(np.max(np.abs(q - tab.q), axis=1))  # from the minimum strain energy posture
         js = net.pinv(tab.p)
         jj = np.array([leg.jacobian(qq) @ j for qq, j in zip(q, js, strict=True)]).reshape(-1, 3, 3)
         nm = np.linalg.norm(jj - np.eye(3), ord=2, axis=(1, 2))
@@ -228,19 +239,24 @@ def evaluate(cfg: Robot3Config, nets: dict[str, Any], spacing_m: float, *, legs_
         square_worst = max(square_worst, sq["max_z_error_mm"])
         errs.append(e)
         norms.append(nm)
+        devs.append(dev)
         per_leg[n] = {"held_out_points": len(e),
                       "median_error_mm": float(np.median(e)) if len(e) else math.nan,
                       "max_error_mm": float(e.max()) if len(e) else math.nan,
                       "p95_error_mm": float(np.percentile(e, 95)) if len(e) else math.nan,
                       "circle": circ, "square": sq,
                       "jjstar_minus_i_median": float(np.median(nm)) if len(nm) else math.nan,
+                      "posture_deviation_deg_median": float(np.median(dev)) if len(dev) else math.nan,
+                      "posture_deviation_deg_p95": float(np.percentile(dev, 95)) if len(dev) else math.nan,
                       "out_of_range": tab.out_of_range, "unreachable": tab.unreachable}
-    all_e, all_n = np.concatenate(errs), np.concatenate(norms)
+    all_e, all_n, all_d = np.concatenate(errs), np.concatenate(norms), np.concatenate(devs)
     return {"median_error_mm": float(np.median(all_e)), "max_error_mm": float(np.max(all_e)),
             "p95_error_mm": float(np.percentile(all_e, 95)),
             "circle_max_z_error_mm": circle_worst, "square_max_z_error_mm": square_worst,
             "circle_max_z_error_in_range_mm": circle_in,
             "jjstar_minus_i_median": float(np.median(all_n)), "jjstar_minus_i_max": float(np.max(all_n)),
+            "posture_deviation_deg_median": float(np.median(all_d)),
+            "posture_deviation_deg_p95": float(np.percentile(all_d, 95)),
             "held_out_points": len(all_e), "held_out_spacing_mm": spacing_m * 1e3,
             "held_out_offset": HELD_OUT_OFFSET, "legs": per_leg,
             "paths": {"z_m": PATH_Z_M, "circle_radius_m": CIRCLE_RADIUS_M, "square_side_m": SQUARE_SIDE_M,
