@@ -168,6 +168,10 @@ def test_ik_train_and_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str
     # config key names the weights
     assert main(["ik", "eval", "--set", f"hlc.ik.weights={out}", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["median_error_mm"] == e["median_error_mm"]
+    assert main(["ik", "eval", "--weights", str(out)]) == 0  # for a person: the totals, then each leg
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"IK network {out}: held-out foot error median")
+    assert [ln.split(":")[0].strip() for ln in lines[-2:]] == ["L1", "R1"]
 
 
 def test_ik_eval_refuses_missing_and_bad_weights(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

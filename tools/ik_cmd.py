@@ -314,6 +314,12 @@ def run(args: argparse.Namespace) -> int:
               f"max {s['max_error_mm']:.2f} mm over {s['held_out_points']} points")
         print(f"  circle (Fig. 20) worst |z| error {s['circle_max_z_error_mm']:.2f} mm; "
               f"square (Fig. 21) {s['square_max_z_error_mm']:.2f} mm")
-        print(f"  |J J* - I| median {s['jjstar_minus_i_median']:.3f}, max {s['jjstar_minus_i_max']:.3f}")
+        print(f"  |J J* - I| median {s['jjstar_minus_i_median']:.3f}, max {s['jjstar_minus_i_max']:.3f}; "
+              f"posture {s['posture_deviation_deg_median']:.1f} deg from minimum strain energy (median)")
+        for leg, d in s["legs"].items():
+            c = d["circle"]
+            print(f"  {leg}: median {d['median_error_mm']:.3f} mm, max {d['max_error_mm']:.2f} mm, "
+                  f"circle worst |z| {c['max_z_error_mm']:.2f} mm ({c['max_z_error_in_range_mm']:.2f} "
+                  f"where in range, {100 * c['in_range_fraction']:.0f} % of it)")
     sys.stdout.flush()
     return 0
