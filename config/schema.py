@@ -843,7 +843,7 @@ class IkConfig:
     set-points come from: the exact minimum strain energy tracker (hlc/ik/tracker.py) or, as on
     Robot 3, the network (hlc/ik/network_ik.py)."""
 
-    weights: str = ""  # path of the network's JSON weights; "" = none
+    weights: str = ""  # path of the network's JSON weights ("" = none); relative: from the working directory
     runtime: str = "tracker"  # "tracker" (exact) or "network" (needs weights)
 
     def __post_init__(self) -> None:
