@@ -268,6 +268,9 @@ def test_robot3_sim_prints_the_scenarios_figures(capsys: pytest.CaptureFixture[s
     assert main(["sim", "--scenario", "stand", "--speed", "max", "--duration", "3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["scenario"] == "stand" and out["watchdog_trips"] == 0
+    # the rear legs start from rest ~2 cm short of the rise's first targets (inside their joint
+    # range): the tracker's nearest postures for the first 0.53 s, 43 periods each
+    assert out["ik"] == {"runtime": "tracker", "misses": 86}
     assert out["figures"]["reached"] and out["figures"]["height_end_m"] > 0.19
 
 

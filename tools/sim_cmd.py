@@ -180,6 +180,9 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
         "overruns": hist.overruns,
         "late_max_us": hist.max_ns / 1000.0,
         **({"figures": judge.figures()} if judge is not None else {}),
+        # the run-time IK, and the foot targets it could not reach (this session's controller)
+        **({"ik": {"runtime": cfg.hlc.ik.runtime, "misses": scenario.controller.ik.misses}}
+           if isinstance(scenario, PostureScenario) else {}),
     }
     report(summary, args.json, print_summary)
     return 0
@@ -216,6 +219,9 @@ def print_summary(s: dict[str, object]) -> None:
         lines.append(f"  body at end: x {pose['x']:+.3f} y {pose['y']:+.3f} z {pose['z']:.3f} m, "
                      f"roll {math.degrees(pose['roll']):+.1f} pitch {math.degrees(pose['pitch']):+.1f} "
                      f"yaw {math.degrees(pose['yaw']):+.1f} deg")
+    ik = s.get("ik")
+    if isinstance(ik, dict):
+        lines.append(f"  IK: {ik['runtime']}, {ik['misses']} foot targets missed")
     figures = s.get("figures")
     if isinstance(figures, dict):
         reached = figures.get("reached")
