@@ -294,8 +294,9 @@ def train(table: IKTable, *, neurons_per_joint: int = SEED_NEURONS_PER_JOINT, it
     foot error FK(q(p)) - p: a redundant leg's network may then leave the table's posture along
     its null space where that is easier to represent, which the linearised error cannot judge
     (second order: 0.1 rad of null-space motion moves the foot ~1 mm). Measured (L1, 7.5 mm
-    table, held-out grid, after the robust rounds): median 0.95 -> 0.56 mm, max 15.0 -> 7.2
-    mm; the joint rows (`joint_weight`) keep the posture near the minimum strain energy one.
+    table, held-out grid, after the robust rounds): median 0.97 -> 0.57 mm, max 16.7 -> 7.7
+    mm, the postures as near the minimum strain energy ones as before (median 5.0 -> 5.4 deg
+    off, the joint rows of `joint_weight` hold them); the rear legs, not redundant: unchanged.
 
     Then `robust_rounds` of iteratively reweighted least squares: each point's rows weighted
     by 1 / max(its foot error, `robust_floor_mm`), `robust_iterations` LM iterations a round,
