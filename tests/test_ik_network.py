@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +69,11 @@ def test_network_file_round_trips(tmp_path: Path) -> None:
     p = np.array([[0.21, 0.17, -0.19], [0.25, 0.2, -0.22]])
     for leg in nets:
         assert np.array_equal(back[leg].forward(p), nets[leg].forward(p))
-        assert back[leg].kinds == nets[leg].kinds
+        assert back[leg].kinds == nets[leg].kinds and back[leg].joint_range is None
+    ranged = {"L1": replace(nets["L1"], joint_range=(tuple(LEGS["L1"].lower), tuple(LEGS["L1"].upper)))}
+    network.save(ranged, path)
+    assert network.load(path)["L1"].joint_range == ranged["L1"].joint_range
+    assert network.load(path)["L1"].mirrored("R1").joint_range == ranged["L1"].joint_range
 
 
 @pytest.mark.parametrize(("mutate", "words"), [
@@ -79,6 +84,8 @@ def test_network_file_round_trips(tmp_path: Path) -> None:
     (lambda d: d["legs"]["L1"].pop("in_half_m"), "missing 'in_half_m'"),
     (lambda d: d["legs"]["L1"].update(in_half_m=[0.1, 0.0, 0.1]), "'in_half_m' must be > 0"),
     (lambda d: d["legs"]["L1"]["w_in"][0].__setitem__(0, float("nan")), "non-finite"),
+    (lambda d: d["legs"]["L1"].update(lower_rad=[0.0] * 5), "missing 'upper_rad'"),
+    (lambda d: d["legs"]["L1"].update(lower_rad=[0.0] * 4, upper_rad=[1.0] * 5), "'lower_rad' has shape"),
 ])
 def test_bad_network_files_are_refused_with_clear_errors(tmp_path: Path, mutate: object, words: str) -> None:
     path = tmp_path / "w.json"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from config.errors import ConfigError
 from hlc.behaviours import StandBehaviour
 from hlc.controller import HlcController
 from hlc.ik import network, tables
+from hlc.ik.network import NetworkFileError
 from hlc.ik.network_ik import REACH_TOL_M, NetworkBodyIK
 from hlc.ik.strain_energy import leg_models
 from hlc.posture.estimate import reference_footholds, standing_angles
@@ -105,3 +107,20 @@ def test_the_network_runtime_is_validated_where_it_enters(tmp_path: Path,
     err = capsys.readouterr().err
     assert code == 2 and "none.json: not found" in err and "Traceback" not in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_a_network_trained_for_another_joint_range_is_refused(weights: Path, tmp_path: Path) -> None:
+    doc = json.loads(weights.read_text())
+    assert doc["legs"]["L1"]["lower_rad"] == LEGS["L1"].lower.tolist()  # the file says its range
+    assert doc["legs"]["R3"]["upper_rad"] == LEGS["R3"].upper.tolist()
+    narrowed = tmp_path / "narrowed.json"
+    doc["legs"]["L2"]["upper_rad"][1] -= 0.1  # as if the table had been built for another range
+    narrowed.write_text(json.dumps(doc))
+    with pytest.raises(NetworkFileError, match=r"leg L2 was trained for the joint range .* retrain it"):
+        NetworkBodyIK.for_robot(CFG.robot, str(narrowed), KIN.joint_index, Q0)
+    for leg in doc["legs"].values():  # a file that does not say: refused too (ik eval still reads it)
+        del leg["lower_rad"], leg["upper_rad"]
+    narrowed.write_text(json.dumps(doc))
+    assert set(network.load(narrowed)) == set(LEGS)
+    with pytest.raises(NetworkFileError, match="does not say which joint range"):
+        NetworkBodyIK.for_robot(CFG.robot, str(narrowed), KIN.joint_index, Q0)

@@ -26,8 +26,9 @@ toward least absolute foot error. `joint_weight` alone (`foot_weight = 0`) is th
 joint-angle fit. `neurons_per_joint` other than 3 is an option beyond the seed's form.
 
 File (`save` / `load`): JSON `{"format": "robot3-ik-network", "version": 1, "legs": {leg:
-{...}}, "meta": {...}}`; `load` checks every field (shapes, finiteness, the leg's joint kinds)
-and raises `NetworkFileError` naming the file and the problem. The config key `hlc.ik.weights`
+{...}}, "meta": {...}}`, each leg with the joint range its table was built for (`lower_rad`,
+`upper_rad`; optional when reading); `load` checks every field (shapes, finiteness, the leg's
+joint kinds) and raises `NetworkFileError` naming the file and the problem. The config key `hlc.ik.weights`
 names the file ("" = none).
 """
 
@@ -71,6 +72,9 @@ class IKNetwork:
     in_half: Array  # (3,) m
     out_centre: Array  # (N,) rad
     out_half: Array  # (N,) rad
+    # the joint range the table was built for (rad), when the file says: a network trained for
+    # another range gives postures for that one (`network_ik` refuses it)
+    joint_range: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 
     @property
     def n(self) -> int:
@@ -108,10 +112,13 @@ class IKNetwork:
 
     # ---- file form ---------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        return {"kinds": list(self.kinds), "hidden": self.hidden,
-                "w_in": self.w_in.tolist(), "w_out": self.w_out.tolist(),
-                "in_centre_m": self.in_centre.tolist(), "in_half_m": self.in_half.tolist(),
-                "out_centre_rad": self.out_centre.tolist(), "out_half_rad": self.out_half.tolist()}
+        d = {"kinds": list(self.kinds), "hidden": self.hidden,
+             "w_in": self.w_in.tolist(), "w_out": self.w_out.tolist(),
+             "in_centre_m": self.in_centre.tolist(), "in_half_m": self.in_half.tolist(),
+             "out_centre_rad": self.out_centre.tolist(), "out_half_rad": self.out_half.tolist()}
+        if self.joint_range is not None:
+            d["lower_rad"], d["upper_rad"] = list(self.joint_range[0]), list(self.joint_range[1])
+        return d
 
     @classmethod
     def from_dict(cls, leg: str, d: Any) -> IKNetwork:
@@ -141,10 +148,15 @@ class IKNetwork:
                 raise ValueError(f"leg {leg}: '{key}' must be > 0")
             return a
 
+        joint_range = None
+        if "lower_rad" in d or "upper_rad" in d:  # optional: files before it have none
+            lower, upper = arr("lower_rad", (n,)), arr("upper_rad", (n,))
+            joint_range = (tuple(lower.tolist()), tuple(upper.tolist()))
         return cls(leg=leg, kinds=tuple(kinds), w_in=arr("w_in", (hidden, 4)),
                    w_out=arr("w_out", (n, hidden)),
                    in_centre=arr("in_centre_m", (3,)), in_half=arr("in_half_m", (3,), True),
-                   out_centre=arr("out_centre_rad", (n,)), out_half=arr("out_half_rad", (n,), True))
+                   out_centre=arr("out_centre_rad", (n,)), out_half=arr("out_half_rad", (n,), True),
+                   joint_range=joint_range)
 
     def mirrored(self, leg: str) -> IKNetwork:
         """The network of the mirror-image leg (y -> -y; joint angles mean the same motion on
@@ -154,7 +166,7 @@ class IKNetwork:
         c = self.in_centre.copy()
         c[1] *= -1.0
         return IKNetwork(leg, self.kinds, w_in, self.w_out.copy(), c, self.in_half.copy(),
-                         self.out_centre.copy(), self.out_half.copy())
+                         self.out_centre.copy(), self.out_half.copy(), self.joint_range)
 
 
 def save(nets: dict[str, IKNetwork], path: str | Path, meta: dict[str, Any] | None = None) -> None:
@@ -354,7 +366,8 @@ def train(table: IKTable, *, neurons_per_joint: int = SEED_NEURONS_PER_JOINT, it
             w_in, w_out, _ = _lm(final.reweighted(w / w.mean()), w_in, w_out, robust_iterations, tick)
         r, _ = final.evaluate(w_in, w_out, rows=False)
         cost = float(np.sum(r * r))
-    net = IKNetwork(table.leg, table.kinds, w_in, w_out, c_in, h_in, c_out, h_out)
+    net = IKNetwork(table.leg, table.kinds, w_in, w_out, c_in, h_in, c_out, h_out,
+                    (tuple(table.lower.tolist()), tuple(table.upper.tolist())))
     rr = len(x) * (3 * (foot_weight > 0) + n * (joint_weight > 0))
     return TrainResult(net, total, math.sqrt(cost0 / rr), math.sqrt(cost / rr))
 

@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from config.schema import RobotConfig
-from hlc.ik.network import IKNetwork, load
+from hlc.ik.network import IKNetwork, NetworkFileError, load
 from hlc.ik.strain_energy import LegModel, leg_models
 from hlc.ik.tracker import TrackResult
 
@@ -51,9 +51,22 @@ class NetworkBodyIK:
     @classmethod
     def for_robot(cls, robot: RobotConfig, weights: str, joint_index: Sequence[Sequence[int]],
                   q0: npt.ArrayLike) -> NetworkBodyIK:
-        """Reads and checks `weights` against the robot's legs (NetworkFileError naming the file)."""
+        """Reads and checks `weights` against the robot's legs: their joints and the joint range
+        each network was trained for (NetworkFileError naming the file and what differs)."""
         models = leg_models(robot)
         nets = load(weights, expect_kinds={name: m.kinds for name, m in models.items()})
+        for name, m in models.items():
+            trained = nets[name].joint_range
+            if trained is None:
+                raise NetworkFileError(f"IK network file {weights}: leg {name} does not say which joint "
+                                       "range it was trained for; retrain it (robot3 ik train)")
+            if not (np.allclose(trained[0], m.lower, rtol=0.0, atol=1e-9)
+                    and np.allclose(trained[1], m.upper, rtol=0.0, atol=1e-9)):
+                raise NetworkFileError(
+                    f"IK network file {weights}: leg {name} was trained for the joint range "
+                    f"{[round(v, 4) for v in trained[0]]}..{[round(v, 4) for v in trained[1]]} rad, "
+                    f"the config's is {m.lower.round(4).tolist()}..{m.upper.round(4).tolist()}; "
+                    "retrain it (robot3 ik train)")
         return cls(models, nets, joint_index, q0)
 
     def reset(self, q: npt.ArrayLike) -> None:
