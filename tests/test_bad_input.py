@@ -21,6 +21,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -93,6 +94,14 @@ def _hlc(port: int, seconds: float, *sets: str) -> dict[str, object]:
     return json.loads(done.stdout)  # type: ignore[no-any-return]
 
 
+def _summary_of(llc: subprocess.Popen[str]) -> dict[str, Any]:
+    """The LLC's JSON summary once it has stopped (at its --duration, or on SIGTERM), having
+    exited cleanly without a traceback."""
+    out, err = llc.communicate(timeout=60)
+    assert llc.returncode == 0 and "Traceback" not in err, err
+    return json.loads(out)  # type: ignore[no-any-return]
+
+
 def _never_driven(run: Path) -> None:
     masks = [m for msg in iter_run(run, topics=["/llc/ticks"])
              for m in T.decode(T.BY_NAME["/llc/ticks"], msg.data)["valve_mask"]]
@@ -110,12 +119,10 @@ def test_peers_the_llc_must_not_obey_are_refused_or_dropped_and_counted(tmp_path
         no_key = _hlc(port, 1.5)  # plain frames to an authenticated LLC
         wrong_key = _hlc(port, 1.5, f"link.auth_key_file={wrong}")
         llc.send_signal(signal.SIGTERM)  # a clean stop
-        out, err = llc.communicate(timeout=60)
+        s = _summary_of(llc)
     finally:
         if llc.poll() is None:
             llc.kill()
-    assert llc.returncode == 0 and "Traceback" not in err, err
-    s = json.loads(out)
     assert s["handshakes"] == 0 and s["valves_safe_at_end"]
     assert s["link"]["hello_refused"] >= 1  # the other robot's HELLO, refused with the reason
     assert s["decoder"]["unauthenticated"] > 0  # the keyless and the wrong-key peers' frames
@@ -145,12 +152,10 @@ def test_random_bytes_and_another_protocol_version_on_the_port_are_counted_and_d
                 for _ in range(5):
                     peer.sendall(cobs_encode(body + bytes((crc >> 8, crc & 0xFF))) + b"\x00")
             time.sleep(0.3)
-        out, err = llc.communicate(timeout=60)
+        s = _summary_of(llc)
     finally:
         if llc.poll() is None:
             llc.kill()
-    assert llc.returncode == 0 and "Traceback" not in err, err
-    s = json.loads(out)
     d = s["decoder"]
     rejected = sum(d[k] for k in ("crc_failures", "cobs_errors", "too_short", "too_long", "payload_errors",
                                   "version_mismatches", "unknown_types"))

@@ -118,12 +118,18 @@ def test_a_hello_with_another_robot_config_is_refused_with_the_reason() -> None:
     assert texts and "config_hash" in texts[0].text
 
 
-def test_watchdog_goes_safe_after_the_configured_periods_and_recovers_by_handshake() -> None:
+def _driving_link() -> Link:
+    """A link whose session is up and whose LLC has been commanded duties."""
     link = Link()
     link.run(5)
     link.hlc.set_state(cat.DutyCycles(duty=(30,) * cat.VALVES))
     link.run(1)
     assert cat.DutyCycles in link.llc.commanded
+    return link
+
+
+def test_watchdog_goes_safe_after_the_configured_periods_and_recovers_by_handshake() -> None:
+    link = _driving_link()
     last_heard = link.period - 1
     link.hlc_silent = True
     while link.llc.state == LinkState.RUNNING:
@@ -334,11 +340,7 @@ def test_on_session_is_told_once_per_new_session() -> None:
 
 
 def test_a_session_the_shell_drops_is_safe_hellos_are_refused_meanwhile_and_then_taken() -> None:
-    link = Link()
-    link.run(5)
-    link.hlc.set_state(cat.DutyCycles(duty=(30,) * cat.VALVES))
-    link.run(1)
-    assert cat.DutyCycles in link.llc.commanded
+    link = _driving_link()
     link.llc.drop("LLC overrunning")
     link.llc.refuse_sessions = "LLC overrunning"
     assert link.llc.safe and link.llc.commanded == {}
