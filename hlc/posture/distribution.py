@@ -150,11 +150,12 @@ def distribute_load(xy: Array, cop: tuple[float, float], n_star: Array, upper: A
     a[1:] = xy.T
     b = np.array((1.0, cop[0], cop[1]))
     lo = np.zeros(d)
-    # fast path: the equality-only solution, if it is within the bounds
+    # fast path: the equality-only solution, if it is within the bounds (the residual check is
+    # spelled out: np.allclose costs 19 us here, a twelfth of the whole posture step)
     try:
         lam = np.linalg.solve(a @ a.T, b - a @ n_star)
         n = n_star + a.T @ lam
-        if (n >= 0.0).all() and (n <= upper).all() and np.allclose(a @ n, b, rtol=0.0, atol=1e-12):
+        if (n >= 0.0).all() and (n <= upper).all() and float(np.abs(a @ n - b).max()) <= 1e-12:
             return LoadResult(n, cop, True, 1)
     except np.linalg.LinAlgError:
         pass
