@@ -243,3 +243,35 @@ def test_training_on_the_true_foot_error_lowers_it_for_a_redundant_leg(small_tab
     true = network.train(small_table, iterations=40, starts=2, start_iterations=5, seed=3, robust_rounds=0,
                          kinematics=leg.batch, true_iterations=20).net
     assert median_error_mm(true) < 0.97 * median_error_mm(linearised)  # measured: 0.085 against 0.093 mm
+
+
+def _training_median_mm(leg_name: str, net: IKNetwork, table: tables.IKTable) -> float:
+    feet, _ = LEGS[leg_name].batch(net.forward(table.p))
+    return float(np.median(np.linalg.norm(feet - table.p, axis=1)) * 1e3)
+
+
+def test_polishing_several_scouted_starts_keeps_the_one_with_the_least_median_error() -> None:
+    leg = LEGS["L3"]
+    table = tables.build_table(leg, 0.006, box=_small_box("L3"))
+    common = {"iterations": 30, "starts": 6, "start_iterations": 8, "start_points": 300,
+              "start_true_iterations": 4, "seed": 4, "robust_rounds": 2, "robust_iterations": 10,
+              "kinematics": leg.batch, "true_iterations": 10}
+    one = network.train(table, polish=1, **common).net  # type: ignore[arg-type]
+    three = network.train(table, polish=3, **common).net  # type: ignore[arg-type]
+    # the first polished start is polish=1's own (deterministic), so three can only be as good or better
+    medians = [_training_median_mm("L3", n, table) for n in (one, three)]
+    assert medians[1] <= medians[0]
+    assert not np.array_equal(one.w_in, three.w_in)  # measured: the second start won, 0.096 against 0.102 mm
+    with pytest.raises(ValueError, match="starts and polish"):
+        network.train(table, polish=0)
+
+
+def test_the_median_rounds_lower_the_median_foot_error() -> None:
+    leg = LEGS["L3"]
+    table = tables.build_table(leg, 0.006, box=_small_box("L3"))
+    common = {"iterations": 40, "starts": 2, "start_iterations": 5, "seed": 3, "kinematics": leg.batch,
+              "true_iterations": 10, "robust_rounds": 3, "robust_iterations": 20}
+    l1 = network.train(table, **common).net  # type: ignore[arg-type]
+    sharper = network.train(table, median_rounds=3, **common).net  # type: ignore[arg-type]
+    # measured: 0.059 against 0.070 mm
+    assert _training_median_mm("L3", sharper, table) < 0.95 * _training_median_mm("L3", l1, table)

@@ -37,6 +37,11 @@ from tools.errors import UsageError
 
 DEFAULT_WEIGHTS = "ik_weights.json"
 DEFAULT_JOINT_WEIGHT = 1.0
+DEFAULT_STARTS = 24
+DEFAULT_POLISH = 3
+SCOUT_POINTS = 2000  # each start is scouted on this many table points (`network.train`)
+SCOUT_ITERATIONS = (60, 40)  # LM iterations of a start: linearised, then true foot error
+MEDIAN_ROUNDS = 4
 HELD_OUT_SPACING_FACTOR = 2.0  # held-out grid spacing / training spacing
 HELD_OUT_OFFSET = 0.25  # of the held-out spacing = half a training spacing: no shared points
 PATH_POINTS = 360
@@ -57,6 +62,11 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     tr.add_argument("--iterations", type=int, default=200, metavar="N",
                     help="Levenberg-Marquardt iterations of the final polish (default 200)")
     tr.add_argument("--seed", type=int, default=1, help="random seed of the starts (default 1)")
+    tr.add_argument("--starts", type=int, default=DEFAULT_STARTS, metavar="N",
+                    help=f"random initial weights scouted per leg (default {DEFAULT_STARTS})")
+    tr.add_argument("--polish", type=int, default=DEFAULT_POLISH, metavar="N",
+                    help="the cheapest scouted starts trained fully, the best kept "
+                         f"(default {DEFAULT_POLISH})")
     tr.add_argument("--joint-weight", type=float, default=DEFAULT_JOINT_WEIGHT, metavar="W",
                     help="weight of the scaled joint error beside the foot error in mm (default "
                          f"{DEFAULT_JOINT_WEIGHT}: how closely a redundant leg keeps the minimum "
@@ -124,6 +134,10 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
         raise UsageError("--iterations must be 1..100000")
     if not 0.0 < args.joint_weight <= 100.0:
         raise UsageError("--joint-weight must be in (0, 100]")
+    if not 1 <= args.starts <= 1000:
+        raise UsageError("--starts must be 1..1000")
+    if not 1 <= args.polish <= args.starts:
+        raise UsageError(f"--polish must be 1..--starts ({args.starts})")
     out = Path(args.out or cfg.hlc.ik.weights or DEFAULT_WEIGHTS)
     spacing = args.spacing_mm / 1e3
     legs = _legs(cfg, args.legs)
@@ -152,6 +166,10 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
         bar = ProgressBar(f"train {name}", unit="LM steps")
         try:
             res = network.train(tab, neurons_per_joint=args.neurons_per_joint, iterations=args.iterations,
+                                starts=args.starts, start_points=SCOUT_POINTS,
+                                start_iterations=SCOUT_ITERATIONS[0],
+                                start_true_iterations=SCOUT_ITERATIONS[1],
+                                polish=args.polish, median_rounds=MEDIAN_ROUNDS,
                                 seed=args.seed, max_points=args.max_points, joint_weight=args.joint_weight,
                                 kinematics=own[name].batch,
                                 progress=bar.update)
@@ -168,7 +186,8 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     train_s = time.perf_counter() - t1
     ordered = {n: nets[n] for n in legs}
     meta = {"spacing_m": spacing, "neurons_per_joint": args.neurons_per_joint, "iterations": args.iterations,
-            "seed": args.seed, "joint_weight": args.joint_weight,
+            "seed": args.seed, "joint_weight": args.joint_weight, "starts": args.starts,
+            "polish": args.polish, "median_rounds": MEDIAN_ROUNDS,
             "form": "seed Eq. (55): q = c + h * W_O sig(W_I [s; 1]), s = (p - c_in) / h_in"}
     network.save(ordered, out, meta)
     return {"out": str(out), "legs": per_leg, "table_s": round(table_s, 2), "train_s": round(train_s, 2),

@@ -16,14 +16,16 @@ offset c_out). Its derivative, Eq. (56)-(58), is the approximate pseudoinverse
 with W_I' the first three columns of W_I. `IKNetwork.forward` / `pinv` evaluate both for one
 point or a batch.
 
-Training (`train`): Levenberg-Marquardt (a deterministic seed picks the best of a few random
-starts, `starts`, then polishes it). The seed fitted the joint angles by back-propagation; here
-the residual per point is first the joint error weighted by the table's own foot Jacobian,
-J_i h_out (y - y_i) in mm (the linearised foot error), then, given the leg's kinematics, the
-true foot error FK(q(p)) - p in mm, each plus `joint_weight` times the scaled joint error (which
-keeps the null-space motion near the minimum strain energy solution), then reweighted rounds
-toward least absolute foot error. `joint_weight` alone (`foot_weight = 0`) is the seed's pure
-joint-angle fit. `neurons_per_joint` other than 3 is an option beyond the seed's form.
+Training (`train`): Levenberg-Marquardt, deterministic for its seed: `starts` random initial
+weights are scouted on a subset of the table, the `polish` cheapest trained fully, and the one
+with the least median foot error over the training points kept. The seed fitted the joint
+angles by back-propagation; here the residual per point is first the joint error weighted by
+the table's own foot Jacobian, J_i h_out (y - y_i) in mm (the linearised foot error), then,
+given the leg's kinematics, the true foot error FK(q(p)) - p in mm, each plus `joint_weight`
+times the scaled joint error (which keeps the null-space motion near the minimum strain energy
+solution), then reweighted rounds toward least absolute foot error (and optionally on toward
+the median). `joint_weight` alone (`foot_weight = 0`) is the seed's pure joint-angle fit.
+`neurons_per_joint` other than 3 is an option beyond the seed's form.
 
 File (`save` / `load`): JSON `{"format": "robot3-ik-network", "version": 1, "legs": {leg:
 {...}}, "meta": {...}}`, each leg with the joint range its table was built for (`lower_rad`,
@@ -293,52 +295,79 @@ class _Fit:
 
 
 def train(table: IKTable, *, neurons_per_joint: int = SEED_NEURONS_PER_JOINT, iterations: int = 300,
-          starts: int = 4, start_iterations: int = 30, seed: int = 1, foot_weight: float = 1.0,
+          starts: int = 4, start_iterations: int = 30, start_points: int | None = None,
+          start_true_iterations: int = 0, polish: int = 1, seed: int = 1, foot_weight: float = 1.0,
           joint_weight: float = 1.0, max_points: int | None = None, robust_rounds: int = 6,
-          robust_iterations: int = 60, robust_floor_mm: float = 0.2,
+          robust_iterations: int = 60, robust_floor_mm: float = 0.2, median_rounds: int = 0,
           kinematics: Kinematics | None = None, true_iterations: int = 60,
           progress: Callable[[int, int | None], None] | None = None) -> TrainResult:
     """Fit Eq. (55) to a table (see the module doc); deterministic for a given `seed`.
 
-    Least squares on the linearised foot error first (the table's Jacobians: cheap, and it
-    puts the weights near the table's own postures). With the leg's `kinematics` (batch
-    forward kinematics and Jacobians, `LegModel.batch`), then `true_iterations` on the true
-    foot error FK(q(p)) - p: a redundant leg's network may then leave the table's posture along
-    its null space where that is easier to represent, which the linearised error cannot judge
-    (second order: 0.1 rad of null-space motion moves the foot ~1 mm). Measured (L1, 7.5 mm
-    table, held-out grid, after the robust rounds): median 0.97 -> 0.57 mm, max 16.7 -> 7.7
-    mm, the postures as near the minimum strain energy ones as before (median 5.0 -> 5.4 deg
-    off, the joint rows of `joint_weight` hold them); the rear legs, not redundant: unchanged.
+    Scouting: `starts` random initial weights, each given `start_iterations` on the linearised
+    foot error and (with `kinematics`) `start_true_iterations` on the true one, over a seeded
+    random subset of `start_points` training points (default: all); the `polish` cheapest go on.
+    The fit has many local minima and where a start ends is a poor guide to where its polish
+    ends (measured, front leg, 24 starts: the cheapest start polished to 0.52 mm median, the
+    second to 0.49, the third 0.54), so more than one is polished and the one whose median foot
+    error over the training points is least is kept.
+
+    Polish: least squares on the linearised foot error first (the table's Jacobians: cheap,
+    and it puts the weights near the table's own postures), `iterations` LM iterations. With
+    the leg's `kinematics` (batch forward kinematics and Jacobians, `LegModel.batch`), then
+    `true_iterations` on the true foot error FK(q(p)) - p: a redundant leg's network may then
+    leave the table's posture along its null space where that is easier to represent, which
+    the linearised error cannot judge (second order: 0.1 rad of null-space motion moves the
+    foot ~1 mm). Measured (L1, 7.5 mm table, held-out grid, after the robust rounds): median
+    0.97 -> 0.57 mm, max 16.7 -> 7.7 mm, the postures as near the minimum strain energy ones
+    as before (median 5.0 -> 5.4 deg off, the joint rows of `joint_weight` hold them); the
+    rear legs, not redundant: unchanged.
 
     Then `robust_rounds` of iteratively reweighted least squares: each point's rows weighted
     by 1 / max(its foot error, `robust_floor_mm`), `robust_iterations` LM iterations a round,
     so the fit tends to least absolute foot error rather than least squares. Measured (L1,
     linearised): median 1.30 -> 0.95 mm, max 28.6 -> 15.0 mm, the circle's worst z error
     17.7 -> 8.9 mm; least squares alone sits in a minimum where a few edge points cost the
-    rest their accuracy. Only with at least `ROBUST_POINTS_PER_WEIGHT` points per weight: on a
-    sparse table the reweighting chases individual points and the derivative, hence Eq.
-    (58)'s J*, goes wild between them (measured on a 2 cm test table: ||J J* - I|| 13.7)."""
+    rest their accuracy. Then `median_rounds` weighted by 1 / max(error, floor)^1.5 (toward
+    least sum of sqrt(error)), which gives the bulk of the workspace more of the weights'
+    capacity than its fringe: the median falls and the tail grows (measured, middle leg:
+    median 0.55 -> 0.50 mm, p95 2.35 -> 2.71 mm). Reweighting only with at least
+    `ROBUST_POINTS_PER_WEIGHT` points per weight: on a sparse table it chases individual
+    points and the derivative, hence Eq. (58)'s J*, goes wild between them (measured on a 2 cm
+    test table: ||J J* - I|| 13.7)."""
     if len(table.p) < 8:
         raise ValueError(f"{table.leg}: table has {len(table.p)} points, too few to train on")
     if foot_weight <= 0 and joint_weight <= 0:
         raise ValueError("foot_weight and joint_weight cannot both be 0")
+    if starts < 1 or polish < 1:
+        raise ValueError("starts and polish must be at least 1")
     rng = np.random.default_rng(seed)
     c_in, h_in, c_out, h_out = _scales(table)
     idx = np.arange(len(table.p))
     if max_points is not None and len(idx) > max_points:
         idx = np.sort(rng.choice(idx, max_points, replace=False))
-    x = np.hstack([(table.p[idx] - c_in) / h_in, np.ones((len(idx), 1))])  # (P, 4)
-    yt = (table.q[idx] - c_out) / h_out  # (P, N)
     n = table.n
     h = neurons_per_joint * n
-    foot_rows = foot_weight * 1e3 * table.jac[idx] * h_out[None, None, :] if foot_weight > 0 else None
-    fit = _Fit(x, yt, foot_rows, joint_weight)
-    true_fit = None
-    if kinematics is not None and foot_weight > 0:
-        true_fit = _Fit(x, yt, None, joint_weight / foot_weight, kinematics, table.p[idx], c_out, h_out)
+    true_weight = joint_weight / foot_weight if foot_weight > 0 else 0.0
+
+    def problems(ix: npt.NDArray[np.intp]) -> tuple[_Fit, _Fit | None]:
+        x = np.hstack([(table.p[ix] - c_in) / h_in, np.ones((len(ix), 1))])  # (P, 4)
+        yt = (table.q[ix] - c_out) / h_out  # (P, N)
+        rows = foot_weight * 1e3 * table.jac[ix] * h_out[None, None, :] if foot_weight > 0 else None
+        true = (_Fit(x, yt, None, true_weight, kinematics, table.p[ix], c_out, h_out)
+                if kinematics is not None and foot_weight > 0 else None)
+        return _Fit(x, yt, rows, joint_weight), true
+
+    fit, true_fit = problems(idx)
+    scout_idx = idx
+    if start_points is not None and len(idx) > start_points:
+        scout_idx = np.sort(rng.choice(idx, start_points, replace=False))
+    scout, scout_true = problems(scout_idx)
     robust = foot_weight > 0 and len(idx) >= ROBUST_POINTS_PER_WEIGHT * h * (4 + n)
-    total = (starts * start_iterations + iterations + (true_iterations if true_fit else 0)
-             + (robust_rounds * robust_iterations if robust else 0))
+    polish = min(polish, starts)
+    scout_true_its = start_true_iterations if scout_true is not None else 0
+    total = (starts * (start_iterations + scout_true_its)
+             + polish * (iterations + (true_iterations if true_fit else 0)
+                         + ((robust_rounds + median_rounds) * robust_iterations if robust else 0)))
     count = [0]
 
     def tick() -> None:
@@ -346,29 +375,37 @@ def train(table: IKTable, *, neurons_per_joint: int = SEED_NEURONS_PER_JOINT, it
         if progress is not None:
             progress(count[0], total)
 
-    best: tuple[float, Array, Array] | None = None
+    scouted: list[tuple[float, Array, Array]] = []
     for _ in range(starts):
         w_in = np.hstack([rng.normal(0.0, 1.5, (h, 3)), rng.normal(0.0, 0.5, (h, 1))])
-        w_out = _best_output(x, yt, fit.evaluate(w_in, np.zeros((n, h)), rows=True)[1], w_in)
-        w_in, w_out, cost = _lm(fit, w_in, w_out, start_iterations, tick)
-        if best is None or cost < best[0]:
-            best = (cost, w_in, w_out)
+        w_out = _best_output(scout.x, scout.yt, scout.evaluate(w_in, np.zeros((n, h)), rows=True)[1], w_in)
+        w_in, w_out, cost = _lm(scout, w_in, w_out, start_iterations, tick)
+        if scout_true is not None and scout_true_its:
+            w_in, w_out, cost = _lm(scout_true, w_in, w_out, scout_true_its, tick)
+        scouted.append((cost, w_in, w_out))
+    scouted.sort(key=lambda s: s[0])
+    final = true_fit if true_fit is not None else fit
+    cost0 = float(np.sum(fit.evaluate(scouted[0][1], scouted[0][2], rows=False)[0] ** 2))
+    best: tuple[float, Array, Array] | None = None
+    for _, w_in, w_out in scouted[:polish]:
+        w_in, w_out, _ = _lm(fit, w_in, w_out, iterations, tick)
+        if true_fit is not None:
+            w_in, w_out, _ = _lm(true_fit, w_in, w_out, true_iterations, tick)
+        if robust:
+            for k in range(robust_rounds + median_rounds):
+                power = 1.0 if k < robust_rounds else 1.5
+                w = 1.0 / np.maximum(final.foot_error_mm(w_in, w_out), robust_floor_mm) ** power
+                w_in, w_out, _ = _lm(final.reweighted(w / w.mean()), w_in, w_out, robust_iterations, tick)
+        score = float(np.median(final.foot_error_mm(w_in, w_out)))
+        if best is None or score < best[0]:
+            best = (score, w_in, w_out)
     assert best is not None
-    cost0 = best[0]
-    w_in, w_out, cost = _lm(fit, best[1], best[2], iterations, tick)
-    final = fit
-    if true_fit is not None:
-        final = true_fit
-        w_in, w_out, cost = _lm(true_fit, w_in, w_out, true_iterations, tick)
-    if robust:
-        for _ in range(robust_rounds):
-            w = 1.0 / np.maximum(final.foot_error_mm(w_in, w_out), robust_floor_mm)
-            w_in, w_out, _ = _lm(final.reweighted(w / w.mean()), w_in, w_out, robust_iterations, tick)
-        r, _ = final.evaluate(w_in, w_out, rows=False)
-        cost = float(np.sum(r * r))
+    _, w_in, w_out = best
+    r, _ = final.evaluate(w_in, w_out, rows=False)
+    cost = float(np.sum(r * r))
     net = IKNetwork(table.leg, table.kinds, w_in, w_out, c_in, h_in, c_out, h_out,
                     (tuple(table.lower.tolist()), tuple(table.upper.tolist())))
-    rr = len(x) * (3 * (foot_weight > 0) + n * (joint_weight > 0))
+    rr = len(idx) * (3 * (foot_weight > 0) + n * (joint_weight > 0))
     return TrainResult(net, total, math.sqrt(cost0 / rr), math.sqrt(cost / rr))
 
 
