@@ -158,11 +158,14 @@ def test_ik_train_and_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str
     out = tmp_path / "w.json"
     assert main(["ik", "train", "--out", str(out), "--joint-weight", "0"]) == 2
     assert "--joint-weight must be in (0, 100]" in capsys.readouterr().err and not out.exists()
+    assert main(["ik", "train", "--out", str(out), "--starts", "2", "--polish", "3"]) == 2
+    assert "--polish must be 1..--starts (2)" in capsys.readouterr().err and not out.exists()
     assert main(["ik", "train", "--out", str(out), "--spacing-mm", "15", "--iterations", "5",
-                 "--legs", "L1,R1", "--joint-weight", "0.5", "--json"]) == 0
+                 "--starts", "4", "--polish", "2", "--legs", "L1,R1", "--joint-weight", "0.5", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["out"] == str(out) and s["legs"]["R1"] == {"mirrored_from": "L1"}
-    assert json.loads(out.read_text())["meta"]["joint_weight"] == 0.5
+    meta = json.loads(out.read_text())["meta"]
+    assert (meta["joint_weight"], meta["starts"], meta["polish"]) == (0.5, 4, 2)
     assert set(network.load(out)) == {"L1", "R1"}
     assert main(["ik", "eval", "--weights", str(out), "--json"]) == 0
     e = json.loads(capsys.readouterr().out)

@@ -1,12 +1,14 @@
 """`robot3 ik train|eval`: the inverse kinematics network of seed section 5.7 (issue 7).
 
-- `train [--out PATH] [--spacing-mm N] [--neurons-per-joint K] [--iterations N]`: builds each
-  leg's minimum strain energy table over its walking workspace (`hlc.ik.tables`: standing foot
-  +- 5.5 x 5.5 x 2.75 in, default 7.5 mm grid; cached next to the weights as
-  `<out>.tables-<spacing>mm.npz`), trains Eq. (55) on it (`hlc.ik.network`, Levenberg-Marquardt,
-  seeded) with a progress bar on stderr, and writes the weights to `--out` (default: the config's
-  `hlc.ik.weights`, else `ik_weights.json` in the current directory). Right legs whose joint
-  range mirrors their left partner's get the mirrored left network (identical by symmetry).
+- `train [--out PATH] [--spacing-mm N] [--neurons-per-joint K] [--iterations N] [--starts N]
+  [--polish N]`: builds each leg's minimum strain energy table over its walking workspace
+  (`hlc.ik.tables`: standing foot +- 5.5 x 5.5 x 2.75 in, default 7.5 mm grid; cached next to
+  the weights as `<out>.tables-<spacing>mm.npz`), trains Eq. (55) on it (`hlc.ik.network`,
+  Levenberg-Marquardt, seeded: `--starts` random starts scouted, the `--polish` cheapest
+  trained fully, the least median foot error kept) with a progress bar on stderr, and writes
+  the weights to `--out` (default: the config's `hlc.ik.weights`, else `ik_weights.json` in
+  the current directory). Right legs whose joint range mirrors their left partner's get the
+  mirrored left network (identical by symmetry).
 - `eval [--weights PATH] [--json]`: the network of `--weights` (default `hlc.ik.weights`)
   against the exact kinematics:
   `median_error_mm`, `max_error_mm`: |FK(net(x)) - x| over a held-out grid (spacing twice the
