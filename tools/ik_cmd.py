@@ -39,8 +39,8 @@ from tools.errors import UsageError
 
 DEFAULT_WEIGHTS = "ik_weights.json"
 DEFAULT_JOINT_WEIGHT = 1.0
-DEFAULT_STARTS = 24
-DEFAULT_POLISH = 3
+DEFAULT_STARTS = 64
+DEFAULT_POLISH = 6
 SCOUT_POINTS = 2000  # each start is scouted on this many table points (`network.train`)
 SCOUT_ITERATIONS = (60, 40)  # LM iterations of a start: linearised, then true foot error
 MEDIAN_ROUNDS = 4
