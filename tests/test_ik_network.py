@@ -278,3 +278,21 @@ def test_the_median_rounds_lower_the_median_foot_error() -> None:
     sharper = network.train(table, median_rounds=3, **common).net  # type: ignore[arg-type]
     # measured: 0.059 against 0.070 mm
     assert _training_median_mm("L3", sharper, table) < 0.95 * _training_median_mm("L3", l1, table)
+
+
+def test_legs_trained_side_by_side_get_the_weights_of_a_one_process_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(tables, "HALF_XY_M", 0.03)
+    monkeypatch.setattr(tables, "HALF_Z_M", 0.015)
+    files = {}
+    for jobs in ("1", "2"):
+        out = tmp_path / f"w{jobs}.json"
+        assert main(["ik", "train", "--out", str(out), "--spacing-mm", "15", "--iterations", "5",
+                     "--starts", "3", "--polish", "2", "--legs", "L1,L3", "--jobs", jobs, "--json"]) == 0
+        assert set(json.loads(capsys.readouterr().out)["legs"]) == {"L1", "L3"}
+        files[jobs] = network.load(out)
+    for leg in ("L1", "L3"):
+        assert np.array_equal(files["1"][leg].w_in, files["2"][leg].w_in)
+        assert np.array_equal(files["1"][leg].w_out, files["2"][leg].w_out)
+    assert main(["ik", "train", "--out", str(tmp_path / "x.json"), "--jobs", "0"]) == 2
+    assert "--jobs must be 1..64" in capsys.readouterr().err

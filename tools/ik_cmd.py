@@ -1,11 +1,12 @@
 """`robot3 ik train|eval`: the inverse kinematics network of seed section 5.7 (issue 7).
 
 - `train [--out PATH] [--spacing-mm N] [--neurons-per-joint K] [--iterations N] [--starts N]
-  [--polish N]`: builds each leg's minimum strain energy table over its walking workspace
+  [--polish N] [--jobs N]`: builds each leg's minimum strain energy table over its walking workspace
   (`hlc.ik.tables`: standing foot +- 5.5 x 5.5 x 2.75 in, default 7.5 mm grid; cached next to
   the weights as `<out>.tables-<spacing>mm.npz`), trains Eq. (55) on it (`hlc.ik.network`,
   Levenberg-Marquardt, seeded: `--starts` random starts scouted, the `--polish` cheapest
-  trained fully, the least median foot error kept) with a progress bar on stderr, and writes
+  trained fully, the least median foot error kept; `--jobs` legs side by side in worker
+  processes, `tools.ik_train_jobs`) with a progress bar on stderr, and writes
   the weights to `--out` (default: the config's `hlc.ik.weights`, else `ik_weights.json` in
   the current directory). Right legs whose joint range mirrors their left partner's get the
   mirrored left network (identical by symmetry).
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -41,6 +43,7 @@ DEFAULT_WEIGHTS = "ik_weights.json"
 DEFAULT_JOINT_WEIGHT = 1.0
 DEFAULT_STARTS = 64
 DEFAULT_POLISH = 6
+DEFAULT_JOBS = max(1, min(os.cpu_count() or 1, 3))  # three legs of their own (the right mirror the left)
 SCOUT_POINTS = 2000  # each start is scouted on this many table points (`network.train`)
 SCOUT_ITERATIONS = (60, 40)  # LM iterations of a start: linearised, then true foot error
 MEDIAN_ROUNDS = 4
@@ -69,6 +72,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     tr.add_argument("--polish", type=int, default=DEFAULT_POLISH, metavar="N",
                     help="the cheapest scouted starts trained fully, the best kept "
                          f"(default {DEFAULT_POLISH})")
+    tr.add_argument("--jobs", type=int, default=DEFAULT_JOBS, metavar="N",
+                    help=f"legs trained side by side, one process each (default {DEFAULT_JOBS}, "
+                         "this machine's CPUs; the weights are the same for any N)")
     tr.add_argument("--joint-weight", type=float, default=DEFAULT_JOINT_WEIGHT, metavar="W",
                     help="weight of the scaled joint error beside the foot error in mm (default "
                          f"{DEFAULT_JOINT_WEIGHT}: how closely a redundant leg keeps the minimum "
@@ -126,6 +132,7 @@ def mirror_partner(legs: dict[str, Any], name: str) -> str | None:
 
 def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     from hlc.ik import network, tables
+    from tools.ik_train_jobs import TrainJob, train_in_parallel
     from tools.progress import ProgressBar
 
     if not 2.0 <= args.spacing_mm <= 60.0:
@@ -140,6 +147,8 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
         raise UsageError("--starts must be 1..1000")
     if not 1 <= args.polish <= args.starts:
         raise UsageError(f"--polish must be 1..--starts ({args.starts})")
+    if not 1 <= args.jobs <= 64:
+        raise UsageError("--jobs must be 1..64")
     out = Path(args.out or cfg.hlc.ik.weights or DEFAULT_WEIGHTS)
     spacing = args.spacing_mm / 1e3
     legs = _legs(cfg, args.legs)
@@ -164,19 +173,17 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     nets: dict[str, network.IKNetwork] = {}
     per_leg: dict[str, Any] = {}
     t1 = time.perf_counter()
+    jobs = [TrainJob(tab, own[name], args.neurons_per_joint, args.iterations, args.starts, SCOUT_POINTS,
+                     SCOUT_ITERATIONS[0], SCOUT_ITERATIONS[1], args.polish, MEDIAN_ROUNDS, args.seed,
+                     args.max_points, args.joint_weight) for name, tab in tabs.items()]
+    workers = min(args.jobs, len(jobs))
+    bar = ProgressBar(f"train {','.join(tabs)} ({workers} at a time)", unit="LM steps")
+    try:
+        results = train_in_parallel(jobs, workers, bar.update)
+    finally:
+        bar.close()
     for name, tab in tabs.items():
-        bar = ProgressBar(f"train {name}", unit="LM steps")
-        try:
-            res = network.train(tab, neurons_per_joint=args.neurons_per_joint, iterations=args.iterations,
-                                starts=args.starts, start_points=SCOUT_POINTS,
-                                start_iterations=SCOUT_ITERATIONS[0],
-                                start_true_iterations=SCOUT_ITERATIONS[1],
-                                polish=args.polish, median_rounds=MEDIAN_ROUNDS,
-                                seed=args.seed, max_points=args.max_points, joint_weight=args.joint_weight,
-                                kinematics=own[name].batch,
-                                progress=bar.update)
-        finally:
-            bar.close()
+        res = results[name]
         nets[name] = res.net
         per_leg[name] = {**tab.summary(), "rms_residual_start": res.rms_start,
                          "rms_residual_end": res.rms_end}
