@@ -73,8 +73,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                     help="the cheapest scouted starts trained fully, the best kept "
                          f"(default {DEFAULT_POLISH})")
     tr.add_argument("--jobs", type=int, default=DEFAULT_JOBS, metavar="N",
-                    help=f"legs trained side by side, one process each (default {DEFAULT_JOBS}, "
-                         "this machine's CPUs; the weights are the same for any N)")
+                    help=f"legs trained side by side, one process each (default {DEFAULT_JOBS}: this "
+                         "machine's CPUs, at most the three legs of their own; the weights are the "
+                         "same for any N)")
     tr.add_argument("--joint-weight", type=float, default=DEFAULT_JOINT_WEIGHT, metavar="W",
                     help="weight of the scaled joint error beside the foot error in mm (default "
                          f"{DEFAULT_JOINT_WEIGHT}: how closely a redundant leg keeps the minimum "
@@ -173,9 +174,12 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     nets: dict[str, network.IKNetwork] = {}
     per_leg: dict[str, Any] = {}
     t1 = time.perf_counter()
-    jobs = [TrainJob(tab, own[name], args.neurons_per_joint, args.iterations, args.starts, SCOUT_POINTS,
-                     SCOUT_ITERATIONS[0], SCOUT_ITERATIONS[1], args.polish, MEDIAN_ROUNDS, args.seed,
-                     args.max_points, args.joint_weight) for name, tab in tabs.items()]
+    jobs = [TrainJob(table=tab, leg=own[name], neurons_per_joint=args.neurons_per_joint,
+                     iterations=args.iterations, starts=args.starts, start_points=SCOUT_POINTS,
+                     start_iterations=SCOUT_ITERATIONS[0], start_true_iterations=SCOUT_ITERATIONS[1],
+                     polish=args.polish, median_rounds=MEDIAN_ROUNDS, seed=args.seed,
+                     max_points=args.max_points, joint_weight=args.joint_weight)
+            for name, tab in tabs.items()]
     workers = min(args.jobs, len(jobs))
     bar = ProgressBar(f"train {','.join(tabs)} ({workers} at a time)", unit="LM steps")
     try:

@@ -134,7 +134,7 @@ class IKTable:
 
 
 def build_table(leg: LegModel, spacing_m: float = DEFAULT_SPACING_M, *, box: WorkspaceBox | None = None,
-                offset: float = 0.0, beyond_rad: float = 0.0, progress: Progress | None = None) -> IKTable:
+                offset: float = 0.0, progress: Progress | None = None) -> IKTable:
     """The leg's table over `box` (default `walking_box`) at `spacing_m` (see the module doc)."""
     box = walking_box(leg) if box is None else box
     ax = box.axes(spacing_m, offset)
@@ -179,8 +179,7 @@ def build_table(leg: LegModel, spacing_m: float = DEFAULT_SPACING_M, *, box: Wor
         progress(total, total)
     solved = state == 1
     q_flat = q_all[solved]
-    inside = np.all((q_flat >= leg.lower - 1e-12 - beyond_rad) & (q_flat <= leg.upper + 1e-12 + beyond_rad),
-                    axis=1)
+    inside = np.all((q_flat >= leg.lower - 1e-12) & (q_flat <= leg.upper + 1e-12), axis=1)
     q_in = q_flat[inside]
     p_in = np.array([leg.fk(q) for q in q_in]).reshape(-1, 3)
     jac = np.array([leg.jacobian(q) for q in q_in]).reshape(-1, 3, leg.n)
