@@ -193,7 +193,7 @@ def _rear(leg: LegModel, target: Array, q0: Array, tol: float, method: str) -> I
 
 
 # ---- Newton on Eqs. (25)-(26) ------------------------------------------------------------------
-def _newton_position(leg: LegModel, target: Array, q: Array, free: Array, iters: int = 30) -> Array:
+def _newton_position(leg: LegModel, target: Array, q: Array, free: BoolArray, iters: int = 30) -> Array:
     """Least-squares Newton on p(q) = target over the free joints (no redundancy to resolve)."""
     q = q.copy()
     for _ in range(iters):
@@ -205,7 +205,7 @@ def _newton_position(leg: LegModel, target: Array, q: Array, free: Array, iters:
     return q
 
 
-def newton_equilibrium(leg: LegModel, target: Array, q: Array, force: Array, free: Array,
+def newton_equilibrium(leg: LegModel, target: Array, q: Array, force: Array, free: BoolArray,
                         tol: float, iters: int = 40, max_step: float = 0.2) -> tuple[Array, Array, int]:
     """Solve K_f dq_f = J_f^T F (Eq. 25 over the free joints) and p(q) = target (Eq. 26) for
     (q_f, F), Newton with the Jacobian [[K_f - Gamma_ff, -J_f^T], [J_f, 0]]."""

@@ -44,13 +44,12 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import cast
 
 import numpy as np
 import numpy.typing as npt
 
 from hlc.ik.equilibrium import foot_force
-from hlc.ik.strain_energy import LegModel, mmp, newton_equilibrium
+from hlc.ik.strain_energy import BoolArray, LegModel, mmp, newton_equilibrium
 from kinematics.geometry import standing_angle
 
 Array = npt.NDArray[np.float64]
@@ -145,7 +144,7 @@ def build_table(leg: LegModel, spacing_m: float = DEFAULT_SPACING_M, *, box: Wor
     grid = np.stack(np.meshgrid(*ax, indexing="ij"), axis=-1)  # shape + (3,)
     q_all = np.full((*shape, leg.n), np.nan)
     state = np.zeros(shape, dtype=np.int8)  # 0 unvisited, 1 solved, 2 failed
-    free = cast(Array, np.ones(leg.n, dtype=bool))  # a mask; strain_energy annotates it as Array
+    free: BoolArray = np.ones(leg.n, dtype=bool)
     start_foot = standing_foot(leg)
     start = np.unravel_index(int(np.argmin(np.linalg.norm(grid - start_foot, axis=-1))), shape)
     first = mmp(leg, grid[start], tol_m=TOL_M)
@@ -189,7 +188,7 @@ def build_table(leg: LegModel, spacing_m: float = DEFAULT_SPACING_M, *, box: Wor
                    unreachable=int(total - solved.sum()))
 
 
-def _solve_from(leg: LegModel, target: Array, q0: Array, free: Array) -> tuple[Array, bool]:
+def _solve_from(leg: LegModel, target: Array, q0: Array, free: BoolArray) -> tuple[Array, bool]:
     """Eqs. (25)-(26) at `target` by Newton from a neighbour's solution q0."""
     try:
         force = foot_force(leg.jacobian(q0), leg.k, q0 - leg.q_mr) if leg.redundant else np.zeros(3)
@@ -277,7 +276,7 @@ def in_range_along(leg: LegModel, pts: npt.ArrayLike) -> npt.NDArray[np.bool_]:
     lies inside the joint range (continuation along the path from MMP at a start point)."""
     pts = np.asarray(pts, dtype=np.float64)
     ok = np.zeros(len(pts), dtype=bool)
-    free = cast(Array, np.ones(leg.n, dtype=bool))
+    free: BoolArray = np.ones(leg.n, dtype=bool)
     q: Array | None = None
     for i, p in enumerate(pts):
         if q is None:

@@ -213,7 +213,7 @@ def push_directions(n: Array, xy: Array, c_star: Array, fx_fz: float, fy_fz: flo
     # the least change of c from c* meeting g c = r: the minimum-norm solution of g delta = r,
     # by least squares on g itself (the normal equations g g^T would square its condition
     # number: a leg carrying a sliver of load made them lose the force rows at 1e-6)
-    delta = np.linalg.lstsq(g, r, rcond=None)[0]
+    delta: Array = np.linalg.lstsq(g, r, rcond=None)[0]
     return (cs + delta).reshape(d, 2)
 
 
