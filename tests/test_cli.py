@@ -116,3 +116,14 @@ def test_console_script_is_installed() -> None:
                           timeout=60, check=False)
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "pwm_hz" in done.stderr
+
+
+def test_the_bench_commands_help_names_every_benchmark(capsys: pytest.CaptureFixture[str]) -> None:
+    from tools.bench_cmd import BENCHES
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    listing = " ".join(capsys.readouterr().out.split())  # argparse wraps the line
+    line = listing[listing.index("bench benchmarks ("):]
+    line = line[:line.index(")") + 1]
+    assert all(name in line for name in [*BENCHES, "all"]), line

@@ -1,5 +1,5 @@
-"""`robot3 hal probe|toggle`: against the null backend, and against the gpiod backend over the
-fake binding of tests/test_gpiod_backend.py (the exact writes a toggle makes)."""
+"""`robot3 hal probe|toggle`: probe on every backend that opens here, and against the gpiod
+backend over the fake binding of tests/test_gpiod_backend.py (the exact writes a toggle makes)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,14 @@ from typing import Any
 
 import pytest
 
+from config import load_config
 from config.schema import Robot3Config
+from hal import BACKENDS, HalError, HalUnavailableError, create_hal
 from hal.gpiod_backend import GpiodOutputs
+from llc.rtclock import RealTimeClock
 from tests.test_gpiod_backend import FakeIoctl, fake_binding
 from tools.cli import main
+from tools.hal_cmd import probe
 
 
 def _json(capsys: pytest.CaptureFixture[str]) -> dict[str, Any]:
@@ -23,6 +27,39 @@ def test_probe_lists_the_backend_and_reads_every_channel(capsys: pytest.CaptureF
     r = _json(capsys)
     assert r["backend"] == "null" and r["analog_channels"] == 42 and r["digital_outputs"] == 48
     assert r["counts"] == [2048] * 42
+
+
+# the backends that need no device, so open on every machine: probe must work on them here
+OPENS_EVERYWHERE = ("null", "sim", "bench")
+
+
+@pytest.mark.parametrize("name", sorted(BACKENDS))
+def test_probe_works_on_every_backend_that_opens_here(name: str) -> None:
+    """Probe reads every channel once of any registered backend; one whose device or library
+    this machine lacks cannot open, and is skipped naming why (but not those of OPENS_EVERYWHERE)."""
+    cfg = load_config(None, [f"llc.hal={name}"])
+    try:
+        hal = create_hal(name, cfg)
+        hal.open(RealTimeClock(cfg.llc.tick_hz))
+    except (HalError, HalUnavailableError) as exc:
+        assert name not in OPENS_EVERYWHERE, exc
+        pytest.skip(f"{name} cannot open on this machine: {exc}")
+    try:
+        r = probe(hal)
+    finally:
+        hal.close()
+    assert r["backend"] == name and len(r["counts"]) == hal.capabilities.analog_channels
+    assert all(0 <= c < 1 << hal.capabilities.adc_bits for c in r["counts"])
+    assert hal.last_mask == 0  # probe never energizes anything
+
+
+def test_probe_of_the_simulated_robot_reads_its_resting_pots(capsys: pytest.CaptureFixture[str]) -> None:
+    """The sim backend's pots say where the resting robot's joints are: not all at mid-scale."""
+    assert main(["hal", "probe", "--hal", "sim", "--json"]) == 0
+    r = _json(capsys)
+    cfg = load_config(None, [])
+    pots = [r["counts"][j.pot_channel] for j in cfg.robot.joints]
+    assert len(set(pots)) > 3 and all(0 < c < 4095 for c in pots)
 
 
 @pytest.fixture

@@ -19,8 +19,7 @@ LATER: dict[str, str] = {}
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("name", choices=["sim", "protocol", "logger", "control", "hlc", "gpiod", "faults",
-                                         "all"])
+    parser.add_argument("name", choices=[*BENCHES, "all"])
     parser.add_argument("--byte-error-rate", type=float, default=1e-3, metavar="P",
                         help="bench faults: the noisy line's byte error rate (default 1e-3)")
     parser.add_argument("--seconds", type=float, default=None,
@@ -87,6 +86,11 @@ BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]]
     "gpiod": lambda cfg, args: _bench_gpiod(cfg, args),
     "faults": lambda cfg, args: _bench_faults(cfg, args),
 }
+
+
+def summary() -> str:
+    """The command's one-line help (`robot3 --help`), from the table: a new bench appears in it."""
+    return f"benchmarks ({', '.join(BENCHES)}, all)"
 
 
 def _bench_faults(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:

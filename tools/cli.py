@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "llc": ("tools.llc_cmd", "the LLC daemon on a serial port"),
     "hlc": ("tools.hlc_cmd", "the HLC daemon on a serial port"),
     "latency-test": ("tools.latency_cmd", "measure the real-time scheduler's tick lateness"),
-    "bench": ("tools.bench_cmd", "benchmarks (sim, protocol, logger, hlc, all)"),
+    "bench": ("tools.bench_cmd", ""),  # "": the module's summary() says (derived from its table)
     "study": ("tools.study_cmd", "reproductions of the seed's studies"),
     "log": ("tools.log_cmd", "inspect, check, export, plot and merge MCAP logs"),
     "replay": ("tools.replay_cmd", "replay a recorded run into the LLC or the HLC"),
@@ -44,6 +44,14 @@ class CommandModule(Protocol):
     def run(self, args: argparse.Namespace) -> int: ...
 
 
+def _help_text(module_name: str, help_text: str) -> str:
+    if help_text:
+        return help_text
+    summary = getattr(_load(module_name), "summary", None)
+    assert callable(summary), f"{module_name}: COMMANDS gives no help and the module has no summary()"
+    return str(summary())
+
+
 def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="PATH", default=None,
                         help="config file (default: the packaged config/robot3.toml)")
@@ -55,7 +63,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="robot3", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name, (module_name, help_text) in COMMANDS.items():
+    for name, (module_name, given_help) in COMMANDS.items():
+        help_text = _help_text(module_name, given_help)
         cmd = sub.add_parser(name, help=help_text, description=help_text)
         _common(cmd)
         cmd.set_defaults(module=module_name)

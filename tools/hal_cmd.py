@@ -77,13 +77,17 @@ def _confirm(hal: Hal, valves: list[int], on_s: float) -> bool:
     return answer.strip().lower() in ("y", "yes")
 
 
+PROBE_TICK = 0  # the reads are the first tick's: tick -1 means a safe-state write, and a
+# simulated backend (sim, bench) refuses a read before the tick its plant is at
+
+
 def probe(hal: Hal) -> dict[str, Any]:
     caps = hal.capabilities
     counts = [0] * caps.analog_channels
     channels = list(range(caps.analog_channels))
     per_slot = max(1, caps.max_channels_per_slot)
     for start in range(0, len(channels), per_slot):  # in slots the backend can sample
-        hal.read_channels(-1, channels[start:start + per_slot], counts)
+        hal.read_channels(PROBE_TICK, channels[start:start + per_slot], counts)
     return {"action": "probe", **hal.describe(), "counts": counts}
 
 
