@@ -56,6 +56,31 @@ class StepRecord:
     ik_error_max_m: float
 
 
+class IkMisses:
+    """The foot targets the run-time IK could not reach, by leg and by the plan's phase (a
+    resting robot's first targets are out of its rear legs' reach while it rises; a miss
+    while walking is another matter)."""
+
+    def __init__(self, legs: tuple[str, ...]) -> None:
+        self.legs = legs
+        self.by_leg: dict[str, int] = {}
+        self.by_phase: dict[str, int] = {}
+
+    @property
+    def total(self) -> int:
+        return sum(self.by_leg.values())
+
+    def note(self, phase: str, reached: list[bool]) -> None:
+        for leg, ok in zip(self.legs, reached, strict=True):
+            if not ok:
+                self.by_leg[leg] = self.by_leg.get(leg, 0) + 1
+                self.by_phase[phase] = self.by_phase.get(phase, 0) + 1
+
+    def summary(self) -> dict[str, object]:
+        return {"misses": self.total, "misses_by_leg": dict(sorted(self.by_leg.items())),
+                "misses_by_phase": dict(sorted(self.by_phase.items()))}
+
+
 class HlcController:
     """Posture + IK for one behaviour (see the module doc)."""
 
@@ -76,6 +101,7 @@ class HlcController:
         self._hi = np.array([j.max_rad for j in robot.joints])
         self._zero_forces = (0.0,) * (3 * len(self.kin.legs))
         self.last: StepRecord | None = None
+        self.ik_misses = IkMisses(self.kin.legs)
         self._k_swing = cfg.hlc.gait.swing_stiffness_n_m
         self._d_swing = cfg.hlc.gait.swing_damping_n_s_m
         self._last_feet: Array | None = None
@@ -101,6 +127,7 @@ class HlcController:
             est = self._estimate(q)  # for the log and the status line only
         forces = self._swing_forces(q, plan, forces, dt)
         q_set, results = self.ik.solve(plan.feet)
+        self.ik_misses.note(plan.phase, [r.reached for r in results])
         self.steps += 1
         self.last = StepRecord(t, q, plan, out, est, q_set, max(r.error_m for r in results))
         return cat.FootForces(force=forces), cat.JointSetpoints(position=self.setpoint_counts(q_set))

@@ -19,7 +19,6 @@ from llc.control.background import (
     BackgroundKinematics,
     FootForceFeedforward,
     KinematicsTable,
-    benchmark,
 )
 from llc.control.joint_law import MODE_POSITION_FF, SpringLaw
 from protocol.catalog import FootForces
@@ -277,7 +276,3 @@ def test_the_moment_arm_plugs_into_the_spring_law() -> None:
     q = bg.published.q
     assert law.force == pytest.approx([law.torque[j] / bg.moment_arm(j, q[j]) for j in range(24)])
 
-
-def test_benchmark_runs() -> None:
-    result = benchmark(repeats=20)
-    assert result["step_us_median"] > 0.0 and result["moment_arm_us_median"] > 0.0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import statistics
 import subprocess
 from pathlib import Path
 
@@ -106,7 +107,10 @@ def test_bench_sim_json_has_the_contract_key(capsys: pytest.CaptureFixture[str])
     assert main(["bench", "sim", "--seconds", "0.1", "--repeats", "1", "--json",
                  "--set", "llc.hal=null"]) == 0
     figures = _json(capsys)
-    assert isinstance(figures["realtime_factor"], float) and figures["realtime_factor"] > 0
+    # the pinned figure is the median of the repeats, each simulated seconds per wall second
+    assert figures["realtime_factor"] == statistics.median(figures["realtime_factors"])
+    assert figures["ticks_per_run"] == 0.1 * 8000 and figures["us_per_tick"] == pytest.approx(
+        1e6 / (figures["realtime_factor"] * 8000))
 
 
 def test_console_script_is_installed() -> None:

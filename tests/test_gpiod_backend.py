@@ -211,4 +211,5 @@ def test_the_write_path_benchmark_runs_and_names_the_faster_path() -> None:
     from tools.bench_gpiod import bench_gpiod
 
     out = bench_gpiod(load_config(), writes=200, repeats=1)
-    assert out["ioctl_ns"] > 0 and out["binding_ns"] > 0 and out["faster_path"] in ("ioctl", "binding")
+    faster = "ioctl" if out["ioctl_ns"] < out["binding_ns"] else "binding"
+    assert out["faster_path"] == faster  # the name follows the two figures it compares

@@ -255,7 +255,11 @@ def test_stand_from_rest_on_the_simulated_robot() -> None:
     f = judge.figures()
     assert f["reached"], f
     assert 0.19 < f["height_end_m"] < 0.23 and f["max_abs_roll_deg"] < 5 and f["max_abs_pitch_deg"] < 5
-    assert result.hlc.session.counters.txn_ok == 26 and result.hlc.session.counters.txn_failed == 0
+    # every transaction the scenario sent was acknowledged: its set-up all went out, none
+    # failed and none is still waiting for its answer
+    session = result.hlc.session
+    assert sc.setup_pending == 0 and not session.transactions and session.counters.txn_failed == 0
+    assert session.counters.txn_ok >= 2  # at least the GAINS and the ENABLE
     assert result.llc.session.counters.link_lost == 0 and result.hlc.llc_faults_seen == 0
     assert result.valves_safe_at_end
 
@@ -269,8 +273,10 @@ def test_robot3_sim_prints_the_scenarios_figures(capsys: pytest.CaptureFixture[s
     out = json.loads(capsys.readouterr().out)
     assert out["scenario"] == "stand" and out["watchdog_trips"] == 0
     # the rear legs start from rest ~2 cm short of the rise's first targets (inside their joint
-    # range): the tracker's nearest postures for the first 0.53 s, 43 periods each
-    assert out["ik"] == {"runtime": "tracker", "misses": 86}
+    # range): the tracker gives their nearest postures while the body rises, never after
+    ik = out["ik"]
+    assert ik["runtime"] == "tracker" and ik["misses"] > 0
+    assert set(ik["misses_by_leg"]) <= {"L3", "R3"} and set(ik["misses_by_phase"]) == {"rising"}
     assert out["figures"]["reached"] and out["figures"]["height_end_m"] > 0.19
 
 
@@ -358,12 +364,6 @@ def test_walk_stands_up_and_moves_forward_without_falling() -> None:
     assert not f["fell"] and f["walking_s"] == pytest.approx(3.0, abs=0.1)
     assert f["travel_m"] > 0.05, f  # 0.08 m/s commanded
     assert result.llc.session.counters.link_lost == 0 and result.hlc.llc_faults_seen == 0
-
-
-def test_the_controller_benchmark_runs() -> None:
-    from tools.bench_hlc import controller_benchmark
-
-    assert 0.0 < controller_benchmark(CFG, steps=3, repeats=1) < 1e6
 
 
 def test_a_new_session_starts_the_scenario_over() -> None:

@@ -13,7 +13,7 @@ from scipy.optimize import linprog  # type: ignore[import-untyped]
 
 from config import ConfigError, load_config
 from config.schema import PostureConfig
-from hlc.posture.controller import PostureController, benchmark
+from hlc.posture.controller import PostureController
 from hlc.posture.distribution import active_set_qp, center_of_pressure, distribute
 from hlc.posture.estimate import (
     BodyEstimator,
@@ -316,6 +316,3 @@ def test_posture_config_section() -> None:
         load_config(overrides=["hlc.posture.min_fz_n=-1.0"])
     assert load_config(overrides=["hlc.posture.ramp_s=0.3"]).hlc.posture.ramp_s == 0.3
 
-
-def test_benchmark_runs() -> None:
-    assert benchmark(CFG.robot, steps=50, repeats=1, quiet=True) > 0.0

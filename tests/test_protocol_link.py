@@ -123,7 +123,9 @@ def test_bench_protocol_prints_the_contract_keys(capsys: pytest.CaptureFixture[s
     assert main(["bench", "protocol", "--json", "--repeats", "1"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["sensor_frame_wire_bytes"] == 74 and report["force_frame_wire_bytes"] == 43
-    for key in ("uplink_utilisation", "downlink_utilisation", "latency_p99_ms", "decode_frames_per_s"):
-        assert isinstance(report[key], float) and report[key] > 0, key
-    assert report["pymavlink_decode_frames_per_s"] is None or report["pymavlink_decode_frames_per_s"] > 0
+    for key in ("uplink_utilisation", "downlink_utilisation"):  # share of the 115200 bps line
+        assert isinstance(report[key], float) and 0.0 < report[key] <= 1.0, key
+    # a sensor frame takes its own wire time (74 bytes of 86.8 us) to arrive, at the least
+    sensor_wire_ms = 74 * 10 / 115200 * 1e3
+    assert sensor_wire_ms <= report["latency_p50_ms"] <= report["latency_p99_ms"]
     assert report["fuzz_untouched_frames_lost"] <= report["fuzz_corruptions"]

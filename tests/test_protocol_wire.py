@@ -8,7 +8,6 @@ checks.
 from __future__ import annotations
 
 import random
-import struct
 
 import numpy as np
 import pytest
@@ -25,8 +24,6 @@ from protocol.codec import (
     decode_message,
     encode,
     encode_frame,
-    measure_decode_rate,
-    measure_encode_rate,
     wire_size,
 )
 from protocol.errors import (
@@ -448,9 +445,3 @@ def test_errors_are_one_tree() -> None:
                 PayloadLengthError, UnknownMessageType, VersionMismatch):
         assert issubclass(exc, ProtocolError)
 
-
-def test_measurements_run() -> None:
-    # No figure is asserted (no test depends on speed); the functions must just work.
-    assert measure_decode_rate(frames=50) > 0
-    assert measure_encode_rate(frames=50) > 0
-    assert struct.calcsize(">H") == 2

@@ -181,7 +181,7 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
         "late_max_us": hist.max_ns / 1000.0,
         **({"figures": judge.figures()} if judge is not None else {}),
         # the run-time IK, and the foot targets it could not reach (this session's controller)
-        **({"ik": {"runtime": cfg.hlc.ik.runtime, "misses": scenario.controller.ik.misses}}
+        **({"ik": {"runtime": cfg.hlc.ik.runtime, **scenario.controller.ik_misses.summary()}}
            if isinstance(scenario, PostureScenario) else {}),
     }
     report(summary, args.json, print_summary)
@@ -221,7 +221,9 @@ def print_summary(s: dict[str, object]) -> None:
                      f"yaw {math.degrees(pose['yaw']):+.1f} deg")
     ik = s.get("ik")
     if isinstance(ik, dict):
-        lines.append(f"  IK: {ik['runtime']}, {ik['misses']} foot targets missed")
+        where = ", ".join(f"{k} {v}" for k, v in {**ik["misses_by_leg"], **ik["misses_by_phase"]}.items())
+        lines.append(f"  IK: {ik['runtime']}, {ik['misses']} foot targets missed"
+                     + (f" ({where})" if where else ""))
     figures = s.get("figures")
     if isinstance(figures, dict):
         reached = figures.get("reached")
