@@ -5,8 +5,10 @@ and cross-talk, seed 7.1.1) with the ideal network bit-identical to the model be
 
 from __future__ import annotations
 
-import hashlib
+import json
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -364,26 +366,55 @@ def golden_trace(overrides: list[str]) -> np.ndarray:
     return np.array(out)
 
 
-# sha256 of golden_trace(...).tobytes(), recorded from the model before the supply network
-# and the table lookup rewrite (numpy 2.4, x86-64): the ideal network must be that model
-# to the bit. (Another numpy or CPU may round psi's table or the geometry differently.) The
-# traces were recorded without passive damping, then the default; golden_trace turns it off.
+# The model before the supply network and the table lookup rewrite, recorded with numpy 2.4 on
+# x86-64 (first as SHA-256 digests of the whole trace, which the stored rows below matched bit for
+# bit when they were written): the ideal network must be that model. The traces were recorded
+# without passive damping, then the default; golden_trace turns it off.
+REFERENCE = Path(__file__).with_name("data") / "pneumatics_reference.npz"
+REFERENCE_ROWS = slice(9, None, 10)  # every tenth advance of the 300: 30 rows of 120 values
+# float64 arithmetic differs between numpy builds and CPUs by a few ulp (SIMD transcendentals,
+# summation order), and 300 advances of a damped, stable model do not amplify that past ~1e-12
+# relative; any change of a coefficient, an area or the orifice law moves the trace by far more
+# than 1e-9 (tested below)
+REFERENCE_RTOL = 1e-9
+REFERENCE_ATOL = 1e-9  # Pa, N m and open fraction alike: only where the value is ~0
 GOLDEN = [
-    ([], "0268e0da71e5c1336f3d4d151f59021546ed1d17b24d975d63721102a41f9027"),
-    (["sim.pneumatics.substeps=1"], "df23a3981228d07aad1c6d9ffecaa156dc8e4dbaced85da9344876520d16781d"),
-    (["sim.valve_variability=0.3", "sim.pneumatics.seed=4"],
-     "9ddf16e6df7e5a35461c58677866db2e6fbd227d59a3d6762fb986f56e3710c6"),
-    (["sim.pneumatics.damping_n_m_s=1.5", "sim.pneumatics.friction_n=5.0", "sim.pneumatics.substeps=3"],
-     "234ffa1c5e07a207ee577db1ad821b3bdbce7cbef2df86d843bd807c281d3edd"),
+    [],
+    ["sim.pneumatics.substeps=1"],
+    ["sim.valve_variability=0.3", "sim.pneumatics.seed=4"],
+    ["sim.pneumatics.damping_n_m_s=1.5", "sim.pneumatics.friction_n=5.0", "sim.pneumatics.substeps=3"],
 ]
 
 
-@pytest.mark.parametrize(("overrides", "digest"), GOLDEN)
-def test_ideal_network_is_bit_identical_to_the_model_before_it(overrides: list[str], digest: str) -> None:
+def reference_trace(case: int) -> np.ndarray:
+    with np.load(REFERENCE) as ref:
+        assert json.loads(str(ref["overrides"]))[case] == GOLDEN[case], "the stored cases moved"
+        return np.asarray(ref[f"trace{case}"])
+
+
+def write_reference() -> None:
+    """Record the reference rows from the model as it is now: only when the physics changes on
+    purpose (say why in the commit). `python -m tests.test_pneumatics --write-reference`."""
+    REFERENCE.parent.mkdir(exist_ok=True)
+    traces = {f"trace{i}": golden_trace(ov)[REFERENCE_ROWS] for i, ov in enumerate(GOLDEN)}
+    np.savez_compressed(REFERENCE, overrides=json.dumps(GOLDEN), **traces)
+
+
+@pytest.mark.parametrize("case", range(len(GOLDEN)))
+def test_ideal_network_is_the_model_before_it(case: int) -> None:
+    ref = reference_trace(case)
     # the spread and the volumes do nothing while both lines are ideal
     extra = ["sim.pneumatics.manifold_spread=0.7", "sim.pneumatics.manifold_volume_m3=1e-5"]
-    for ov in (overrides, overrides + extra):
-        assert hashlib.sha256(golden_trace(ov).tobytes()).hexdigest() == digest
+    for ov in (GOLDEN[case], GOLDEN[case] + extra):
+        got = golden_trace(ov)[REFERENCE_ROWS]
+        np.testing.assert_allclose(got, ref, rtol=REFERENCE_RTOL, atol=REFERENCE_ATOL, err_msg=str(ov))
+
+
+def test_the_reference_tolerance_sees_a_small_change_of_the_physics() -> None:
+    """A 0.1 % larger valve conductance (valve_variability spreads it; seed 4 at 0.001) moves the
+    trace past the tolerance: the comparison can fail."""
+    got = golden_trace(["sim.valve_variability=0.001", "sim.pneumatics.seed=4"])[REFERENCE_ROWS]
+    assert not np.allclose(got, reference_trace(0), rtol=REFERENCE_RTOL, atol=REFERENCE_ATOL)
 
 
 def test_psi_lookup_is_np_interp_to_the_bit() -> None:
@@ -577,3 +608,7 @@ def test_manifold_accessor_and_reset() -> None:
     pn.reset()
     assert np.array_equal(pn.manifold_pressures_pa(), np.full(1 + len(LEGS), PS))
     assert np.all(pn.chamber_pressures_pa() == 0.0)
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--write-reference"]:
+    write_reference()
