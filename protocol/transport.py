@@ -290,12 +290,16 @@ class _TcpStream(Transport):
 
     def _drop(self, why: str) -> None:
         if self._conn is not None:
-            self._conn.close()
-            self._conn = None
-            self.disconnects += 1
-            if len(self.notes) < 32:
-                self.notes.append(f"{self.GONE}: {why}")
+            self._forget(why)
             self._lost()
+
+    def _forget(self, why: str) -> None:
+        """Close the lost connection and count it (without `_lost`'s follow-up)."""
+        self._conn.close()
+        self._conn = None
+        self.disconnects += 1
+        if len(self.notes) < 32:
+            self.notes.append(f"{self.GONE}: {why}")
 
     def _write(self, data: Buffer) -> int:
         self._connect()
@@ -372,7 +376,7 @@ class TcpListenTransport(_TcpStream):
             except OSError as exc:
                 self.notes.append(f"accept: {exc}")
                 return
-            if self._conn is not None:
+            if self._conn is not None and self._peer_alive():
                 self.refused += 1
                 conn.close()
                 continue
@@ -380,6 +384,22 @@ class TcpListenTransport(_TcpStream):
             conn.setsockopt(self._socket.IPPROTO_TCP, self._socket.TCP_NODELAY, 1)
             self._conn = conn
             self.accepted += 1
+
+    def _peer_alive(self) -> bool:
+        """Whether the current peer is still there, asked without taking its bytes: a peer that
+        closed its end (a restarted HLC's predecessor) may not have been read since, and its
+        successor, already waiting, must not be refused for it (on a loaded machine the new
+        connection often arrives before the link thread has read the old one's end)."""
+        try:
+            alive = bool(self._conn.recv(1, self._socket.MSG_PEEK | self._socket.MSG_DONTWAIT))
+        except (BlockingIOError, InterruptedError):
+            return True  # connected, nothing to read
+        except OSError as exc:
+            self._forget(str(exc))
+            return False
+        if not alive:
+            self._forget("closed by the peer")
+        return alive
 
     def _lost(self) -> None:
         self._connect()  # a reconnect may already be waiting

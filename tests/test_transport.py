@@ -511,6 +511,28 @@ def test_tcp_listen_accepts_a_peer_talks_and_takes_the_next_one_after_it_goes() 
         t.close()
 
 
+def test_tcp_listen_takes_a_waiting_successor_when_the_peer_left_unread() -> None:
+    """The peer closes and its successor connects before the listener has read the close (a
+    restarted HLC on a loaded machine): the successor is taken, not refused."""
+    import socket as so
+
+    t = open_port("tcp-listen://127.0.0.1:0")
+    port = t.address[1]  # type: ignore[attr-defined]
+    try:
+        a = so.create_connection(("127.0.0.1", port))
+        _poll(lambda: t.read() == b"" and t.connected)
+        a.close()  # gone, and not read since
+        b = so.create_connection(("127.0.0.1", port))
+        b.sendall(b"hello")
+        got = bytearray()
+        _poll(lambda: got.extend(t.read()) or bytes(got) == b"hello")
+        assert t.accepted == 2 and t.counters()["refused"] == 0 and t.disconnects == 1
+        assert t.write(b"back") == 4 and b.recv(16) == b"back"
+        b.close()
+    finally:
+        t.close()
+
+
 def test_tcp_listen_refuses_a_bad_url_and_a_taken_port() -> None:
     with pytest.raises(TransportError, match="HOST:PORT"):
         open_port("tcp-listen://localhost")
