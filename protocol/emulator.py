@@ -334,6 +334,15 @@ class EmulatedLine:
     def _queued(self, now_ns: int) -> int:
         return self._run_len - self._finished(now_ns)
 
+    def add_cut(self, start_ns: int, end_ns: int) -> None:
+        """Cut the wire for [start_ns, end_ns) of line time from now on (a cable pulled while the
+        line runs): bytes not yet delivered whose wire time overlaps it are lost, as with a
+        configured cut. Not for the past: bytes already delivered stay delivered."""
+        if not (isinstance(start_ns, int) and isinstance(end_ns, int) and 0 <= start_ns < end_ns):
+            raise LinkConfigError("cut", "(start_ns, end_ns) integers, 0 <= start < end", (start_ns, end_ns))
+        self._cuts = _merge((*self._cuts, (start_ns, end_ns)))
+        self._clean = False
+
     def _delivered_index(self) -> int:
         return self._chunks[0].index if self._chunks else self._index
 
@@ -404,6 +413,11 @@ class EmulatedLink:
     def __init__(self, config: LineConfig | None = None, config_ba: LineConfig | None = None) -> None:
         self.a_to_b = EmulatedLine(config, label="a->b")
         self.b_to_a = EmulatedLine(config_ba if config_ba is not None else config, label="b->a")
+
+    def add_cut(self, start_ns: int, end_ns: int) -> None:
+        """Both directions dead for [start_ns, end_ns) of line time (`EmulatedLine.add_cut`)."""
+        self.a_to_b.add_cut(start_ns, end_ns)
+        self.b_to_a.add_cut(start_ns, end_ns)
 
     def next_delivery_ns(self) -> int | None:
         times = [t for t in (self.a_to_b.next_delivery_ns(), self.b_to_a.next_delivery_ns()) if t is not None]

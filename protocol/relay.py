@@ -170,6 +170,12 @@ class Relay:
                     fds.append(fd)
             self._wait(fds, None if deadline is None else max(0, deadline - now))
 
+    def cut_now(self, duration_ns: int) -> None:
+        """The line carries nothing for `duration_ns` from now (both directions). Safe from a
+        signal handler: it only replaces the lines' tuple of cut windows."""
+        now = self._clock() - self.epoch_ns
+        self.link.add_cut(max(0, now), max(0, now) + duration_ns)
+
     def stop(self) -> None:
         """Make `run()` return at its next pass. Safe from a signal handler or another thread."""
         self._stopped = True
@@ -226,6 +232,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--latency-ms", type=float, default=0.0, help="extra propagation delay (default 0)")
     p.add_argument("--cut", type=_cut, action="append", default=[], metavar="START_MS:END_MS",
                    help="the line carries nothing in this window after start (repeatable)")
+    p.add_argument("--cut-on-signal", type=float, default=None, metavar="MS",
+                   help="on each SIGUSR1, the line carries nothing for MS from then (a cable pulled "
+                        "when the caller chooses, e.g. once a session is up)")
     p.add_argument("--tx-buffer-bytes", type=int, default=4096, help="sender buffer per direction")
     p.add_argument("--seed", type=int, default=0, help="seed of the error streams (default 0)")
     p.add_argument("--quantum-us", type=float, default=500.0,
@@ -241,6 +250,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                             tx_buffer_bytes=args.tx_buffer_bytes, seed=args.seed)
         if args.quantum_us < 0:
             raise ValueError(f"--quantum-us: expected >= 0, got {args.quantum_us}")
+        if args.cut_on_signal is not None and not 0 < args.cut_on_signal <= 3_600_000:
+            raise ValueError(f"--cut-on-signal: expected 0 < MS <= 3600000, got {args.cut_on_signal}")
     except (LinkConfigError, ValueError) as exc:
         print(f"relay: {exc}", file=sys.stderr)
         return 2
@@ -255,6 +266,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    if args.cut_on_signal is not None:
+        cut_ns = round(args.cut_on_signal * 1e6)
+        signal.signal(signal.SIGUSR1, lambda signum, frame: relay.cut_now(cut_ns))
     assert relay.pty is not None
     status = 0
     try:

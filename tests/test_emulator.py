@@ -301,6 +301,19 @@ def test_a_cut_in_idle_time_loses_nothing_and_cuts_apply_to_wire_time_not_arriva
     assert line.bytes_cut == 2
 
 
+def test_a_cut_added_while_the_line_runs_loses_what_crosses_it_from_then_on() -> None:
+    """A cable pulled at a time the caller chooses (`python -m protocol.relay --cut-on-signal`):
+    bytes already delivered stay delivered; those on the wire during the cut are lost."""
+    line = EmulatedLine(LineConfig(baud=100_000))
+    line.write(0, bytes(range(3)))  # 0..300 us
+    assert line.read(300_000) == bytes(range(3))
+    line.add_cut(400_000, 600_000)
+    line.write(300_000, bytes(range(3, 8)))  # byte i on the wire [i * 100 us, (i + 1) * 100 us)
+    assert line.read(10**7) == bytes([3, 6, 7]) and line.bytes_cut == 2
+    with pytest.raises(LinkConfigError, match="cut"):
+        line.add_cut(5, 5)
+
+
 def test_overlapping_cuts_are_merged_and_counted_once() -> None:
     cfg = LineConfig(baud=100_000, cuts=[(100_000, 300_000), (250_000, 400_000)])  # type: ignore[arg-type]
     assert cfg.cuts == ((100_000, 300_000), (250_000, 400_000))

@@ -1,20 +1,25 @@
 """`robot3 bench faults`: the faults issue 9 names, staged on this machine and measured from the
-LLC's own log (`tests/test_faults.py` runs the same functions and holds them to the targets).
+LLC's own log (`tests/test_faults.py` runs the same functions and holds them to what a loaded
+machine meets; this bench prints the figures).
 
-- kill -9 of the HLC mid-stand: the LLC (sim backend, `tcp-listen://` on loopback) and an HLC
-  (`stand`); after 4 s the HLC is killed; 1.5 s later a new HLC connects to the same LLC.
-- a cut link: the HLC dials through a relay (`CuttableProxy`) that the bench cuts for 1.5 s and
+Each fault comes once the HLC (`stand`, `--status`) has commanded the robot for FAULT_AFTER_S
+without a break, and each run ends once a session has held again for RESUMED_S (`StatusLines`:
+conditions with a generous deadline, not sleeps, so a slow start-up on a loaded machine only
+takes longer):
+- kill -9 of the HLC mid-stand: the LLC (sim backend, `tcp-listen://` on loopback) and an HLC;
+  the HLC is killed; HLC_ABSENT_S later a new HLC connects to the same LLC.
+- a cut link: the HLC dials through a relay (`CuttableProxy`) that the bench cuts for CUT_S and
   restores; the HLC (`tcp://`, redialling) is never restarted.
-- a cut serial line: the relay process between two ptys (`python -m protocol.relay --cut`)
-  carries nothing for 1.5 s; neither daemon restarted.
+- a cut serial line: the relay process between two ptys (`python -m protocol.relay
+  --cut-on-signal`) carries nothing for CUT_S from the signal; neither daemon restarted.
 - a noisy line: the stand scenario's posture loop in lockstep over the emulated line with a
   byte error rate (`--seconds`, default 12 s at 1e-3; the issue's 10 minutes at 1e-4 is
   `robot3 sim --scenario walk --speed max --duration 600 --byte-error-rate 1e-4 --log DIR`).
 
-The figure of the first two: from the last good command the LLC received (/llc/link) to the
+The figure of the first three: from the last good command the LLC received (/llc/link) to the
 first tick from which every valve bit stays clear (/llc/ticks), target <= 50 ms; and whether a
 session drove the valves again after the fault. Wall-clock runs on a noisy machine: one figure
-per run, the tests allow what the target allows.
+per run.
 """
 
 from __future__ import annotations
@@ -35,9 +40,17 @@ from typing import Any
 from mcaplog import topics as T
 from mcaplog.reader import iter_run
 from protocol import catalog as cat
+from tools.hlc_cmd import STATUS_PREFIX
 
 REPO = Path(__file__).resolve().parent.parent
 SAFE_TARGET_MS = 50.0
+# The staging: the fault comes once the HLC has commanded the robot for FAULT_AFTER_S (standing
+# up); a cut lasts CUT_S, a killed HLC is absent HLC_ABSENT_S; after it, the run ends once a
+# session has held again for RESUMED_S.
+FAULT_AFTER_S = 2.0
+CUT_S = 1.5
+HLC_ABSENT_S = 1.5
+RESUMED_S = 1.0
 
 
 def free_port() -> int:
@@ -135,21 +148,54 @@ def _start_llc(run: Path, port: int) -> subprocess.Popen[str]:
     return llc
 
 
-def wait_for_session(hlc: subprocess.Popen[str], timeout: float = 60.0) -> None:
-    """Until the HLC (run with --status) reports a phase other than waiting: its session is up
-    and it commands the LLC. A fixed sleep would not do: on a loaded machine an HLC's start-up
-    alone has taken over 4 s."""
-    assert hlc.stderr is not None
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if hlc.poll() is not None:
-            raise RuntimeError(f"the HLC exited {hlc.returncode}")
-        ready, _, _ = select.select([hlc.stderr], [], [], 0.1)
-        if ready:
-            line = hlc.stderr.readline()
-            if line.startswith("status: ") and not line[len("status: "):].startswith("waiting"):
-                return
-    raise RuntimeError("the HLC never got a session")
+SESSION_TIMEOUT_S = 90.0  # a generous deadline: on a loaded machine a start-up alone took > 4 s
+STATUS_PER_S = 4  # `robot3 hlc --status` lines a second (tools.hlc_cmd)
+
+
+class StatusLines:
+    """Every status line of an HLC run with `--status`, read off its stderr by a thread as it
+    comes (so the pipe never fills and no line waits in a buffer), each with its arrival time."""
+
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        assert proc.stderr is not None
+        self.proc = proc
+        self.lines: list[tuple[float, str]] = []
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._read, args=(proc.stderr,), daemon=True)
+        self._thread.start()
+
+    def _read(self, stream: Any) -> None:
+        for line in stream:
+            if line.startswith(STATUS_PREFIX):
+                with self._lock:
+                    self.lines.append((time.monotonic(), line[len(STATUS_PREFIX):].strip()))
+
+    def in_session_since(self, since: float) -> int:
+        """How many status lines in a row, up to the newest, say the HLC commands the robot (a
+        phase other than waiting), counting only those that arrived after `since`."""
+        with self._lock:
+            run = 0
+            for at, text in reversed(self.lines):
+                if at <= since or text.startswith("waiting"):
+                    break
+                run += 1
+            return run
+
+    def wait_for_session(self, since: float = 0.0, hold_s: float = 1.0,
+                         timeout: float = SESSION_TIMEOUT_S) -> float:
+        """Until the HLC has commanded the robot for `hold_s` without a break (status lines in a
+        row), all after `since`: its session is up and has held. Returns when. A fixed sleep
+        would not do: how long a start-up or a new session takes depends on the machine's load."""
+        need = max(1, round(hold_s * STATUS_PER_S))
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.in_session_since(since) >= need:
+                return time.monotonic()
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"the HLC exited {self.proc.returncode}")
+            time.sleep(0.05)
+        raise RuntimeError(f"the HLC did not hold a session for {hold_s:g} s within {timeout:g} s "
+                           f"(last status: {self.lines[-1][1] if self.lines else 'none'})")
 
 
 def _stop(proc: subprocess.Popen[str]) -> tuple[str, str]:
@@ -160,30 +206,35 @@ def _stop(proc: subprocess.Popen[str]) -> tuple[str, str]:
     return out, err
 
 
+def _hlc(port: str) -> tuple[subprocess.Popen[str], StatusLines]:
+    proc = subprocess.Popen(cli("hlc", "--port", port, "--scenario", "stand", "--status", "--json"),
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return proc, StatusLines(proc)
+
+
 def kill9_hlc(workdir: Path) -> dict[str, Any]:
     """kill -9 of the HLC mid-stand, then a new HLC (module doc)."""
     port, run = free_port(), workdir / "kill9"
     llc = _start_llc(run, port)
+    procs: list[subprocess.Popen[str]] = [llc]
     try:
-        first = subprocess.Popen(cli("hlc", "--port", f"socket://127.0.0.1:{port}", "--scenario", "stand",
-                                     "--status"),
-                                 cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        wait_for_session(first)
-        time.sleep(2.0)  # standing up
+        first, first_status = _hlc(f"socket://127.0.0.1:{port}")
+        procs.append(first)
+        first_status.wait_for_session(hold_s=FAULT_AFTER_S)  # standing up
         first.send_signal(signal.SIGKILL)
         first.wait(10)
-        time.sleep(1.5)
-        second = subprocess.run(cli("hlc", "--port", f"socket://127.0.0.1:{port}", "--scenario", "stand",
-                                    "--duration", "3", "--json"), cwd=REPO, capture_output=True, text=True,
-                                timeout=60)
-        if second.returncode != 0:
-            raise RuntimeError(f"the second HLC exited {second.returncode}: {second.stderr.strip()}")
+        time.sleep(HLC_ABSENT_S)  # the fault: no HLC at all
+        second, second_status = _hlc(f"socket://127.0.0.1:{port}")
+        procs.append(second)
+        second_status.wait_for_session(hold_s=RESUMED_S)
+        second_out, _ = _stop(second)
         out, _ = _stop(llc)
     finally:
-        if llc.poll() is None:
-            llc.kill()
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
     return {**_fault_figures(run, json.loads(out)),
-            "new_hlc_handshakes": json.loads(second.stdout)["handshakes"]}
+            "new_hlc_handshakes": json.loads(second_out)["handshakes"]}
 
 
 class CuttableProxy:
@@ -242,21 +293,18 @@ class CuttableProxy:
 
 
 def link_cut(workdir: Path) -> dict[str, Any]:
-    """A cut of 1.5 s between a running LLC and a running HLC, then restored (module doc)."""
+    """A cut of CUT_S between a running LLC and a running HLC, then restored (module doc)."""
     port, run = free_port(), workdir / "cut"
     llc = _start_llc(run, port)
     proxy = CuttableProxy(port)
     hlc: subprocess.Popen[str] | None = None
     try:
-        argv = cli("hlc", "--port", f"tcp://127.0.0.1:{proxy.port}", "--scenario", "stand", "--status",
-                   "--json")
-        hlc = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        wait_for_session(hlc)
-        time.sleep(2.0)
+        hlc, status = _hlc(f"tcp://127.0.0.1:{proxy.port}")
+        status.wait_for_session(hold_s=FAULT_AFTER_S)
         proxy.up.clear()  # the cut
-        time.sleep(1.5)
+        time.sleep(CUT_S)
         proxy.up.set()  # restored: neither daemon restarted
-        time.sleep(4.0)
+        status.wait_for_session(since=time.monotonic(), hold_s=RESUMED_S)
         both_running = hlc.poll() is None and llc.poll() is None
         hout, _ = _stop(hlc)
         out, _ = _stop(llc)
@@ -271,28 +319,27 @@ def link_cut(workdir: Path) -> dict[str, Any]:
             "hlc_handshakes": hs["handshakes"]}
 
 
-def serial_cut(workdir: Path, cut_from_s: float = 8.0, cut_s: float = 1.5) -> dict[str, Any]:
-    """A cut of the emulated serial line (the relay process, `python -m protocol.relay --cut`,
-    between two ptys at 115200 bps): the LLC on one end, the HLC on the other, neither
-    restarted; nothing closes on a serial line, so both just hear silence, then each other."""
+def serial_cut(workdir: Path, cut_s: float = CUT_S) -> dict[str, Any]:
+    """A cut of the emulated serial line (the relay process, `python -m protocol.relay
+    --cut-on-signal`, between two ptys at 115200 bps), pulled once the session has held: the
+    LLC on one end, the HLC on the other, neither restarted; nothing closes on a serial line,
+    so both just hear silence, then each other."""
     run = workdir / "serial-cut"
-    ms = f"{round(cut_from_s * 1000)}:{round((cut_from_s + cut_s) * 1000)}"
-    relay = subprocess.Popen([sys.executable, "-m", "protocol.relay", "--baud", "115200", "--cut", ms],
+    relay = subprocess.Popen([sys.executable, "-m", "protocol.relay", "--baud", "115200",
+                              "--cut-on-signal", f"{cut_s * 1000:g}"],
                              cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     llc = hlc = None
     try:
         assert relay.stdout is not None
-        ends = json.loads(relay.stdout.readline())  # the relay's clock starts now: cut at cut_from_s
-        started = time.monotonic()
+        ends = json.loads(relay.stdout.readline())
         llc = subprocess.Popen(cli("llc", "--hal", "sim", "--port", ends["a"], "--log", str(run),
-                                   "--duration", "120", "--json"),
+                                   "--duration", "300", "--json"),
                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        hlc = subprocess.Popen(cli("hlc", "--port", ends["b"], "--scenario", "stand", "--status", "--json"),
-                               cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        wait_for_session(hlc)
-        if time.monotonic() - started > cut_from_s - 1.0:
-            raise RuntimeError("the session came up too late for the cut (a loaded machine?)")
-        time.sleep(cut_from_s + cut_s + 3.0 - (time.monotonic() - started))  # the cut, and 3 s after
+        hlc, status = _hlc(ends["b"])
+        status.wait_for_session(hold_s=FAULT_AFTER_S)
+        relay.send_signal(signal.SIGUSR1)  # the cut, from now for cut_s
+        time.sleep(cut_s)
+        status.wait_for_session(since=time.monotonic(), hold_s=RESUMED_S)
         both_running = hlc.poll() is None and llc.poll() is None
         hout, _ = _stop(hlc)
         out, _ = _stop(llc)
