@@ -39,7 +39,7 @@ def _cfg(*overrides: str) -> Robot3Config:
     return load_config(None, ["llc.hal=null", *overrides])
 
 
-def _until(condition: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+def _until(condition: Callable[[], bool], timeout_s: float = 60.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if condition():

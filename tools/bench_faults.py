@@ -170,26 +170,28 @@ class StatusLines:
                 with self._lock:
                     self.lines.append((time.monotonic(), line[len(STATUS_PREFIX):].strip()))
 
-    def in_session_since(self, since: float) -> int:
+    def in_session_since(self, since: float, phase: str | None = None) -> int:
         """How many status lines in a row, up to the newest, say the HLC commands the robot (a
-        phase other than waiting), counting only those that arrived after `since`."""
+        phase other than waiting; with `phase`, that one), counting only those that arrived
+        after `since`."""
         with self._lock:
             run = 0
             for at, text in reversed(self.lines):
-                if at <= since or text.startswith("waiting"):
+                if at <= since or text.startswith("waiting") or not text.startswith(phase or ""):
                     break
                 run += 1
             return run
 
-    def wait_for_session(self, since: float = 0.0, hold_s: float = 1.0,
+    def wait_for_session(self, since: float = 0.0, hold_s: float = 1.0, phase: str | None = None,
                          timeout: float = SESSION_TIMEOUT_S) -> float:
         """Until the HLC has commanded the robot for `hold_s` without a break (status lines in a
-        row), all after `since`: its session is up and has held. Returns when. A fixed sleep
-        would not do: how long a start-up or a new session takes depends on the machine's load."""
+        row; with `phase`, in that phase of its scenario, e.g. "standing"), all after `since`:
+        its session is up and has held. Returns when. A fixed sleep would not do: how long a
+        start-up or a new session takes depends on the machine's load."""
         need = max(1, round(hold_s * STATUS_PER_S))
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            if self.in_session_since(since) >= need:
+            if self.in_session_since(since, phase) >= need:
                 return time.monotonic()
             if self.proc.poll() is not None:
                 raise RuntimeError(f"the HLC exited {self.proc.returncode}")
