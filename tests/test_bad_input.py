@@ -20,13 +20,14 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from mcaplog import topics as T
-from mcaplog.reader import iter_run
+from mcaplog.reader import iter_run, scan_file
 from protocol import catalog as cat
 from protocol.catalog import PROTOCOL_VERSION
 from protocol.cobs import encode as cobs_encode
@@ -76,7 +77,7 @@ def _llc(port: int, run: Path, seconds: float, *sets: str) -> subprocess.Popen[s
     for s in sets:
         args += ["--set", s]
     proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    end = time.monotonic() + 20
+    end = time.monotonic() + 60
     while not _listening(port):
         assert proc.poll() is None, proc.communicate()[1]
         assert time.monotonic() < end
@@ -89,9 +90,26 @@ def _hlc(port: int, seconds: float, *sets: str) -> dict[str, object]:
             "--scenario", "sweep", "--duration", str(seconds), "--json"]
     for s in sets:
         args += ["--set", s]
-    done = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr
     return json.loads(done.stdout)  # type: ignore[no-any-return]
+
+
+def _until_logged(run: Path, done: Callable[[list[str]], bool], timeout_s: float = 60.0) -> None:
+    """Until the decode results the LLC logged of the frames it received (/llc/link, read from
+    its file as it is written) satisfy `done`: the LLC has read and decoded what was sent."""
+    path = run / "llc.mcap"
+    end = time.monotonic() + timeout_s
+    results: list[str] = []
+    while time.monotonic() < end:
+        if path.exists():
+            _scan, msgs = scan_file(path)
+            results = [f["result"] for m in msgs if m.topic == "/llc/link"
+                       if (f := T.decode(T.BY_NAME["/llc/link"], m.data))["direction"] == 0]
+            if done(results):
+                return
+        time.sleep(0.1)
+    raise AssertionError(f"the LLC's log did not show what was sent within {timeout_s:g} s: {results[-20:]}")
 
 
 def _summary_of(llc: subprocess.Popen[str]) -> dict[str, Any]:
@@ -113,7 +131,7 @@ def test_peers_the_llc_must_not_obey_are_refused_or_dropped_and_counted(tmp_path
     key.write_bytes(os.urandom(24).hex().encode())
     wrong.write_bytes(os.urandom(24).hex().encode())
     port, run = _free_port(), tmp_path / "run"
-    llc = _llc(port, run, 60.0, f"link.auth_key_file={key}")
+    llc = _llc(port, run, 600.0, f"link.auth_key_file={key}")  # stopped by SIGTERM
     try:
         other_robot = _hlc(port, 1.5, f"link.auth_key_file={key}", "llc.pwm_hz=50")  # another config hash
         no_key = _hlc(port, 1.5)  # plain frames to an authenticated LLC
@@ -133,7 +151,7 @@ def test_peers_the_llc_must_not_obey_are_refused_or_dropped_and_counted(tmp_path
 def test_random_bytes_and_another_protocol_version_on_the_port_are_counted_and_drive_nothing(
         tmp_path: Path) -> None:
     port, run = _free_port(), tmp_path / "run"
-    llc = _llc(port, run, 4.0)
+    llc = _llc(port, run, 600.0)  # stopped by SIGTERM once it has read every byte
     rng = random.Random(7)
     try:
         with socket.create_connection(("127.0.0.1", port)) as peer:
@@ -151,7 +169,11 @@ def test_random_bytes_and_another_protocol_version_on_the_port_are_counted_and_d
                 crc = frame_crc(body, schema)
                 for _ in range(5):
                     peer.sendall(cobs_encode(body + bytes((crc >> 8, crc & 0xFF))) + b"\x00")
-            time.sleep(0.3)
+            # open until the LLC has decoded it all: the other version's five frames, then the
+            # other schema's five (rejected by their CRC). Closed earlier, with the LLC's own
+            # frames unread here, the close is a reset, which discards what it had not yet read
+            _until_logged(run, lambda r: r.count("version") >= 5 and len(r) - r.index("version") >= 10)
+        llc.send_signal(signal.SIGTERM)
         s = _summary_of(llc)
     finally:
         if llc.poll() is None:
