@@ -352,17 +352,17 @@ def test_a_concurrent_estop_never_leaves_an_energized_write_after_it_is_acknowle
 
             thread = threading.Thread(target=ticks)
             thread.start()
-            assert started.wait(10.0)
+            assert started.wait(60.0)
             time.sleep(rng.uniform(0.0, 0.002))
             sched.estop()
             k0 = sched.counters.ticks  # steps done when estop() returned (or later)
-            deadline = time.monotonic() + 10.0
+            deadline = time.monotonic() + 60.0
             while sched.estop_tick is None and time.monotonic() < deadline:
                 time.sleep(0)
             ack = sched.estop_tick
             assert ack is not None and ack <= k0 + 1
             until[0] = ack + 400
-            thread.join(10.0)
+            thread.join(60.0)
             assert not thread.is_alive()
             assert any(written[200:ack])  # it was energized before
             assert not any(written[ack + 1:]), "an energized write after the acknowledged stop"

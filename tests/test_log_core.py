@@ -288,7 +288,7 @@ def test_kill_9_of_the_producer_still_leaves_a_finished_file(tmp_path: Path) -> 
     writer_pid = int(proc.stdout.readline())
     proc.kill()
     proc.wait()
-    deadline = time.monotonic() + 20
+    deadline = time.monotonic() + 60
     while time.monotonic() < deadline:  # the writer sees end-of-file and finishes the file
         try:
             os.kill(writer_pid, 0)

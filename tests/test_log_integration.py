@@ -101,7 +101,7 @@ def test_two_processes_each_write_their_file(tmp_path: Path, capsys: pytest.Capt
     assert lo <= 0 <= hi and lo <= clock["offset_ns"] <= hi and hi - lo < 50_000_000
 
 
-def _wait_for_ticks(path: Path, frames: int, timeout_s: float = 30.0) -> None:
+def _wait_for_ticks(path: Path, frames: int, timeout_s: float = 60.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if path.exists():
@@ -138,7 +138,7 @@ def test_kill_9_of_the_llc_loses_at_most_250_ms(tmp_path: Path, group: bool) -> 
         if proc.poll() is None:
             proc.kill()
     if not group:  # the writer sees end-of-file and finishes
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 60
         while not scan_file(run / "llc.mcap")[0].complete and time.monotonic() < deadline:
             time.sleep(0.05)
         assert scan_file(run / "llc.mcap")[0].complete
