@@ -35,10 +35,13 @@ from llc.clock import VirtualClock
 
 VALVES, CHANNELS, BITS, NODE = 48, 42, 12, 5
 ALL = (1 << VALVES) - 1
+# an SDO the test module answers: its server runs in another thread of this process, which a
+# loaded machine may not schedule for a while (the timeout itself is tested with a silent module)
+ANSWERED_SDO_S = 2.0
 _channels = itertools.count()
 
 
-def wait_for(cond: Callable[[], bool], timeout: float = 2.0) -> None:
+def wait_for(cond: Callable[[], bool], timeout: float = 30.0) -> None:
     """Poll `cond` every 1 ms for at most `timeout` s (bus delivery runs in other threads)."""
     end = time.monotonic() + timeout
     while not cond():
@@ -162,8 +165,8 @@ def rig(cfg: CanopenConfig | None = None, bus_cls: type[can.BusABC] | None = Non
 
     hal: CanopenIO | None = None
     try:
-        hal = CanopenIO(cfg or CanopenConfig(node_id=NODE, sdo_timeout_s=0.2), CHANNELS, VALVES, BITS,
-                        bus_factory=factory)
+        hal = CanopenIO(cfg or CanopenConfig(node_id=NODE, sdo_timeout_s=ANSWERED_SDO_S), CHANNELS, VALVES,
+                        BITS, bus_factory=factory)
         yield hal, mod, spy, made
     finally:
         if hal is not None:
@@ -173,7 +176,7 @@ def rig(cfg: CanopenConfig | None = None, bus_cls: type[can.BusABC] | None = Non
         spy.shutdown()
 
 
-def frames(spy: can.BusABC, until: Callable[[can.Message], bool], timeout: float = 2.0) -> list[can.Message]:
+def frames(spy: can.BusABC, until: Callable[[can.Message], bool], timeout: float = 30.0) -> list[can.Message]:
     """The spy's frames up to and including the first that satisfies `until`."""
     got: list[can.Message] = []
     end = time.monotonic() + timeout
@@ -289,7 +292,7 @@ def test_the_modules_tpdos_become_left_justified_counts(bus: BusKind) -> None:
 
 
 def test_signed_modules_clip_negative_values_to_zero(bus: BusKind) -> None:
-    cfg = CanopenConfig(node_id=NODE, analog_signed=True, analog_shift=3, sdo_timeout_s=0.2)
+    cfg = CanopenConfig(node_id=NODE, analog_signed=True, analog_shift=3, sdo_timeout_s=ANSWERED_SDO_S)
     with rig(cfg, kind=bus) as (hal, mod, _, _made):
         assert mod is not None
         hal.open(VirtualClock(250))
@@ -316,7 +319,7 @@ def test_the_8khz_tick_is_refused_naming_can_and_the_limit_follows_the_bit_rate(
 
 
 def test_close_writes_zero_stops_sync_and_leaves_operational(bus: BusKind) -> None:
-    cfg = CanopenConfig(node_id=NODE, sync_period_s=0.004, sdo_timeout_s=0.2)
+    cfg = CanopenConfig(node_id=NODE, sync_period_s=0.004, sdo_timeout_s=ANSWERED_SDO_S)
     with rig(cfg, kind=bus) as (hal, mod, spy, _made):
         assert mod is not None
         hal.open(VirtualClock(250))
@@ -357,7 +360,7 @@ def test_a_failed_send_is_one_hal_error_and_the_safe_state_is_attempted() -> Non
 
 
 def test_a_silent_module_fails_the_read_after_stale_reads(bus: BusKind) -> None:
-    cfg = CanopenConfig(node_id=NODE, stale_reads=3, sdo_timeout_s=0.2)
+    cfg = CanopenConfig(node_id=NODE, stale_reads=3, sdo_timeout_s=ANSWERED_SDO_S)
     with rig(cfg, kind=bus) as (hal, mod, _, _made):
         assert mod is not None
         hal.open(VirtualClock(250))
