@@ -24,7 +24,7 @@ import pytest
 
 from mcaplog import topics as T
 from mcaplog.reader import iter_run
-from tools.bench_faults import StatusLines
+from tools.bench_faults import StatusLines, hlc_argv
 from tools.cli import main
 
 PORT = 5555
@@ -99,11 +99,12 @@ def test_the_llc_and_the_hlc_on_two_hosts_authenticated(hosts: tuple[str, str, s
                                   cwd=REPO, capture_output=True, text=True, timeout=90)
         assert stranger.returncode == 0, stranger.stderr
         assert json.loads(stranger.stdout)["handshakes"] == 0
-        # the HLC with the key stands the robot up; it runs until it has held the stand for a
+        # the HLC with the key stands the robot up, as the fault staging runs it (network IK:
+        # tools.bench_faults.HLC_SETS says why); it runs until it has held the stand for a
         # second (on a loaded machine the watchdog may trip on a late period, and each new
         # session starts the scenario over: that only takes longer)
-        hlc = subprocess.Popen(_in(hlc_ns, "hlc", "--port", f"socket://{llc_addr}:{PORT}", "--set", auth,
-                                   "--scenario", "stand", "--status", "--log", str(run), "--json"),
+        argv = hlc_argv(f"socket://{llc_addr}:{PORT}", "--set", auth, "--log", str(run), "--json")
+        hlc = subprocess.Popen(["ip", "netns", "exec", hlc_ns, *argv],
                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         StatusLines(hlc).wait_for_session(hold_s=1.0, phase="standing")
         hlc.send_signal(signal.SIGTERM)

@@ -3,9 +3,9 @@ LLC's own log (`tests/test_faults.py` runs the same functions and holds them to 
 machine meets; this bench prints the figures).
 
 Each fault comes once the HLC (`stand`, `--status`) has commanded the robot for FAULT_AFTER_S
-without a break, and each run ends once a session has held again for RESUMED_S (`StatusLines`:
-conditions with a generous deadline, not sleeps, so a slow start-up on a loaded machine only
-takes longer):
+without a break (`StatusLines`), and each run ends once the LLC's log shows a valve driven again
+after it (`wait_driven_after`): conditions with a generous deadline, not sleeps, so a slow
+start-up or a flapping session on a loaded machine only takes longer:
 - kill -9 of the HLC mid-stand: the LLC (sim backend, `tcp-listen://` on loopback) and an HLC;
   the HLC is killed; HLC_ABSENT_S later a new HLC connects to the same LLC.
 - a cut link: the HLC dials through a relay (`CuttableProxy`) that the bench cuts for CUT_S and
@@ -45,12 +45,18 @@ from tools.hlc_cmd import STATUS_PREFIX
 REPO = Path(__file__).resolve().parent.parent
 SAFE_TARGET_MS = 50.0
 # The staging: the fault comes once the HLC has commanded the robot for FAULT_AFTER_S (standing
-# up); a cut lasts CUT_S, a killed HLC is absent HLC_ABSENT_S; after it, the run ends once a
-# session has held again for RESUMED_S.
+# up); a cut lasts CUT_S, a killed HLC is absent HLC_ABSENT_S; after it, the run ends once the
+# LLC's log shows a valve driven again (`wait_driven_after`).
+# Every HLC the staging starts runs the network IK (the seed's run-time IK, shipped beside the
+# config): the exact tracker's controller step is 7.0 ms of each 12.5 ms period on this machine
+# (`robot3 bench hlc`), more than an HLC gets beside a CPU hog, so on a loaded machine its
+# periods run late, the LLC's watchdog trips over and over and no session holds; the network's
+# is 1.6 ms. The faults are the link's and the LLC's: the IK is not what is judged.
+HLC_SETS = ("hlc.ik.runtime=network",)
 FAULT_AFTER_S = 2.0
+SESSION_TIMEOUT_S = 90.0  # a generous deadline: on a loaded machine a start-up alone took > 4 s
 CUT_S = 1.5
 HLC_ABSENT_S = 1.5
-RESUMED_S = 1.0
 
 
 def free_port() -> int:
@@ -126,6 +132,23 @@ def _driven_after(run: Path, t_ns: int) -> bool:
     return any(mask for at, mask in _frame_ticks(run) if at > t_ns)
 
 
+def wait_driven_after(run: Path, t_ns: int, procs: list[subprocess.Popen[str]],
+                      timeout: float = SESSION_TIMEOUT_S) -> None:
+    """Until the LLC's log (read as it is written) shows a valve driven at a tick after `t_ns`
+    (Unix ns): a session has taken over the valves again after the fault. On a loaded machine
+    the first sessions after it may trip the watchdog before their commands drive anything;
+    that only takes longer."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if _driven_after(run, t_ns):
+            return
+        for p in procs:
+            if p.poll() is not None:
+                raise RuntimeError(f"{p.args!r} exited {p.returncode} before the valves were driven again")
+        time.sleep(0.5)
+    raise RuntimeError(f"no valve driven within {timeout:g} s after the fault")
+
+
 def _fault_figures(run: Path, llc_summary: dict[str, Any]) -> dict[str, Any]:
     gaps = safe_after_last_command(run)
     fault = max(gaps, key=lambda g: g["gap_s"]) if gaps else None  # the staged fault: the longest
@@ -148,7 +171,6 @@ def _start_llc(run: Path, port: int) -> subprocess.Popen[str]:
     return llc
 
 
-SESSION_TIMEOUT_S = 90.0  # a generous deadline: on a loaded machine a start-up alone took > 4 s
 STATUS_PER_S = 4  # `robot3 hlc --status` lines a second (tools.hlc_cmd)
 
 
@@ -208,8 +230,14 @@ def _stop(proc: subprocess.Popen[str]) -> tuple[str, str]:
     return out, err
 
 
+def hlc_argv(port: str, *more: str) -> list[str]:
+    """`robot3 hlc` on `port`, standing the robot up with status lines, as the staging runs it."""
+    sets = [a for kv in HLC_SETS for a in ("--set", kv)]
+    return cli("hlc", "--port", port, "--scenario", "stand", "--status", *sets, *more)
+
+
 def _hlc(port: str) -> tuple[subprocess.Popen[str], StatusLines]:
-    proc = subprocess.Popen(cli("hlc", "--port", port, "--scenario", "stand", "--status", "--json"),
+    proc = subprocess.Popen(hlc_argv(port, "--json"),
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return proc, StatusLines(proc)
 
@@ -226,9 +254,10 @@ def kill9_hlc(workdir: Path) -> dict[str, Any]:
         first.send_signal(signal.SIGKILL)
         first.wait(10)
         time.sleep(HLC_ABSENT_S)  # the fault: no HLC at all
-        second, second_status = _hlc(f"socket://127.0.0.1:{port}")
+        resumed_from = time.time_ns()
+        second, _ = _hlc(f"socket://127.0.0.1:{port}")
         procs.append(second)
-        second_status.wait_for_session(hold_s=RESUMED_S)
+        wait_driven_after(run, resumed_from, [llc, second])
         second_out, _ = _stop(second)
         out, _ = _stop(llc)
     finally:
@@ -306,7 +335,7 @@ def link_cut(workdir: Path) -> dict[str, Any]:
         proxy.up.clear()  # the cut
         time.sleep(CUT_S)
         proxy.up.set()  # restored: neither daemon restarted
-        status.wait_for_session(since=time.monotonic(), hold_s=RESUMED_S)
+        wait_driven_after(run, time.time_ns(), [llc, hlc])
         both_running = hlc.poll() is None and llc.poll() is None
         hout, _ = _stop(hlc)
         out, _ = _stop(llc)
@@ -341,7 +370,7 @@ def serial_cut(workdir: Path, cut_s: float = CUT_S) -> dict[str, Any]:
         status.wait_for_session(hold_s=FAULT_AFTER_S)
         relay.send_signal(signal.SIGUSR1)  # the cut, from now for cut_s
         time.sleep(cut_s)
-        status.wait_for_session(since=time.monotonic(), hold_s=RESUMED_S)
+        wait_driven_after(run, time.time_ns(), [llc, hlc, relay])
         both_running = hlc.poll() is None and llc.poll() is None
         hout, _ = _stop(hlc)
         out, _ = _stop(llc)
@@ -381,4 +410,6 @@ def bench_faults(seconds: float = 12.0, byte_error_rate: float = 1e-3) -> dict[s
     with tempfile.TemporaryDirectory(prefix="robot3-bench-faults-") as tmp:
         work = Path(tmp)
         return {"kill9_hlc": kill9_hlc(work), "link_cut": link_cut(work), "serial_cut": serial_cut(work),
-                "noisy_line": noisy_line(work, seconds, byte_error_rate), "target_safe_ms": SAFE_TARGET_MS}
+                "noisy_line": noisy_line(work, seconds, byte_error_rate), "target_safe_ms": SAFE_TARGET_MS,
+                "workload": "stand on the sim HAL, the daemons on the wall clock (noisy line: lockstep); "
+                            f"HLC with {', '.join(HLC_SETS)}"}
