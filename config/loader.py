@@ -22,11 +22,21 @@ from config.errors import ConfigError
 T = TypeVar("T")
 
 PACKAGED_CONFIG = "robot3.toml"
+# path keys whose relative value is taken from the folder of the config file that gives it
+# (a --set value: from the working directory, where the user typing it is); the loaded
+# config holds them absolute, so the run's logged config names the file it used
+PATH_KEYS = (("hlc", "ik", "weights"),)
 
 
 def packaged_config_text() -> str:
     """The text of the packaged `config/robot3.toml`."""
     return resources.files("config").joinpath(PACKAGED_CONFIG).read_text(encoding="utf-8")
+
+
+def packaged_config_dir() -> Path:
+    """The folder of the packaged `config/robot3.toml` (and the files it names, e.g. the IK
+    network `robot3_ik.json`)."""
+    return Path(str(resources.files("config")))
 
 
 def parse_override(item: str, source: str = "--set") -> tuple[list[str], Any]:
@@ -185,19 +195,41 @@ def read_toml(text: str, source: str) -> dict[str, Any]:
 
 
 def load_tree(path: str | Path | None, overrides: Sequence[str]) -> tuple[dict[str, Any], str]:
-    """The raw TOML tree of a file (or the packaged default) with overrides applied."""
+    """The raw TOML tree of a file (or the packaged default) with overrides applied, and the
+    relative paths of `PATH_KEYS` made absolute: a file's from the file's folder, an
+    override's from the working directory."""
     if path is None:
         source = f"<packaged {PACKAGED_CONFIG}>"
         text = packaged_config_text()
+        folder = packaged_config_dir()
     else:
         source = str(path)
         try:
             text = Path(path).read_text(encoding="utf-8")
         except OSError as exc:
             raise ConfigError(source, "(file)", f"cannot read: {exc.strerror}") from None
+        folder = Path(path).absolute().parent
     tree = read_toml(text, source)
+    resolve_paths(tree, folder)
     for item in overrides:
         where = f"{source} (--set {item})"
         key_path, value = parse_override(item, where)
         apply_override(tree, key_path, value, where)
+        resolve_paths(tree, Path.cwd(), key_path)
     return tree, source
+
+
+def resolve_paths(tree: dict[str, Any], folder: Path, below: Sequence[str] = ()) -> None:
+    """Make the relative path strings of `PATH_KEYS` (only those at or below the key `below`)
+    absolute from `folder`. A key that is missing, empty ("" = none) or not a string is left
+    as it is (`build` reports a wrong type, naming the key)."""
+    for key in PATH_KEYS:
+        n = min(len(below), len(key))
+        if tuple(below[:n]) != key[:n]:
+            continue
+        node: Any = tree
+        for part in key[:-1]:
+            node = node.get(part) if isinstance(node, dict) else None
+        value = node.get(key[-1]) if isinstance(node, dict) else None
+        if isinstance(value, str) and value and "\0" not in value and not Path(value).is_absolute():
+            node[key[-1]] = str(folder / value)

@@ -841,9 +841,15 @@ class IkConfig:
     """Inverse kinematics (`hlc/ik/`, seed chapter 5): the trained network file that `robot3 ik
     train` writes and `robot3 ik eval` reads (hlc/ik/network.py), and which IK the HLC's
     set-points come from: the exact minimum strain energy tracker (hlc/ik/tracker.py) or, as on
-    Robot 3, the network (hlc/ik/network_ik.py)."""
+    Robot 3, the network (hlc/ik/network_ik.py).
 
-    weights: str = ""  # path of the network's JSON weights ("" = none); relative: from the working directory
+    `weights` is a path; a relative one is taken from the folder of the config file that gives
+    it (the packaged config's `robot3_ik.json` is the network shipped beside it, trained for
+    the packaged Robot 3), one given with `--set` from the working directory; the loaded
+    config holds it absolute (`config.loader.PATH_KEYS`). Only the network runtime and `robot3
+    ik eval` read the file, and refuse one trained for other legs (`network.check_trained_for`)."""
+
+    weights: str = ""  # path of the network's JSON weights ("" = none); relative: see above
     runtime: str = "tracker"  # "tracker" (exact) or "network" (needs weights)
 
     def __post_init__(self) -> None:

@@ -19,6 +19,14 @@ CFG = load_config()
 LEGS = leg_models(CFG.robot)
 
 
+@pytest.fixture(autouse=True)
+def own_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """`robot3 ik` caches its tables in the user's cache folder: the tests use one of their own."""
+    folder = tmp_path_factory.mktemp("cache")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(folder))
+    return folder
+
+
 def _small_box(leg_name: str, half: tuple[float, float, float] = (0.04, 0.04, 0.02)) -> tables.WorkspaceBox:
     c = tables.standing_foot(LEGS[leg_name])
     return tables.WorkspaceBox((float(c[0]), float(c[1]), float(c[2])), half)
@@ -86,6 +94,9 @@ def test_network_file_round_trips(tmp_path: Path) -> None:
     (lambda d: d["legs"]["L1"]["w_in"][0].__setitem__(0, float("nan")), "non-finite"),
     (lambda d: d["legs"]["L1"].update(lower_rad=[0.0] * 5), "missing 'upper_rad'"),
     (lambda d: d["legs"]["L1"].update(lower_rad=[0.0] * 4, upper_rad=[1.0] * 5), "'lower_rad' has shape"),
+    (lambda d: d["legs"]["L1"].update(trained_for=[1.0]), "'trained_for' must be an object"),
+    (lambda d: d["legs"]["L1"].update(trained_for={"link_lengths_m": "x"}),
+     "'trained_for.link_lengths_m' must be a non-empty list of numbers"),
 ])
 def test_bad_network_files_are_refused_with_clear_errors(tmp_path: Path, mutate: object, words: str) -> None:
     path = tmp_path / "w.json"
@@ -110,6 +121,36 @@ def test_missing_leg_wrong_joints_and_non_json_are_refused(tmp_path: Path) -> No
         network.load(path)
     with pytest.raises(NetworkFileError, match="not found"):
         network.load(tmp_path / "none.json")
+
+
+def test_a_network_is_stamped_only_for_the_leg_and_range_it_was_trained_for(
+        trained: network.TrainResult, tmp_path: Path) -> None:
+    net = trained.net  # L1's, on a table of the config's joint range
+    assert net.trained_for is None and net.mirrored("R1").trained_for is None
+    stamped = network.stamped(net, LEGS["L1"])
+    assert stamped.trained_for == network.leg_record(LEGS["L1"])
+    assert network.stamped(net.mirrored("R1"), LEGS["R1"]).trained_for == network.leg_record(LEGS["R1"])
+    path = tmp_path / "w.json"
+    network.save({"L1": stamped}, path)
+    assert network.load(path)["L1"].trained_for == stamped.trained_for  # round-trips exactly
+    network.check_trained_for(path, network.load(path), LEGS)  # the legs it has: L1, current
+    # a quantity that follows from the range and geometry is named when they do not differ (the
+    # code computing it changed); one the file does not have, too
+    assert stamped.trained_for is not None
+    moved = replace(stamped, trained_for={**stamped.trained_for, "foot_at_midrange_m": (0.1, 0.2, -0.2)})
+    with pytest.raises(NetworkFileError, match=r"leg L1 was trained for the foot position at the "
+                                               r"midrange posture \[0.1, 0.2, -0.2\] m, the config's are"):
+        network.check_trained_for(path, {"L1": moved}, LEGS)
+    short = replace(stamped, trained_for={k: v for k, v in stamped.trained_for.items() if k != "shoulder_m"})
+    with pytest.raises(NetworkFileError, match=r"leg L1 was trained for no shoulder position \(x, y\) "
+                                               r"\(the file does not say\)"):
+        network.check_trained_for(path, {"L1": short}, LEGS)
+    with pytest.raises(ValueError, match="the network is leg L1's"):
+        network.stamped(net, LEGS["R1"])
+    assert net.joint_range is not None
+    other = replace(net, joint_range=(net.joint_range[0], tuple(v + 0.1 for v in net.joint_range[1])))
+    with pytest.raises(ValueError, match="joint range"):
+        network.stamped(other, LEGS["L1"])
 
 
 def test_analytic_pseudoinverse_equals_finite_differences() -> None:
@@ -151,7 +192,7 @@ def test_training_reduces_the_error_and_jjstar_is_near_identity(small_table: tab
 
 
 def test_ik_train_and_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                               monkeypatch: pytest.MonkeyPatch) -> None:
+                               monkeypatch: pytest.MonkeyPatch, own_cache: Path) -> None:
     # a tiny workspace so the whole command runs in seconds
     monkeypatch.setattr(tables, "HALF_XY_M", 0.03)
     monkeypatch.setattr(tables, "HALF_Z_M", 0.015)
@@ -164,6 +205,11 @@ def test_ik_train_and_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str
                  "--starts", "4", "--polish", "2", "--legs", "L1,R1", "--joint-weight", "0.5", "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["out"] == str(out) and s["legs"]["R1"] == {"mirrored_from": "L1"}
+    # the tables are cached in the user's cache folder, never beside the weights
+    assert Path(s["tables_cache"]).parent == own_cache / "robot3" / "ik" and Path(s["tables_cache"]).exists()
+    assert not list(tmp_path.glob("*.npz"))
+    for leg in ("L1", "R1"):  # each leg stamped with the leg model it was trained for, its own
+        assert network.load(out)[leg].trained_for == network.leg_record(LEGS[leg])
     meta = json.loads(out.read_text())["meta"]
     assert (meta["joint_weight"], meta["starts"], meta["polish"]) == (0.5, 4, 2)
     assert set(network.load(out)) == {"L1", "R1"}
@@ -175,6 +221,7 @@ def test_ik_train_and_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str
         assert isinstance(e[key], float) and np.isfinite(e[key])
     assert 0.0 <= e["posture_deviation_deg_median"] <= e["posture_deviation_deg_p95"]
     assert e["held_out_points"] > 0 and set(e["legs"]) == {"L1", "R1"}
+    assert Path(e["tables_cache"]).parent == own_cache / "robot3" / "ik" and not list(tmp_path.glob("*.npz"))
     # config key names the weights
     assert main(["ik", "eval", "--set", f"hlc.ik.weights={out}", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["median_error_mm"] == e["median_error_mm"]
@@ -185,7 +232,7 @@ def test_ik_train_and_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str
 
 
 def test_ik_eval_refuses_missing_and_bad_weights(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["ik", "eval", "--json"]) == 2
+    assert main(["ik", "eval", "--set", "hlc.ik.weights=", "--json"]) == 2  # (the packaged config has one)
     assert "hlc.ik.weights" in capsys.readouterr().err
     bad = tmp_path / "bad.json"
     bad.write_text('{"format": "robot3-ik-network", "version": 7}')

@@ -39,7 +39,7 @@ def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
                                    kinematics=LEGS[name].batch, true_iterations=10).net
         nets["R" + name[1:]] = nets[name].mirrored("R" + name[1:])
     path = tmp_path_factory.mktemp("ik") / "w.json"
-    network.save({n: nets[n] for n in LEGS}, path)
+    network.save({n: network.stamped(nets[n], LEGS[n]) for n in LEGS}, path)
     return path
 
 
@@ -98,7 +98,7 @@ def test_the_controller_takes_its_set_points_from_the_network_when_configured(we
 def test_the_network_runtime_is_validated_where_it_enters(tmp_path: Path,
                                                           capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(ConfigError, match=r"needs ik\.weights"):
-        load_config(None, ["hlc.ik.runtime=network"])
+        load_config(None, ["hlc.ik.runtime=network", "hlc.ik.weights="])  # (the packaged config has one)
     with pytest.raises(ConfigError, match=r"ik\.runtime must be one of tracker, network"):
         load_config(None, ["hlc.ik.runtime=mlp"])
     missing = tmp_path / "none.json"

@@ -2,16 +2,19 @@
 
 - `train [--out PATH] [--spacing-mm N] [--neurons-per-joint K] [--iterations N] [--starts N]
   [--polish N] [--jobs N]`: builds each leg's minimum strain energy table over its walking workspace
-  (`hlc.ik.tables`: standing foot +- 5.5 x 5.5 x 2.75 in, default 7.5 mm grid; cached next to
-  the weights as `<out>.tables-<spacing>mm.npz`), trains Eq. (55) on it (`hlc.ik.network`,
+  (`hlc.ik.tables`: standing foot +- 5.5 x 5.5 x 2.75 in, default 7.5 mm grid; cached in the
+  user's cache folder, see `cache_dir`), trains Eq. (55) on it (`hlc.ik.network`,
   Levenberg-Marquardt, seeded: `--starts` random starts scouted, the `--polish` cheapest
   trained fully, the least median foot error kept; `--jobs` legs side by side in worker
-  processes, `tools.ik_train_jobs`) with a progress bar on stderr, and writes
-  the weights to `--out` (default: the config's `hlc.ik.weights`, else `ik_weights.json` in
-  the current directory). Right legs whose joint range mirrors their left partner's get the
-  mirrored left network (identical by symmetry).
-- `eval [--weights PATH] [--json]`: the network of `--weights` (default `hlc.ik.weights`)
-  against the exact kinematics:
+  processes, `tools.ik_train_jobs`) with a progress bar on stderr, and writes the weights, each
+  leg stamped with the leg model it was trained for (`network.stamped`), to `--out` (default:
+  `default_out`: the config's `hlc.ik.weights`, except that the network shipped in the package
+  folder is never overwritten without `--out`: then `ik_weights.json` in the current
+  directory). Right legs whose joint range mirrors their left partner's get the mirrored left
+  network (identical by symmetry).
+- `eval [--weights PATH] [--json]`: the network of `--weights` (default `hlc.ik.weights`: the
+  shipped network with the packaged config), refused when trained for other legs than the
+  config's (`network.check_trained_for`), against the exact kinematics:
   `median_error_mm`, `max_error_mm`: |FK(net(x)) - x| over a held-out grid (spacing twice the
   training one, offset a quarter of it... see `HELD_OUT`) of reachable in-range points, all legs;
   `circle_max_z_error_mm` (worst |z error| on the seed's Figure 20 circle: 5 in radius, in the
@@ -20,12 +23,19 @@
   `jjstar_minus_i_median` / `_max`: the spectral norm of J(net(x)) J*(x) - I (Eq. 58) over
   the held-out grid; `posture_deviation_deg_median` / `_p95`: the largest joint's difference
   from the minimum strain energy posture (what the training's joint weight trades for foot
-  accuracy on a redundant leg).
+  accuracy on a redundant leg). The held-out tables are cached like the training ones.
+
+Table cache: `$XDG_CACHE_HOME/robot3/ik/` (default `~/.cache/robot3/ik/`), one .npz per kind,
+spacing and leg set, named by a digest of the legs' models and workspaces, so configs do not
+overwrite each other's tables; never next to the weights (the package folder may be read-only
+and the tables are megabytes), none with `--no-cache` or when the folder cannot be written.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import math
 import os
 import sys
@@ -59,7 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     tr = sub.add_parser("train", help="build the tables and train the network")
     tr.add_argument("--out", metavar="PATH", default=None,
-                    help=f"weights file (default: hlc.ik.weights, else ./{DEFAULT_WEIGHTS})")
+                    help="weights file (default: hlc.ik.weights when your config or --set names one; "
+                         f"./{DEFAULT_WEIGHTS} when it is the network shipped in the package folder, "
+                         "which only an explicit --out overwrites)")
     tr.add_argument("--spacing-mm", type=float, default=7.5, metavar="N",
                     help="training grid spacing (default 7.5 mm; the seed's was 2 in = 50.8 mm)")
     tr.add_argument("--neurons-per-joint", type=int, default=3, metavar="K",
@@ -89,6 +101,7 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     ev.add_argument("--weights", metavar="PATH", default=None, help="weights file (default: hlc.ik.weights)")
     ev.add_argument("--spacing-mm", type=float, default=None, metavar="N",
                     help="held-out grid spacing (default: twice the training spacing in the file)")
+    ev.add_argument("--no-cache", action="store_true", help="do not read or write the held-out table cache")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
     for p in (tr, ev):
         p.add_argument("--config", metavar="PATH", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
@@ -109,6 +122,52 @@ def _legs(cfg: Robot3Config, only: str | None) -> dict[str, Any]:
             raise UsageError(f"--legs: no leg {', '.join(bad)} in the config (have {', '.join(legs)})")
         legs = {n: legs[n] for n in names}
     return legs
+
+
+def default_out(cfg: Robot3Config) -> Path:
+    """Where `train` writes without `--out`: the config's `hlc.ik.weights`, unless that is the
+    network shipped in the package folder (the packaged config's default): overwriting it would
+    change the installed package's network behind the user's back, so then ./ik_weights.json."""
+    from hlc.ik.network import shipped_path
+
+    weights = cfg.hlc.ik.weights
+    if not weights or Path(weights).resolve() == shipped_path().resolve():
+        return Path(DEFAULT_WEIGHTS)
+    return Path(weights)
+
+
+def cache_dir() -> Path | None:
+    """The tables' cache folder, `$XDG_CACHE_HOME/robot3/ik` (default `~/.cache/robot3/ik`);
+    None (no cache) when it cannot be made or written: the tables are only a speed-up."""
+    base = os.environ.get("XDG_CACHE_HOME", "")
+    try:
+        root = Path(base) if Path(base).is_absolute() else Path.home() / ".cache"  # XDG: ignore relative
+    except (RuntimeError, KeyError):  # no home directory
+        return None
+    folder = root / "robot3" / "ik"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return folder if os.access(folder, os.W_OK) else None
+
+
+def table_cache(legs: dict[str, Any], kind: str, spacing_mm: float, offset: float) -> Path | None:
+    """The cache file of `legs`' tables (`kind` "train" or "heldout"): named by a digest of what
+    the tables depend on (each leg's model and workspace box, the grid), so another config's or
+    workspace's tables get another file rather than overwriting these."""
+    from hlc.ik import network, tables
+
+    folder = cache_dir()
+    if folder is None:
+        return None
+    key = {"spacing_mm": spacing_mm, "offset": offset, "legs": {
+        name: {"kinds": list(leg.kinds), "lower_rad": leg.lower.tolist(), "upper_rad": leg.upper.tolist(),
+               "record": {k: list(v) for k, v in network.leg_record(leg).items()},
+               "box": [list(tables.walking_box(leg).centre), list(tables.walking_box(leg).half)]}
+        for name, leg in legs.items()}}
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    return folder / f"{kind}-{spacing_mm:g}mm-{','.join(legs)}-{digest}.npz"
 
 
 def mirror_partner(legs: dict[str, Any], name: str) -> str | None:
@@ -150,12 +209,12 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
         raise UsageError(f"--polish must be 1..--starts ({args.starts})")
     if not 1 <= args.jobs <= 64:
         raise UsageError("--jobs must be 1..64")
-    out = Path(args.out or cfg.hlc.ik.weights or DEFAULT_WEIGHTS)
+    out = Path(args.out) if args.out else default_out(cfg)
     spacing = args.spacing_mm / 1e3
     legs = _legs(cfg, args.legs)
     start = time.perf_counter()
     own = {n: leg for n, leg in legs.items() if mirror_partner(legs, n) is None}
-    cache = None if args.no_cache else out.with_name(f"{out.stem}.tables-{args.spacing_mm:g}mm.npz")
+    cache = None if args.no_cache else table_cache(own, "train", args.spacing_mm, 0.0)
     bars: list[ProgressBar] = []
 
     def bar_for(label: str, unit: str) -> Any:
@@ -197,7 +256,8 @@ def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
             nets[name] = nets[partner].mirrored(name)
             per_leg[name] = {"mirrored_from": partner}
     train_s = time.perf_counter() - t1
-    ordered = {n: nets[n] for n in legs}
+    # each leg's record of the leg model it was trained for, refused where used if stale
+    ordered = {n: network.stamped(nets[n], legs[n]) for n in legs}
     meta = {"spacing_m": spacing, "neurons_per_joint": args.neurons_per_joint, "iterations": args.iterations,
             "seed": args.seed, "joint_weight": args.joint_weight, "starts": args.starts,
             "polish": args.polish, "median_rounds": MEDIAN_ROUNDS,
@@ -306,24 +366,22 @@ def _eval(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     legs = leg_models(cfg.robot)
     try:
         nets = network.load(path)
+        network.check_trained_for(path, nets, legs)  # its figures would be another leg's
     except network.NetworkFileError as exc:
         raise UsageError(str(exc)) from None
-    for n, net in nets.items():
-        if n in legs and net.kinds != legs[n].kinds:
-            raise UsageError(f"{path}: leg {n} has joints {net.kinds}, the config's are {legs[n].kinds}")
     spacing_mm = args.spacing_mm
     if spacing_mm is None:
-        import json
-
         meta = json.loads(Path(path).read_text()).get("meta", {})
         train_mm = float(meta.get("spacing_m", 0.0075)) * 1e3
         spacing_mm = HELD_OUT_SPACING_FACTOR * train_mm
     if not 2.0 <= spacing_mm <= 100.0:
         raise UsageError("--spacing-mm must be 2..100")
     start = time.perf_counter()
-    cache = Path(path).with_name(f"{Path(path).stem}.heldout-{spacing_mm:g}mm.npz")
+    held = {n: legs[n] for n in legs if n in nets}
+    cache = None if args.no_cache or not held else table_cache(held, "heldout", spacing_mm, HELD_OUT_OFFSET)
     out = evaluate(cfg, nets, spacing_mm / 1e3, table_cache=cache)
     out["weights"] = str(path)
+    out["tables_cache"] = None if cache is None else str(cache)
     out["wall_s"] = round(time.perf_counter() - start, 2)
     return out
 
@@ -336,7 +394,9 @@ def run(args: argparse.Namespace) -> int:
             emit_json(s)
         else:
             print(f"wrote {s['out']} (tables {s['table_s']} s, training {s['train_s']} s)")
-            print(f"  use it: hlc.ik.weights = \"{s['out']}\" (or --set hlc.ik.weights={s['out']})")
+            # a config file takes a relative path from its own folder: give it the absolute one
+            print(f"  use it: hlc.ik.weights = \"{Path(s['out']).absolute()}\" in a config file "
+                  f"(or --set hlc.ik.weights={s['out']})")
         return 0
     s = _eval(cfg, args)
     if args.json:

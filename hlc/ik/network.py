@@ -29,17 +29,21 @@ the median). `joint_weight` alone (`foot_weight = 0`) is the seed's pure joint-a
 
 File (`save` / `load`): JSON `{"format": "robot3-ik-network", "version": 1, "legs": {leg:
 {...}}, "meta": {...}}`, each leg with the joint range its table was built for (`lower_rad`,
-`upper_rad`; optional when reading); `load` checks every field (shapes, finiteness, the leg's
-joint kinds) and raises `NetworkFileError` naming the file and the problem. The config key `hlc.ik.weights`
-names the file ("" = none).
+`upper_rad`) and the rest of the leg model it was trained for (`trained_for`, see
+`leg_record`: link geometry, joint stiffnesses, ...; both optional when reading); `load`
+checks every field (shapes, finiteness, the leg's joint kinds) and raises `NetworkFileError`
+naming the file and the problem. Where a network is used (`robot3 ik eval`, the network
+run-time IK), `check_trained_for` refuses one whose record differs from the config's legs,
+naming the leg and the quantity. The config key `hlc.ik.weights` names the file ("" = none);
+the packaged config names `config/robot3_ik.json`, the network trained for it.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -47,6 +51,7 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:
+    from hlc.ik.strain_energy import LegModel
     from hlc.ik.tables import IKTable
 
 Array = npt.NDArray[np.float64]
@@ -54,6 +59,19 @@ FORMAT = "robot3-ik-network"
 VERSION = 1
 SEED_NEURONS_PER_JOINT = 3
 ROBUST_POINTS_PER_WEIGHT = 20  # the reweighted rounds need this many table points per weight
+# a recorded quantity matches the config's within this (m, rad; relative for the stiffnesses):
+# the file's JSON floats round-trip exactly, so only a real change of the leg exceeds it
+RECORD_TOL = 1e-9
+Record = Mapping[str, tuple[float, ...]]
+SHIPPED = "robot3_ik.json"  # the network trained for the packaged config, beside it
+
+
+def shipped_path() -> Path:
+    """The network shipped with the package, trained for the packaged `config/robot3.toml`
+    (whose `hlc.ik.weights` names it)."""
+    from config.loader import packaged_config_dir
+
+    return packaged_config_dir() / SHIPPED
 
 
 class NetworkFileError(ValueError):
@@ -75,8 +93,10 @@ class IKNetwork:
     out_centre: Array  # (N,) rad
     out_half: Array  # (N,) rad
     # the joint range the table was built for (rad), when the file says: a network trained for
-    # another range gives postures for that one (`network_ik` refuses it)
+    # another range gives postures for that one (`check_trained_for` refuses it where it is used)
     joint_range: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    # the rest of the leg model it was trained for (`leg_record`), when the file says
+    trained_for: Record | None = None
 
     @property
     def n(self) -> int:
@@ -120,6 +140,8 @@ class IKNetwork:
              "out_centre_rad": self.out_centre.tolist(), "out_half_rad": self.out_half.tolist()}
         if self.joint_range is not None:
             d["lower_rad"], d["upper_rad"] = list(self.joint_range[0]), list(self.joint_range[1])
+        if self.trained_for is not None:
+            d["trained_for"] = {key: list(v) for key, v in self.trained_for.items()}
         return d
 
     @classmethod
@@ -158,7 +180,7 @@ class IKNetwork:
                    w_out=arr("w_out", (n, hidden)),
                    in_centre=arr("in_centre_m", (3,)), in_half=arr("in_half_m", (3,), True),
                    out_centre=arr("out_centre_rad", (n,)), out_half=arr("out_half_rad", (n,), True),
-                   joint_range=joint_range)
+                   joint_range=joint_range, trained_for=_record_from(leg, d.get("trained_for")))
 
     def mirrored(self, leg: str) -> IKNetwork:
         """The network of the mirror-image leg (y -> -y; joint angles mean the same motion on
@@ -167,8 +189,149 @@ class IKNetwork:
         w_in[:, 1] *= -1.0
         c = self.in_centre.copy()
         c[1] *= -1.0
+        # the record is the other leg's (its shoulder is on the other side): `stamped` gives its own
         return IKNetwork(leg, self.kinds, w_in, self.w_out.copy(), c, self.in_half.copy(),
                          self.out_centre.copy(), self.out_half.copy(), self.joint_range)
+
+
+def _record_from(leg: str, d: Any) -> Record | None:
+    """The `trained_for` object of a file's leg, checked (None when the file has none)."""
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise ValueError(f"leg {leg}: 'trained_for' must be an object")
+    out: dict[str, tuple[float, ...]] = {}
+    for key, v in d.items():
+        if (not isinstance(v, list) or not v
+                or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
+            raise ValueError(f"leg {leg}: 'trained_for.{key}' must be a non-empty list of numbers")
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError(f"leg {leg}: 'trained_for.{key}' has non-finite values")
+        out[key] = tuple(float(x) for x in v)
+    return out
+
+
+# ---- what a network was trained for ----------------------------------------------------------
+# the quantities of `leg_record`, with the words and unit an error message names them by
+RECORD_LABELS = {
+    "shoulder_m": ("shoulder position (x, y)", "m"),
+    "link_lengths_m": ("link lengths (coxa, femur, tibia)", "m"),
+    "femur_offset_rad": ("femur offset", "rad"),
+    "stiffness_n_m_rad": ("joint stiffnesses", "N m/rad"),
+    "spring_rest_rad": ("springs' unloaded angles", "rad"),
+    "foot_at_midrange_m": ("foot position at the midrange posture", "m"),
+}
+
+
+# these follow from the joint range and the geometry: named only when neither differs (then
+# the code that computes them from those changed), so a message names the cause, not its echoes
+DERIVED = frozenset({"stiffness_n_m_rad", "spring_rest_rad", "foot_at_midrange_m"})
+
+
+def leg_record(leg: LegModel) -> dict[str, tuple[float, ...]]:
+    """Everything besides the joint kinds and range (recorded on their own) that a leg's table,
+    hence its network, depends on: the chain's geometry (`kinematics.geometry`, which
+    `kinematics.legs` builds the leg from), the joint stiffnesses and the springs' unloaded
+    angles whose strain energy the table's postures minimise (`strain_energy.LegModel`), and the
+    foot at the midrange posture, which also catches a change of the chain's formulas. Stored
+    in the file as `trained_for`; `check_trained_for` compares it with the config's legs."""
+    from kinematics.geometry import FEMUR_OFFSET_RAD, leg_geometry, side_of
+
+    g = leg_geometry(leg.name)
+    return {"shoulder_m": (g.shoulder_x_m, side_of(leg.name) * g.shoulder_y_m),
+            "link_lengths_m": (g.coxa_m, g.femur_m, g.tibia_m),
+            "femur_offset_rad": (FEMUR_OFFSET_RAD,),
+            "stiffness_n_m_rad": tuple(leg.k.tolist()),
+            "spring_rest_rad": tuple(leg.q_mr.tolist()),
+            "foot_at_midrange_m": tuple(leg.fk(leg.q_mr).tolist())}
+
+
+def stamped(net: IKNetwork, leg: LegModel) -> IKNetwork:
+    """`net` with the record of the leg model it was trained for (`leg_record`); the network's
+    joints and joint range must be the leg's (ValueError otherwise: it was trained for another)."""
+    if net.leg != leg.name or net.kinds != leg.kinds:
+        raise ValueError(f"leg {leg.name}: the network is leg {net.leg}'s with joints {net.kinds}, "
+                         f"expected leg {leg.name}'s {leg.kinds}")
+    if net.joint_range is None or not _same(net.joint_range[0], leg.lower) \
+            or not _same(net.joint_range[1], leg.upper):
+        raise ValueError(f"leg {leg.name}: the network's joint range {net.joint_range} is not the leg's "
+                         f"{leg.lower.tolist()}..{leg.upper.tolist()}")
+    return replace(net, trained_for=leg_record(leg))
+
+
+def _same(a: npt.ArrayLike, b: npt.ArrayLike, rtol: float = 0.0) -> bool:
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return x.shape == y.shape and bool(np.allclose(x, y, rtol=rtol, atol=RECORD_TOL))
+
+
+def _show(v: npt.ArrayLike, digits: int) -> str:
+    return "[" + ", ".join(f"{x:.{digits}g}" for x in np.asarray(v, dtype=np.float64).ravel()) + "]"
+
+
+def _shown(a: npt.ArrayLike, b: npt.ArrayLike) -> tuple[str, str]:
+    """Both values printed with enough digits that they read differently (5 when they are equal)."""
+    for digits in (5, 9, 17):
+        sa, sb = _show(a, digits), _show(b, digits)
+        if sa != sb:
+            return sa, sb
+    return _show(a, 5), _show(b, 5)
+
+
+def record_differences(net: IKNetwork, leg: LegModel) -> list[str] | None:
+    """What differs between the leg model `net` was trained for and `leg`, in words ("the link
+    lengths ... m, the config's are ... m"); empty when nothing does, None when the file does
+    not say (a file from before the record)."""
+    if net.joint_range is None or net.trained_for is None:
+        return None
+    out: list[str] = []
+    derived: list[str] = []
+    if not (_same(net.joint_range[0], leg.lower) and _same(net.joint_range[1], leg.upper)):
+        lo, clo = _shown(net.joint_range[0], leg.lower)
+        hi, chi = _shown(net.joint_range[1], leg.upper)
+        out.append(f"the joint range {lo}..{hi} rad, the config's is {clo}..{chi} rad")
+    for key, now in leg_record(leg).items():
+        words, unit = RECORD_LABELS[key]
+        was = net.trained_for.get(key)
+        if was is None:
+            out.append(f"no {words} (the file does not say)")
+        elif not _same(was, now, rtol=RECORD_TOL if key == "stiffness_n_m_rad" else 0.0):
+            a, b = _shown(was, now)
+            said = f"the {words} {a} {unit}, the config's are {b} {unit}"
+            (derived if key in DERIVED else out).append(said)
+    return out or derived
+
+
+def _retrain(path: Path) -> str:
+    """What to do about a stale file. The shipped network stays the packaged Robot 3's: a config
+    of other legs gets its own file rather than a retrained package file."""
+    if path.exists() and path.resolve() == shipped_path().resolve():
+        return ("it is the network shipped for the packaged Robot 3: train one for this config "
+                "(`robot3 ik train --out ik_weights.json`) and name it in hlc.ik.weights")
+    return f"retrain it (`robot3 ik train --out {path}`)"
+
+
+def check_trained_for(path: str | Path, nets: Mapping[str, IKNetwork], legs: Mapping[str, LegModel]) -> None:
+    """Refuse (NetworkFileError naming the file, the leg and what differs) a file whose networks
+    were trained for other legs than the config's: each of `legs` that the file has must have
+    the joints, the joint range and the `leg_record` it was trained for."""
+    retrain = _retrain(Path(path))
+    for name, leg in legs.items():
+        net = nets.get(name)
+        if net is None:
+            continue
+        if net.kinds != leg.kinds:
+            raise NetworkFileError(f"IK network file {path}: leg {name} has joints {net.kinds}, "
+                                   f"the config's are {leg.kinds}; {retrain}")
+        if net.joint_range is None:
+            raise NetworkFileError(f"IK network file {path}: leg {name} does not say which joint "
+                                   f"range it was trained for; {retrain}")
+        diff = record_differences(net, leg)
+        if diff is None:
+            raise NetworkFileError(f"IK network file {path}: leg {name} does not say which leg model "
+                                   f"(geometry, stiffnesses) it was trained for; {retrain}")
+        if diff:
+            raise NetworkFileError(f"IK network file {path}: leg {name} was trained for "
+                                   f"{'; '.join(diff)}; {retrain}")
 
 
 def save(nets: dict[str, IKNetwork], path: str | Path, meta: dict[str, Any] | None = None) -> None:
@@ -188,7 +351,7 @@ def load(path: str | Path, expect_kinds: dict[str, tuple[str, ...]] | None = Non
     try:
         doc = json.loads(p.read_text())
     except FileNotFoundError:
-        raise NetworkFileError(f"IK network file {p}: not found (run `robot3 ik train`)") from None
+        raise NetworkFileError(f"IK network file {p}: not found ({_where_from(p)})") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise NetworkFileError(f"IK network file {p}: cannot read: {exc}") from None
     except json.JSONDecodeError as exc:
@@ -215,6 +378,16 @@ def load(path: str | Path, expect_kinds: dict[str, tuple[str, ...]] | None = Non
                 raise NetworkFileError(f"IK network file {p}: leg {leg} has joints {out[leg].kinds}, "
                                        f"the config's are {tuple(kinds)}")
     return out
+
+
+def _where_from(missing: Path) -> str:
+    """What to do about a missing file. A copy of the packaged config names the shipped network
+    relative to its own folder, which does not have it: say where the shipped one is."""
+    shipped = shipped_path()
+    if missing.name == SHIPPED and shipped.is_file() and missing.resolve() != shipped.resolve():
+        return (f"the network for the packaged Robot 3 is {shipped}: copy it beside the config, "
+                "name it in hlc.ik.weights, or run `robot3 ik train`")
+    return "run `robot3 ik train`"
 
 
 # ---- training --------------------------------------------------------------------------------

@@ -4,7 +4,8 @@ The seed's robot took its joint set-points from the networks ("the neural-networ
 joint-space set-points for local position control loops", section 5.9): one evaluation of Eq.
 (55) per leg and period, no iteration, no state. `NetworkBodyIK` is that, behind the same
 interface as the exact tracker (`hlc.ik.tracker.BodyIK`), chosen by `hlc.ik.runtime =
-"network"` with `hlc.ik.weights` naming a `robot3 ik train` file:
+"network"` with `hlc.ik.weights` naming a `robot3 ik train` file (the packaged config's: the
+network shipped beside it, `config/robot3_ik.json`), refused when trained for other legs:
 
     q_l = clip(net_l(p_l), lower_l, upper_l)       every leg l, body-frame foot target p_l
 
@@ -26,7 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from config.schema import RobotConfig
-from hlc.ik.network import IKNetwork, NetworkFileError, load
+from hlc.ik.network import IKNetwork, check_trained_for, load
 from hlc.ik.strain_energy import LegModel, leg_models
 from hlc.ik.tracker import TrackResult
 
@@ -51,22 +52,13 @@ class NetworkBodyIK:
     @classmethod
     def for_robot(cls, robot: RobotConfig, weights: str, joint_index: Sequence[Sequence[int]],
                   q0: npt.ArrayLike) -> NetworkBodyIK:
-        """Reads and checks `weights` against the robot's legs: their joints and the joint range
-        each network was trained for (NetworkFileError naming the file and what differs)."""
+        """Reads and checks `weights` against the robot's legs: their joints, the joint range and
+        the rest of the leg model (geometry, stiffnesses: `network.leg_record`) each network was
+        trained for (NetworkFileError naming the file, the leg and what differs). Only here, so
+        the tracker runtime never reads the file."""
         models = leg_models(robot)
         nets = load(weights, expect_kinds={name: m.kinds for name, m in models.items()})
-        for name, m in models.items():
-            trained = nets[name].joint_range
-            if trained is None:
-                raise NetworkFileError(f"IK network file {weights}: leg {name} does not say which joint "
-                                       "range it was trained for; retrain it (robot3 ik train)")
-            if not (np.allclose(trained[0], m.lower, rtol=0.0, atol=1e-9)
-                    and np.allclose(trained[1], m.upper, rtol=0.0, atol=1e-9)):
-                raise NetworkFileError(
-                    f"IK network file {weights}: leg {name} was trained for the joint range "
-                    f"{[round(v, 4) for v in trained[0]]}..{[round(v, 4) for v in trained[1]]} rad, "
-                    f"the config's is {m.lower.round(4).tolist()}..{m.upper.round(4).tolist()}; "
-                    "retrain it (robot3 ik train)")
+        check_trained_for(weights, nets, models)
         return cls(models, nets, joint_index, q0)
 
     def reset(self, q: npt.ArrayLike) -> None:
