@@ -9,11 +9,9 @@ import pytest
 
 from config import load_config
 from llc.control.valve_curve import ValveCurves, eq21
-from sim_backend.calibration import TARGETS, calibrate
+from sim_backend.calibration import TARGETS
 from sim_backend.test_stand import ValveTestStand
 from tools.cli import main
-
-GRID = tuple(range(0, 101, 2))  # coarser than the command's 1 %: the tests stay quick
 
 
 def test_the_stand_gives_zero_shut_full_open_and_same_valves_same_curves() -> None:
@@ -59,29 +57,10 @@ def test_the_stand_refuses_a_wrong_duty_count() -> None:
         ValveTestStand(load_config()).run([0.0] * 47)
 
 
-def test_calibration_beats_eq21_on_spread_valves(tmp_path: Path) -> None:
-    cfg = load_config(None, ["sim.valve_variability=0.4"])
-    result = calibrate(cfg, GRID)
-    s = result.summary()
-    assert s["max_torque_error_pct_eq21"] > 40.0  # valves up to 40 % off, and the model is not Eq. (20)
-    # the 2 % grid; dithered through the LLC's quantiser (the check's default)
-    assert s["max_torque_error_pct_calibrated"] < 5.0
-    assert s["max_torque_error_pct_calibrated_no_dither"] < 8.0  # the command's 1 % grid gets ~5.3
-    assert s["median_torque_error_pct_calibrated"] < 4.0
-    assert len(s["per_valve"]) == 48 and s["targets"] == list(TARGETS)
-    # the curves are the measured ones, monotone, and round-trip through the LLC's file
-    path = tmp_path / "curves.json"
-    result.curves.save(path)
-    back = ValveCurves.load(path)
-    for k in (0, 17, 47):
-        table = back.curve(k)
-        assert table.force(50.0) == pytest.approx(result.curves.curve(k).force(50.0))
-        assert table.duty(0.5) == pytest.approx(result.curves.curve(k).duty(0.5))
-    assert eq21(0.5) != pytest.approx(back.curve(0).duty(0.5), abs=0.5)  # the table is not Eq. (21)
-
-
-def test_the_command_writes_the_tables_and_prints_the_contract_keys(
+def test_calibration_beats_eq21_on_spread_valves_and_the_command_writes_the_tables(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`robot3 calibrate valves` on valves 40 % apart: one run of the command (its 1 % grid),
+    judged from what it prints and what it writes."""
     out, png = tmp_path / "curves.json", tmp_path / "curves.png"
     assert main(["calibrate", "valves", "--out", str(out), "--plot", str(png), "--json",
                  "--set", "sim.valve_variability=0.4"]) == 0
@@ -90,13 +69,23 @@ def test_the_command_writes_the_tables_and_prints_the_contract_keys(
             "max_torque_error_pct_calibrated_no_dither", "max_torque_error_pct_resolution_limit"} <= set(s)
     assert s["duty_dither"] is True
     # issue 6: under 5 % with the LLC's duty dithering, where Eq. (21) is off by 40 % and more
+    # (valves up to 40 % off, and the model is not Eq. (20))
     assert s["max_torque_error_pct_eq21"] > 40.0
     assert s["max_torque_error_pct_calibrated"] < 5.0
+    assert s["median_torque_error_pct_calibrated"] < 4.0
     # without dithering the 1 % duty resolution is the floor (above 5 % at 0.3 F_max), and the
     # tables reach it
     assert s["max_torque_error_pct_calibrated_no_dither"] <= s["max_torque_error_pct_resolution_limit"] + 0.5
     assert s["max_torque_error_pct_calibrated"] < s["max_torque_error_pct_resolution_limit"]
-    assert ValveCurves.load(out).describe().count("table") == 48
+    assert len(s["per_valve"]) == 48 and s["targets"] == list(TARGETS)
+    # the file holds a measured table per valve, monotone, and not Eq. (21)
+    back = ValveCurves.load(out)
+    assert back.describe().count("table") == 48
+    for k in (0, 17, 47):
+        table = back.curve(k)
+        forces = [table.force(d) for d in range(0, 101, 5)]
+        assert forces == sorted(forces) and table.duty(table.force(50.0)) == pytest.approx(50.0, abs=1.0)
+    assert eq21(0.5) != pytest.approx(back.curve(0).duty(0.5), abs=0.5)
     assert png.stat().st_size > 20_000
 
 
