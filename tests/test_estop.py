@@ -7,7 +7,6 @@ hand-off under a real second thread."""
 from __future__ import annotations
 
 import json
-import os
 import random
 import signal
 import sys
@@ -176,8 +175,7 @@ def test_estop_engage_stops_every_valve_within_two_ticks_and_is_logged_and_repor
 
     def press(p: int) -> None:  # a person's `kill -USR1` at period 40
         if p == 40:
-            os.kill(os.getpid(), signal.SIGUSR1)
-            time.sleep(0.01)  # the handler runs in this (the main) thread, between bytecodes
+            signal.raise_signal(signal.SIGUSR1)  # the handler has run when this returns
 
     with pair.hlc.estop_on_signals():
         pair.run(40, press)
@@ -296,12 +294,10 @@ def test_sigusr1_and_sigusr2_ask_the_hlc_for_an_estop_engage_and_release() -> No
     hlc = pair.hlc
     before = signal.getsignal(signal.SIGUSR1), signal.getsignal(signal.SIGUSR2)
     with hlc.estop_on_signals():
-        os.kill(os.getpid(), signal.SIGUSR1)
-        time.sleep(0.01)
+        signal.raise_signal(signal.SIGUSR1)  # the handler has run when this returns (main thread)
         pair.run(5)
         assert [e for e, _ in hlc.estops] == [True] and pair.llc.estopped
-        os.kill(os.getpid(), signal.SIGUSR2)
-        time.sleep(0.01)
+        signal.raise_signal(signal.SIGUSR2)
         pair.run(20)
     assert (signal.getsignal(signal.SIGUSR1), signal.getsignal(signal.SIGUSR2)) == before
     assert [e for e, _ in hlc.estops] == [True, False] and not pair.llc.estopped

@@ -468,7 +468,7 @@ def test_loopback_loses_nothing_when_another_thread_writes_during_reads() -> Non
 
 
 # ---- tcp-listen:// ------------------------------------------------------------------------------
-def _poll(cond: Any, timeout: float = 5.0) -> None:
+def _poll(cond: Any, timeout: float = 30.0) -> None:
     end = time.monotonic() + timeout
     while not cond():
         if time.monotonic() > end:

@@ -143,7 +143,3 @@ class BodyIK:
             self.q[self.index[i]] = res.q
             results.append(res)
         return self.q.copy(), results
-
-    @property
-    def misses(self) -> int:
-        return sum(t.misses for t in self.trackers)
