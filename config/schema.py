@@ -527,6 +527,9 @@ class LinkConfig:
     status_periods: int = 8  # LLC_STATUS every this many periods (10 Hz at 80 Hz PWM)
     auth_key_file: str = ""  # HMAC key for links that cross a network; "" = no authentication
     repair_single_bit: bool = True  # receivers put one-bit errors right from the CRC syndrome
+    # the LLC refuses FOOT_FORCES and JOINT_SETPOINTS computed from a sensor frame more than this
+    # many periods before the period that takes them (protocol/freshness.py); 1 = a loop that keeps up
+    max_command_age_periods: int = 3
 
     def __post_init__(self) -> None:
         _require(1200 <= self.baud <= 12_000_000, f"link.baud must be 1200..12000000, got {self.baud}")
@@ -537,6 +540,8 @@ class LinkConfig:
         _require(1 <= self.retransmit_periods <= 1000, "link.retransmit_periods must be 1..1000")
         _require(0 <= self.max_retries <= 100, "link.max_retries must be 0..100")
         _require(1 <= self.status_periods <= 10_000, "link.status_periods must be 1..10000")
+        _require(1 <= self.max_command_age_periods <= 255,
+                 "link.max_command_age_periods must be 1..255 (the reference is one byte)")
         _require(bool(self.port), "link.port must not be empty")
 
 

@@ -55,6 +55,7 @@ from llc.control.valve_curve import ATTACHMENT_NAME as CURVES_ATTACHMENT
 from llc.control.valve_curve import ValveCurves
 from llc.frames import FrameQueue, FrameRecord
 from llc.laws import OpenLoopDuty
+from llc.loop_latency import LoopLatency
 from llc.params import LlcParams
 from llc.rtclock import RealTimeClock
 from llc.rtsetup import RealtimeSetup, StepResult
@@ -62,6 +63,7 @@ from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
 from protocol import catalog as cat
 from protocol.codec import Frame
+from protocol.freshness import SENSOR_DEPENDENT
 from protocol.session import Identity, LinkState, LlcSession
 from protocol.tap import TappedReceiver, wire_header
 from protocol.transport import Transport
@@ -230,6 +232,8 @@ class LlcLink:
         self.overrun_count: Callable[[], int] = lambda: self.loop.histogram.overruns
         self._last_drops = 0
         self._last_state = self.session.state
+        self.latency = LoopLatency(cfg.llc.tick_hz, self.n, tap.slot)
+        self._latency_seen: dict[type, object] = {}  # the command last measured, by type
 
     # ---- thread control -------------------------------------------------------------
     def stop(self) -> None:
@@ -264,7 +268,9 @@ class LlcLink:
                 self.period = current
                 boundary = self.clock.deadline_ns(current * self.n)
             self.step_late_max_ns = max(self.step_late_max_ns, now - boundary)
-            self.step_period(self.period)
+            # the first tick that starts after now: the one that can see what this step publishes
+            take_tick = -(-(now - self.clock.t0_ns) * self.clock.tick_hz // 1_000_000_000)
+            self.step_period(self.period, max(take_tick, self.period * self.n))
             self.period += 1
         self.writer.flush()
         if self.log is not None:
@@ -333,7 +339,10 @@ class LlcLink:
                 self.sensor_frames_in_session += 1
 
     # ---- the period boundary ----------------------------------------------------------
-    def step_period(self, period: int) -> None:
+    def step_period(self, period: int, take_tick: int | None = None) -> None:
+        """The period boundary: take the command frames, supervise, answer, publish.
+        `take_tick`: the first tick that can see what this step publishes (the boundary's,
+        period · N, on a virtual clock; later when the link thread steps late)."""
         received, self._inbox = self._inbox, []
         window = self.cfg.link.credit_window
         if len(received) > window:
@@ -344,11 +353,25 @@ class LlcLink:
             seq, credit, ack = self.session.header()
             self._send(self.codec.encode(self._status(period), seq, credit, ack))
             self.status_sent += 1
+        self._measure_latency(period, period * self.n if take_tick is None else take_tick)
         self._guard_overruns(period)
         self._publish()
         self.periods_stepped += 1
         if self.log is not None:
             self._log_period(period)
+
+    def _measure_latency(self, period: int, take_tick: int) -> None:
+        """One loop-latency sample for a period that took a new sensor-dependent command: of
+        the freshest sensor frame among those it took."""
+        session, newest = self.session, None
+        for kind in SENSOR_DEPENDENT:
+            message = session.commanded.get(kind)
+            if message is not None and message is not self._latency_seen.get(kind):
+                self._latency_seen[kind] = message
+                frame = session.computed_from[kind]
+                newest = frame if newest is None else max(newest, frame)
+        if newest is not None:
+            self.latency.taken(take_tick, period, newest)
 
     def _guard_overruns(self, period: int) -> None:
         """`llc.overrun_limit`: over the last second (a ring of per-period overrun counts),
@@ -418,6 +441,8 @@ class LlcLink:
                          **self.writer.counters()},
                 "log_dropped": self.log.sink.dropped,
                 "estop": self.estopped,
+                "loop_latency_ms": self.latency.ms(self.latency.last_ticks),
+                "command_age": self.latency.last_age,
                 # the whole lateness histogram once a second (it costs ~0.1 ms of the GIL)
                 **({"late_histogram": {"edges_us": list(LATE_EDGES_US),
                                        "counts": hist.bucket_counts(LATE_EDGES_US)}}
@@ -850,6 +875,8 @@ class LlcDaemon:
             "periods_skipped": link.periods_skipped,
             "step_late_max_us": round(link.step_late_max_ns / 1000.0, 1),
             "credit_exceeded": link.credit_exceeded,
+            "stale_commands": session.counters.stale_commands,
+            **link.latency.summary(),
             "link": dataclasses.asdict(session.counters),
             "decoder": self.link.receiver.counters(),  # with the authentication counters when on
             "writer": link.writer.counters(),

@@ -135,6 +135,14 @@ LLC_STATUS_SCHEMA["properties"]["late_histogram"] = {
     "[e0, e1), ... [e_last, inf) for edges_us (counts has one more entry than edges_us)"}
 LLC_STATUS_SCHEMA["properties"]["estop"] = {  # not required: logs from before ESTOP lack it
     "type": "boolean", "description": "ESTOP engaged by the HLC (latched until released)"}
+# not required: logs from before the sensor reference lack them
+LLC_STATUS_SCHEMA["properties"]["loop_latency_ms"] = {
+    "type": ["number", "null"], "description": "the newest loop latency: from the tick that sampled a "
+    "sensor frame's last channel to the tick at which the LLC took a command computed from it (null: "
+    "none taken yet)"}
+LLC_STATUS_SCHEMA["properties"]["command_age"] = {
+    "type": ["integer", "null"], "description": "that command's age: the period taking it minus the "
+    "sensor frame's period (1 when the loop keeps up)"}
 HLC_STATE_SCHEMA = _object("robot3.HlcState", {
     "period": ("integer", "HLC period index"),
     "scenario": ("string", ""),

@@ -114,10 +114,21 @@ def _frame_section() -> list[str]:
         f"- **version** (2 bits): `PROTOCOL_VERSION` = {cat.PROTOCOL_VERSION}.",
         "- **message type id** (6 bits, 0..63): see the message table; 0 is never assigned.",
         "- **sequence number**: per direction, mod 256, assigned by the session layer to every frame.",
-        "- **credit** (4 bits, 0..15): command slots the sender's receiver has free (the LLC "
-        "advertises; the HLC never sends more command frames than the newest credit allows).",
-        "- **ack** (4 bits, 0..15): the low 4 bits of the last transaction id the sender has processed.",
-        "", "The codec carries credit and ack as two integers and refuses values outside 0..15.", "",
+        "- **byte 2, uplink (LLC to HLC)**: **credit** (high 4 bits, 0..15), the command slots the "
+        "LLC's receiver has free (the HLC never sends more command frames than the newest credit "
+        "allows), and **ack** (low 4 bits), the low 4 bits of the last transaction id the LLC has "
+        "processed.",
+        "- **byte 2, downlink (HLC to LLC)**: the **sensor reference** (8 bits): the PWM period, mod "
+        "256, of the newest sensor frame the HLC had taken in when it set this frame's command "
+        "(the frame's first tick // ticks per period; `protocol/freshness.py`). The LLC takes a "
+        "FOOT_FORCES or JOINT_SETPOINTS only when the period taking it minus that frame's period (the "
+        "command's *age*: 1 when the loop keeps up) is at most `link.max_command_age_periods` "
+        "(default 3); an older one is refused, counted as stale, and does not feed the watchdog. "
+        "The LLC's loop latency, from the tick that sampled the frame's last channel to the tick "
+        "that takes the command, comes from the same byte. Carrying it in the header costs no "
+        "byte: the downlink keeps its 40 % free.",
+        "", "The codec carries byte 2 as two 4-bit integers (credit and ack; the downlink's reference "
+        "as its high and low nibble) and refuses values outside 0..15.", "",
     ]
 
 

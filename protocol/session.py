@@ -58,6 +58,7 @@ from typing import NamedTuple
 from config.schema import LinkConfig, Robot3Config
 from protocol import catalog as cat
 from protocol.codec import Frame, encode
+from protocol.freshness import SENSOR_DEPENDENT, command_age, join, sensor_ref, split
 
 StateMessage = cat.FootForces | cat.JointSetpoints | cat.DutyCycles
 TxnMessage = cat.Enable | cat.Gains | cat.ParamSet | cat.ParamGet | cat.Estop
@@ -99,6 +100,7 @@ class LinkCounters:
     txn_ok: int = 0
     txn_failed: int = 0  # refused by the LLC or out of retries (HLC)
     txn_duplicates: int = 0  # retransmitted txns answered again, not re-executed (LLC)
+    stale_commands: int = 0  # foot forces / set-points from a too old sensor frame: refused (LLC)
 
 
 @dataclass(frozen=True)
@@ -249,6 +251,9 @@ class LlcSession(_Side):
         super().__init__(cfg, identity, on_session)
         self._handler = handler
         self.commanded: dict[type, StateMessage] = {}  # newest value of each state message type
+        # the LLC period of the sensor frame each sensor-dependent command was computed from
+        self.computed_from: dict[type, int] = {}
+        self._n = identity.tick_hz // identity.pwm_hz  # ticks per period: the reference's unit
         self._last_txn: int | None = None
         self._last_reply: ReplyMessage | None = None
         self._last_valid = 0
@@ -318,6 +323,14 @@ class LlcSession(_Side):
             return
         if not self._rx.accept(frame.seq, self.counters):
             return
+        if isinstance(message, SENSOR_DEPENDENT):
+            # computed from which sensor frame: too old, and it neither drives a valve nor
+            # feeds the watchdog (an HLC that only sends stale commands lets the link go safe)
+            age = command_age(join(frame.credit, frame.ack), period, self._n)
+            if age > self.cfg.max_command_age_periods:
+                self.counters.stale_commands += 1
+                return
+            self.computed_from[type(message)] = period - age
         self._last_valid = period
         if isinstance(message, STATE_TYPES):
             self.commanded[type(message)] = message
@@ -338,6 +351,7 @@ class LlcSession(_Side):
 
     def _new_session(self) -> None:
         self.commanded.clear()
+        self.computed_from.clear()
         self._last_txn = None
         self._last_reply = None
 
@@ -372,9 +386,13 @@ class HlcSession(_Side):
                  on_session: Callable[[], None] | None = None) -> None:
         super().__init__(cfg, identity, on_session)
         self.pending_state: dict[type, StateMessage] = {}
+        self._pending_ref: dict[type, int] = {}  # the sensor reference each was set with
         self.transactions: list[Transaction] = []  # queued, oldest first; [0] may be in flight
         self.max_pending = max_pending
         self.last_sensor: cat.SensorFrame | None = None
+        # the newest sensor frame taken in, as the reference every downlink frame carries
+        self.sensor_ref = 0
+        self._n = identity.tick_hz // identity.pwm_hz
         self._credit = 0
         self._ack: int | None = None  # the LLC's newest ack field
         self._next_txn = 0
@@ -382,10 +400,17 @@ class HlcSession(_Side):
         self._last_hello = -(10**9)
 
     def set_state(self, message: StateMessage) -> None:
-        """Newest wins: replaces any value of the same type not yet sent."""
+        """Newest wins: replaces any value of the same type not yet sent. The value goes out
+        with the reference of the newest sensor frame taken in by now (`step`): the frame it
+        was computed from, when the caller steps the session before computing."""
         if not isinstance(message, STATE_TYPES):
             raise TypeError(f"{type(message).__name__} is not a latest-value state message")
         self.pending_state[type(message)] = message
+        self._pending_ref[type(message)] = self.sensor_ref
+
+    def _send_ref(self, message: cat.Message, ref: int) -> None:
+        """A downlink frame: its header's third byte is the sensor reference."""
+        self._send(message, *split(ref))
 
     def submit(self, message: TxnMessage, urgent: bool = False) -> Transaction:
         """Queue a transaction (its `txn` field is assigned here). Refused when the queue is
@@ -412,16 +437,28 @@ class HlcSession(_Side):
         return t
 
     def step(self, period: int, received: Received) -> list[Outgoing]:
+        """`take` the frames, then `emit`: for a caller that sets no state in between."""
+        self.take(period, received)
+        return self.emit(period)
+
+    def take(self, period: int, received: Received) -> None:
+        """Ingest the frames that arrived (the newest sensor frame, credit, acks, handshake)
+        and supervise the silence; the state set after this goes out with the newest sensor
+        frame's reference."""
         for frame, message in received:
             self._receive(period, frame, message)
         if self.state == LinkState.RUNNING and period - self._last_heard >= self.cfg.silence_periods:
             self.state = LinkState.LINK_LOST
             self.counters.link_lost += 1
             self._credit = 0
+
+    def emit(self, period: int) -> list[Outgoing]:
+        """The frames to send this period: HELLO without a session, else the head transaction,
+        the pending state as far as credit allows, or a heartbeat."""
         if self.state != LinkState.RUNNING:
             if period - self._last_hello >= self.cfg.hello_periods:
                 self._last_hello = period
-                self._send(self._hello())
+                self._send_ref(self._hello(), self.sensor_ref)
             return self._take()
         self._send_commands(period)
         return self._take()
@@ -454,15 +491,15 @@ class HlcSession(_Side):
             head.sends += 1
             head.last_sent = period
             self._credit -= 1
-            self._send(head.message)
+            self._send_ref(head.message, self.sensor_ref)
         for kind in list(self.pending_state):
             if self._credit <= 0:
                 break
             self._credit -= 1
-            self._send(self.pending_state.pop(kind))
+            self._send_ref(self.pending_state.pop(kind), self._pending_ref.pop(kind))
         if not self._out and self._credit > 0:
             self._credit -= 1
-            self._send(cat.Heartbeat(period=period & 0xFFFFFFFF, state=int(self.state)))
+            self._send_ref(cat.Heartbeat(period=period & 0xFFFFFFFF, state=int(self.state)), self.sensor_ref)
 
     def _receive(self, period: int, frame: Frame, message: cat.Message) -> None:
         self.counters.frames_in += 1
@@ -482,6 +519,7 @@ class HlcSession(_Side):
         self._ack = frame.ack
         if isinstance(message, cat.SensorFrame):
             self.last_sensor = message
+            self.sensor_ref = sensor_ref(message.tick, self._n)
         elif isinstance(message, cat.Heartbeat) and message.state != LinkState.RUNNING:
             self.state = LinkState.WAITING  # the LLC has no session: open a new one now
             self.counters.link_lost += 1

@@ -38,7 +38,7 @@ IDS = {"HELLO": 1, "HEARTBEAT": 2, "TEXT": 3, "SENSOR_FRAME": 8, "LLC_STATUS": 9
 PAYLOADS = {"HELLO": 24, "HEARTBEAT": 5, "TEXT": 1, "SENSOR_FRAME": 67, "LLC_STATUS": 45,
             "FOOT_FORCES": 36, "JOINT_SETPOINTS": 36, "DUTY_CYCLES": 48, "ENABLE": 6, "GAINS": 12,
             "PARAM_SET": 7, "PARAM_GET": 3, "ESTOP": 2, "TXN_RESULT": 2, "PARAM_VALUE": 8}
-PINNED_SCHEMA_HASH = 0x7EFEE54F
+PINNED_SCHEMA_HASH = 0xCB627190  # protocol version 2: the downlink sensor reference
 
 
 # --- strategies from the field specs ------------------------------------------------------------

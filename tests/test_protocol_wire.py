@@ -148,25 +148,25 @@ def test_fast_cobs_decoder_agrees_with_the_general_one(encoded: bytes) -> None:
 # --- golden frames ----------------------------------------------------------------------------
 
 def test_golden_heartbeat() -> None:
-    # header: version 1, type 2 -> 0b01_000010 = 0x42; seq 5; credit 3, ack 9 -> 0x39
+    # header: version 2, type 2 -> 0b10_000010 = 0x82; seq 5; credit 3, ack 9 -> 0x39
     payload = bytes.fromhex("01020304") + b"\x02"  # period 0x01020304, state 2 (running)
     expected = ref_frame(2, payload, seq=5, credit=3, ack=9)
     msg = cat.Heartbeat(period=0x01020304, state=cat.STATE_RUNNING)
     assert encode(msg, seq=5, credit=3, ack=9) == expected
-    assert expected[1:4] == b"\x42\x05\x39"  # no zero in the header: COBS leaves it in place
+    assert expected[1:4] == b"\x82\x05\x39"  # no zero in the header: COBS leaves it in place
     frame = decode_frame(expected)
     assert frame == Frame(type_id=2, seq=5, credit=3, ack=9, payload=payload)
     assert decode_message(frame) == msg
 
 
 def test_golden_txn_result_with_zeros_everywhere() -> None:
-    # body 60 00 00 00 00 + CRC: the COBS codes point from zero to zero
-    body = b"\x60\x00\x00\x00\x00"
+    # body a0 00 00 00 00 + CRC (version 2, type 32): the COBS codes point from zero to zero
+    body = b"\xa0\x00\x00\x00\x00"
     crc = crc16_ccitt_false(cat.SCHEMA_HASH.to_bytes(4, "big"), crc16_ccitt_false(body))
     c1, c2 = crc >> 8, crc & 0xFF
     assert c1 and c2  # (true for this catalog's hash: the hand-stuffed bytes below rely on it)
-    # blocks [60] [] [] [] [c1 c2]: each code is the block length + 1
-    expected = bytes([0x02, 0x60, 0x01, 0x01, 0x01, 0x03, c1, c2, 0x00])
+    # blocks [a0] [] [] [] [c1 c2]: each code is the block length + 1
+    expected = bytes([0x02, 0xA0, 0x01, 0x01, 0x01, 0x03, c1, c2, 0x00])
     assert encode(cat.TxnResult(txn=0, status=cat.STATUS_OK), seq=0) == expected
 
 
@@ -191,6 +191,16 @@ def test_golden_foot_forces() -> None:
     wire = encode(cat.FootForces(force=tuple(forces)), seq=1)
     assert wire == ref_frame(16, bytes.fromhex(halves), seq=1)
     assert len(wire) == 43
+
+
+def test_golden_downlink_sensor_reference() -> None:
+    # a downlink frame's third header byte is the sensor reference (protocol/freshness.py):
+    # reference 0xA7 travels as the nibbles the uplink calls credit (0xA) and ack (0x7)
+    values = tuple(range(0, 4096, 171))[:24]
+    wire = encode(cat.JointSetpoints(position=values), seq=3, credit=0xA, ack=0x7)
+    assert wire == ref_frame(17, ref_u12(list(values)), seq=3, credit=0xA, ack=0x7)
+    frame = decode_frame(wire)
+    assert (frame.seq, frame.credit << 4 | frame.ack) == (3, 0xA7)
 
 
 def test_golden_duty_cycles_and_text() -> None:
@@ -279,8 +289,8 @@ def test_decode_frame_names_what_is_wrong() -> None:
     with pytest.raises(CobsError):
         decode_frame(b"\x09\x11\x22\x33\x44\x55\x66")
     with pytest.raises(VersionMismatch) as version:
-        decode_frame(ref_frame(2, bytes(5), version=2))
-    assert (version.value.expected, version.value.actual) == (1, 2)
+        decode_frame(ref_frame(2, bytes(5), version=1))  # a build from before the sensor reference
+    assert (version.value.expected, version.value.actual) == (2, 1)
     with pytest.raises(UnknownMessageType) as unknown:
         decode_message(decode_frame(ref_frame(63, b"")))
     assert unknown.value.type_id == 63
@@ -394,7 +404,7 @@ def test_seeded_long_fuzz_run_loses_only_touched_frames() -> None:
 
 def test_frames_with_a_valid_crc_that_are_not_ours_are_counted() -> None:
     good = sensor(1)
-    stream = (ref_frame(63, b"x") + ref_frame(2, bytes(5), version=2)
+    stream = (ref_frame(63, b"x") + ref_frame(2, bytes(5), version=1)
               + ref_frame(2, bytes(5), schema=0x12345678) + good)
     decoder = FrameDecoder()
     assert decoder.feed(stream) == [decode_frame(good)]

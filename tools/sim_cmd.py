@@ -482,6 +482,10 @@ def combine(args: argparse.Namespace, cfg: Robot3Config, duration: float, llc: d
                                           if in_session else None),
         **latency,
         "jitter_p99_us": hlc["jitter_p99_us"],
+        # sample to command, measured by the LLC (its ticks: no shared clock needed)
+        "loop_latency_p50_ms": llc.get("loop_latency_p50_ms"),
+        "loop_latency_p99_ms": llc.get("loop_latency_p99_ms"),
+        "stale_commands": llc.get("stale_commands"),
         "handshakes_llc": llc["handshakes"],
         "handshakes_hlc": hlc["handshakes"],
         "watchdog_trips": trips,

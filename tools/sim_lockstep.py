@@ -239,6 +239,8 @@ def summary(result: LockstepResult) -> dict[str, Any]:
         "watchdog_trips": llc.session.counters.link_lost,
         "hlc_link_lost": hlc.session.counters.link_lost,
         "duty_updates": llc.duty_updates,
+        "stale_commands": llc.session.counters.stale_commands,
+        **llc.latency.summary(),
         "transactions_ok": hlc.session.counters.txn_ok,
         "transactions_failed": hlc.session.counters.txn_failed,
         "law_runs": sched.counters.law_runs,
