@@ -7,7 +7,7 @@ the session's latest-value state, `HlcSession.step(period, frames)` runs, and wh
 is written (whole frames, never blocking: `protocol.writer.LinkWriter`).
 
 The timer is phase-locked to the LLC: a period is stepped as soon as its sensor frame has
-arrived (at most one step per half period), as `protocol.lockstep` steps the HLC at the
+arrived (at most one step per half period), as the lockstep timeline (`timeline.driver`) steps the HLC at the
 frame's arrival; without a frame (none yet, or one lost) the timer steps it 1.5 periods after
 the last step, then every period. Stepping right after the frame uses the freshest samples
 and the credit the frame just advertised; a free-running timer would drift against the
@@ -36,10 +36,11 @@ from types import FrameType
 from typing import TYPE_CHECKING, Any
 
 from config.schema import Robot3Config
+from hlc.node import HlcNode
 from hlc.scenarios import Scenario
 from protocol import catalog as cat
 from protocol.codec import Frame
-from protocol.session import HlcSession, Identity, LinkState, Transaction
+from protocol.session import LinkState, Transaction
 from protocol.tap import TappedReceiver, wire_header
 from protocol.transport import Transport
 from protocol.wire import Receiver, link_codec
@@ -131,9 +132,8 @@ class HlcDaemon:
         self.transport = transport
         self.scenario = scenario
         self.time_ns = time_ns
-        # each new session: the scenario submits again what the LLC forgot (ENABLE)
-        self.session = HlcSession(cfg.link, Identity.from_config(cfg, session_id),
-                                  on_session=lambda: scenario.on_session(self.session))
+        self.node = HlcNode(cfg, scenario, session_id)  # the per-period logic; this is its shell
+        self.session = self.node.session
         self.session_id = session_id
         self.codec = link_codec(cfg.link, cat.ROLE_HLC)  # plain, or authenticated with a key file
         self.receiver: Receiver = self.codec.receiver()
@@ -147,8 +147,6 @@ class HlcDaemon:
         self.sensors = SensorStats(cfg.llc.tick_hz, cfg.llc.ticks_per_period)
         self.periods = 0
         self.periods_skipped = 0
-        self.command_periods = 0  # periods in which the scenario's commands were set
-        self.first_command_period: int | None = None
         self.interrupted = False
         self.wall_s = 0.0
         self._stop = False
@@ -158,10 +156,27 @@ class HlcDaemon:
         # e-stop requests from signal handlers (True engage, False release), taken by `step`:
         # deque.append and popleft are atomic, so a request is never lost or half-seen
         self._estop_requests: deque[bool] = deque()
-        self.estops: list[tuple[bool, Transaction]] = []  # (engage, its txn) of every ESTOP, newest last
-        self.llc_faults = 0  # the newest LLC_STATUS's fault bits (catalog FAULT_BITS)
-        self.llc_faults_seen = 0  # every bit any LLC_STATUS of the run carried
         self._faults_logged = 0
+
+    @property
+    def estops(self) -> list[tuple[bool, Transaction]]:
+        return self.node.estops
+
+    @property
+    def llc_faults(self) -> int:
+        return self.node.llc_faults
+
+    @property
+    def llc_faults_seen(self) -> int:
+        return self.node.llc_faults_seen
+
+    @property
+    def command_periods(self) -> int:
+        return self.node.command_periods
+
+    @property
+    def first_command_period(self) -> int | None:
+        return self.node.first_command_period
 
     def request_stop(self) -> None:
         """End the loop at its next pass (from a signal handler or another thread); nothing
@@ -177,14 +192,10 @@ class HlcDaemon:
         submits the scenario's session transactions again (its ENABLE), as a new session
         would. Call it from the loop's thread (or between steps); a signal handler calls
         `request_estop`."""
-        t = self.session.submit(cat.Estop(txn=0, engage=cat.ESTOP_ENGAGE if engage else cat.ESTOP_RELEASE),
-                                urgent=True)
-        self.estops.append((engage, t))
+        t = self.node.estop(engage, reenable)
         if self.recorder is not None:
             self.recorder.event(self.log_time(), "error" if engage else "warning",
                                 f"e-stop {'engage' if engage else 'release'} sent to the LLC (txn {t.txn})")
-        if not engage and reenable:
-            self.scenario.on_session(self.session)
         return t
 
     def request_estop(self, engage: bool = True) -> None:
@@ -226,7 +237,7 @@ class HlcDaemon:
             fresh = self._sensor_pending and now - last_step >= period_ns // 2
             if fresh or now >= next_step:
                 if fresh:
-                    # Phase-locked to the sensor stream, as protocol.lockstep: step right after
+                    # Phase-locked to the sensor stream, as the lockstep timeline: step right after
                     # the frame (fresh data, and the credit it just advertised); the timer only
                     # covers a lost frame, half a period after the next one was due.
                     next_step = now + period_ns + period_ns // 2
@@ -262,27 +273,16 @@ class HlcDaemon:
                 if isinstance(message, cat.SensorFrame):
                     stats.arrived(message.tick, now)
                     self._sensor_pending = True
-                elif isinstance(message, cat.LlcStatus):
-                    self.llc_faults = message.faults
-                    self.llc_faults_seen |= message.faults
             self._inbox.extend(got)
 
     def step(self, period: int) -> None:
-        session = self.session
+        """One period of the node on the frames that arrived; write and log what it returns."""
         while self._estop_requests:  # first: before the scenario's commands of this period
             engage = self._estop_requests.popleft()
             self.estop(engage, reenable=not engage)
-        if session.state == LinkState.RUNNING:
-            if self.first_command_period is None:
-                self.first_command_period = period
-            last = session.last_sensor
-            sensor = last if isinstance(last, cat.SensorFrame) else None
-            for message in self.scenario.commands(period - self.first_command_period, sensor):
-                session.set_state(message)
-            self.command_periods += 1
         received, self._inbox = self._inbox, []
-        before = session.state
-        out = session.step(period, received)
+        before = self.session.state
+        out = self.node.step(period, received)
         rec = self.recorder
         for frame in out:
             wire = self.codec.encode(frame.message, frame.seq, frame.credit, frame.ack)

@@ -16,7 +16,6 @@ from typing import Protocol
 from config.schema import Robot3Config
 from llc.dutyfile import DutyRow
 from protocol import catalog as cat
-from protocol.lockstep import posture_commands
 from protocol.session import HlcSession
 
 Command = cat.FootForces | cat.JointSetpoints | cat.DutyCycles  # the latest-value state messages
@@ -36,6 +35,28 @@ class Scenario(Protocol):
         ...
 
 
+def posture_commands(period: int) -> list[Command]:
+    """The posture loop's traffic, without its controller: six feet's forces and every
+    joint's set-point, changing every period (a load pattern for the link's figures)."""
+    f = float(period % 50)
+    forces = tuple(f + i for i in range(3 * cat.FEET))
+    setpoints = tuple((period * 7 + 131 * j) % 4096 for j in range(cat.JOINTS))
+    return [cat.FootForces(force=forces), cat.JointSetpoints(position=setpoints)]
+
+
+class PostureLoad:
+    """`posture_commands` every period and nothing else (no ENABLE: the joints stay disabled,
+    no valve moves): the downlink of the posture loop, for `robot3 bench protocol`."""
+
+    name = "posture-load"
+
+    def on_session(self, session: HlcSession) -> None:
+        pass
+
+    def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Command]:
+        return posture_commands(period)
+
+
 def enable_all(session: HlcSession, joints: int, mode: int = cat.MODE_OPEN_LOOP) -> None:
     """Submit ENABLE of every joint; a full transaction queue (a long-dead link) is left as it is."""
     with contextlib.suppress(OverflowError):
@@ -46,7 +67,7 @@ class SweepScenario:
     """Open-loop duty sweep: every valve follows a triangle 0..100..0 % over `sweep_s`, each
     valve 1/V of a cycle after the one before: one DUTY_CYCLES (55 bytes, 38 % of the 144
     bytes a period 115200 bps carries downlink) every period. `posture=True` adds the posture
-    loop's FOOT_FORCES and JOINT_SETPOINTS (`protocol.lockstep.posture_commands`), which
+    loop's FOOT_FORCES and JOINT_SETPOINTS (`posture_commands`), which
     the LLC ignores in open-loop mode: 141 of 144 bytes, a load test of the downlink, not a
     way to run (a real posture loop sends no duties)."""
 
@@ -76,8 +97,7 @@ class SweepScenario:
     def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Command]:
         out: list[Command] = [cat.DutyCycles(duty=self.duty(period))]
         if self.posture:  # FOOT_FORCES and JOINT_SETPOINTS
-            out += [m for m in posture_commands(period, sensor)
-                    if isinstance(m, (cat.FootForces, cat.JointSetpoints))]
+            out += posture_commands(period)
         return out
 
 

@@ -47,6 +47,9 @@ class TickLoop:
         self.clock = clock
         self.histogram = LatencyHistogram(clock.tick_ns)
         self.next_tick = 0
+        # the tick the loop has begun, live (one store a tick): every tick after it has not begun,
+        # so sees what another thread publishes now (the link thread logs that as its take)
+        self.started_tick = -1
         self.stop_requested = False
 
     def request_stop(self) -> None:
@@ -76,6 +79,7 @@ class TickLoop:
         stopped = False
         while tick < end:
             record(clock.wait(tick))
+            self.started_tick = tick
             write(tick, sched.output)
             chans = channels(tick)
             if chans:

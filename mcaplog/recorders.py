@@ -174,6 +174,9 @@ class LlcRecorder(_Recorder):
     def status(self, time_ns: int, body: dict[str, Any]) -> None:
         self.json("/llc/status", time_ns, body)
 
+    def take(self, time_ns: int, period: int, tick: int, kind: str, frames: int) -> None:
+        self.json("/llc/takes", time_ns, {"period": period, "tick": tick, "kind": kind, "frames": frames})
+
 
 class HlcRecorder(_Recorder):
     process: Process = "hlc"

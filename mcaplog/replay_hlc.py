@@ -1,10 +1,11 @@
 """`robot3 replay RUN --into hlc`: feed a run's sensor stream to a fresh HLC, compare its decisions.
 
-A fresh `HlcDaemon` (the run's config, its scenario) gets the frames the recorded HLC
-received (`/hlc/link` direction 0, raw bytes) through a scripted port, on a virtual clock,
-and is stepped at each of the recorded steps, as the lockstep does (receive, `step(p)`,
-flush). What it writes is split into frames and compared, step by step, with what the
-recorded HLC sent (`/hlc/link` direction 1).
+A fresh HLC — the daemon's shell and node (`HlcDaemon`, `HlcNode`; the run's config, its
+scenario) — gets the frames the recorded HLC received (`/hlc/link` direction 0, raw bytes)
+through a scripted port, on the one timeline's virtual clock (`timeline.driver`), and is
+stepped at each of the recorded steps as the lockstep steps it (`Timeline.hlc_step`). What
+it writes is split into frames and compared, step by step, with what the recorded HLC sent
+(`/hlc/link` direction 1).
 
 Which step took a received frame: the HLC logs from one thread, in order, every frame it
 decoded, the frames each step sent, then that step's `/hlc/state`. So in the file, a state
@@ -115,28 +116,61 @@ class HlcComparison(FrameComparison):
         return {**out, "steps_before_start": self.steps_before_start}
 
 
+class HlcSchedule:
+    """The timeline's schedule of an HLC-only replay: each recorded step at its time, fed the
+    frames the recorded HLC had read before it (no LLC side: nothing else is asked)."""
+
+    def __init__(self, transport: ScriptedTransport) -> None:
+        self.transport = transport
+        self.step: HlcStep | None = None
+
+    def begin(self, period: int) -> None:
+        pass
+
+    def boundary(self, period: int) -> int | None:
+        return None
+
+    def feed(self, period: int, tick: int) -> None:
+        pass
+
+    def arrivals(self, period: int) -> list[int]:
+        return []
+
+    def hlc_wake(self, period: int) -> int | None:
+        return None
+
+    def hlc_compute_ns(self, period: int) -> int:
+        return 0
+
+    def hlc_feed(self, period: int) -> None:
+        if self.step is not None and self.step.received:
+            self.transport.feed(b"".join(self.step.received))
+
+    def hlc_wrote(self, period: int) -> None:
+        pass
+
+
 class HlcReplay:
-    """One fresh HLC fed a recording's steps (`step`)."""
+    """One fresh HLC — the daemon's shell and node — fed a recording's steps on the one
+    timeline (`step`)."""
 
     def __init__(self, rec: HlcRecording, scenario: Scenario) -> None:
         from hlc.daemon import HlcDaemon
         from llc.clock import VirtualTime
         from protocol.session import LOCKSTEP_HLC_SESSION_ID as HLC_SESSION_ID
+        from timeline.driver import Timeline
 
         self.rec = rec
         self.vt = VirtualTime()
         self.transport = ScriptedTransport("replay-hlc")
         sid = HLC_SESSION_ID if rec.session_id is None else rec.session_id
         self.hlc = HlcDaemon(rec.cfg, self.transport, scenario, session_id=sid, time_ns=self.vt)
+        self.schedule = HlcSchedule(self.transport)
+        self.timeline = Timeline(self.vt, self.schedule, hlc=self.hlc)
 
     def step(self, step: HlcStep) -> list[bytes]:
-        self.vt.now_ns = step.time_ns - self.rec.clock.time0_ns
-        if step.received:
-            self.transport.feed(b"".join(step.received))
-        hlc = self.hlc
-        hlc.receive()
-        hlc.step(step.period)
-        hlc.writer.flush()
+        self.schedule.step = step
+        self.timeline.hlc_step(step.period, step.time_ns - self.rec.clock.time0_ns)
         return self.transport.take_frames()
 
 

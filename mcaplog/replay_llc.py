@@ -3,40 +3,28 @@
 Two checks run side by side on the virtual clock, each a fresh scheduler on the run's own
 config fed the recorded analog samples (`llc.replay.ReplayHal`):
 
-- **link**: a fresh `LlcLink` gets the command frames the LLC received (`/llc/link`
-  direction 0, raw bytes, bad ones too, so the decoder sees what the recorded one saw)
-  through a scripted port, each at the period boundary that processed it. It steps exactly
-  as `tools.sim_lockstep.run_lockstep` does: receive, `step_period(p)`, N ticks, sensor frame.
-  Its law is the LLC daemon's own, built the same way from the run's resolved config
-  (`CommandedLaw.from_config`: open-loop joints, and the spring law with the config's valve
-  curves, moment arms and lead compensator for ENABLE's position modes, GAINS and
-  JOINT_SETPOINTS; PARAM_SET reaches it through the link as it did in the run), so a
-  position-mode run replays as exactly as an open-loop one.
+- **link**: a fresh LLC — the daemon's own link shell and node (`llc.daemon.LlcLink`,
+  `llc.node.LlcNode`) over its real-time core (`llc.core.LlcCore`: the law built from the run's
+  resolved config and valve curves) — run by the one period timeline (`timeline.driver`) with
+  the recording as its schedule (`RecordedSchedule`): each hand-off to the node the run logged
+  (`/llc/takes`: every period boundary and every arrival of command frames, with the tick from
+  which what it published was seen) is repeated at that tick, fed the command frames the run's
+  LLC read before it (`/llc/link` direction 0, raw bytes, bad ones too, so the decoder sees
+  what the recorded one saw). A position-mode run replays as exactly as an open-loop one.
 - **duties**: the scheduler alone, its law returning the duty `/llc/joints` says was
   commanded per joint and frame (`RecordedDuty`). It needs no link at all.
 
 Each replayed tick's valve mask is compared with `/llc/ticks`. A difference in both checks is
 the scheduler's (pulse scheme, slot table, HAL samples); one only in the link check is the
-link's or the session's (which frames, when, and what the session made of them). The link
-check also compares what the replayed LLC sent with `/llc/link` direction 1, period by period
+link's or the node's (which frames, when, and what the session made of them). The link check
+also compares what the replayed LLC sent with `/llc/link` direction 1, period by period
 (`FrameComparison`: sensor frames carry the fed samples, so this is where a wrong sample
-shows, the open-loop law never reads them). Only valve differences and commanded-duty
-differences count towards the exit status: a realtime run's LLC_STATUS reports its real
-lateness and its sensor frames leave when the tick thread allowed, which no virtual clock
-reproduces.
+shows; the open-loop law never reads them). Only valve differences and commanded-duty
+differences count towards the exit status: a real-time run's LLC_STATUS reports its real
+lateness, which no virtual clock reproduces.
 
-Which boundary took a frame. In a lockstep run frames are logged exactly at the boundary
-that took them: (t - time0) / period. In a realtime run the link thread logs a frame when it
-reads it, and it reads in two wake-ups a period: at the boundary, just before stepping it
-(those frames are logged a few hundred µs after the boundary, and that boundary took them),
-and around the sensor frame (those wait for the next boundary). "The first boundary at or
-after t" would hand the first kind one period late; a frame read within half the sensor
-slot's offset after a boundary is counted as that boundary's (`boundary_of`). Measured on a
-2 s realtime run: 2456 ticks differ with the plain rule, 34 with this one, in the frames
-where the tick thread started a joint's period before the link thread had published the new
-duties (a race of a few hundred µs this replay does not imitate). Stalls (late or skipped
-boundaries) are not imitated either; the duties check tells all of these from the
-scheduler's own differences (it was 0 on that run).
+Logs from before `/llc/takes` (no such topic): each period's frames are taken at its boundary,
+the boundary being found from the frames' log times (`boundary_of`), as replays did then.
 """
 
 from __future__ import annotations
@@ -58,8 +46,17 @@ Progress = Callable[[int, int | None], None]
 
 
 @dataclass
+class RecordedTake:
+    """One hand-off to the recorded LLC's node: at `tick`, the frames it read before it."""
+
+    tick: int
+    kind: str  # "boundary" or "arrival"
+    received: list[bytes]
+
+
+@dataclass
 class RecordedFrame:
-    """One scheduler frame of the recording and the command frames of its period boundary."""
+    """One scheduler frame of the recording and the hand-offs of its period."""
 
     period: int
     first_tick: int
@@ -67,9 +64,13 @@ class RecordedFrame:
     adc_channel: list[int]
     adc_raw: list[int]
     adc_tick: list[int]
-    received: list[bytes]
+    takes: list[RecordedTake]
     duty: list[int] | None  # by valve, as the scheduler records it (DISABLED = off); None: no record
     sent: list[bytes] = field(default_factory=list)  # what the LLC sent in this period
+
+    @property
+    def received(self) -> list[bytes]:
+        return [raw for take in self.takes for raw in take.received]
 
 
 @dataclass(frozen=True)
@@ -150,6 +151,29 @@ def boundary_of(t_ns: int, time0_ns: int, period_ns: int, grace_ns: int) -> int:
     return max(0, boundary if late <= grace_ns else boundary + 1)
 
 
+def recorded_takes(log: ProcessLog) -> tuple[dict[int, list[RecordedTake]], dict[int, list[bytes]]] | None:
+    """The hand-offs of each period and the frames sent in each (from its boundary to the
+    next), by the order the link thread logged them in; None for a log without `/llc/takes`."""
+    takes: dict[int, list[RecordedTake]] = {}
+    sent: dict[int, list[bytes]] = {}
+    read: list[bytes] = []
+    period = 0
+    seen = False
+    for topic, _, body in log.in_file_order({"/llc/link", "/llc/takes"}):
+        if topic == "/llc/takes":
+            seen = True
+            if body["kind"] == "boundary":
+                period = int(body["period"])
+            take = RecordedTake(int(body["tick"]), str(body["kind"]), read)
+            takes.setdefault(int(body["period"]), []).append(take)
+            read = []
+        elif body["direction"] == 0:
+            read.append(bytes(body["raw"]))
+        else:
+            sent.setdefault(period, []).append(bytes(body["raw"]))
+    return (takes, sent) if seen else None
+
+
 def recorded_frames(log: ProcessLog, cfg: Robot3Config, clock: RunClock,
                     grace_ns: int = 0) -> Iterator[RecordedFrame]:
     """The recording frame by frame, from tick 0; a gap in `/llc/ticks` is refused (its samples
@@ -158,7 +182,8 @@ def recorded_frames(log: ProcessLog, cfg: Robot3Config, clock: RunClock,
     period_ns = n * 1_000_000_000 // clock.tick_hz
     joints = iter(log.messages("/llc/joints"))
     pending_joint: tuple[int, dict[str, Any]] | None = next(joints, None)
-    link = iter(log.messages("/llc/link"))
+    by_take = recorded_takes(log)
+    link = iter(log.messages("/llc/link") if by_take is None else ())
     pending_link = next(link, None)
 
     def period_of(t_ns: int, direction: int) -> int:
@@ -179,6 +204,10 @@ def recorded_frames(log: ProcessLog, cfg: Robot3Config, clock: RunClock,
         while pending_link is not None and period_of(pending_link[0], pending_link[1]["direction"]) <= period:
             (received if pending_link[1]["direction"] == 0 else sent).append(bytes(pending_link[1]["raw"]))
             pending_link = next(link, None)
+        if by_take is None:
+            takes = [RecordedTake(first, "boundary", received)]
+        else:
+            takes, sent = by_take[0].get(period, []), by_take[1].get(period, [])
         while pending_joint is not None and pending_joint[1]["first_tick"] < first:
             pending_joint = next(joints, None)
         duty = None
@@ -188,7 +217,7 @@ def recorded_frames(log: ProcessLog, cfg: Robot3Config, clock: RunClock,
             for (ext, flex), e, f in zip(valves, body["duty_extensor"], body["duty_flexor"], strict=True):
                 duty[ext], duty[flex] = int(e), int(f)
         yield RecordedFrame(period, first, list(ticks["valve_mask"]), list(ticks["adc_channel"]),
-                            list(ticks["adc_raw"]), list(ticks["adc_tick"]), received, duty, sent)
+                            list(ticks["adc_raw"]), list(ticks["adc_tick"]), takes, duty, sent)
 
 
 class _Capture:
@@ -203,35 +232,80 @@ class _Capture:
         self.duty = list(rec.duty)
 
 
+class RecordedSchedule:
+    """The timeline's schedule from the recording: the period's hand-offs at their ticks, each
+    fed the frames the recorded LLC had read before it."""
+
+    def __init__(self, hal: ReplayHal, transport: ScriptedTransport) -> None:
+        self.hal, self.transport = hal, transport
+        self.frame: RecordedFrame | None = None
+        self.fed = 0
+
+    def begin(self, period: int) -> None:
+        frame = self.frame
+        assert frame is not None and frame.period == period
+        self.hal.load_frame(frame.first_tick, frame.adc_channel, frame.adc_raw, frame.adc_tick)
+
+    def _takes(self, kind: str) -> list[RecordedTake]:
+        assert self.frame is not None
+        return [t for t in self.frame.takes if t.kind == kind]
+
+    def boundary(self, period: int) -> int | None:
+        takes = self._takes("boundary")
+        return takes[0].tick if takes else None
+
+    def arrivals(self, period: int) -> list[int]:
+        return [t.tick for t in self._takes("arrival")]
+
+    def feed(self, period: int, tick: int) -> None:
+        assert self.frame is not None
+        for take in self.frame.takes:
+            if take.tick == tick and take.received:
+                self.transport.feed(b"".join(take.received))
+                self.fed += len(take.received)
+                take.received = []  # fed once, even where two takes share a tick
+
+    def hlc_wake(self, period: int) -> int | None:
+        return None
+
+    def hlc_compute_ns(self, period: int) -> int:
+        return 0
+
+    def hlc_feed(self, period: int) -> None:
+        pass
+
+    def hlc_wrote(self, period: int) -> None:
+        pass
+
+
 class LlcReplay:
     """Both checks' controllers, stepped one recorded frame at a time (`step`)."""
 
     def __init__(self, cfg: Robot3Config, clock: RunClock, curves: ValveCurves | None = None) -> None:
         from llc.clock import VirtualClock, VirtualTime
-        from llc.control.commanded import CommandedLaw
-        from llc.daemon import LlcLink, SensorTap
+        from llc.core import LlcCore
+        from llc.daemon import LlcLink
         from llc.rtclock import RealTimeClock
         from llc.runner import TickLoop
         from llc.scheduler import TickScheduler
         from protocol.session import LOCKSTEP_LLC_SESSION_ID as LLC_SESSION_ID
+        from timeline.driver import Timeline
 
         self.cfg = cfg
         self.n = cfg.llc.ticks_per_period
         self.tick_ns = 1_000_000_000 // clock.tick_hz
-        # as `llc.daemon` builds the LLC's law, on the valve curves the run used (its attachment)
-        self.law = CommandedLaw.from_config(cfg, curves)
-        self.scheduler = TickScheduler.from_config(cfg, self.law)
-        sampling = [s for s in range(self.n) if self.scheduler.channels(s)]
-        self.slot = max(sampling) if sampling else 0
-        self.tap = SensorTap(self.scheduler.raw, self.slot)
         self.hal = ReplayHal.from_config(cfg)
-        self.loop = TickLoop(self.scheduler, self.hal, VirtualClock(cfg.llc.tick_hz, clock.time0_ns),
-                             on_slot=(self.slot, self.tap))
+        # as `llc.daemon` builds the LLC, on the valve curves the run used (its attachment)
+        core = LlcCore.build(cfg, self.hal, VirtualClock(cfg.llc.tick_hz, clock.time0_ns), curves)
+        self.law, self.scheduler, self.loop, self.slot = core.law, core.scheduler, core.loop, core.sensor_slot
         self.vt = VirtualTime()
         self.transport = ScriptedTransport("replay-llc")
         # as in the lockstep: the link's own clock is read only by its thread loop, never run here
-        self.link = LlcLink(cfg, self.transport, self.law, self.tap, self.loop,
-                            RealTimeClock(cfg.llc.tick_hz), session_id=LLC_SESSION_ID, time_ns=self.vt)
+        self.link = LlcLink(cfg, self.transport, core, RealTimeClock(cfg.llc.tick_hz),
+                            session_id=LLC_SESSION_ID, time_ns=self.vt)
+        self.schedule = RecordedSchedule(self.hal, self.transport)
+        self._got, self._got_duty = _Capture(), _Capture()
+        self.timeline = Timeline(self.vt, self.schedule, llc=self.link, loop=self.loop, consume=self._got)
         self.duty_law = RecordedDuty(self.scheduler.valve_of_joint)
         self.duty_scheduler = TickScheduler.from_config(cfg, self.duty_law)
         self.duty_hal = ReplayHal.from_config(cfg)
@@ -240,33 +314,22 @@ class LlcReplay:
         self.link_check = Check("link")
         self.duty_check = Check("duties")
         self.frames_without_duties = 0
-        self.command_frames_fed = 0
         self.sent = FrameComparison()  # what the replayed LLC sent against what the run's did
-        self._got, self._got_duty = _Capture(), _Capture()
         self.hal.open(self.loop.clock)
         self.duty_hal.open(self.duty_loop.clock)
+
+    @property
+    def command_frames_fed(self) -> int:
+        return self.schedule.fed
 
     def close(self) -> None:
         self.hal.close()
         self.duty_hal.close()
 
     def step(self, frame: RecordedFrame) -> None:
-        p, n = frame.period, self.n
-        t0 = p * n * self.tick_ns
-        self.vt.now_ns = t0
-        if frame.received:
-            self.transport.feed(b"".join(frame.received))
-            self.command_frames_fed += len(frame.received)
-        link = self.link
-        link.receive()
-        link.step_period(p)
-        link.writer.flush()
-        self.hal.load_frame(frame.first_tick, frame.adc_channel, frame.adc_raw, frame.adc_tick)
-        self.loop.run(n, consume=self._got)
-        self.vt.now_ns = t0 + (self.slot + 1) * self.tick_ns
-        link.send_sensor_frames()
-        link.writer.flush()
-        self.sent.compare(p, frame.sent, self.transport.take_frames())
+        self.schedule.frame = frame
+        self.timeline.run_period(frame.period)
+        self.sent.compare(frame.period, frame.sent, self.transport.take_frames())
         self.link_check.compare(frame.first_tick, frame.masks, self._got.masks)
         if frame.duty is not None and self._got.duty != frame.duty:
             self.link_check.duty_frames_differing += 1
@@ -277,7 +340,7 @@ class LlcReplay:
         else:
             self.duty_law.set_frame(frame.duty)
         self.duty_hal.load_frame(frame.first_tick, frame.adc_channel, frame.adc_raw, frame.adc_tick)
-        self.duty_loop.run(n, consume=self._got_duty)
+        self.duty_loop.run(self.n, consume=self._got_duty)
         if frame.duty is not None:  # without the record this check has nothing to go on
             self.duty_check.compare(frame.first_tick, frame.masks, self._got_duty.masks)
             if self._got_duty.duty != frame.duty:

@@ -59,6 +59,14 @@ class ProcessLog:
         except (KeyError, ValueError) as exc:
             raise ReplayError(f"{self.files[0]}: robot3.clock record is incomplete ({exc})") from None
 
+    def in_file_order(self, topics: set[str]) -> Iterator[tuple[str, int, dict[str, Any]]]:
+        """(topic, log time, decoded body) of the messages of `topics`, in the order they were
+        written: one thread's records keep their order even where their times are equal."""
+        for f in self.files:
+            for m in iter_file(f):
+                if m.topic in topics:
+                    yield m.topic, m.log_time_ns, T.decode(T.BY_NAME[m.topic], m.data)
+
     def count(self, topic: str) -> int | None:
         """Messages of `topic` by the files' summaries (None when a file has none: cut short)."""
         from mcap.reader import make_reader

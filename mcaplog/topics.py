@@ -137,12 +137,20 @@ LLC_STATUS_SCHEMA["properties"]["estop"] = {  # not required: logs from before E
     "type": "boolean", "description": "ESTOP engaged by the HLC (latched until released)"}
 # not required: logs from before the sensor reference lack them
 LLC_STATUS_SCHEMA["properties"]["loop_latency_ms"] = {
-    "type": ["number", "null"], "description": "the newest loop latency: from the tick that sampled a "
-    "sensor frame's last channel to the tick at which the LLC took a command computed from it (null: "
-    "none taken yet)"}
+    "type": "number", "description": "the newest loop latency: from the tick that sampled a sensor "
+    "frame's last channel to the tick at which the LLC took a command computed from it (absent until "
+    "one is taken)"}
 LLC_STATUS_SCHEMA["properties"]["command_age"] = {
-    "type": ["integer", "null"], "description": "that command's age: the period taking it minus the "
+    "type": "integer", "description": "that command's age: the period taking it minus the "
     "sensor frame's period (1 when the loop keeps up)"}
+LLC_TAKE_SCHEMA = _object("robot3.LlcTake", {
+    "period": ("integer", "the LLC period it happened in"),
+    "tick": ("integer", "the first tick that could see what the node published then"),
+    "kind": ("string", "boundary (the period's boundary step) or arrival (command frames taken as "
+                       "they arrived, between boundaries)"),
+    "frames": ("integer", "command frames taken: those of /llc/link direction 0 logged since the "
+                          "previous take"),
+})
 HLC_STATE_SCHEMA = _object("robot3.HlcState", {
     "period": ("integer", "HLC period index"),
     "scenario": ("string", ""),
@@ -217,6 +225,9 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/llc/link", "llc", "every frame", "every frame the LLC sent or received", message=LINK_FRAME),
     Topic("/llc/status", "llc", "10 Hz", "scheduler lateness and overruns, counters, link counters",
           json_schema=LLC_STATUS_SCHEMA),
+    Topic("/llc/takes", "llc", "every hand-off to the node (two or three a period)",
+          "each period boundary and each arrival of command frames the LLC's node took, with its tick: "
+          "what `robot3 replay --into llc` re-runs", json_schema=LLC_TAKE_SCHEMA),
     _events("llc"),
     _stats("llc"),
     Topic("/hlc/link", "hlc", "every frame", "every frame the HLC sent or received", message=LINK_FRAME),

@@ -26,7 +26,7 @@ from typing import ClassVar, TypeVar
 from protocol.errors import CatalogError
 from protocol.fields import F16, F32, PCT, TEXT, U8, U12, U16, U32, U64, WIRE_KEY, FieldSpec, named, wire
 
-PROTOCOL_VERSION = 2  # the header's 2-bit version field; part of the schema hash (2: the downlink sensor reference)
+PROTOCOL_VERSION = 2  # the header's 2-bit version field, in the schema hash; 2: the sensor reference
 MAX_PAYLOAD = 200  # bytes; keeps a frame body <= 205 so COBS adds exactly one byte
 HEADER_SIZE = 3
 CRC_SIZE = 2

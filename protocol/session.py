@@ -285,8 +285,24 @@ class LlcSession(_Side):
         """Take the frames that arrived, supervise, and return what to send now besides the
         sensor frame (whose header comes from `header`). `queued`: frames already waiting
         in the receiver for the next step (they use up credit)."""
+        self.take(period, received)
+        self.supervise(period)
+        return self.emit(queued)
+
+    def take(self, period: int, received: Received) -> None:
+        """Take frames in during `period` (at its boundary or as they arrive): the handshake,
+        latest-value state, transactions (run by the handler; their answers wait for `emit`)."""
         for frame, message in received:
             self._receive(period, frame, message)
+
+    def emit(self, queued: int = 0) -> list[Outgoing]:
+        """What the session has to send now, each frame with the current credit and ack."""
+        credit, ack = self.credit(queued), self.ack
+        return [o._replace(credit=credit, ack=ack) for o in self._take()]
+
+    def supervise(self, period: int) -> None:
+        """The period boundary's checks: the watchdog, and without a session the heartbeat
+        that says so."""
         if self.state == LinkState.RUNNING and period - self._last_valid >= self.cfg.watchdog_periods:
             self.state = LinkState.LINK_LOST
             self.commanded.clear()
@@ -296,8 +312,6 @@ class LlcSession(_Side):
         if self.state != LinkState.RUNNING and period - self._last_hello >= self.cfg.hello_periods:
             self._last_hello = period  # no session: say so (the HLC opens one)
             self._send(cat.Heartbeat(period=period & 0xFFFFFFFF, state=int(self.state)))
-        credit, ack = self.credit(queued), self.ack
-        return [o._replace(credit=credit, ack=ack) for o in self._take()]
 
     def header(self, queued: int = 0) -> tuple[int, int, int]:
         """(seq, credit, ack) for a frame the shell sends itself (the sensor frame)."""

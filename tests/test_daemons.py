@@ -21,7 +21,7 @@ from hlc.daemon import HlcDaemon, SensorStats
 from hlc.scenarios import Command, OpenLoopScenario, SweepScenario, enable_all
 from llc.clock import VirtualClock
 from llc.control.commanded import CommandedLaw
-from llc.daemon import LlcDaemon, LlcLink, SensorTap
+from llc.daemon import LlcDaemon, SensorTap
 from llc.dutyfile import DutyRow
 from llc.laws import ConstantDuty, OpenLoopDuty
 from llc.runner import TickLoop
@@ -188,46 +188,48 @@ def test_the_llc_answers_enable_and_gains_and_refuses_what_belongs_to_later_issu
     try:
         daemon = LlcDaemon(cfg, a, NullHal.from_config(cfg))
         link = daemon.link
-        ok = link.transaction(cat.Enable(txn=1, joint_mask=0b101, mode=cat.MODE_OPEN_LOOP))
+        commands = link.node.commands  # the node's transaction handler (llc/commands.py)
+        ok = commands(cat.Enable(txn=1, joint_mask=0b101, mode=cat.MODE_OPEN_LOOP))
         assert isinstance(ok, cat.TxnResult) and ok.status == cat.STATUS_OK
-        assert link.open_loop[:3] == [True, False, True]
-        position = link.transaction(cat.Enable(txn=2, joint_mask=1, mode=cat.MODE_POSITION))
+        assert commands.open_loop[:3] == [True, False, True]
+        position = commands(cat.Enable(txn=2, joint_mask=1, mode=cat.MODE_POSITION))
         assert isinstance(position, cat.TxnResult) and position.status == cat.STATUS_OK
-        assert link.modes[:3] == [cat.MODE_POSITION, cat.MODE_DISABLED, cat.MODE_OPEN_LOOP]
-        gains = link.transaction(cat.Gains(txn=3, joint=0, stiffness=1.0, damping=0.0, feedforward=0.0))
+        assert commands.modes[:3] == [cat.MODE_POSITION, cat.MODE_DISABLED, cat.MODE_OPEN_LOOP]
+        gains = commands(cat.Gains(txn=3, joint=0, stiffness=1.0, damping=0.0, feedforward=0.0))
         assert isinstance(gains, cat.TxnResult) and gains.status == cat.STATUS_OK
-        assert link.gains[0] == (1.0, 0.0, 0.0) and link.gains[1] == (0.0, 0.0, 0.0)
-        everyone = link.transaction(cat.Gains(txn=4, joint=cat.JOINT_ALL, stiffness=2.0, damping=0.5,
+        assert commands.gains[0] == (1.0, 0.0, 0.0) and commands.gains[1] == (0.0, 0.0, 0.0)
+        everyone = commands(cat.Gains(txn=4, joint=cat.JOINT_ALL, stiffness=2.0, damping=0.5,
                                               feedforward=0.0))
-        assert isinstance(everyone, cat.TxnResult) and all(g == (2.0, 0.5, 0.0) for g in link.gains)
-        too_stiff = link.transaction(cat.Gains(txn=5, joint=0, stiffness=1e5, damping=0.0, feedforward=0.0))
+        assert isinstance(everyone, cat.TxnResult) and all(g == (2.0, 0.5, 0.0) for g in commands.gains)
+        too_stiff = commands(cat.Gains(txn=5, joint=0, stiffness=1e5, damping=0.0, feedforward=0.0))
         assert isinstance(too_stiff, cat.TxnResult) and too_stiff.status == cat.STATUS_OUT_OF_RANGE
-        param = link.transaction(cat.ParamSet(txn=6, param_id=1, value=0.0))
+        param = commands(cat.ParamSet(txn=6, param_id=1, value=0.0))
         assert isinstance(param, cat.TxnResult) and param.status == cat.STATUS_UNKNOWN_PARAM
         # the lead compensation and the coactivation, per joint (llc/params.py)
-        lead = link.transaction(cat.ParamSet(txn=9, param_id=0x0102, value=1.0))
+        lead = commands(cat.ParamSet(txn=9, param_id=0x0102, value=1.0))
         assert isinstance(lead, cat.TxnResult) and lead.status == cat.STATUS_OK
         assert isinstance(daemon.law, CommandedLaw) and daemon.law.lead is not None
         assert daemon.law.lead.enabled(2) and not daemon.law.lead.enabled(1)
-        read = link.transaction(cat.ParamGet(txn=10, param_id=0x0102))
+        read = commands(cat.ParamGet(txn=10, param_id=0x0102))
         assert isinstance(read, cat.ParamValue) and read.value == 1.0 and read.status == cat.STATUS_OK
-        coact = link.transaction(cat.ParamSet(txn=11, param_id=0x0205, value=25.0))
+        coact = commands(cat.ParamSet(txn=11, param_id=0x0205, value=25.0))
         assert isinstance(coact, cat.TxnResult) and coact.status == cat.STATUS_OK
         assert daemon.law.coactivation[5] == 25.0
         for bad in (cat.ParamSet(txn=12, param_id=0x0205, value=101.0),
                     cat.ParamSet(txn=13, param_id=0x0101, value=0.5)):
-            answer = link.transaction(bad)
+            answer = commands(bad)
             assert isinstance(answer, cat.TxnResult) and answer.status == cat.STATUS_OUT_OF_RANGE
         assert daemon.law.coactivation[5] == 25.0 and not daemon.law.lead.enabled(1)
-        beyond = link.transaction(cat.ParamGet(txn=14, param_id=0x0100 + 24))  # no joint 24
+        beyond = commands(cat.ParamGet(txn=14, param_id=0x0100 + 24))  # no joint 24
         assert isinstance(beyond, cat.ParamValue) and beyond.status == cat.STATUS_UNKNOWN_PARAM
         # with the bare open-loop law the position modes and GAINS are not there
+        from llc.commands import CommandHandler
         from llc.laws import OpenLoopDuty
 
-        bare = LlcLink(cfg, a, OpenLoopDuty.from_config(cfg), link.tap, link.loop, link.clock)
-        refused = bare.transaction(cat.Enable(txn=7, joint_mask=1, mode=cat.MODE_POSITION))
+        bare = CommandHandler(cfg, OpenLoopDuty.from_config(cfg), link.loop.scheduler)
+        refused = bare(cat.Enable(txn=7, joint_mask=1, mode=cat.MODE_POSITION))
         assert isinstance(refused, cat.TxnResult) and refused.status == cat.STATUS_UNSUPPORTED
-        no_gains = bare.transaction(cat.Gains(txn=8, joint=0, stiffness=1.0, damping=0.0, feedforward=0.0))
+        no_gains = bare(cat.Gains(txn=8, joint=0, stiffness=1.0, damping=0.0, feedforward=0.0))
         assert isinstance(no_gains, cat.TxnResult) and no_gains.status == cat.STATUS_UNSUPPORTED
     finally:
         a.close()
@@ -397,7 +399,7 @@ def test_sustained_overruns_make_the_llc_safe_and_refuse_sessions_until_it_recov
     hal = MaskLog(cfg)
     llc = LlcDaemon(cfg, llc_port, hal, session_id=0x11D)
     late = [0]  # the late ticks the guard sees (injected: this machine's own lateness varies)
-    llc.link.overrun_count = lambda: late[0]
+    llc.link.node.guard.overrun_count = lambda: late[0]
     results: list[dict[str, object]] = []
     llc_thread = threading.Thread(target=lambda: results.append(llc.run()), daemon=True)
     llc_thread.start()
@@ -420,7 +422,7 @@ def test_sustained_overruns_make_the_llc_safe_and_refuse_sessions_until_it_recov
 
         hog = threading.Thread(target=overrun, daemon=True)
         hog.start()
-        assert _until(lambda: llc.link.overrun_trips == 1)
+        assert _until(lambda: llc.link.node.overrun_trips == 1)
         assert _until(lambda: all(mask == 0 for _, mask in hal.masks[-ticks:]))  # safe, not stale duties
         assert llc.session.safe and llc.session.refuse_sessions is not None and limit == 0.5
         assert _until(lambda: llc.session.counters.hello_refused >= 1)  # the HLC tried again: refused
@@ -430,7 +432,7 @@ def test_sustained_overruns_make_the_llc_safe_and_refuse_sessions_until_it_recov
         assert _until(lambda: llc.session.refuse_sessions is None)
         assert _until(lambda: llc.session.counters.handshakes >= 2)
         assert _until(lambda: hal.energized(ext0, ticks) == 500)
-        assert llc.link.overrun_trips == 1
+        assert llc.link.node.overrun_trips == 1
     finally:
         stop.set()
         hlc.request_stop()

@@ -23,12 +23,11 @@ from hal.null import NullHal
 from hlc.daemon import HlcDaemon
 from hlc.scenarios import Command, enable_all
 from llc.clock import VirtualClock, VirtualTime
-from llc.control.commanded import CommandedLaw
-from llc.daemon import LlcLink, LlcLog, SensorTap, open_llc_log
+from llc.core import LlcCore
+from llc.daemon import LlcLink, LlcLog, open_llc_log
 from llc.frames import FrameRecord
 from llc.laws import ConstantDuty
 from llc.rtclock import RealTimeClock
-from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
 from mcaplog.reader import iter_run
 from protocol import catalog as cat
@@ -36,7 +35,8 @@ from protocol.codec import decode_frame, decode_message, encode, wire_size
 from protocol.emulator import EmulatedLine, LineConfig
 from protocol.errors import EncodeError
 from protocol.session import HlcSession, Identity
-from tools.sim_lockstep import LineEnd
+from timeline.driver import EmulatedSchedule, Timeline
+from timeline.line_ends import LineEnd
 
 CFG = load_config(None, ["llc.hal=null"])
 JOINTS = len(CFG.robot.joints)
@@ -86,37 +86,88 @@ class OpenLoopAll:
         return [cat.DutyCycles(duty=(DUTY,) * CFG.robot.valves)]
 
 
+class WatchedLink(LlcLink):
+    """The LLC's link shell, noting the tick of the hand-off that took the ESTOP engage and the
+    one at which the watchdog ended the session."""
+
+    taken_at: int | None = None
+    lost_at: int | None = None
+
+    def _note(self, tick: int, was_estopped: bool, was_safe: bool) -> None:
+        if self.estopped and not was_estopped:
+            self.taken_at = tick
+        if self.session.safe and not was_safe and self.lost_at is None:
+            self.lost_at = tick
+
+    def step_period(self, period: int, take_tick: int | None = None) -> None:
+        was = self.estopped, self.session.safe
+        super().step_period(period, take_tick)
+        self._note(period * self.n if take_tick is None else take_tick, *was)
+
+    def take_arrivals(self, period: int, take_tick: int) -> None:
+        was = self.estopped, self.session.safe
+        super().take_arrivals(period, take_tick)
+        self._note(take_tick, *was)
+
+
+class PairSchedule(EmulatedSchedule):
+    """The lockstep's schedule, with an HLC that can fall silent and a hook before its steps."""
+
+    def __init__(self, pair: Pair, tick_ns: int) -> None:
+        super().__init__(pair.up, pair.down, pair.vt, pair.n, tick_ns)
+        self.pair = pair
+
+    def hlc_wake(self, period: int) -> int | None:
+        return None if self.pair.hlc_silent else super().hlc_wake(period)
+
+    def hlc_feed(self, period: int) -> None:
+        self.pair.before_hlc(period)
+
+
 class Pair:
     """LLC link + scheduler + MaskLog and an HLC daemon over the emulated 115200 bps line on one
-    virtual clock: the timeline of `tools.sim_lockstep.run_lockstep`, with the HLC at hand."""
+    virtual clock: the one timeline of `tools.sim_lockstep.run_lockstep`, with the HLC at hand."""
 
     def __init__(self, cfg: Robot3Config = CFG, log_dir: Path | None = None) -> None:
         self.cfg = cfg
         self.vt = VirtualTime()
         self.up = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=1), label="uplink")
         self.down = EmulatedLine(LineConfig(baud=cfg.link.baud, seed=2), label="downlink")
-        self.law = CommandedLaw.from_config(cfg)
-        self.scheduler = TickScheduler.from_config(cfg, self.law)
-        self.n = self.scheduler.n
-        self.slot = max(s for s in range(self.n) if self.scheduler.channels(s))
-        self.tap = SensorTap(self.scheduler.raw, self.slot)
         self.hal = MaskLog(cfg)
         clock = VirtualClock(cfg.llc.tick_hz)
-        self.loop = TickLoop(self.scheduler, self.hal, clock, on_slot=(self.slot, self.tap))
+        core = LlcCore.build(cfg, self.hal, clock)
+        self.law, self.scheduler, self.loop = core.law, core.scheduler, core.loop
+        self.n = self.scheduler.n
         self.log: LlcLog | None = None
         if log_dir is not None:
             self.log = open_llc_log(log_dir, cfg, self.hal, None, "simulated", 0, blocking=True)
-        self.llc = LlcLink(cfg, LineEnd("llc", self.up, self.down, self.vt), self.law, self.tap, self.loop,
-                           RealTimeClock(cfg.llc.tick_hz), session_id=0x11C0FFEE, time_ns=self.vt,
-                           log=self.log)
-        self.hlc = self.new_hlc(0x41C0FFEE)
+        end = LineEnd("llc", self.up, self.down, self.vt)
+        self.llc = WatchedLink(cfg, end, core, RealTimeClock(cfg.llc.tick_hz),
+                               session_id=0x11C0FFEE, time_ns=self.vt, log=self.log)
+        self.hlc_silent = False
+        self.before_hlc: Callable[[int], None] = lambda p: None
+        self.timeline = Timeline(self.vt, PairSchedule(self, 1_000_000_000 // cfg.llc.tick_hz), llc=self.llc,
+                                 loop=self.loop, hlc=self.new_hlc(0x41C0FFEE), consume=self._frame)
         self.logged: dict[int, int] = {}  # tick -> the valve mask the frame records
-        self.taken_at: int | None = None  # the tick at which the LLC took the ESTOP engage
         self.period = 0
         self.hal.open(clock)
         clock.start()
         if self.log is not None:
             self.log.start(0, 0, "estop test")
+
+    @property
+    def hlc(self) -> HlcDaemon:
+        assert self.timeline.hlc is not None
+        return self.timeline.hlc
+
+    @hlc.setter
+    def hlc(self, hlc: HlcDaemon) -> None:
+        self.timeline.hlc = hlc
+
+    @property
+    def taken_at(self) -> int | None:
+        """The tick from which the LLC had taken the ESTOP engage (the first that could see it)."""
+        return self.llc.taken_at
 
     def new_hlc(self, session_id: int) -> HlcDaemon:
         """An HLC (a restarted one: a new session id, so a new HELLO) on the line's HLC end."""
@@ -129,31 +180,16 @@ class Pair:
         if self.log is not None:
             self.log.recorder.frame(rec)
 
-    def run(self, periods: int, before_hlc: Callable[[int], None] = lambda p: None) -> None:
-        tick_ns = 1_000_000_000 // self.cfg.llc.tick_hz
-        llc, hlc = self.llc, self.hlc
+    def run(self, periods: int, before_hlc: Callable[[int], None] = lambda p: None,
+            silent: bool = False) -> None:
+        """`periods` periods on the timeline; `silent`: the HLC does not step (its link goes quiet)."""
+        self.before_hlc, self.hlc_silent = before_hlc, silent
         for _ in range(periods):
-            p = self.period
-            t0 = p * self.n * tick_ns
-            self.vt.now_ns = t0
-            llc.receive()
-            was = llc.estopped
-            llc.step_period(p)  # the ESTOP frame is taken here, between ticks p*n-1 and p*n
-            if llc.estopped and not was:
-                self.taken_at = p * self.n
-            llc.writer.flush()
-            self.loop.run(self.n, consume=self._frame)
+            self.timeline.run_period(self.period)
             if self.log is not None:
                 self.log.drain(self.vt.now_ns)
-            self.vt.now_ns = t0 + (self.slot + 1) * tick_ns
-            llc.send_sensor_frames()
-            llc.writer.flush()
-            self.vt.now_ns = max(self.vt.now_ns, self.up.busy_until_ns())
-            hlc.receive()
-            before_hlc(p)
-            hlc.step(p)
-            hlc.writer.flush()
             self.period += 1
+        self.hlc_silent = False
 
     def masks_from(self, tick: int) -> tuple[list[int], list[int]]:
         """(written, logged) masks of every tick from `tick` on."""
@@ -187,13 +223,13 @@ def test_estop_engage_stops_every_valve_within_two_ticks_and_is_logged_and_repor
     assert all(m == cat.MODE_DISABLED for m in pair.llc.modes) and pair.law.safe
     [(engage, txn)] = pair.hlc.estops
     assert engage and txn.status == "ok"
-    assert pair.llc._status(pair.period).faults & cat.FAULT_ESTOP  # in LLC_STATUS while engaged
+    assert pair.llc.node._status_message(pair.period).faults & cat.FAULT_ESTOP  # in LLC_STATUS while engaged
     # release: re-armed, but every joint disabled until an ENABLE
     pair.hlc.estop(False)
     pair.run(20)
     assert not pair.llc.estopped and pair.scheduler.estop_tick is None
     assert all(m == cat.MODE_DISABLED for m in pair.llc.modes) and not any(pair.masks_from(pair.taken_at)[0])
-    assert not pair.llc._status(pair.period).faults & cat.FAULT_ESTOP
+    assert not pair.llc.node._status_message(pair.period).faults & cat.FAULT_ESTOP
     pair.finish()
     events = [json.loads(m.data) for m in iter_run(tmp_path / "run", topics=["/llc/events"])]
     said = [(e["level"], e["message"]) for e in events if "e-stop" in e["message"]]
@@ -251,18 +287,7 @@ def test_the_watchdog_still_makes_everything_safe_and_a_handshake_leaves_the_est
     pair.run(20)
     pair.hlc.estop(True)
     pair.run(10)
-    silent = pair.cfg.link.watchdog_periods + 5
-    tick_ns = 1_000_000_000 // pair.cfg.llc.tick_hz
-    for _ in range(silent):  # the LLC alone: the HLC is silent
-        p = pair.period
-        pair.vt.now_ns = p * pair.n * tick_ns
-        pair.llc.receive()
-        pair.llc.step_period(p)
-        pair.llc.writer.flush()
-        pair.loop.run(pair.n, consume=pair._frame)
-        pair.llc.send_sensor_frames()
-        pair.llc.writer.flush()
-        pair.period += 1
+    pair.run(pair.cfg.link.watchdog_periods + 5, silent=True)  # the LLC alone: the HLC is silent
     assert pair.llc.session.counters.link_lost == 1 and pair.llc.estopped
     pair.run(40)  # the old HLC hears the LLC has no session and opens a new one
     assert pair.llc.session.counters.handshakes >= 2 and pair.llc.estopped
@@ -374,21 +399,8 @@ def test_the_watchdog_de_energizes_every_valve_at_the_next_tick_and_a_new_sessio
     pair.run(20)
     written, _ = pair.masks_from(10 * pair.n)
     assert any(written)
-    silent = pair.cfg.link.watchdog_periods + 5
-    tick_ns = 1_000_000_000 // pair.cfg.llc.tick_hz
-    lost_at = None
-    for _ in range(silent):  # the HLC falls silent
-        p = pair.period
-        pair.vt.now_ns = p * pair.n * tick_ns
-        pair.llc.receive()
-        pair.llc.step_period(p)
-        if lost_at is None and pair.llc.session.safe:
-            lost_at = p * pair.n  # the boundary that took the watchdog's decision
-        pair.llc.writer.flush()
-        pair.loop.run(pair.n, consume=pair._frame)
-        pair.llc.send_sensor_frames()
-        pair.llc.writer.flush()
-        pair.period += 1
+    pair.run(pair.cfg.link.watchdog_periods + 5, silent=True)  # the HLC falls silent
+    lost_at = pair.llc.lost_at  # the boundary that took the watchdog's decision
     assert lost_at is not None and pair.llc.session.counters.link_lost == 1
     assert not any(pair.masks_from(lost_at)[0])  # from the very next tick on, nothing energized
     assert not any(pair.masks_from(lost_at)[1])

@@ -106,7 +106,7 @@ def test_foot_forces_over_the_link_move_the_joint_the_way_minus_j_transpose_f_sa
     for fz in (0.0, 30.0):
         # 3 s: settled (the plant's passive damping slows the joint)
         result = run_lockstep(CFG, ForcesOnL2(CFG, fz), 3.0, consume=lambda f: None)
-        assert result.llc.foot_force_updates >= 1 and result.llc.foot_forces_refused == 0
+        assert result.llc.node.foot_force_updates >= 1 and result.llc.node.foot_forces_refused == 0
         angles[fz] = float(result.hal.q[k])  # type: ignore[attr-defined]
     # an upward ground reaction on the foot asks the leg to push down: -J^T F on the femur
     # joint is negative (femur down, kinematics sign convention), so the joint ends lower

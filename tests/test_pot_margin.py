@@ -97,5 +97,5 @@ def test_a_joint_entering_position_mode_beyond_its_stop_holds_at_the_stop() -> N
     beyond = [jc.name for jc, q in zip(cfg.robot.joints, result.hal.q, strict=True)  # type: ignore[attr-defined]
               if not jc.min_rad <= q <= jc.max_rad]
     assert beyond  # the case happens: some joint lies past its stop
-    for jc, hold in zip(cfg.robot.joints, result.llc.hold, strict=True):
+    for jc, hold in zip(cfg.robot.joints, result.llc.node.commands.hold, strict=True):
         assert jc.min_rad <= hold <= jc.max_rad

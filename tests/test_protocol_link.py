@@ -1,4 +1,4 @@
-"""The posture loop over the emulated 115200 bps line (protocol/lockstep.py) and one-bit
+"""The posture loop over the emulated 115200 bps line (timeline/posture_loop.py) and one-bit
 repair (protocol/repair.py): the link figures that follow from the wire format, and the loop
 under a byte error rate of 1e-3."""
 
@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from config import load_config
 from protocol import catalog as cat
 from protocol.codec import FrameDecoder, encode
-from protocol.lockstep import bit_error_rate, run_posture_loop
 from protocol.repair import _competing_framing, syndromes
+from timeline.posture_loop import bit_error_rate, run_posture_loop
 from tools.cli import main
 
 BYTE_NS = 10 * 1_000_000_000 / 115_200  # 8N1
@@ -90,10 +90,10 @@ def test_the_posture_loop_fits_the_line_with_the_figures_the_format_implies() ->
     # uplink: a 74-byte sensor frame every period; a 52-byte LLC_STATUS every 8th once in a
     # session (49 of 50); the LLC's 12-byte "no session" HEARTBEAT at period 0; its 31-byte HELLO
     assert result.uplink_bytes == 400 * 74 + 49 * 52 + 12 + 31
-    # downlink: the HLC's HELLO (period 0; the LLC takes it at its period-2 boundary and its
-    # answer arrives in period 2), a 12-byte HEARTBEAT in period 2 (no commands were set
-    # before the session opened), then FOOT_FORCES + JOINT_SETPOINTS (43 + 43) every period
-    assert result.downlink_bytes == 31 + 12 + 397 * 86
+    # downlink: the HLC's HELLO (its step for frame 0; it lands in period 1, where the LLC takes
+    # it as it arrives and answers at once), then from its step for frame 1, which reads that
+    # answer, FOOT_FORCES + JOINT_SETPOINTS (43 + 43) every period
+    assert result.downlink_bytes == 31 + 399 * 86
     assert result.uplink_utilisation <= 0.60 and result.downlink_utilisation <= 0.60
     # latency on the wire: the tick after the last sample, then 74 bytes at 86.8 us
     wire = sorted(result.wire_latencies_ns)
@@ -101,6 +101,10 @@ def test_the_posture_loop_fits_the_line_with_the_figures_the_format_implies() ->
     assert wire[int(0.99 * len(wire))] <= 125_000 + 74 * BYTE_NS + 1
     assert result.llc.link_lost == result.hlc.link_lost == 0
     assert result.llc.handshakes == result.hlc.handshakes == 1
+    # each command computed from the frame of the period before the LLC took it: sample, 74
+    # bytes up, the HLC's 0.3 ms, 86 bytes down, then the next tick
+    assert result.loop_latency["command_ages"] == {"1": 398}
+    assert result.loop_latency["loop_latency_p99_ms"] <= (160 * BYTE_NS + 300_000 + 2 * 125_000) / 1e6
 
 
 def test_at_a_byte_error_rate_of_1e3_the_loop_keeps_running() -> None:

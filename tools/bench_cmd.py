@@ -49,7 +49,7 @@ def bench_sim(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str, Any]
         for i in range(repeats):
             result = run_lockstep(cfg, SweepScenario(cfg), seconds, consume=_discard, log_dir=base / f"r{i}")
             factors.append(result.ticks / cfg.llc.tick_hz / result.wall_s)
-            received, sent = result.hlc.sensors.received, result.llc.sensor_frames_sent
+            received, sent = result.hlc.sensors.received, result.llc.node.sensor_frames_sent
             bare = run_lockstep(cfg, SweepScenario(cfg), seconds, consume=_discard)
             plain.append(bare.ticks / cfg.llc.tick_hz / bare.wall_s)
     finally:

@@ -2,7 +2,7 @@
 
 - wire sizes of the sensor and foot-force frames (framing and CRC included);
 - each direction's utilisation and the sensor-frame latency of the full posture loop through
-  the emulated 115200 bps line (`protocol.lockstep`, virtual time: byte-exact);
+  the emulated 115200 bps line (`timeline.posture_loop`: the one timeline, virtual time, byte-exact);
 - decode throughput of sensor frames from a byte stream, beside pymavlink's parser on MAVLink
   v2 frames of nearly the same payload (DATA64: 66 payload bytes against our 67), same run;
 - a long seeded fuzz run through the decoder: nothing raises, every bad frame is counted.
@@ -19,7 +19,7 @@ from typing import Any
 from config import Robot3Config
 from protocol import catalog as cat
 from protocol.codec import FrameDecoder, encode, measure_decode_rate, wire_size
-from protocol.lockstep import bit_error_rate, run_posture_loop
+from timeline.posture_loop import bit_error_rate, run_posture_loop
 
 MAVLINK_PAYLOAD = 66  # DATA64: type u8, len u8, data[64]
 

@@ -212,6 +212,7 @@ def print_summary(s: dict[str, object]) -> None:
         f"  link: {s['sensor_frames_received']} of {s['sensor_frames_sent']} sensor frames received by "
         f"the HLC, handshakes {s['llc_handshakes']}, watchdog trips {s['watchdog_trips']}, "
         f"duty updates {s['duty_updates']}",
+        f"  loop latency (sample to command taken): {_loop_latency(s)}",
         f"  valves safe at end: {'yes' if s['valves_safe_at_end'] else 'NO'}",
     ]
     pose = s.get("body_pose_end")
@@ -231,6 +232,13 @@ def print_summary(s: dict[str, object]) -> None:
         lines.append(f"  scenario figures ({verdict}):")
         lines += [f"    {k}: {_short(v)}" for k, v in sorted(figures.items()) if k != "reached"]
     print("\n".join(lines))
+
+
+def _loop_latency(s: dict[str, object]) -> str:
+    p50, p99 = s.get("loop_latency_p50_ms"), s.get("loop_latency_p99_ms")
+    if not isinstance(p50, float | int) or not isinstance(p99, float | int):
+        return "no sensor-dependent command taken"
+    return f"p50 {p50:.2f} ms, p99 {p99:.2f} ms; stale commands refused {s.get('stale_commands', 0)}"
 
 
 def _short(value: object) -> str:
@@ -517,6 +525,7 @@ def print_two_process_summary(s: dict[str, Any]) -> None:
         f"{'' if fraction is None else f' ({100 * fraction:.1f} %)'}; "
         f"latency p50 {ms(s['latency_p50_ms'])} ms, p99 {ms(s['latency_p99_ms'])} ms; "
         f"transactions ok {s['txn_ok']}, failed {s['txn_failed']}",
+        f"  loop latency (sample to command taken, by the LLC): {_loop_latency(s)}",
         f"  valves safe at end: {'yes' if s['valves_safe_at_end'] else 'NO'}",
     ]))
     pose = s["llc"].get("body_pose_end") if isinstance(s.get("llc"), dict) else None

@@ -1,20 +1,11 @@
 """`robot3 sim --speed max|FACTOR`: LLC, HLC, link emulator and plant in lockstep, one process.
 
-The same cores as the two daemons — the LLC's scheduler, `OpenLoopDuty`, `SensorTap` and link
-logic (`llc.daemon.LlcLink`), the HLC's session and scenario (`hlc.daemon.HlcDaemon`) — joined
-by the emulated 115200 bps line (`protocol.emulator`) on one virtual clock, so a run is
-deterministic (same config, scenario and seeds: the same bytes on the wire and the same valve
-edges) and runs as fast as the work allows. Per PWM period p, t0 = p · period:
-
-- t0: the LLC takes the command frames delivered by then, steps its session, publishes the
-  commanded duties to the law, writes its answers and status;
-- ticks p·N … p·N + N − 1 run on the virtual clock (HAL plant in lockstep); the slot hook
-  captures the frame's counts after its last sample;
-- t0 + (last sampling slot + 1) · tick: the LLC writes the sensor frame;
-- when its last byte arrives: the HLC decodes, steps its scenario and session, writes.
-
-This is `protocol.lockstep`'s timeline with the real shells' logic, the scheduler and the
-plant in it; the daemons at real-time speed do the same on the wall clock.
+The daemons' own shells and nodes — the LLC's `LlcLink` and `LlcNode` over its real-time core
+(`llc.core.LlcCore`: law, scheduler, tap, tick loop), the HLC's `HlcDaemon` and `HlcNode` —
+joined by the emulated 115200 bps line (`protocol.emulator`) on one virtual clock and run by
+the one period timeline (`timeline.driver`), so a run is deterministic (same config, scenario
+and seeds: the same bytes on the wire and the same valve edges) and runs as fast as the work
+allows. The daemons at real-time speed run the same nodes on the wall clock.
 """
 
 from __future__ import annotations
@@ -32,8 +23,8 @@ from hal import Hal, create_hal
 from hlc.daemon import HlcDaemon
 from hlc.scenarios import Scenario
 from llc.clock import VirtualClock, VirtualTime
-from llc.control.commanded import CommandedLaw
-from llc.daemon import LlcLink, SensorTap, open_llc_log
+from llc.core import LlcCore
+from llc.daemon import LlcLink, open_llc_log
 from llc.frames import FrameRecord
 from llc.rtclock import RealTimeClock
 from llc.runner import TickLoop
@@ -43,27 +34,8 @@ from mcaplog.recorders import HlcRecorder, make_sink
 from protocol.emulator import EmulatedLine, LineConfig
 from protocol.session import LOCKSTEP_HLC_SESSION_ID as HLC_SESSION_ID
 from protocol.session import LOCKSTEP_LLC_SESSION_ID as LLC_SESSION_ID
-from protocol.transport import Buffer, Transport
-
-
-class LineEnd(Transport):
-    """One end of the emulated duplex line, at the lockstep's virtual time."""
-
-    def __init__(self, name: str, tx: EmulatedLine, rx: EmulatedLine, clock: VirtualTime) -> None:
-        super().__init__(name)
-        self.tx, self.rx, self.clock = tx, rx, clock
-        self._held = b""  # delivered but not yet read (reads are bounded by max_bytes)
-
-    def _write(self, data: Buffer) -> int:
-        return self.tx.write(self.clock.now_ns, bytes(data))
-
-    def _read(self, max_bytes: int) -> bytes:
-        held = self._held + self.rx.read(self.clock.now_ns)
-        self._held = held[max_bytes:]
-        return held[:max_bytes]
-
-    def _close(self) -> None:
-        pass
+from timeline.driver import EmulatedSchedule, Timeline
+from timeline.line_ends import LineEnd
 
 
 @dataclass
@@ -111,15 +83,11 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     down = EmulatedLine(LineConfig(baud=cfg.link.baud, bit_error_rate=ber, seed=2), label="downlink")
     llc_end, hlc_end = LineEnd("llc", up, down, vt), LineEnd("hlc", down, up, vt)
 
-    law = CommandedLaw.from_config(cfg)
-    scheduler = TickScheduler.from_config(cfg, law)
-    n = scheduler.n
-    sampling = [slot for slot in range(n) if scheduler.channels(slot)]
-    slot = max(sampling) if sampling else 0
-    tap = SensorTap(scheduler.raw, slot)
     clock = VirtualClock(cfg.llc.tick_hz)
     hal = create_hal(cfg.llc.hal, cfg)
-    loop = TickLoop(scheduler, hal, clock, on_slot=(slot, tap))
+    core = LlcCore.build(cfg, hal, clock)
+    law, scheduler, loop = core.law, core.scheduler, core.loop
+    n = scheduler.n
     llc_log = hlc_rec = None
     pinned = None
     if log_dir is not None or live_port is not None:
@@ -140,14 +108,15 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
         run_consume: Callable[[FrameRecord], None] = consume_and_log
     else:
         run_consume = consume
-    # LlcLink only reads its clock in its own thread loop, which a lockstep run never starts.
-    llc = LlcLink(cfg, llc_end, law, tap, loop, RealTimeClock(cfg.llc.tick_hz), session_id=LLC_SESSION_ID,
-                  time_ns=vt, log=llc_log)
+    # The link shell's own clock is read only by its thread loop, which a lockstep run never starts.
+    llc = LlcLink(cfg, llc_end, core, RealTimeClock(cfg.llc.tick_hz),
+                  session_id=LLC_SESSION_ID, time_ns=vt, log=llc_log)
     hlc = HlcDaemon(cfg, hlc_end, scenario, session_id=HLC_SESSION_ID, time_ns=vt, recorder=hlc_rec,
                     log_time=lambda: time0 + vt.now_ns)
-
     tick_ns = 1_000_000_000 // cfg.llc.tick_hz
-    period_ns = n * tick_ns
+    timeline = Timeline(vt, EmulatedSchedule(up, down, vt, n, tick_ns), llc=llc, loop=loop, hlc=hlc,
+                        consume=run_consume)
+
     periods = max(1, round(duration_s * cfg.llc.pwm_hz))
     wall0 = time.perf_counter()
     done = 0
@@ -160,21 +129,9 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
         for p in range(periods):
             if should_stop():
                 break
-            t0 = p * period_ns
-            vt.now_ns = t0
-            llc.receive()
-            llc.step_period(p)
-            llc.writer.flush()
-            loop.run(n, consume=run_consume)
+            timeline.run_period(p)
             if llc_log is not None:
                 llc_log.drain(time0 + vt.now_ns)
-            vt.now_ns = t0 + (slot + 1) * tick_ns
-            llc.send_sensor_frames()
-            llc.writer.flush()
-            vt.now_ns = max(vt.now_ns, up.busy_until_ns())  # the sensor frame's last byte is in
-            hlc.receive()
-            hlc.step(p)
-            hlc.writer.flush()
             if observe is not None:
                 observe(p, hal)
             done = p + 1
@@ -232,15 +189,16 @@ def summary(result: LockstepResult) -> dict[str, Any]:
         "realtime_factor": sim_s / result.wall_s if result.wall_s > 0 else None,
         "ticks": result.ticks,
         "periods": result.periods,
-        "sensor_frames_sent": llc.sensor_frames_sent,
+        "sensor_frames_sent": llc.node.sensor_frames_sent,
         "sensor_frames_received": hlc.sensors.received,
         "llc_handshakes": llc.session.counters.handshakes,
         "hlc_handshakes": hlc.session.counters.handshakes,
         "watchdog_trips": llc.session.counters.link_lost,
         "hlc_link_lost": hlc.session.counters.link_lost,
-        "duty_updates": llc.duty_updates,
+        "duty_updates": llc.node.duty_updates,
         "stale_commands": llc.session.counters.stale_commands,
-        **llc.latency.summary(),
+        "arrivals_taken": llc.node.arrivals_taken,
+        **llc.node.latency.summary(),
         "transactions_ok": hlc.session.counters.txn_ok,
         "transactions_failed": hlc.session.counters.txn_failed,
         "law_runs": sched.counters.law_runs,
@@ -251,7 +209,7 @@ def summary(result: LockstepResult) -> dict[str, Any]:
         # frames the receivers threw away (a CRC, COBS or header failure), at each end
         "llc_frames_rejected": _rejected(llc.receiver.counters()),
         "hlc_frames_rejected": _rejected(hlc.receiver.counters()),
-        "sensor_frames_lost": llc.sensor_frames_sent - hlc.sensors.received,
+        "sensor_frames_lost": llc.node.sensor_frames_sent - hlc.sensors.received,
         "valves_safe_at_end": result.valves_safe_at_end,
         **plant_summary(result.hal),
     }
