@@ -910,7 +910,7 @@ class AirwalkConfig:
     # integrator of gain 1 / (B_p + B)), so a rear leg is as quick as a front one
     bandwidth_rad_s: float = 10.0
     integral_per_s: float = 4.0  # K_i = this x K_j
-    ff_lead_s: float = 0.05  # the velocity feed-forward's lead (the valves' transport delay)
+    ff_lead_s: float = 0.0375  # the velocity feed-forward's lead (the valves' transport delay)
     # each joint's apparent pneumatic damping B_p, N m s/rad, in config joint order, measured in
     # air at this K, [hlc.joints] B and coactivation by `robot3 calibrate joints`; () = none
     pneumatic_damping_n_m_s: tuple[float, ...] = ()

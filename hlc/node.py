@@ -52,12 +52,16 @@ class HlcNode:
 
     def step(self, period: int, received: Sequence[tuple[Frame, cat.Message]]) -> list[Outgoing]:
         session = self.session
+        before = session.state
         session.take(period, received)  # ingest
         for _, message in received:
             if isinstance(message, cat.LlcStatus):
                 self.llc_faults = message.faults
                 self.llc_faults_seen |= message.faults
-        if session.state == LinkState.RUNNING:  # update, on the newest sensor frame
+        # update, on the newest sensor frame; not in the step that opens a session: its first
+        # frames (the scenario's ENABLE, or a heartbeat) go out at once, as the LLC's watchdog
+        # counts from its HELLO, and the behaviour's first step may be a long one
+        if session.state == LinkState.RUNNING and before == LinkState.RUNNING:
             if self.first_command_period is None:
                 self.first_command_period = period
             sensor = session.last_sensor

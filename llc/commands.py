@@ -29,8 +29,9 @@ def _quiet(level: str, text: str) -> None:
 
 class CommandHandler:
     def __init__(self, cfg: Robot3Config, law: OpenLoopDuty | CommandedLaw, scheduler: TickScheduler,
-                 events: Events = _quiet) -> None:
+                 events: Events = _quiet, before_publish: Callable[[], None] = lambda: None) -> None:
         self.cfg = cfg
+        self.before_publish = before_publish  # told before anything the tick reads changes
         self.law = law
         self.scheduler = scheduler
         self.events = events
@@ -88,6 +89,7 @@ class CommandHandler:
         if isinstance(message, cat.ParamSet):
             if self.params is None:
                 return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
+            self.before_publish()  # a parameter reaches the law at once
             return self.params.set(message)
         raise TypeError(f"not a transaction: {type(message).__name__}")
 
@@ -108,6 +110,7 @@ class CommandHandler:
                     self.events("info", f"parameter {name}.mode: {MODE_NAMES[old]} -> {MODE_NAMES[new]}")
                 if new in POSITION_MODES and old not in POSITION_MODES:
                     assert isinstance(self.law, CommandedLaw)
+                    self.before_publish()  # the law's state for the joint starts afresh
                     self.hold[joint] = self.angle_now(joint)
                     self.law.enter_position(joint)
                 self.modes[joint] = new
@@ -138,6 +141,7 @@ class CommandHandler:
         clear it, only ESTOP release does. Release re-arms the scheduler and leaves every joint
         disabled: the HLC must ENABLE again. Both are idempotent (answered ok again)."""
         engage = message.engage == cat.ESTOP_ENGAGE
+        self.before_publish()
         if engage:
             self.scheduler.estop()  # first: the valves, before any bookkeeping
             self.disable_all()

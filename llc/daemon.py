@@ -71,7 +71,7 @@ from protocol.session import LinkState, Outgoing
 from protocol.tap import TappedReceiver, wire_header
 from protocol.transport import Transport
 from protocol.wire import Receiver, link_codec
-from protocol.writer import MAX_WAIT_S, LinkWriter, wait_readable
+from protocol.writer import MAX_WAIT_S, LinkWriter
 
 TimeNs = Callable[[], int]
 if TYPE_CHECKING:
@@ -82,7 +82,10 @@ if TYPE_CHECKING:
 SENSOR_GRACE_NS = 20_000  # the tick's own work before the tap has the frame, after its deadline
 SENSOR_POLL_S = 100e-6  # while a due sensor frame is not in the tap yet (a late tick)
 READS_PER_WAKE = 16  # bounded read loop: 16 x 4096 bytes is far beyond one period of 115200 bps
-MIN_BURST_WAIT_NS = 1_000_000  # once command bytes come, the least the link thread sleeps for the rest
+ROUND_TRIP_START_NS = 14_000_000  # sensor frame out to its commands in, first guess (115200 bps line time)
+ROUND_TRIP_STEP_NS = 500_000  # each time they were already there, the next wake comes this much sooner
+ARRIVAL_POLL_NS = 1_000_000  # when they were not there yet: look again this much later ...
+ARRIVAL_POLLS = 3  # ... this many times, then leave them to the boundary
 LINK_PRIORITY_BELOW_TICK = 10  # the link thread's SCHED_FIFO priority, below the tick's
 
 
@@ -157,18 +160,11 @@ class LlcLink:
         self._last_sensor_tick = -1
         self._stop = False
         self._inbox: list[tuple[Frame, cat.Message]] = []
-        self._burst = 0  # bytes read since the node last took frames
-        self._last_burst = 0  # ... and how many the last burst it took had
-        self._byte_ns = 10 * 1_000_000_000 // cfg.link.baud
-
-    # ---- what the node holds (the daemon's summary, tests) ----------------------------
-    @property
-    def modes(self) -> list[int]:
-        return self.node.modes
-
-    @property
-    def estopped(self) -> bool:
-        return self.node.estopped
+        # when the commands computed from the newest sensor frame should be in (`_sleep`)
+        self._awaiting: int | None = None  # that frame's period, until its commands are taken
+        self._sent_ns = 0  # when it was sent
+        self._round_trip_ns = ROUND_TRIP_START_NS
+        self._polls = 0
 
     # ---- LinkIo and NodeLog, for the node ---------------------------------------------
     def rx_errors(self) -> tuple[int, int]:
@@ -228,6 +224,7 @@ class LlcLink:
             self.period += 1
         elif self.period > 0 and self._inbox:
             self.take_arrivals(self.period - 1, take_tick)
+        self._arrival_check(self.time_ns())
         self.writer.flush()
         if self.log is not None:
             self.log.drain(self.log_time(self.time_ns()))
@@ -254,11 +251,16 @@ class LlcLink:
 
     def _sleep(self) -> None:
         """Sleep until the next thing due: the sensor frame, the period boundary, room for a
-        partial write — or command bytes. Commands are taken as they arrive, but not at every
-        burst the line delivers (up to one per 0.5 ms from the relay; waking at each one takes
-        the GIL from the tick that often: six times the wake-ups and twice the tick overruns,
-        measured): once bytes have begun to come, the thread sleeps for the rest of them, as
-        many as the last batch it handed the node, then reads them at once."""
+        partial write — or the commands computed from the newest sensor frame. Those are taken
+        as they arrive, but the thread is not woken by arriving bytes: that is up to one wake
+        per 0.5 ms from the relay, and each takes the GIL from the tick and, at this thread's
+        SCHED_FIFO priority, the CPU from the HLC beside it (measured: waking on bytes, twice
+        the wake-ups, more tick overruns and three to ten times the watchdog trips of taking
+        them at the boundary only, on this 2-CPU machine). Instead it wakes once at the time
+        they came last period (the round trip since the sensor frame went out, learned: half a
+        millisecond sooner each time they were already in, at the time found when they were
+        not), and looks again a few times a millisecond apart before leaving them to the
+        boundary."""
         if self.tap.pending:
             return
         now = self.time_ns()
@@ -269,13 +271,26 @@ class LlcLink:
             due = min(due, sensor_due if now < sensor_due else now + round(SENSOR_POLL_S * 1e9))
         if self.writer.pending_bytes:
             due = min(due, now + round(MAX_WAIT_S * 1e9))
-        if due <= now:
+        if self._awaiting is not None and self._polls <= ARRIVAL_POLLS:
+            expected = self._sent_ns + self._round_trip_ns
+            due = min(due, expected if now < expected else now + ARRIVAL_POLL_NS)
+        if due > now:
+            time.sleep((due - now) / 1e9)
+
+    def _arrival_check(self, now: int) -> None:
+        """After a hand-off: are the newest sensor frame's commands in? Learn the round trip."""
+        if self._awaiting is None:
             return
-        if self._burst:  # bytes have begun to come: the rest of them, at least a millisecond
-            rest = max(self._last_burst - self._burst, 0) * self._byte_ns
-            time.sleep(min(due - now, max(rest, MIN_BURST_WAIT_NS)) / 1e9)
-        else:
-            wait_readable(self.transport, (due - now) / 1e9)
+        newest = self.node.latency.last_frame
+        if newest is not None and newest >= self._awaiting:
+            took = now - self._sent_ns
+            if self._polls == 0:  # already there at the first look: look sooner next time
+                self._round_trip_ns = max(0, min(self._round_trip_ns, took) - ROUND_TRIP_STEP_NS)
+            else:
+                self._round_trip_ns = took
+            self._awaiting = None
+        elif now >= self._sent_ns + self._round_trip_ns:
+            self._polls += 1
 
     # ---- receive ----------------------------------------------------------------------
     def receive(self) -> None:
@@ -284,13 +299,10 @@ class LlcLink:
             data = read(4096)
             if not data:
                 return
-            self._burst += len(data)
             self._inbox.extend(self.receiver.feed_messages(data))
 
     def _taken(self) -> list[tuple[Frame, cat.Message]]:
         received, self._inbox = self._inbox, []
-        if received:
-            self._last_burst, self._burst = self._burst, 0
         return received
 
     # ---- transmit ---------------------------------------------------------------------
@@ -304,6 +316,7 @@ class LlcLink:
             out = self.node.sensor_frame(first_tick, counts, len(self._inbox))
             self._send(self.codec.encode(out.message, out.seq, out.credit, out.ack), urgent=True)
             self._last_sensor_tick = first_tick
+            self._awaiting, self._sent_ns, self._polls = first_tick // self.n, self.time_ns(), 0
 
     # ---- hand-offs to the node --------------------------------------------------------
     def step_period(self, period: int, take_tick: int | None = None) -> None:
@@ -325,10 +338,11 @@ class LlcLink:
 
     def _log_take(self, period: int, tick: int, kind: str, frames: int) -> None:
         """After the node published, before what it sends (the frames logged since the last
-        take are this one's): the tick from which the tick thread surely saw it — `tick`, or
-        later when the tick thread went on while the node ran (a real-time run)."""
+        take are this one's): the tick from which the tick thread saw it — `tick`, or the live
+        tick when the node began to publish (`LlcNode.seen_from`: a real-time run's tick
+        thread goes on while the node runs)."""
         if self.log is not None:
-            seen = max(tick, self.loop.started_tick + 1)
+            seen = tick if self.node.seen_from is None else self.node.seen_from
             self.log.recorder.take(self.log_time(self.time_ns()), period, seen, kind, frames)
 
 
@@ -538,12 +552,12 @@ class LlcDaemon:
             "overrun_trips": node.overrun_trips,
             "duty_updates": node.duty_updates,
             "joints_open_loop": sum(node.commands.open_loop),
-            "joints_position": sum(m in POSITION_MODES for m in link.modes),
+            "joints_position": sum(m in POSITION_MODES for m in node.modes),
             "joint_faults": {self.cfg.robot.joints[j].name: int(code)
                              for j, code in enumerate(self.law.spring.faults) if code},
             "foot_force_updates": node.foot_force_updates,
             "foot_forces_refused": node.foot_forces_refused,
-            "estop_engaged": link.estopped,
+            "estop_engaged": node.estopped,
             "final_state": state.name.lower(),
             "valves_safe_at_end": self.hal.last_mask == 0 and self.scheduler.output == 0,
             "periods_stepped": node.periods_stepped,

@@ -24,6 +24,7 @@ class LoopLatency:
         self.ages: dict[int, int] = {}  # age in periods -> commands taken at that age
         self.last_ticks: int | None = None
         self.last_age: int | None = None
+        self.last_frame: int | None = None  # the sensor frame of the newest command taken
 
     def taken(self, take_tick: int, take_period: int, frame_period: int) -> None:
         """A command computed from sensor frame `frame_period` taken at `take_tick`."""
@@ -32,6 +33,7 @@ class LoopLatency:
         self.samples.append(ticks)
         self.ages[age] = self.ages.get(age, 0) + 1
         self.last_ticks, self.last_age = ticks, age
+        self.last_frame = frame_period if self.last_frame is None else max(self.last_frame, frame_period)
 
     def ms(self, ticks: int | None) -> float | None:
         return None if ticks is None else round(ticks * 1000.0 / self.tick_hz, 3)

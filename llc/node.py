@@ -75,7 +75,7 @@ class LlcNode:
         self.log = log
         self.n = cfg.llc.ticks_per_period
         events = log.event if log is not None else _quiet
-        self.commands = CommandHandler(cfg, law, loop.scheduler, events)
+        self.commands = CommandHandler(cfg, law, loop.scheduler, events, before_publish=self._mark)
         # HELLO's identity from the same config on both sides (Identity.from_config)
         self.session = LlcSession(cfg.link, Identity.from_config(cfg, session_id), self.commands,
                                   on_session=self.commands.reset)
@@ -101,6 +101,15 @@ class LlcNode:
         self._last_drops = 0
         self._logged_faults = [0] * len(cfg.robot.joints)  # the spring law's faults last logged
         self._last_state = self.session.state
+        # the tick from which the tick thread sees what this hand-off published: the hand-off's,
+        # or (a real-time run, where the tick thread goes on meanwhile) its live tick when the
+        # node began to publish; None: nothing published (`LlcLink` logs it with the take)
+        self.seen_from: int | None = None
+        self._hand_off_tick = 0
+
+    def _mark(self) -> None:
+        if self.seen_from is None:
+            self.seen_from = max(self._hand_off_tick, self.loop.started_tick + 1)
 
     # ---- the three entry points -------------------------------------------------------
     def ingest(self, period: int, tick: int, received: Received) -> list[Outgoing]:
@@ -108,9 +117,10 @@ class LlcNode:
         can see what is published now); returns the answers to send."""
         if not received:
             return []
+        self._hand_off_tick, self.seen_from = tick, None
         self._taken_since_boundary += len(received)
         self.arrivals_taken += 1
-        self.session.take(period, received)
+        self.session.take(period, received, between=True)
         self._measure_latency(period, tick)
         self._publish(boundary=False)
         return self.session.emit()
@@ -119,6 +129,7 @@ class LlcNode:
         """Period `period` begins (`tick`: the first tick that can see what it publishes, the
         boundary's own unless the shell is late)."""
         session = self.session
+        self._hand_off_tick, self.seen_from = tick, None
         taken = self._taken_since_boundary + len(received)
         self._taken_since_boundary = 0
         if taken > self.cfg.link.credit_window:
@@ -180,6 +191,7 @@ class LlcNode:
         if session.safe or commands.estopped:  # an e-stop: no command reaches the law until released
             commands.disable_all()
             if self._published is not None:
+                self._mark()
                 law.publish_safe()  # also drops the foot forces' feed-forward
                 self._published = None
                 if not commands.estopped:
@@ -191,6 +203,7 @@ class LlcNode:
         if scheduler.estop_requested:
             # a session again and no ESTOP engaged, so the stop was the watchdog's: re-arm (the
             # laws, all disabled now, drive once the HLC enables them)
+            self._mark()
             scheduler.release()
         if isinstance(law, CommandedLaw):
             self._feed_background(law, session.commanded.get(cat.FootForces), boundary)
@@ -204,6 +217,7 @@ class LlcNode:
             self.duty_updates += 1
         self._published = key
         duties = duty.duty if isinstance(duty, cat.DutyCycles) else None
+        self._mark()
         law.publish(duties, commands.open_loop)
         if isinstance(law, CommandedLaw):
             law.publish_position(commands.modes, self._setpoints(setpoints), commands.gains)
@@ -216,6 +230,7 @@ class LlcNode:
         fresh = forces is not self._forces_seen
         if not fresh and not (boundary and not self._background_since_boundary):
             return
+        self._mark()  # the feed-forward the tick reads changes from here
         if fresh:
             self._forces_seen = forces
             if isinstance(forces, cat.FootForces):

@@ -39,6 +39,7 @@ from mcaplog.replay_run import (
     decode_wire,
 )
 from protocol import catalog as cat
+from timeline.driver import Schedule
 
 if TYPE_CHECKING:
     from hlc.scenarios import Scenario
@@ -116,38 +117,17 @@ class HlcComparison(FrameComparison):
         return {**out, "steps_before_start": self.steps_before_start}
 
 
-class HlcSchedule:
-    """The timeline's schedule of an HLC-only replay: each recorded step at its time, fed the
-    frames the recorded HLC had read before it (no LLC side: nothing else is asked)."""
+class HlcSchedule(Schedule):
+    """The timeline's schedule of an HLC-only replay: each recorded step at its time (given to
+    `Timeline.hlc_step`), fed the frames the recorded HLC had read before it."""
 
     def __init__(self, transport: ScriptedTransport) -> None:
         self.transport = transport
         self.step: HlcStep | None = None
 
-    def begin(self, period: int) -> None:
-        pass
-
-    def boundary(self, period: int) -> int | None:
-        return None
-
-    def feed(self, period: int, tick: int) -> None:
-        pass
-
-    def arrivals(self, period: int) -> list[int]:
-        return []
-
-    def hlc_wake(self, period: int) -> int | None:
-        return None
-
-    def hlc_compute_ns(self, period: int) -> int:
-        return 0
-
     def hlc_feed(self, period: int) -> None:
         if self.step is not None and self.step.received:
             self.transport.feed(b"".join(self.step.received))
-
-    def hlc_wrote(self, period: int) -> None:
-        pass
 
 
 class HlcReplay:

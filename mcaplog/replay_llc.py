@@ -40,6 +40,7 @@ from llc.frames import DISABLED, FrameRecord
 from llc.laws import Duty
 from llc.replay import ReplayHal
 from mcaplog.replay_run import FrameComparison, ProcessLog, ReplayError, RunClock, ScriptedTransport
+from timeline.driver import HandOff, Schedule
 
 FIRST_DIFFERENCES = 10  # differences listed per check; all are counted
 Progress = Callable[[int, int | None], None]
@@ -47,11 +48,13 @@ Progress = Callable[[int, int | None], None]
 
 @dataclass
 class RecordedTake:
-    """One hand-off to the recorded LLC's node: at `tick`, the frames it read before it."""
+    """One hand-off to the recorded LLC's node: at `tick`, as `period`, the frames it read
+    before it."""
 
     tick: int
     kind: str  # "boundary" or "arrival"
-    received: list[bytes]
+    received: list[bytes] | None  # None once fed to the replay
+    period: int = 0
 
 
 @dataclass
@@ -70,7 +73,7 @@ class RecordedFrame:
 
     @property
     def received(self) -> list[bytes]:
-        return [raw for take in self.takes for raw in take.received]
+        return [raw for take in self.takes for raw in take.received or ()]
 
 
 @dataclass(frozen=True)
@@ -151,9 +154,12 @@ def boundary_of(t_ns: int, time0_ns: int, period_ns: int, grace_ns: int) -> int:
     return max(0, boundary if late <= grace_ns else boundary + 1)
 
 
-def recorded_takes(log: ProcessLog) -> tuple[dict[int, list[RecordedTake]], dict[int, list[bytes]]] | None:
-    """The hand-offs of each period and the frames sent in each (from its boundary to the
-    next), by the order the link thread logged them in; None for a log without `/llc/takes`."""
+def recorded_takes(log: ProcessLog, ticks_per_period: int
+                   ) -> tuple[dict[int, list[RecordedTake]], dict[int, list[bytes]]] | None:
+    """The hand-offs at the ticks of each period's range (a late link thread's boundary of
+    period p may fall in p + 1's ticks, a lagging tick thread's in p - 1's) and the frames
+    sent in each period (from its boundary to the next), by the order the link thread logged
+    them in; None for a log without `/llc/takes`."""
     takes: dict[int, list[RecordedTake]] = {}
     sent: dict[int, list[bytes]] = {}
     read: list[bytes] = []
@@ -164,8 +170,8 @@ def recorded_takes(log: ProcessLog) -> tuple[dict[int, list[RecordedTake]], dict
             seen = True
             if body["kind"] == "boundary":
                 period = int(body["period"])
-            take = RecordedTake(int(body["tick"]), str(body["kind"]), read)
-            takes.setdefault(int(body["period"]), []).append(take)
+            take = RecordedTake(int(body["tick"]), str(body["kind"]), read, int(body["period"]))
+            takes.setdefault(take.tick // ticks_per_period, []).append(take)
             read = []
         elif body["direction"] == 0:
             read.append(bytes(body["raw"]))
@@ -182,7 +188,7 @@ def recorded_frames(log: ProcessLog, cfg: Robot3Config, clock: RunClock,
     period_ns = n * 1_000_000_000 // clock.tick_hz
     joints = iter(log.messages("/llc/joints"))
     pending_joint: tuple[int, dict[str, Any]] | None = next(joints, None)
-    by_take = recorded_takes(log)
+    by_take = recorded_takes(log, n)
     link = iter(log.messages("/llc/link") if by_take is None else ())
     pending_link = next(link, None)
 
@@ -205,7 +211,7 @@ def recorded_frames(log: ProcessLog, cfg: Robot3Config, clock: RunClock,
             (received if pending_link[1]["direction"] == 0 else sent).append(bytes(pending_link[1]["raw"]))
             pending_link = next(link, None)
         if by_take is None:
-            takes = [RecordedTake(first, "boundary", received)]
+            takes = [RecordedTake(first, "boundary", received, period)]
         else:
             takes, sent = by_take[0].get(period, []), by_take[1].get(period, [])
         while pending_joint is not None and pending_joint[1]["first_tick"] < first:
@@ -232,7 +238,7 @@ class _Capture:
         self.duty = list(rec.duty)
 
 
-class RecordedSchedule:
+class RecordedSchedule(Schedule):
     """The timeline's schedule from the recording: the period's hand-offs at their ticks, each
     fed the frames the recorded LLC had read before it."""
 
@@ -246,36 +252,18 @@ class RecordedSchedule:
         assert frame is not None and frame.period == period
         self.hal.load_frame(frame.first_tick, frame.adc_channel, frame.adc_raw, frame.adc_tick)
 
-    def _takes(self, kind: str) -> list[RecordedTake]:
+    def hand_offs(self, period: int) -> list[HandOff]:
         assert self.frame is not None
-        return [t for t in self.frame.takes if t.kind == kind]
+        return [HandOff(t.tick, t.kind, t.period) for t in self.frame.takes]
 
-    def boundary(self, period: int) -> int | None:
-        takes = self._takes("boundary")
-        return takes[0].tick if takes else None
-
-    def arrivals(self, period: int) -> list[int]:
-        return [t.tick for t in self._takes("arrival")]
-
-    def feed(self, period: int, tick: int) -> None:
+    def feed(self, hand_off: HandOff) -> None:
         assert self.frame is not None
         for take in self.frame.takes:
-            if take.tick == tick and take.received:
+            if (take.tick, take.kind, take.period) == hand_off and take.received is not None:
                 self.transport.feed(b"".join(take.received))
                 self.fed += len(take.received)
-                take.received = []  # fed once, even where two takes share a tick
-
-    def hlc_wake(self, period: int) -> int | None:
-        return None
-
-    def hlc_compute_ns(self, period: int) -> int:
-        return 0
-
-    def hlc_feed(self, period: int) -> None:
-        pass
-
-    def hlc_wrote(self, period: int) -> None:
-        pass
+                take.received = None  # fed: the next one alike is the next take
+                return
 
 
 class LlcReplay:

@@ -123,7 +123,8 @@ def _frame_section() -> list[str]:
         "(the frame's first tick // ticks per period; `protocol/freshness.py`). The LLC takes a "
         "FOOT_FORCES or JOINT_SETPOINTS only when the period taking it minus that frame's period (the "
         "command's *age*: 1 when the loop keeps up) is at most `link.max_command_age_periods` "
-        "(default 3); an older one is refused, counted as stale, and does not feed the watchdog. "
+        "(default 3); an older one is refused and counted as stale; the law keeps the newest fresh "
+        "value (it still feeds the watchdog: a slow HLC is not a lost link). "
         "The LLC's loop latency, from the tick that sampled the frame's last channel to the tick "
         "that takes the command, comes from the same byte. Carrying it in the header costs no "
         "byte: the downlink keeps its 40 % free.",

@@ -257,6 +257,7 @@ class LlcSession(_Side):
         self._last_txn: int | None = None
         self._last_reply: ReplyMessage | None = None
         self._last_valid = 0
+        self._heard = 0  # the boundary the frames being taken count for (`take`)
         self._last_hello = -(10**9)
         # while set, every HELLO is refused with this reason (the shell's guard: the LLC cannot
         # keep its ticks, so no session may drive valves); None: sessions as usual
@@ -289,9 +290,12 @@ class LlcSession(_Side):
         self.supervise(period)
         return self.emit(queued)
 
-    def take(self, period: int, received: Received) -> None:
-        """Take frames in during `period` (at its boundary or as they arrive): the handshake,
-        latest-value state, transactions (run by the handler; their answers wait for `emit`)."""
+    def take(self, period: int, received: Received, between: bool = False) -> None:
+        """Take frames in during `period`: the handshake, latest-value state, transactions (run
+        by the handler; their answers wait for `emit`). `between`: taken as they arrived after
+        the period's boundary, not at it; the watchdog counts them for the next boundary, as if
+        that boundary had taken them, so its window is the same either way."""
+        self._heard = period + 1 if between else period
         for frame, message in received:
             self._receive(period, frame, message)
 
@@ -328,7 +332,7 @@ class LlcSession(_Side):
                 self._refused(self.refuse_sessions)
                 return
             if self._check_hello(message):
-                self._last_valid = period
+                self._last_valid = self._heard
                 self._last_hello = period
                 self._send(self._hello())
             return
@@ -337,15 +341,15 @@ class LlcSession(_Side):
             return
         if not self._rx.accept(frame.seq, self.counters):
             return
+        self._last_valid = self._heard  # a frame of the session: the link is alive
         if isinstance(message, SENSOR_DEPENDENT):
-            # computed from which sensor frame: too old, and it neither drives a valve nor
-            # feeds the watchdog (an HLC that only sends stale commands lets the link go safe)
+            # computed from which sensor frame: too old, and it drives nothing (the law keeps
+            # the newest fresh value; a slow HLC is not a lost link, so the watchdog is fed)
             age = command_age(join(frame.credit, frame.ack), period, self._n)
             if age > self.cfg.max_command_age_periods:
                 self.counters.stale_commands += 1
                 return
             self.computed_from[type(message)] = period - age
-        self._last_valid = period
         if isinstance(message, STATE_TYPES):
             self.commanded[type(message)] = message
         elif isinstance(message, TXN_TYPES):

@@ -94,18 +94,18 @@ class WatchedLink(LlcLink):
     lost_at: int | None = None
 
     def _note(self, tick: int, was_estopped: bool, was_safe: bool) -> None:
-        if self.estopped and not was_estopped:
+        if self.node.estopped and not was_estopped:
             self.taken_at = tick
         if self.session.safe and not was_safe and self.lost_at is None:
             self.lost_at = tick
 
     def step_period(self, period: int, take_tick: int | None = None) -> None:
-        was = self.estopped, self.session.safe
+        was = self.node.estopped, self.session.safe
         super().step_period(period, take_tick)
         self._note(period * self.n if take_tick is None else take_tick, *was)
 
     def take_arrivals(self, period: int, take_tick: int) -> None:
-        was = self.estopped, self.session.safe
+        was = self.node.estopped, self.session.safe
         super().take_arrivals(period, take_tick)
         self._note(take_tick, *was)
 
@@ -205,7 +205,7 @@ class Pair:
 def test_estop_engage_stops_every_valve_within_two_ticks_and_is_logged_and_reported(tmp_path: Path) -> None:
     pair = Pair(log_dir=tmp_path / "run")
     pair.run(40)
-    assert all(m == cat.MODE_OPEN_LOOP for m in pair.llc.modes)
+    assert all(m == cat.MODE_OPEN_LOOP for m in pair.llc.node.modes)
     written, logged = pair.masks_from(30 * pair.n)
     assert any(written) and written == logged  # energized, and the log shows what was written
 
@@ -219,16 +219,18 @@ def test_estop_engage_stops_every_valve_within_two_ticks_and_is_logged_and_repor
     written, logged = pair.masks_from(pair.taken_at + 2)
     assert len(written) > 30 * pair.n and not any(written) and not any(logged)
     assert not any(pair.masks_from(pair.taken_at)[0])  # in lockstep (between ticks): from the very next one
-    assert pair.llc.estopped and pair.scheduler.estop_requested and pair.scheduler.estop_tick == pair.taken_at
-    assert all(m == cat.MODE_DISABLED for m in pair.llc.modes) and pair.law.safe
+    assert pair.llc.node.estopped and pair.scheduler.estop_requested
+    assert pair.scheduler.estop_tick == pair.taken_at
+    assert all(m == cat.MODE_DISABLED for m in pair.llc.node.modes) and pair.law.safe
     [(engage, txn)] = pair.hlc.estops
     assert engage and txn.status == "ok"
     assert pair.llc.node._status_message(pair.period).faults & cat.FAULT_ESTOP  # in LLC_STATUS while engaged
     # release: re-armed, but every joint disabled until an ENABLE
     pair.hlc.estop(False)
     pair.run(20)
-    assert not pair.llc.estopped and pair.scheduler.estop_tick is None
-    assert all(m == cat.MODE_DISABLED for m in pair.llc.modes) and not any(pair.masks_from(pair.taken_at)[0])
+    assert not pair.llc.node.estopped and pair.scheduler.estop_tick is None
+    assert all(m == cat.MODE_DISABLED for m in pair.llc.node.modes)
+    assert not any(pair.masks_from(pair.taken_at)[0])
     assert not pair.llc.node._status_message(pair.period).faults & cat.FAULT_ESTOP
     pair.finish()
     events = [json.loads(m.data) for m in iter_run(tmp_path / "run", topics=["/llc/events"])]
@@ -255,12 +257,12 @@ def test_while_engaged_enable_is_refused_and_nothing_energizes_then_release_and_
     assert enable.reply == cat.TxnResult(txn=enable.txn, status=cat.STATUS_ESTOPPED)
     assert gains.status == "ok"  # kept, but nothing is in a mode that would use it
     assert not any(pair.masks_from(pair.taken_at + 2)[0])  # DUTY_CYCLES every period, set-points too
-    assert all(m == cat.MODE_DISABLED for m in pair.llc.modes)
+    assert all(m == cat.MODE_DISABLED for m in pair.llc.node.modes)
     # release with the scenario's ENABLE again (what SIGUSR2 does): the valves work again
     release = pair.hlc.estop(False, reenable=True)
     pair.run(30)
-    assert release.status == "ok" and not pair.llc.estopped
-    assert all(m == cat.MODE_OPEN_LOOP for m in pair.llc.modes)
+    assert release.status == "ok" and not pair.llc.node.estopped
+    assert all(m == cat.MODE_OPEN_LOOP for m in pair.llc.node.modes)
     assert any(pair.masks_from((pair.period - 10) * pair.n)[0])
 
 
@@ -269,17 +271,17 @@ def test_a_new_hello_does_not_release_an_engaged_estop() -> None:
     pair.run(20)
     pair.hlc.estop(True)
     pair.run(10)
-    assert pair.taken_at is not None and pair.llc.estopped
+    assert pair.taken_at is not None and pair.llc.node.estopped
     pair.hlc = pair.new_hlc(0x5EED)  # the HLC restarts: a new session, its ENABLE with it
     pair.run(40)
     assert pair.llc.session.counters.handshakes == 2 and pair.hlc.session.counters.handshakes == 1
-    assert pair.llc.estopped and pair.scheduler.estop_requested
+    assert pair.llc.node.estopped and pair.scheduler.estop_requested
     assert pair.hlc.session.counters.txn_failed >= 1  # the new session's ENABLE, refused
     assert not any(pair.masks_from(pair.taken_at + 2)[0])
     # only an explicit release clears it (from the new HLC too)
     pair.hlc.estop(False, reenable=True)
     pair.run(30)
-    assert not pair.llc.estopped and any(pair.masks_from((pair.period - 10) * pair.n)[0])
+    assert not pair.llc.node.estopped and any(pair.masks_from((pair.period - 10) * pair.n)[0])
 
 
 def test_the_watchdog_still_makes_everything_safe_and_a_handshake_leaves_the_estop_engaged() -> None:
@@ -288,9 +290,9 @@ def test_the_watchdog_still_makes_everything_safe_and_a_handshake_leaves_the_est
     pair.hlc.estop(True)
     pair.run(10)
     pair.run(pair.cfg.link.watchdog_periods + 5, silent=True)  # the LLC alone: the HLC is silent
-    assert pair.llc.session.counters.link_lost == 1 and pair.llc.estopped
+    assert pair.llc.session.counters.link_lost == 1 and pair.llc.node.estopped
     pair.run(40)  # the old HLC hears the LLC has no session and opens a new one
-    assert pair.llc.session.counters.handshakes >= 2 and pair.llc.estopped
+    assert pair.llc.session.counters.handshakes >= 2 and pair.llc.node.estopped
     assert not any(pair.masks_from(pair.taken_at or 0)[0])
 
 
@@ -321,12 +323,12 @@ def test_sigusr1_and_sigusr2_ask_the_hlc_for_an_estop_engage_and_release() -> No
     with hlc.estop_on_signals():
         signal.raise_signal(signal.SIGUSR1)  # the handler has run when this returns (main thread)
         pair.run(5)
-        assert [e for e, _ in hlc.estops] == [True] and pair.llc.estopped
+        assert [e for e, _ in hlc.estops] == [True] and pair.llc.node.estopped
         signal.raise_signal(signal.SIGUSR2)
         pair.run(20)
     assert (signal.getsignal(signal.SIGUSR1), signal.getsignal(signal.SIGUSR2)) == before
-    assert [e for e, _ in hlc.estops] == [True, False] and not pair.llc.estopped
-    assert all(m == cat.MODE_OPEN_LOOP for m in pair.llc.modes)  # SIGUSR2 sends the ENABLE again
+    assert [e for e, _ in hlc.estops] == [True, False] and not pair.llc.node.estopped
+    assert all(m == cat.MODE_OPEN_LOOP for m in pair.llc.node.modes)  # SIGUSR2 sends the ENABLE again
     assert hlc.summary()["estops"] == [{"engage": True, "status": "ok"}, {"engage": False, "status": "ok"}]
 
 
@@ -405,6 +407,6 @@ def test_the_watchdog_de_energizes_every_valve_at_the_next_tick_and_a_new_sessio
     assert not any(pair.masks_from(lost_at)[0])  # from the very next tick on, nothing energized
     assert not any(pair.masks_from(lost_at)[1])
     pair.run(60)  # the HLC opens a new session, ENABLEs and commands again
-    assert pair.llc.session.counters.handshakes >= 2 and not pair.llc.estopped
+    assert pair.llc.session.counters.handshakes >= 2 and not pair.llc.node.estopped
     written, _ = pair.masks_from((pair.period - 10) * pair.n)
     assert any(written)  # re-armed: the new session's commands drive the valves

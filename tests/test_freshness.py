@@ -37,10 +37,10 @@ def test_a_reference_from_the_future_is_too_old() -> None:
     assert command_age(5, 3, N) == TOO_OLD  # period 3 has seen frames 0..3 only
 
 
-def test_a_stale_command_is_refused_counted_and_does_not_feed_the_watchdog() -> None:
+def test_a_stale_command_is_refused_and_counted_and_the_newest_fresh_one_holds() -> None:
     # the HLC stops hearing sensor frames (its computation stalls on the last one) but goes on
-    # sending: once its commands are older than the limit the LLC refuses them, and with
-    # nothing else coming its watchdog takes the link down (valves safe)
+    # sending: once its commands are older than the limit the LLC refuses them; the link is
+    # alive (no watchdog trip) and the law keeps the newest fresh value
     starved = {"on": False}
 
     def drop_sensor(index: int, message: object) -> bool:
@@ -48,9 +48,9 @@ def test_a_stale_command_is_refused_counted_and_does_not_feed_the_watchdog() -> 
 
     cfg = LinkConfig(max_command_age_periods=3, silence_periods=100, watchdog_periods=4)
     link = Link(cfg, up=drop_sensor)
-    setpoints = cat.JointSetpoints(position=(7,) * cat.JOINTS)
+    fresh = cat.JointSetpoints(position=(7,) * cat.JOINTS)
     for _ in range(10):
-        link.hlc.set_state(setpoints)
+        link.hlc.set_state(fresh)
         link.run(1)
     assert link.llc.state == LinkState.RUNNING and link.llc.counters.stale_commands == 0
     # the set-point went out with the reference of the newest frame the HLC had: two periods
@@ -58,15 +58,15 @@ def test_a_stale_command_is_refused_counted_and_does_not_feed_the_watchdog() -> 
     assert link.llc.computed_from[cat.JointSetpoints] == link.period - 3
     starved["on"] = True
     stale = []
-    while link.llc.state == LinkState.RUNNING and link.period < 40:
-        link.hlc.set_state(setpoints)
+    for k in range(8):  # (as long as the credit the last sensor frame gave lasts)
+        link.hlc.set_state(cat.JointSetpoints(position=(100 + k,) * cat.JOINTS))
         link.run(1)
         stale.append(link.llc.counters.stale_commands)
-    # ages 2 and 3 still taken, then each one refused; four periods after the last one taken
-    # the watchdog trips, and the commanded values are forgotten: nothing drives a valve
-    assert stale == [0, 0, 0, 1, 2, 3, 4]
-    assert link.llc.state == LinkState.LINK_LOST and link.llc.counters.link_lost == 1
-    assert cat.JointSetpoints not in link.llc.commanded
+    # ages 2 and 3 still taken, then each one refused
+    assert stale == [0, 0, 0, 1, 2, 3, 4, 5]
+    assert link.llc.state == LinkState.RUNNING and link.llc.counters.link_lost == 0
+    held = link.llc.commanded[cat.JointSetpoints]
+    assert isinstance(held, cat.JointSetpoints) and held.position[0] == 102  # the last fresh one
 
 
 def test_the_hlc_stamps_each_state_with_the_frame_taken_in_before_it_was_set() -> None:

@@ -59,7 +59,7 @@ def test_a_joint_follows_its_set_point_through_the_link_and_the_spring_law() -> 
         start = start if start is not None else q
         assert jc.min_rad < q < jc.max_rad
         assert abs(q - target) < math.radians(12.0), (target_deg, math.degrees(q))
-        assert result.llc.modes[k] == cat.MODE_POSITION
+        assert result.llc.node.modes[k] == cat.MODE_POSITION
 
 
 def test_a_saturated_pot_disables_its_joint_reports_it_and_logs_why(tmp_path: Path) -> None:

@@ -91,9 +91,10 @@ def test_the_posture_loop_fits_the_line_with_the_figures_the_format_implies() ->
     # session (49 of 50); the LLC's 12-byte "no session" HEARTBEAT at period 0; its 31-byte HELLO
     assert result.uplink_bytes == 400 * 74 + 49 * 52 + 12 + 31
     # downlink: the HLC's HELLO (its step for frame 0; it lands in period 1, where the LLC takes
-    # it as it arrives and answers at once), then from its step for frame 1, which reads that
-    # answer, FOOT_FORCES + JOINT_SETPOINTS (43 + 43) every period
-    assert result.downlink_bytes == 31 + 399 * 86
+    # it as it arrives and answers at once); its step for frame 1 reads that answer and opens
+    # the session with a 12-byte HEARTBEAT at once (nothing computed in that step); from frame
+    # 2 on FOOT_FORCES + JOINT_SETPOINTS (43 + 43) every period
+    assert result.downlink_bytes == 31 + 12 + 398 * 86
     assert result.uplink_utilisation <= 0.60 and result.downlink_utilisation <= 0.60
     # latency on the wire: the tick after the last sample, then 74 bytes at 86.8 us
     wire = sorted(result.wire_latencies_ns)
@@ -103,7 +104,7 @@ def test_the_posture_loop_fits_the_line_with_the_figures_the_format_implies() ->
     assert result.llc.handshakes == result.hlc.handshakes == 1
     # each command computed from the frame of the period before the LLC took it: sample, 74
     # bytes up, the HLC's 0.3 ms, 86 bytes down, then the next tick
-    assert result.loop_latency["command_ages"] == {"1": 398}
+    assert result.loop_latency["command_ages"] == {"1": 397}
     assert result.loop_latency["loop_latency_p99_ms"] <= (160 * BYTE_NS + 300_000 + 2 * 125_000) / 1e6
 
 

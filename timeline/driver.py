@@ -24,13 +24,20 @@ run one side only. Same inputs, same bytes: nothing here reads a wall clock.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, NamedTuple
 
 from llc.clock import VirtualTime
 from llc.frames import FrameRecord
 from llc.runner import TickLoop
 
 BOUNDARY, SENSOR, ARRIVAL = "boundary", "sensor", "arrival"
+_ORDER = {BOUNDARY: 0, SENSOR: 1, ARRIVAL: 2}  # at one tick: the boundary, the sensor frame, arrivals
+
+
+class HandOff(NamedTuple):
+    tick: int
+    kind: str  # BOUNDARY, SENSOR or ARRIVAL
+    period: int  # the period the node steps it as
 
 if TYPE_CHECKING:
     from hlc.daemon import HlcDaemon
@@ -38,42 +45,39 @@ if TYPE_CHECKING:
     from protocol.emulator import EmulatedLine
 
 
-class Schedule(Protocol):
+class Schedule:
+    """When things happen on the timeline, and what a replay feeds. The base schedule has
+    nothing happen; each use overrides what it drives."""
+
     def begin(self, period: int) -> None:
-        """Before period `period`'s boundary (a replay loads what the period needs)."""
-        ...
+        """Before period `period`'s hand-offs (a replay loads what the period needs)."""
 
-    def boundary(self, period: int) -> int | None:
-        """The tick at which the LLC steps the period's boundary (its first, unless a recorded
-        real-time run stepped it late); None: not stepped (a recorded stall skipped it)."""
-        ...
+    def hand_offs(self, period: int) -> list[HandOff]:
+        """The LLC's hand-offs to its node at ticks of this period's range: its boundary (at
+        its first tick, unless a recorded real-time run's link thread was late or its tick
+        thread behind), and the arrivals of command frames. Each names the period the node
+        steps it as: this one, except in such a recording."""
+        return []
 
-    def feed(self, period: int, tick: int) -> None:
-        """Before the LLC reads at `tick` (a replay feeds what the recorded LLC read there)."""
-        ...
-
-    def arrivals(self, period: int) -> list[int]:
-        """Ticks inside the period (after its first) at which command frames are there to take."""
-        ...
+    def feed(self, hand_off: HandOff) -> None:
+        """Before the LLC reads for `hand_off` (a replay feeds what the recorded LLC read for it)."""
 
     def hlc_wake(self, period: int) -> int | None:
         """When (ns) the HLC reads for sensor frame `period` and steps; None: it does not."""
-        ...
+        return None
 
     def hlc_compute_ns(self, period: int) -> int:
         """How long after its read the HLC writes (its own computing time; 0 in virtual time)."""
-        ...
+        return 0
 
     def hlc_feed(self, period: int) -> None:
         """Before the HLC reads (a replay feeds what the recorded HLC read for that step)."""
-        ...
 
     def hlc_wrote(self, period: int) -> None:
         """The HLC has written its frames of this step."""
-        ...
 
 
-class EmulatedSchedule:
+class EmulatedSchedule(Schedule):
     """Arrivals on the emulated line: the HLC steps when sensor frame p's last byte is in, and
     the LLC takes the HLC's frames at the tick their last byte is in (a boundary takes what
     lands on it)."""
@@ -85,29 +89,17 @@ class EmulatedSchedule:
         self.hlc_delay_ns = hlc_delay_ns  # the HLC's own time from wake to write (0: virtual)
         self._arrivals: list[int] = []  # ticks, oldest first
 
-    def begin(self, period: int) -> None:
-        pass
-
-    def boundary(self, period: int) -> int | None:
-        return period * self.n
-
-    def feed(self, period: int, tick: int) -> None:
-        pass
-
-    def arrivals(self, period: int) -> list[int]:
+    def hand_offs(self, period: int) -> list[HandOff]:
         start, end = period * self.n, (period + 1) * self.n
-        inside = [t for t in self._arrivals if start < t < end]
+        inside = [HandOff(t, ARRIVAL, period) for t in self._arrivals if start < t < end]
         self._arrivals = [t for t in self._arrivals if t >= end]
-        return inside
+        return [HandOff(start, BOUNDARY, period), *inside]
 
     def hlc_wake(self, period: int) -> int | None:
         return max(self.vt.now_ns, self.up.busy_until_ns())
 
     def hlc_compute_ns(self, period: int) -> int:
         return self.hlc_delay_ns
-
-    def hlc_feed(self, period: int) -> None:
-        pass
 
     def hlc_wrote(self, period: int) -> None:
         landed = self.down.busy_until_ns()
@@ -137,24 +129,19 @@ class Timeline:
         if llc is not None and loop is not None:
             n, tick_ns = self.n, self.tick_ns
             start = period * n
-            boundary = schedule.boundary(period)
-            # (tick, order at the same tick, what): the boundary, the sensor frame, arrivals
-            events = [(start + self.sensor_tick, 1, SENSOR),
-                      *((tick, 2, ARRIVAL) for tick in schedule.arrivals(period))]
-            if boundary is not None:
-                events.append((boundary, 0, BOUNDARY))
-            for tick, _, what in sorted(events):
-                self._ticks_to(loop, tick)
-                self.vt.now_ns = tick * tick_ns
-                if what == SENSOR:
+            events = [HandOff(start + self.sensor_tick, SENSOR, period), *schedule.hand_offs(period)]
+            for event in sorted(events, key=lambda e: (e.tick, _ORDER[e.kind])):
+                self._ticks_to(loop, event.tick)
+                self.vt.now_ns = event.tick * tick_ns
+                if event.kind == SENSOR:
                     llc.send_sensor_frames()
                 else:
-                    schedule.feed(period, tick)
+                    schedule.feed(event)
                     llc.receive()
-                    if what == BOUNDARY:
-                        llc.step_period(period, tick)
+                    if event.kind == BOUNDARY:
+                        llc.step_period(event.period, event.tick)
                     else:
-                        llc.take_arrivals(period, tick)
+                        llc.take_arrivals(event.period, event.tick)
                 llc.writer.flush()
             self._ticks_to(loop, start + n)
         if self.hlc is not None:

@@ -107,6 +107,12 @@ def bench_protocol(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str,
         "latency_p50_ms": loop.latency_p50_ms,
         "latency_p99_ms": loop.latency_p99_ms,
         "latency_max_ms": loop.latency_max_ms,
+        # sample to the tick that took a command computed from it, as `robot3 sim` reports it
+        "loop_latency_p50_ms": loop.loop_latency["loop_latency_p50_ms"],
+        "loop_latency_p99_ms": loop.loop_latency["loop_latency_p99_ms"],
+        "workload": "the posture loop's traffic (PostureLoad: foot forces + set-points every period) between "
+                    "the LLC and HLC nodes on the one timeline, emulated 115200 bps line, the HLC writing "
+                    "0.3 ms after its frame (timeline.posture_loop)",
         "sensor_frames_sent": loop.sensor_frames_sent,
         "sensor_frames_delivered": loop.sensor_frames_delivered,
         "decode_frames_per_s": ours,

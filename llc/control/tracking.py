@@ -22,7 +22,9 @@ rate's difference quotient. B_v = B_p + B (the commanded damping, which the law 
 measured velocity) makes a joint on a steady ramp need no position error at all. The lead t_L
 (s) asks for the rate the set-point will have t_L later: the valves' transport delay (tens of
 ms) otherwise makes a joint overshoot where its set-point slows down (a foot's swing apex:
-measured 13 mm above its path with t_L = 0, 4 with 0.05 s). The integral removes what is left
+measured 13 mm above its path with t_L = 0, 4 with 0.05 s, when the HLC computed each set-point
+from the sensor frame before the newest; the airwalk's 0.0375 s is that less the period the
+loop got faster, `robot3 sim --scenario airwalk --duration 90`). The integral removes what is left
 at low speed (gravity on the leg, the valves' fill/vent asymmetry); its clamp `i_max` bounds
 what a stuck joint can wind up.
 
