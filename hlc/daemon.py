@@ -158,26 +158,6 @@ class HlcDaemon:
         self._estop_requests: deque[bool] = deque()
         self._faults_logged = 0
 
-    @property
-    def estops(self) -> list[tuple[bool, Transaction]]:
-        return self.node.estops
-
-    @property
-    def llc_faults(self) -> int:
-        return self.node.llc_faults
-
-    @property
-    def llc_faults_seen(self) -> int:
-        return self.node.llc_faults_seen
-
-    @property
-    def command_periods(self) -> int:
-        return self.node.command_periods
-
-    @property
-    def first_command_period(self) -> int | None:
-        return self.node.first_command_period
-
     def request_stop(self) -> None:
         """End the loop at its next pass (from a signal handler or another thread); nothing
         is sent after that."""
@@ -306,13 +286,14 @@ class HlcDaemon:
             level = "warning" if state == LinkState.LINK_LOST else "info"
             rec.event(now, level, f"link {LinkState(before).name.lower()} -> {LinkState(state).name.lower()} "
                                   f"at period {period}")
-        if self.llc_faults != self._faults_logged:  # the LLC's faults, as its status says them
-            raised, cleared = self.llc_faults & ~self._faults_logged, self._faults_logged & ~self.llc_faults
+        faults = self.node.llc_faults  # the LLC's, as its newest status says them
+        if faults != self._faults_logged:
+            raised, cleared = faults & ~self._faults_logged, self._faults_logged & ~faults
             if raised:
                 rec.event(now, "error", f"LLC reports: {fault_names(raised)} (period {period})")
             if cleared:
                 rec.event(now, "info", f"LLC no longer reports: {fault_names(cleared)} (period {period})")
-            self._faults_logged = self.llc_faults
+            self._faults_logged = faults
         plan = getattr(self.scenario, "plan", None)
         rec.state(now, {
             "period": period, "scenario": self.scenario.name, "link_state": LinkState(state).name.lower(),
@@ -332,15 +313,15 @@ class HlcDaemon:
             "wall_seconds": round(self.wall_s, 3),
             "periods": self.periods,
             "periods_skipped": self.periods_skipped,
-            "command_periods": self.command_periods,
+            "command_periods": self.node.command_periods,
             "handshakes": c.handshakes,
             "link_lost": c.link_lost,
             "final_state": LinkState(self.session.state).name.lower(),
             "txn_ok": c.txn_ok,
             "txn_failed": c.txn_failed,
             "txn_pending": len(self.session.transactions),
-            "estops": [{"engage": engage, "status": t.status} for engage, t in self.estops],
-            "llc_faults_seen": fault_names(self.llc_faults_seen).split(", ") if self.llc_faults_seen else [],
+            "estops": [{"engage": engage, "status": t.status} for engage, t in self.node.estops],
+            "llc_faults_seen": fault_names(seen).split(", ") if (seen := self.node.llc_faults_seen) else [],
             "frames_in": c.frames_in,
             **self.sensors.summary(),
             "link": dataclasses.asdict(c),

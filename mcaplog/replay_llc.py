@@ -53,7 +53,7 @@ class RecordedTake:
 
     tick: int
     kind: str  # "boundary" or "arrival"
-    received: list[bytes] | None  # None once fed to the replay
+    received: list[bytes]
     period: int = 0
 
 
@@ -70,10 +70,6 @@ class RecordedFrame:
     takes: list[RecordedTake]
     duty: list[int] | None  # by valve, as the scheduler records it (DISABLED = off); None: no record
     sent: list[bytes] = field(default_factory=list)  # what the LLC sent in this period
-
-    @property
-    def received(self) -> list[bytes]:
-        return [raw for take in self.takes for raw in take.received or ()]
 
 
 @dataclass(frozen=True)
@@ -245,11 +241,13 @@ class RecordedSchedule(Schedule):
     def __init__(self, hal: ReplayHal, transport: ScriptedTransport) -> None:
         self.hal, self.transport = hal, transport
         self.frame: RecordedFrame | None = None
+        self._unfed: list[RecordedTake] = []  # the frame's takes not yet fed, in order
         self.fed = 0
 
     def begin(self, period: int) -> None:
         frame = self.frame
         assert frame is not None and frame.period == period
+        self._unfed = list(frame.takes)
         self.hal.load_frame(frame.first_tick, frame.adc_channel, frame.adc_raw, frame.adc_tick)
 
     def hand_offs(self, period: int) -> list[HandOff]:
@@ -257,12 +255,11 @@ class RecordedSchedule(Schedule):
         return [HandOff(t.tick, t.kind, t.period) for t in self.frame.takes]
 
     def feed(self, hand_off: HandOff) -> None:
-        assert self.frame is not None
-        for take in self.frame.takes:
-            if (take.tick, take.kind, take.period) == hand_off and take.received is not None:
+        for i, take in enumerate(self._unfed):
+            if (take.tick, take.kind, take.period) == hand_off:
+                del self._unfed[i]  # the next one alike is the next take
                 self.transport.feed(b"".join(take.received))
                 self.fed += len(take.received)
-                take.received = None  # fed: the next one alike is the next take
                 return
 
 

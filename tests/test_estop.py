@@ -222,7 +222,7 @@ def test_estop_engage_stops_every_valve_within_two_ticks_and_is_logged_and_repor
     assert pair.llc.node.estopped and pair.scheduler.estop_requested
     assert pair.scheduler.estop_tick == pair.taken_at
     assert all(m == cat.MODE_DISABLED for m in pair.llc.node.modes) and pair.law.safe
-    [(engage, txn)] = pair.hlc.estops
+    [(engage, txn)] = pair.hlc.node.estops
     assert engage and txn.status == "ok"
     assert pair.llc.node._status_message(pair.period).faults & cat.FAULT_ESTOP  # in LLC_STATUS while engaged
     # release: re-armed, but every joint disabled until an ENABLE
@@ -323,11 +323,11 @@ def test_sigusr1_and_sigusr2_ask_the_hlc_for_an_estop_engage_and_release() -> No
     with hlc.estop_on_signals():
         signal.raise_signal(signal.SIGUSR1)  # the handler has run when this returns (main thread)
         pair.run(5)
-        assert [e for e, _ in hlc.estops] == [True] and pair.llc.node.estopped
+        assert [e for e, _ in hlc.node.estops] == [True] and pair.llc.node.estopped
         signal.raise_signal(signal.SIGUSR2)
         pair.run(20)
     assert (signal.getsignal(signal.SIGUSR1), signal.getsignal(signal.SIGUSR2)) == before
-    assert [e for e, _ in hlc.estops] == [True, False] and not pair.llc.node.estopped
+    assert [e for e, _ in hlc.node.estops] == [True, False] and not pair.llc.node.estopped
     assert all(m == cat.MODE_OPEN_LOOP for m in pair.llc.node.modes)  # SIGUSR2 sends the ENABLE again
     assert hlc.summary()["estops"] == [{"engage": True, "status": "ok"}, {"engage": False, "status": "ok"}]
 

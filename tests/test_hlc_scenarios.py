@@ -260,7 +260,7 @@ def test_stand_from_rest_on_the_simulated_robot() -> None:
     session = result.hlc.session
     assert sc.setup_pending == 0 and not session.transactions and session.counters.txn_failed == 0
     assert session.counters.txn_ok >= 2  # at least the GAINS and the ENABLE
-    assert result.llc.session.counters.link_lost == 0 and result.hlc.llc_faults_seen == 0
+    assert result.llc.session.counters.link_lost == 0 and result.hlc.node.llc_faults_seen == 0
     assert result.valves_safe_at_end
 
 
@@ -363,7 +363,7 @@ def test_walk_stands_up_and_moves_forward_without_falling() -> None:
     f = judge.figures()
     assert not f["fell"] and f["walking_s"] == pytest.approx(3.0, abs=0.1)
     assert f["travel_m"] > 0.05, f  # 0.08 m/s commanded
-    assert result.llc.session.counters.link_lost == 0 and result.hlc.llc_faults_seen == 0
+    assert result.llc.session.counters.link_lost == 0 and result.hlc.node.llc_faults_seen == 0
 
 
 def test_a_new_session_starts_the_scenario_over() -> None:

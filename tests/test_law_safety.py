@@ -11,7 +11,7 @@
    suspended robot in a lockstep run with the log on. A detected fault: no valve of the joint
    is energized from the first law run that saw the bad reading on (`/llc/ticks`), the HLC
    receives LLC_STATUS with FAULT_SENSOR_RANGE (every status the HLC decoded, from `/hlc/link`,
-   and what it keeps, `HlcDaemon.llc_faults`, and logs to `/hlc/events`), and `/llc/events` has
+   and what it keeps, `HlcNode.llc_faults`, and logs to `/hlc/events`), and `/llc/events` has
    an error naming joint and cause.
    Not detected (documented in `llc.control.joint_law`): a stuck pot, and a slip smaller than
    `max_jump_rad` per period; their tests pin what happens instead.
@@ -438,7 +438,7 @@ def test_a_detected_sensor_fault_disables_the_joint_reaches_the_hlc_and_is_logge
     assert statuses and not any(s.faults & cat.FAULT_SENSOR_RANGE for _, s in statuses if s.tick <= first_run)
     after = [s for _, s in statuses if s.tick > first_run]
     assert after and all(s.faults & cat.FAULT_SENSOR_RANGE for s in after)
-    assert result.hlc.llc_faults & cat.FAULT_SENSOR_RANGE  # what the HLC keeps: the newest bits
+    assert result.hlc.node.llc_faults & cat.FAULT_SENSOR_RANGE  # what the HLC keeps: the newest bits
     hlc_errors = [e for e in error_events(run, "hlc") if "sensor reading out of range" in e]
     assert len(hlc_errors) == 1 and hlc_errors[0].startswith("LLC reports: ")
     # (c) the LLC's log names the joint and the cause, once
@@ -479,7 +479,7 @@ def test_a_stuck_pot_is_not_detected_and_keeps_driving_the_valve(tmp_path: Path)
     assert q_true == pytest.approx(JC.max_rad, abs=0.03)  # against its upper stop: only the
     # mechanism holds it (the simulator's joint range), and the law keeps pushing into it
     assert not any(s.faults & cat.FAULT_SENSOR_RANGE for _, s in statuses_received_by_hlc(run))
-    assert statuses_received_by_hlc(run) and not result.hlc.llc_faults_seen & cat.FAULT_SENSOR_RANGE
+    assert statuses_received_by_hlc(run) and not result.hlc.node.llc_faults_seen & cat.FAULT_SENSOR_RANGE
     assert not [e for e in error_events(run) if JOINT in e]
 
 
@@ -511,7 +511,7 @@ def test_a_slip_below_the_jump_threshold_is_not_detected_and_shifts_the_joint(tm
     on = valve_on_ticks(ticks, (JC.extensor_valve, JC.flexor_valve))
     assert max(on) > round(0.9 * RUN_S * cfg.llc.tick_hz)  # still driven at the end
     assert not any(s.faults & cat.FAULT_SENSOR_RANGE for _, s in statuses_received_by_hlc(run))
-    assert statuses_received_by_hlc(run) and not result.hlc.llc_faults_seen & cat.FAULT_SENSOR_RANGE
+    assert statuses_received_by_hlc(run) and not result.hlc.node.llc_faults_seen & cat.FAULT_SENSOR_RANGE
     assert not [e for e in error_events(run) if JOINT in e]
 
 

@@ -73,7 +73,7 @@ def test_a_saturated_pot_disables_its_joint_reports_it_and_logs_why(tmp_path: Pa
     assert law.spring.faults[k] != 0  # latched
     assert law.duty(k, 0, 0, [0] * 42) is None  # no valve driven on a bad reading
     assert result.llc.node._status_message(80).faults & cat.FAULT_SENSOR_RANGE  # in LLC_STATUS to the HLC
-    assert result.hlc.llc_faults & cat.FAULT_SENSOR_RANGE  # ... and the HLC has it
+    assert result.hlc.node.llc_faults & cat.FAULT_SENSOR_RANGE  # ... and the HLC has it
     assert "sensor reading out of range" in result.hlc.summary()["llc_faults_seen"]
     events = [json.loads(m.data) for m in iter_run(tmp_path / "run", topics=["/llc/events"])]
     errors = [e["message"] for e in events if e["level"] >= 4]

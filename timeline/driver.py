@@ -121,7 +121,6 @@ class Timeline:
             self.n = llc.n
             self.tick_ns = 1_000_000_000 // llc.clock.tick_hz
             self.sensor_tick = llc.tap.slot + 1  # within the period
-        self.hlc_wake_ns: list[int] = []  # when each HLC step ran (its sensor frame's arrival)
 
     def run_period(self, period: int) -> None:
         self.schedule.begin(period)
@@ -154,7 +153,6 @@ class Timeline:
         hlc = self.hlc
         assert hlc is not None
         self.vt.now_ns = at_ns
-        self.hlc_wake_ns.append(at_ns)
         self.schedule.hlc_feed(period)
         hlc.receive()
         self.vt.now_ns = at_ns + self.schedule.hlc_compute_ns(period)
