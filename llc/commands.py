@@ -3,15 +3,18 @@
 `CommandHandler` is the session's transaction handler (`protocol.session.LlcSession`): it
 takes a transaction and returns its reply, keeping what the transactions set — every joint's
 mode, its gains, the set-point a position joint holds until JOINT_SETPOINTS, and the e-stop
-latch. No I/O: what it changes is told to `events(level, text)` (the node's log), and the
-scheduler is touched only to stop or re-arm the valves (ESTOP).
+latch. No I/O: what it changes is told to `events(level, text)` (the node's log). What the
+tick reads it changes through `hand_over` (the node's: staged for the tick to adopt with the
+rest of the hand-off, `llc.commits`): the law's, and the scheduler's stop and re-arm
+(`stop_valves`, `release_valves`, with the handler's own view of them, `valves_stopped`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from config.schema import Robot3Config
+from llc.commits import Install
 from llc.control.commanded import POSITION_MODES, CommandedLaw
 from llc.laws import OpenLoopDuty
 from llc.params import LlcParams
@@ -27,14 +30,22 @@ def _quiet(level: str, text: str) -> None:
     """No log."""
 
 
+def _at_once(install: Install, *args: object) -> None:
+    install(*args)
+
+
 class CommandHandler:
     def __init__(self, cfg: Robot3Config, law: OpenLoopDuty | CommandedLaw, scheduler: TickScheduler,
-                 events: Events = _quiet, before_publish: Callable[[], None] = lambda: None) -> None:
+                 events: Events = _quiet, hand_over: Callable[..., None] = _at_once,
+                 counts: Callable[[], Sequence[int]] | None = None) -> None:
         self.cfg = cfg
-        self.before_publish = before_publish  # told before anything the tick reads changes
         self.law = law
         self.scheduler = scheduler
         self.events = events
+        self.hand_over = hand_over
+        # the pot counts a transaction reads (the node's: the sensor frame it computes from)
+        self.counts = counts if counts is not None else (lambda: scheduler.raw)
+        self.valves_stopped = False  # a stop handed to the scheduler and not released since
         joints = len(cfg.robot.joints)
         self.modes = [cat.MODE_DISABLED] * joints
         self.gains: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0)] * joints
@@ -54,18 +65,27 @@ class CommandHandler:
     def disable_all(self) -> None:
         self.modes = [cat.MODE_DISABLED] * len(self.modes)
 
+    def stop_valves(self) -> None:
+        """Every valve off from the tick that adopts this (`TickScheduler.estop`)."""
+        self.hand_over(self.scheduler.estop)
+        self.valves_stopped = True
+
+    def release_valves(self) -> None:
+        self.hand_over(self.scheduler.release)
+        self.valves_stopped = False
+
     @property
     def open_loop(self) -> list[bool]:
         """Which joints are in open-loop duty mode (what `OpenLoopDuty.publish` takes)."""
         return [mode == cat.MODE_OPEN_LOOP for mode in self.modes]
 
     def angle_now(self, joint: int) -> float:
-        """Joint `joint`'s angle from its pot's latest count (the scheduler's raw samples),
-        clipped into its range: the pots read beyond the stops (`robot.adc.pot_margin_rad`), and
-        a set-point must not (the law refuses one, which would take the daemon down)."""
+        """Joint `joint`'s angle from its pot's latest count (`counts`), clipped into its range:
+        the pots read beyond the stops (`robot.adc.pot_margin_rad`), and a set-point must not
+        (the law refuses one, which would take the daemon down)."""
         jc = self.cfg.robot.joints[joint]
         adc = self.cfg.robot.adc
-        q = jc.angle_of_counts(self.scheduler.raw[jc.pot_channel], adc.bits, adc.pot_margin_rad)
+        q = jc.angle_of_counts(self.counts()[jc.pot_channel], adc.bits, adc.pot_margin_rad)
         return min(max(q, jc.min_rad), jc.max_rad)
 
     def __call__(self, message: object) -> cat.TxnResult | cat.ParamValue:
@@ -89,7 +109,6 @@ class CommandHandler:
         if isinstance(message, cat.ParamSet):
             if self.params is None:
                 return cat.TxnResult(txn=message.txn, status=cat.STATUS_UNSUPPORTED)
-            self.before_publish()  # a parameter reaches the law at once
             return self.params.set(message)
         raise TypeError(f"not a transaction: {type(message).__name__}")
 
@@ -110,7 +129,6 @@ class CommandHandler:
                     self.events("info", f"parameter {name}.mode: {MODE_NAMES[old]} -> {MODE_NAMES[new]}")
                 if new in POSITION_MODES and old not in POSITION_MODES:
                     assert isinstance(self.law, CommandedLaw)
-                    self.before_publish()  # the law's state for the joint starts afresh
                     self.hold[joint] = self.angle_now(joint)
                     self.law.enter_position(joint)
                 self.modes[joint] = new
@@ -135,19 +153,18 @@ class CommandHandler:
         return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
 
     def _estop(self, message: cat.Estop) -> cat.TxnResult:
-        """ESTOP engage: the scheduler stops every valve (from the next tick it starts, at the
-        latest the second: `TickScheduler.estop` says why that holds while the tick thread runs
-        concurrently), every joint goes to disabled, and it latches: a new session does not
-        clear it, only ESTOP release does. Release re-arms the scheduler and leaves every joint
-        disabled: the HLC must ENABLE again. Both are idempotent (answered ok again)."""
+        """ESTOP engage: the scheduler stops every valve (from the tick that adopts the hand-off,
+        with everything else it changed: `TickScheduler.estop`), every joint goes to disabled,
+        and it latches: a new session does not clear it, only ESTOP release does. Release
+        re-arms the scheduler and leaves every joint disabled: the HLC must ENABLE again. Both
+        are idempotent (answered ok again)."""
         engage = message.engage == cat.ESTOP_ENGAGE
-        self.before_publish()
         if engage:
-            self.scheduler.estop()  # first: the valves, before any bookkeeping
+            self.stop_valves()  # first: the valves, before any bookkeeping
             self.disable_all()
             self.law.publish_safe()
         elif self.estopped:
-            self.scheduler.release()
+            self.release_valves()
         if engage != self.estopped:
             what = ("e-stop engaged by HLC: every valve de-energized, every joint disabled" if engage
                     else "e-stop released by HLC: every joint disabled until ENABLE")

@@ -4,9 +4,10 @@ Two threads in one process, split so that nothing in the tick path waits on I/O 
 Figure 26 problem: a tick that shares its time with the serial port misses deadlines):
 
 - **The tick thread** runs the real-time core (`llc.core.LlcCore`: the law, the scheduler, the
-  sensor tap, the tick loop) on the real-time clock (`RealtimeSetup` applied) and the HAL. The
-  law reads one attribute, the snapshot the node published (a tuple, replaced whole by one
-  assignment: atomic under the GIL, so no lock is taken and no torn value is ever read). At the
+  sensor tap, the tick loop) on the real-time clock (`RealtimeSetup` applied) and the HAL. What
+  the node changes for it, each hand-off, it adopts whole at the start of a tick (`llc.commits`:
+  a ring the node commits to and the tick takes from; no lock, and no law ever sees half a
+  hand-off), and the tick at which it did is logged with the hand-off. At the
   slot where the frame's last channel has been sampled, the slot hook `SensorTap` copies the
   counts into one of a few preallocated lists (a slice assignment: no allocation, never waits);
   if the link thread has fallen behind, the oldest frame is overwritten and counted as dropped.
@@ -86,6 +87,8 @@ ROUND_TRIP_START_NS = 14_000_000  # sensor frame out to its commands in, first g
 ROUND_TRIP_STEP_NS = 500_000  # each time they were already there, the next wake comes this much sooner
 ARRIVAL_POLL_NS = 1_000_000  # when they were not there yet: look again this much later ...
 ARRIVAL_POLLS = 3  # ... this many times, then leave them to the boundary
+ADOPTION_POLL_S = 50e-6  # a hand-off's commit: the tick adopts it at its next tick start ...
+ADOPTION_WAIT_S = 0.1  # ... or, stalled this long, the take is logged at its own tick (counted)
 LINK_PRIORITY_BELOW_TICK = 10  # the link thread's SCHED_FIFO priority, below the tick's
 
 
@@ -123,8 +126,9 @@ class LlcLink:
     (`llc.node.LlcNode`: the per-period logic) either the period boundary that is due or the
     command frames that arrived mid-period (taken as they arrive), then writes what the node
     returns. Everything here is outside the tick path; the only things it shares with the tick
-    thread are the law's snapshot (written by the node), the tap's ring (popped here) and the
-    loop's counters (read by the node).
+    thread are the scheduler's commits (the node's hand-offs, `llc.commits`: after each, this
+    thread waits for the tick to adopt it and logs that tick), the tap's ring (popped here)
+    and the loop's counters (read by the node).
     """
 
     def __init__(self, cfg: Robot3Config, transport: Transport, core: LlcCore, clock: RealTimeClock, *,
@@ -156,6 +160,8 @@ class LlcLink:
         self.period = 0  # the next period boundary to step
         self.passes = 0  # wake-ups of the thread (two a period, and one or two as commands arrive)
         self.periods_skipped = 0  # boundaries the thread was too late for (stepped once, at the newest)
+        self.adoptions_late = 0  # commits the tick had not adopted after ADOPTION_WAIT_S
+        self.threaded = False  # run() is this shell's thread: the tick loop runs beside it
         self.step_late_max_ns = 0  # how late after its boundary a period was stepped
         self._last_sensor_tick = -1
         self._stop = False
@@ -192,6 +198,7 @@ class LlcLink:
     def run(self) -> None:
         """The thread body. An exception stops the daemon with valves safe, and is kept."""
         try:
+            self.threaded = True
             if self.realtime:
                 self.rt_steps = link_thread_setup(self.cfg.realtime)
             while not self.started.wait(0.05):
@@ -202,7 +209,7 @@ class LlcLink:
                 self._pass()
         except BaseException as exc:  # reported by the main thread; valves go safe first
             self.error = exc
-            self.law.publish_safe()
+            self.loop.scheduler.estop()  # at once, not staged: no hand-off will commit it
             self.loop.request_stop()
 
     def _pass(self) -> None:
@@ -319,31 +326,47 @@ class LlcLink:
             self._awaiting, self._sent_ns, self._polls = first_tick // self.n, self.time_ns(), 0
 
     # ---- hand-offs to the node --------------------------------------------------------
-    def step_period(self, period: int, take_tick: int | None = None) -> None:
+    def step_period(self, period: int, take_tick: int | None = None, sensor: int | None = None) -> None:
         """The period boundary (`take_tick`: the first tick that can see what the node
-        publishes; the boundary's own, period · N, when on time)."""
+        publishes; the boundary's own, period · N, when on time; `sensor`: the sensor frame
+        whose pots the node reads, None: the newest sent)."""
         tick = period * self.n if take_tick is None else take_tick
         received = self._taken()
-        out = self.node.boundary(period, tick, received)
-        self._log_take(period, tick, "boundary", len(received))
+        out = self.node.boundary(period, tick, received, sensor)
+        self._log_take(period, self._adopted(tick), "boundary", len(received))
         self._write(out)
 
-    def take_arrivals(self, period: int, take_tick: int) -> None:
+    def take_arrivals(self, period: int, take_tick: int, sensor: int | None = None) -> None:
         """Command frames that arrived during `period`, taken now (at `take_tick`)."""
         received = self._taken()
         if received:
-            out = self.node.ingest(period, take_tick, received)
-            self._log_take(period, take_tick, "arrival", len(received))
+            out = self.node.ingest(period, take_tick, received, sensor)
+            self._log_take(period, self._adopted(take_tick), "arrival", len(received))
             self._write(out)
 
+    def _adopted(self, take_tick: int) -> int:
+        """The tick at whose start the tick thread adopted the hand-off's commit. Beside a
+        running tick loop (the daemon) this thread waits for it — the next tick start, unless
+        the tick is late — before the next hand-off, so commits never pile up; on a timeline
+        the loop has not run on, the commit is adopted at the next tick it runs, `take_tick`."""
+        seq = self.node.last_commit
+        if seq is None or not self.threaded:
+            return take_tick
+        commits, give_up = self.node.commits, self.time_ns() + round(ADOPTION_WAIT_S * 1e9)
+        while (tick := commits.adopted_at(seq)) is None:
+            if self._stop or self.loop.stop_requested or self.time_ns() >= give_up:
+                self.adoptions_late += 1
+                return take_tick
+            time.sleep(ADOPTION_POLL_S)
+        return tick
+
     def _log_take(self, period: int, tick: int, kind: str, frames: int) -> None:
-        """After the node published, before what it sends (the frames logged since the last
-        take are this one's): the tick from which the tick thread saw it — `tick`, or the live
-        tick when the node began to publish (`LlcNode.seen_from`: a real-time run's tick
-        thread goes on while the node runs)."""
+        """After the node's commit was adopted, before what it sends (the frames logged since
+        the last take are this one's)."""
         if self.log is not None:
-            seen = tick if self.node.seen_from is None else self.node.seen_from
-            self.log.recorder.take(self.log_time(self.time_ns()), period, seen, kind, frames)
+            sensor = self.node.computed_from
+            self.log.recorder.take(self.log_time(self.time_ns()), period, tick, kind, frames,
+                                   -1 if sensor is None else sensor, self.node.commands.valves_stopped)
 
 
 class LlcLog:
@@ -563,6 +586,7 @@ class LlcDaemon:
             "periods_stepped": node.periods_stepped,
             "link_passes": link.passes,
             "periods_skipped": link.periods_skipped,
+            "adoptions_late": link.adoptions_late,
             "step_late_max_us": round(link.step_late_max_ns / 1000.0, 1),
             "credit_exceeded": node.credit_exceeded,
             "arrivals_taken": node.arrivals_taken,

@@ -12,6 +12,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Protocol
 
+from llc.commits import Staging
+
 if TYPE_CHECKING:
     from config.schema import Robot3Config
 
@@ -42,12 +44,13 @@ class ConstantDuty:
         return self._duties[joint]
 
 
-class OpenLoopDuty:
+class OpenLoopDuty(Staging):
     """Externally commanded duties, newest wins: the LLC's law under HLC command (DUTY_CYCLES
     and each joint's mode), or a test's or a tool's.
 
-    The writer (the link thread) calls `publish` (or `publish_safe`) between periods; the tick thread calls
-    `duty`, which is one attribute read and one tuple index. A joint in open-loop mode gets
+    The writer (the link thread) calls `publish` (or `publish_safe`): it prepares the snapshot
+    and hands it over (at once, or staged for the tick to adopt, `llc.commits.Staging`); the
+    tick thread calls `duty`, which is one attribute read and one tuple index. A joint in open-loop mode gets
     (extensor %, flexor %) from valves `extensor_valve`/`flexor_valve` of the newest
     DUTY_CYCLES, or 0/0 before the first one; any other joint, and every joint while the link
     is safe (no session, watchdog), gets None: disabled, both valves de-energized and no
@@ -58,16 +61,17 @@ class OpenLoopDuty:
 
     def __init__(self, valve_of_joint: Sequence[tuple[int, int]]) -> None:
         self.valve_of_joint = tuple(valve_of_joint)
-        self.snapshot: tuple[Duty, ...] | None = None  # None: safe (every joint disabled)
+        self.snapshot: tuple[Duty, ...] | None = None  # the tick's; None: safe (every joint disabled)
+        self.latest: tuple[Duty, ...] | None = None  # the newest handed over (link side)
         self.publications = 0
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> OpenLoopDuty:
         return cls([(j.extensor_valve, j.flexor_valve) for j in cfg.robot.joints])
 
-    def publish(self, duties: Sequence[int] | None, open_loop: Sequence[bool]) -> None:
-        """New commanded state (link thread): `duties` by valve, or None if none received yet;
-        `open_loop[j]` whether joint j is in open-loop mode. Not real-time."""
+    def snapshot_for(self, duties: Sequence[int] | None, open_loop: Sequence[bool]) -> tuple[Duty, ...]:
+        """The snapshot of `duties` by valve (None: none received yet) for the joints
+        `open_loop[j]` marks as in open-loop mode. Pure."""
         snap: list[Duty] = []
         for joint, (ext, flex) in enumerate(self.valve_of_joint):
             if not open_loop[joint]:
@@ -76,12 +80,22 @@ class OpenLoopDuty:
                 snap.append((0.0, 0.0))
             else:
                 snap.append((float(duties[ext]), float(duties[flex])))
-        self.snapshot = tuple(snap)  # one store: the tick sees the old tuple or the new one
+        return tuple(snap)
+
+    def publish(self, duties: Sequence[int] | None, open_loop: Sequence[bool]) -> None:
+        """New commanded state (link thread; `snapshot_for`). Not real-time."""
+        self.latest = self.snapshot_for(duties, open_loop)
         self.publications += 1
+        self.hand_over(self.install, self.latest)
 
     def publish_safe(self) -> None:
-        self.snapshot = None
+        self.latest = None
         self.publications += 1
+        self.hand_over(self.install, None)
+
+    def install(self, snapshot: tuple[Duty, ...] | None) -> None:
+        """One store: the tick sees the old tuple or the new one. Real-time."""
+        self.snapshot = snapshot
 
     @property
     def safe(self) -> bool:

@@ -9,15 +9,23 @@
   a period). Each joint's law still reads them at its own period start.
 - `sensor_frame(first_tick, counts)`: the sensor frame the tap captured, with its header.
 
+What a hand-off changes for the tick — the law's commands, the background table, a joint's
+fresh start, a parameter, the valves' stop — is staged and committed once, at its end
+(`llc.commits`): the tick adopts it whole at the start of a step, and the shell learns at which
+(`last_commit`, `Commits.adopted_at`), which is what a replay repeats. What the hand-off reads
+of the pots (the background step, the set-point a joint holds when enabled) comes from one
+sensor frame the node sent (`sensor`: the newest, unless the shell names another), never from
+the live samples, which a real-time tick changes while the node runs.
+
 Transactions are the `CommandHandler`'s (`llc.commands`). The node reads the tick loop's
-figures and writes only the law's snapshot and the scheduler's stop; it does no I/O. Its shell
-(the daemon's link thread, the lockstep timeline, the replay) reads and writes the line and
-hands the node's log records to the log (`NodeLog`).
+figures and does no I/O. Its shell (the daemon's link thread, the lockstep timeline, the
+replay) reads and writes the line and hands the node's log records to the log (`NodeLog`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any, Protocol
 
 from config.schema import Robot3Config
@@ -34,6 +42,7 @@ from protocol.codec import Frame
 from protocol.freshness import SENSOR_DEPENDENT
 from protocol.session import Identity, LinkState, LlcSession, Outgoing
 
+SENSOR_FRAMES_KEPT = 4  # a shell names the newest sent or the one before (a replay's late take)
 LATE_EDGES_US = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 125.0, 200.0, 500.0, 1000.0, 2000.0)
 JOINT_FAULTS = {FAULT_RAIL_LOW: "pot at 0 counts (broken, or saturated low)",
                 FAULT_RAIL_HIGH: "pot at full scale (saturated)", FAULT_JUMP: "pot jumped (slipped)",
@@ -75,7 +84,10 @@ class LlcNode:
         self.log = log
         self.n = cfg.llc.ticks_per_period
         events = log.event if log is not None else _quiet
-        self.commands = CommandHandler(cfg, law, loop.scheduler, events, before_publish=self._mark)
+        self.commits = loop.scheduler.commits
+        law.stage_through(self.commits.stage)
+        self.commands = CommandHandler(cfg, law, loop.scheduler, events, hand_over=self.commits.stage,
+                                       counts=self._pots)
         # HELLO's identity from the same config on both sides (Identity.from_config)
         self.session = LlcSession(cfg.link, Identity.from_config(cfg, session_id), self.commands,
                                   on_session=self.commands.reset)
@@ -101,35 +113,51 @@ class LlcNode:
         self._last_drops = 0
         self._logged_faults = [0] * len(cfg.robot.joints)  # the spring law's faults last logged
         self._last_state = self.session.state
-        # the tick from which the tick thread sees what this hand-off published: the hand-off's,
-        # or (a real-time run, where the tick thread goes on meanwhile) its live tick when the
-        # node began to publish; None: nothing published (`LlcLink` logs it with the take)
-        self.seen_from: int | None = None
-        self._hand_off_tick = 0
+        # the last few sensor frames sent (period -> counts), for the hand-offs to read the pots of
+        self._sent: dict[int, tuple[int, ...]] = {}
+        self.computed_from: int | None = None  # the sensor frame the last hand-off read; None: none
+        self.last_commit: int | None = None  # the last hand-off's commit (None: it changed nothing)
+        self.sensor_frames_missing = 0  # a shell named a sensor frame no longer kept
 
-    def _mark(self) -> None:
-        if self.seen_from is None:
-            self.seen_from = max(self._hand_off_tick, self.loop.started_tick + 1)
+    def _pots(self) -> Sequence[int]:
+        """The pot counts this hand-off reads: its sensor frame's, or before the first frame
+        was sent, the samples as they are."""
+        if self.computed_from is None:
+            return self.scheduler.raw
+        return self._sent[self.computed_from]
+
+    def _begin(self, sensor: int | None) -> None:
+        if sensor is not None and sensor not in self._sent:
+            self.sensor_frames_missing += 1
+            sensor = None
+        self.computed_from = max(self._sent) if sensor is None and self._sent else sensor
+
+    def _commit(self) -> None:
+        self.last_commit = self.commits.commit()
 
     # ---- the three entry points -------------------------------------------------------
-    def ingest(self, period: int, tick: int, received: Received) -> list[Outgoing]:
+    def ingest(self, period: int, tick: int, received: Received, sensor: int | None = None) -> list[Outgoing]:
         """Command frames that arrived during `period`, taken at `tick` (the first tick that
-        can see what is published now); returns the answers to send."""
+        can see what is published now), reading the pots of sensor frame `sensor` (None: the
+        newest sent); returns the answers to send."""
+        self.last_commit = None
         if not received:
             return []
-        self._hand_off_tick, self.seen_from = tick, None
+        self._begin(sensor)
         self._taken_since_boundary += len(received)
         self.arrivals_taken += 1
         self.session.take(period, received, between=True)
         self._measure_latency(period, tick)
         self._publish(boundary=False)
+        self._commit()
         return self.session.emit()
 
-    def boundary(self, period: int, tick: int, received: Received) -> list[Outgoing]:
+    def boundary(self, period: int, tick: int, received: Received,
+                 sensor: int | None = None) -> list[Outgoing]:
         """Period `period` begins (`tick`: the first tick that can see what it publishes, the
-        boundary's own unless the shell is late)."""
+        boundary's own unless the shell is late; `sensor` as for `ingest`)."""
         session = self.session
-        self._hand_off_tick, self.seen_from = tick, None
+        self._begin(sensor)
         taken = self._taken_since_boundary + len(received)
         self._taken_since_boundary = 0
         if taken > self.cfg.link.credit_window:
@@ -144,6 +172,7 @@ class LlcNode:
         self._measure_latency(period, tick)
         self.guard.check(period, session)
         self._publish(boundary=True)
+        self._commit()
         self._background_since_boundary = False
         self.periods_stepped += 1
         if self.log is not None:
@@ -155,6 +184,9 @@ class LlcNode:
         waiting in the shell for the next boundary: they use up credit)."""
         seq, credit, ack = self.session.header(queued)
         self.sensor_frames_sent += 1
+        period = first_tick // self.n
+        self._sent[period] = counts
+        self._sent.pop(period - SENSOR_FRAMES_KEPT, None)
         if not self.session.safe:
             self.sensor_frames_in_session += 1
         return Outgoing(cat.SensorFrame(tick=first_tick & 0xFFFFFFFF, counts=counts), seq, credit, ack)
@@ -187,37 +219,34 @@ class LlcNode:
             self.latency.taken(tick, period, newest)
 
     def _publish(self, boundary: bool) -> None:
-        session, law, scheduler, commands = self.session, self.law, self.scheduler, self.commands
+        session, law, commands = self.session, self.law, self.commands
         if session.safe or commands.estopped:  # an e-stop: no command reaches the law until released
             commands.disable_all()
             if self._published is not None:
-                self._mark()
                 law.publish_safe()  # also drops the foot forces' feed-forward
                 self._published = None
                 if not commands.estopped:
                     # the watchdog (or a session ended): every valve off at the next tick, not
                     # at each joint's next period start up to a PWM period later
-                    scheduler.estop()
+                    commands.stop_valves()
             self._forces_seen = None
             return
-        if scheduler.estop_requested:
+        if commands.valves_stopped:
             # a session again and no ESTOP engaged, so the stop was the watchdog's: re-arm (the
             # laws, all disabled now, drive once the HLC enables them)
-            self._mark()
-            scheduler.release()
+            commands.release_valves()
         if isinstance(law, CommandedLaw):
             self._feed_background(law, session.commanded.get(cat.FootForces), boundary)
         duty = session.commanded.get(cat.DutyCycles)
         setpoints = session.commanded.get(cat.JointSetpoints) if self.positional else None
         coactivation = tuple(law.coactivation) if isinstance(law, CommandedLaw) else ()
         key = (duty, setpoints, tuple(commands.modes), tuple(commands.gains), coactivation)
-        if key == self._published and law.snapshot is not None:
+        if key == self._published and law.latest is not None:
             return
         if duty is not None and (self._published is None or duty is not self._published[0]):
             self.duty_updates += 1
         self._published = key
         duties = duty.duty if isinstance(duty, cat.DutyCycles) else None
-        self._mark()
         law.publish(duties, commands.open_loop)
         if isinstance(law, CommandedLaw):
             law.publish_position(commands.modes, self._setpoints(setpoints), commands.gains)
@@ -225,12 +254,11 @@ class LlcNode:
     def _feed_background(self, law: CommandedLaw, forces: object, boundary: bool) -> None:
         """The newest FOOT_FORCES to the background work (validated there: a refused one is
         counted and logged, and the previous forces stay), then the background step at the
-        latest pot readings (Jacobians, moment arms, -J^T F for the tick): once a period — when
-        new forces arrive, or at the boundary of a period in which none did."""
+        hand-off's pot readings (Jacobians, moment arms, -J^T F for the tick): once a period —
+        when new forces arrive, or at the boundary of a period in which none did."""
         fresh = forces is not self._forces_seen
         if not fresh and not (boundary and not self._background_since_boundary):
             return
-        self._mark()  # the feed-forward the tick reads changes from here
         if fresh:
             self._forces_seen = forces
             if isinstance(forces, cat.FootForces):
@@ -241,7 +269,7 @@ class LlcNode:
                     self.foot_forces_refused += 1
                     if self.log is not None:
                         self.log.event("error", f"FOOT_FORCES refused: {exc}")
-        law.step_background(self.scheduler.raw)
+        law.step_background(self._pots())
         self._background_since_boundary = not boundary
 
     def _setpoints(self, message: object) -> list[float]:

@@ -52,6 +52,8 @@ class LlcParams:
         self.law = law
         self.names = tuple(joint_names)
         self.on_change = on_change
+        # the values set, by (kind, joint): what PARAM_GET answers before the tick has adopted them
+        self._set: dict[tuple[str, int], float] = {}
 
     def _lookup(self, param_id: int) -> tuple[str, int] | None:
         base, joint = param_id & 0xFF00, param_id & 0x00FF
@@ -87,29 +89,34 @@ class LlcParams:
         if not ok:
             return cat.TxnResult(txn=message.txn, status=cat.STATUS_OUT_OF_RANGE)
         old = self._value(kind, joint)
+        law = self.law
         if kind == "lead":
-            assert self.law.lead is not None
-            self.law.lead.enable(joint, value == 1.0)
+            assert law.lead is not None
+            law.hand_over(law.lead.enable, joint, value == 1.0)
         elif kind == "load_feedback":
             load = self._load()
             assert load is not None
-            load.set_gain(joint, value)
+            law.hand_over(load.set_gain, joint, value)
         elif kind == "velocity_ff":
-            assert self.law.tracking is not None
-            self.law.tracking.set_velocity_ff(joint, value)
+            assert law.tracking is not None
+            law.hand_over(law.tracking.set_velocity_ff, joint, value)
         elif kind == "integral":
-            assert self.law.tracking is not None
-            self.law.tracking.set_integral_gain(joint, value)
+            assert law.tracking is not None
+            law.hand_over(law.tracking.set_integral_gain, joint, value)
         elif kind == "ff_lead":
-            assert self.law.tracking is not None
-            self.law.tracking.set_lead(joint, value)
+            assert law.tracking is not None
+            law.hand_over(law.tracking.set_lead, joint, value)
         else:
-            self.law.coactivation[joint] = value
+            law.coactivation[joint] = value  # the link side's own: read when set-points are published
+        self._set[kind, joint] = value
         if self.on_change is not None and old != value:
             self.on_change(f"{self.names[joint]}.{kind}", old, value)
         return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
 
     def _value(self, kind: str, joint: int) -> float:
+        """The value set last (the law may not have adopted it yet), else the law's own."""
+        if (kind, joint) in self._set:
+            return self._set[kind, joint]
         if kind == "lead":
             return 1.0 if self.law.lead is not None and self.law.lead.enabled(joint) else 0.0
         if kind == "load_feedback":

@@ -1,8 +1,10 @@
 """The tick loop: the thin shell that joins a clock, a HAL and the scheduler core.
 
-Per tick k: wait for k's deadline, write the mask computed in tick k-1, sample k's slot,
-step the core. A tick that starts more than one period late is an overrun: counted, and
-still run (never skipped), and the next deadline stays on the absolute schedule.
+Per tick k: wait for k's deadline, take what other threads handed the tick (the node's
+commit, an e-stop: `TickScheduler.take_hand_offs`), write the mask computed in tick k-1 (0
+from a stop taken now), sample k's slot, step the core. A tick that starts more than one
+period late is an overrun: counted, and still run (never skipped), and the next deadline
+stays on the absolute schedule.
 
 An optional slot hook (`on_slot=(slot, hook)`) is called as `hook(tick)` right after the core
 has stepped the tick at that slot of every frame: once per frame, so the LLC daemon can hand
@@ -66,6 +68,7 @@ class TickLoop:
         record = self.histogram.record
         write = hal.write_outputs
         read = hal.read_channels
+        take_hand_offs = sched.take_hand_offs
         channels = sched.channels
         step = sched.step
         frames = sched.frames
@@ -80,6 +83,7 @@ class TickLoop:
         while tick < end:
             record(clock.wait(tick))
             self.started_tick = tick
+            take_hand_offs(tick)  # the node's commit and a stop count from this tick's own mask
             write(tick, sched.output)
             chans = channels(tick)
             if chans:

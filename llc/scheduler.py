@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 from config.schema import Robot3Config
 from config.slots import SlotPlan, build_slot_plan
+from llc.commits import Commits
 from llc.errors import SchedulerError
 from llc.frames import DISABLED, NAN, FrameQueue, FrameRecord, LawRecord
 from llc.laws import ControlLaw
@@ -119,6 +120,8 @@ class TickScheduler:
         # each valve's carried duty residual (percent, in [-0.5, 0.5)), preallocated: the tick
         # only overwrites floats in place
         self._residual = [0.0] * engine.valves
+        # the node's hand-offs, adopted whole at the start of a step (`llc.commits`)
+        self.commits = Commits()
 
     @classmethod
     def from_config(cls, cfg: Robot3Config, law: ControlLaw) -> TickScheduler:
@@ -141,10 +144,20 @@ class TickScheduler:
         """The channels to sample in `tick`. Real-time."""
         return self._slot_channels[tick % self.n]
 
-    def step(self, tick: int) -> int:
-        """Everything tick `tick` computes; returns the mask for tick+1. Real-time."""
+    def take_hand_offs(self, tick: int) -> None:
+        """What other threads handed this tick: the node's commits (`llc.commits`), then a
+        changed e-stop request. The tick loop calls it before it writes the tick's mask (so a
+        stop adopted at tick k writes 0 at k), `step` again first thing (nothing left to take
+        then; a caller driving `step` alone needs nothing else). Real-time."""
+        commits = self.commits
+        if commits.committed != commits.adopted:  # the node handed something over: all of it now
+            commits.adopt(tick)
         if self._estop_request is not self._estopped:  # estop()/release() asked (see estop)
             self._apply_estop(tick)
+
+    def step(self, tick: int) -> int:
+        """Everything tick `tick` computes; returns the mask for tick+1. Real-time."""
+        self.take_hand_offs(tick)
         n = self.n
         slot = tick % n
         frame = self._frame
@@ -182,7 +195,7 @@ class TickScheduler:
 
     # The e-stop hand-off. estop() and release() may be called from another thread (the LLC's
     # link thread) while the tick thread is inside step(), so they only write a request, and
-    # the tick thread alone applies it, at the start of its next step (`_apply_estop`): the
+    # the tick thread alone applies it, at the start of its next tick (`take_hand_offs`): the
     # engine, `_enabled_mask` and the output are never written by two threads at once (the old
     # estop() cleared the engine under a running step, and a step that had already loaded the
     # full enabled mask could store a non-zero output after it). Class defaults, so __init__
@@ -198,17 +211,18 @@ class TickScheduler:
         Why it is safe under the GIL: the request is one attribute store (atomic), and it is
         never written by the tick thread, so no interleaving can lose it. `output = 0` makes a
         tick that has not started yet write 0 at once (the usual case: the tick thread sleeps
-        most of its 125 µs). A step that is already running past its first lines may still
-        store a non-zero output after that (it is written in the next tick); the step after it
-        reads the request first thing, clears the engine and masks every output with 0. So if
-        estop() returns while step(k) runs (or before it starts), every mask written from tick
-        k + 2 on is 0 (from k if no step was running), and every mask written after
-        `estop_tick` is 0."""
+        most of its 125 µs). A step that is already running may still store a non-zero output
+        after that; the tick loop takes the request before the next tick's write, clears the
+        engine and masks every output with 0. So if estop() returns while step(k) runs (or
+        before it starts), every mask written from tick k + 1 on is 0 (from k if no step was
+        running), and every mask written from `estop_tick` on is 0. The LLC node does not call
+        this directly: it stages the call with the rest of its hand-off (`llc.commits`), so the
+        stop counts from the tick that adopts it, which a replay repeats."""
         self._estop_request = True
         self.output = 0
 
     def _apply_estop(self, tick: int) -> None:
-        """The tick thread takes a changed request (first lines of `step`). Real-time."""
+        """The tick thread takes a changed request (`take_hand_offs`). Real-time."""
         if self._estop_request:
             self._estopped = True
             self._enabled_mask = 0

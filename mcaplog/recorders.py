@@ -174,8 +174,10 @@ class LlcRecorder(_Recorder):
     def status(self, time_ns: int, body: dict[str, Any]) -> None:
         self.json("/llc/status", time_ns, body)
 
-    def take(self, time_ns: int, period: int, tick: int, kind: str, frames: int) -> None:
-        self.json("/llc/takes", time_ns, {"period": period, "tick": tick, "kind": kind, "frames": frames})
+    def take(self, time_ns: int, period: int, tick: int, kind: str, frames: int, sensor: int,
+             valves_stopped: bool) -> None:
+        self.json("/llc/takes", time_ns, {"period": period, "tick": tick, "kind": kind, "frames": frames,
+                                          "sensor": sensor, "valves_stopped": valves_stopped})
 
 
 class HlcRecorder(_Recorder):

@@ -55,6 +55,8 @@ class RecordedTake:
     kind: str  # "boundary" or "arrival"
     received: list[bytes]
     period: int = 0
+    sensor: int | None = None  # the sensor frame whose pots it read (None: the newest sent)
+    valves_stopped: bool | None = None  # the scheduler's stop in force from `tick` (None: not logged)
 
 
 @dataclass
@@ -166,7 +168,10 @@ def recorded_takes(log: ProcessLog, ticks_per_period: int
             seen = True
             if body["kind"] == "boundary":
                 period = int(body["period"])
-            take = RecordedTake(int(body["tick"]), str(body["kind"]), read, int(body["period"]))
+            sensor = int(body.get("sensor", -1))  # (not logged before the tick adopted hand-offs)
+            stopped = body.get("valves_stopped")
+            take = RecordedTake(int(body["tick"]), str(body["kind"]), read, int(body["period"]),
+                                None if sensor < 0 else sensor, None if stopped is None else bool(stopped))
             takes.setdefault(take.tick // ticks_per_period, []).append(take)
             read = []
         elif body["direction"] == 0:
@@ -252,11 +257,11 @@ class RecordedSchedule(Schedule):
 
     def hand_offs(self, period: int) -> list[HandOff]:
         assert self.frame is not None
-        return [HandOff(t.tick, t.kind, t.period) for t in self.frame.takes]
+        return [HandOff(t.tick, t.kind, t.period, t.sensor) for t in self.frame.takes]
 
     def feed(self, hand_off: HandOff) -> None:
         for i, take in enumerate(self._unfed):
-            if (take.tick, take.kind, take.period) == hand_off:
+            if (take.tick, take.kind, take.period, take.sensor) == hand_off:
                 del self._unfed[i]  # the next one alike is the next take
                 self.transport.feed(b"".join(take.received))
                 self.fed += len(take.received)
@@ -325,11 +330,28 @@ class LlcReplay:
         else:
             self.duty_law.set_frame(frame.duty)
         self.duty_hal.load_frame(frame.first_tick, frame.adc_channel, frame.adc_raw, frame.adc_tick)
-        self.duty_loop.run(self.n, consume=self._got_duty)
+        self._run_duties(frame)
         if frame.duty is not None:  # without the record this check has nothing to go on
             self.duty_check.compare(frame.first_tick, frame.masks, self._got_duty.masks)
             if self._got_duty.duty != frame.duty:
                 self.duty_check.duty_frames_differing += 1
+
+
+    def _run_duties(self, frame: RecordedFrame) -> None:
+        """The duties check's frame: its scheduler stopped and re-armed at the ticks the run's
+        was (a stop is the scheduler's input as much as a duty is)."""
+        loop, scheduler = self.duty_loop, self.duty_scheduler
+        end = frame.first_tick + self.n
+        for take in frame.takes:
+            if take.valves_stopped is None or take.valves_stopped == scheduler.estop_requested:
+                continue
+            if take.tick > loop.next_tick:
+                loop.run(min(take.tick, end) - loop.next_tick, consume=self._got_duty)
+            if take.valves_stopped:
+                scheduler.estop()
+            else:
+                scheduler.release()
+        loop.run(end - loop.next_tick, consume=self._got_duty)
 
 
 def recorded_curves(log: ProcessLog, cfg: Robot3Config) -> ValveCurves:

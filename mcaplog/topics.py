@@ -145,11 +145,15 @@ LLC_STATUS_SCHEMA["properties"]["command_age"] = {
     "sensor frame's period (1 when the loop keeps up)"}
 LLC_TAKE_SCHEMA = _object("robot3.LlcTake", {
     "period": ("integer", "the LLC period it happened in"),
-    "tick": ("integer", "the first tick that could see what the node published then"),
+    "tick": ("integer", "the tick at whose start the tick thread adopted what the node changed then "
+                        "(the hand-off's own tick when it changed nothing)"),
     "kind": ("string", "boundary (the period's boundary step) or arrival (command frames taken as "
                        "they arrived, between boundaries)"),
     "frames": ("integer", "command frames taken: those of /llc/link direction 0 logged since the "
                           "previous take"),
+    "sensor": ("integer", "the period of the sensor frame whose pot counts the node read (-1: none "
+                          "sent yet, the live samples)"),
+    "valves_stopped": ("boolean", "the scheduler's stop (watchdog, ESTOP) in force from the tick on"),
 })
 HLC_STATE_SCHEMA = _object("robot3.HlcState", {
     "period": ("integer", "HLC period index"),

@@ -209,9 +209,14 @@ def test_the_llc_answers_enable_and_gains_and_refuses_what_belongs_to_later_issu
         lead = commands(cat.ParamSet(txn=9, param_id=0x0102, value=1.0))
         assert isinstance(lead, cat.TxnResult) and lead.status == cat.STATUS_OK
         assert isinstance(daemon.law, CommandedLaw) and daemon.law.lead is not None
-        assert daemon.law.lead.enabled(2) and not daemon.law.lead.enabled(1)
+        # staged with the rest of the hand-off: the law has it once the tick adopts the commit,
+        # and PARAM_GET answers it before then too
+        assert not daemon.law.lead.enabled(2)
         read = commands(cat.ParamGet(txn=10, param_id=0x0102))
         assert isinstance(read, cat.ParamValue) and read.value == 1.0 and read.status == cat.STATUS_OK
+        link.node.commits.commit()
+        daemon.scheduler.take_hand_offs(0)
+        assert daemon.law.lead.enabled(2) and not daemon.law.lead.enabled(1)
         coact = commands(cat.ParamSet(txn=11, param_id=0x0205, value=25.0))
         assert isinstance(coact, cat.TxnResult) and coact.status == cat.STATUS_OK
         assert daemon.law.coactivation[5] == 25.0

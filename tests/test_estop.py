@@ -99,14 +99,14 @@ class WatchedLink(LlcLink):
         if self.session.safe and not was_safe and self.lost_at is None:
             self.lost_at = tick
 
-    def step_period(self, period: int, take_tick: int | None = None) -> None:
+    def step_period(self, period: int, take_tick: int | None = None, sensor: int | None = None) -> None:
         was = self.node.estopped, self.session.safe
-        super().step_period(period, take_tick)
+        super().step_period(period, take_tick, sensor)
         self._note(period * self.n if take_tick is None else take_tick, *was)
 
-    def take_arrivals(self, period: int, take_tick: int) -> None:
+    def take_arrivals(self, period: int, take_tick: int, sensor: int | None = None) -> None:
         was = self.node.estopped, self.session.safe
-        super().take_arrivals(period, take_tick)
+        super().take_arrivals(period, take_tick, sensor)
         self._note(take_tick, *was)
 
 

@@ -38,6 +38,7 @@ class HandOff(NamedTuple):
     tick: int
     kind: str  # BOUNDARY, SENSOR or ARRIVAL
     period: int  # the period the node steps it as
+    sensor: int | None = None  # the sensor frame whose pots the node reads (None: the newest sent)
 
 if TYPE_CHECKING:
     from hlc.daemon import HlcDaemon
@@ -138,9 +139,9 @@ class Timeline:
                     schedule.feed(event)
                     llc.receive()
                     if event.kind == BOUNDARY:
-                        llc.step_period(event.period, event.tick)
+                        llc.step_period(event.period, event.tick, event.sensor)
                     else:
-                        llc.take_arrivals(event.period, event.tick)
+                        llc.take_arrivals(event.period, event.tick, event.sensor)
                 llc.writer.flush()
             self._ticks_to(loop, start + n)
         if self.hlc is not None:

@@ -208,10 +208,21 @@ class BackgroundKinematics:
 
     def step_angles(self, q: npt.ArrayLike) -> KinematicsTable:
         """`step` from config-order joint angles (rad) instead of pot counts."""
-        self._seq += 1
-        table = self._compute(np.asarray(q, dtype=np.float64))
-        self.published = table  # the one store the tick sees
+        table = self.table_at(q)
+        self.install(table)
         return table
+
+    def table_for(self, raw_counts: Sequence[int] | npt.NDArray[np.integer]) -> KinematicsTable:
+        """The next table at the pots' angles, not yet published (`install`)."""
+        return self.table_at(self.angles(raw_counts))
+
+    def table_at(self, q: npt.ArrayLike) -> KinematicsTable:
+        self._seq += 1
+        return self._compute(np.asarray(q, dtype=np.float64))
+
+    def install(self, table: KinematicsTable) -> None:
+        """The one store the tick sees. Real-time."""
+        self.published = table
 
     def _compute(self, q: Array) -> KinematicsTable:
         forces = self._forces  # one read: a whole tuple, whatever the link thread does meanwhile

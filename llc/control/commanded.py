@@ -3,9 +3,11 @@
 Each joint is disabled, in open-loop duty mode (`llc.laws.OpenLoopDuty`: the newest
 DUTY_CYCLES, exactly as before the position law existed) or in one of the position modes
 (`llc.control.joint_law.SpringLaw`: JOINT_SETPOINTS, GAINS, feed-forward). The tick calls
-`duty`, which dispatches on one tuple the link thread replaces whole (atomic under the GIL);
-the link thread publishes through `publish` (open-loop duties) and `publish_position` (the
-position joints' commands), and `publish_safe` takes everything to the safe state.
+`duty`, which dispatches on one tuple replaced whole. The link side publishes through
+`publish` (open-loop duties) and `publish_position` (the position joints' commands), and
+`publish_safe` takes everything to the safe state; it validates and computes, and hands the
+tick prepared values to install — at once, or, in the LLC node, staged and adopted by the tick
+whole at the start of a step (`llc.commits`), so a joint's law never sees half a hand-off.
 
 Open-loop joints go through `OpenLoopDuty`, not through `SpringLaw`'s open-loop mode, on
 purpose: `SpringLaw` faults a joint whose pot reads at a rail, and an open-loop sweep drives
@@ -23,9 +25,17 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+from llc.commits import Stage, Staging
 from llc.control.background import BackgroundKinematics
 from llc.control.filters import LeadCompensator
-from llc.control.joint_law import MODE_DISABLED, MODE_POSITION, MODE_POSITION_FF, SpringLaw
+from llc.control.joint_law import (
+    MODE_DISABLED,
+    MODE_POSITION,
+    MODE_POSITION_FF,
+    JointCommand,
+    SpringLaw,
+    disabled,
+)
 from llc.control.strain import LegLoadFeedback
 from llc.control.tracking import SetpointTracking
 from llc.control.valve_curve import ValveCurves, curves_from_config
@@ -38,12 +48,14 @@ if TYPE_CHECKING:
 POSITION_MODES = (MODE_POSITION, MODE_POSITION_FF)
 
 
-class CommandedLaw:
+class CommandedLaw(Staging):
     def __init__(self, open_loop: OpenLoopDuty, spring: SpringLaw) -> None:
         self.open_loop = open_loop
         self.spring = spring
         self.joints = len(open_loop.valve_of_joint)
-        self._positional: tuple[bool, ...] = (False,) * self.joints  # replaced whole
+        self._positional: tuple[bool, ...] = (False,) * self.joints  # the tick's; replaced whole
+        self.latest_positional = self._positional  # the link side's view (below)
+        self.latest_commands = spring.commands
         self.lead: LeadCompensator | None = None  # the seed's lead compensation, per joint
         self.coactivation = [0.0] * self.joints  # % on both sides of a position joint
         self.background: BackgroundKinematics | None = None  # moment arms, J^T F
@@ -78,9 +90,20 @@ class CommandedLaw:
         return self.open_loop.duty(joint, tick, period, raw)
 
     # ---- the link thread -------------------------------------------------------------------
+    # What the tick reads changes through `hand_over` (`llc.commits.Staging`): at once, or staged
+    # for the tick to adopt whole when the LLC node owns the law. The link side reads back its
+    # own view, `latest_*`: the newest it handed over, adopted or not.
+    def stage_through(self, stage: Stage | None) -> None:
+        super().stage_through(stage)
+        self.open_loop.stage_through(stage)
+
     @property
     def snapshot(self) -> tuple[Duty, ...] | None:
         return self.open_loop.snapshot
+
+    @property
+    def latest(self) -> tuple[Duty, ...] | None:
+        return self.open_loop.latest
 
     @property
     def safe(self) -> bool:
@@ -98,42 +121,55 @@ class CommandedLaw:
                          gains: Sequence[tuple[float, float, float]]) -> None:
         """Joint j in a position mode gets set-point `setpoints[j]` (rad) and gains
         (stiffness, damping, feed-forward torque); every other joint leaves the spring law.
-        Raises ValueError (naming joint and field) for a value the law refuses; the joints
-        published before it keep their new command, the rest their old one."""
+        Raises ValueError (naming joint and field) for a value the law refuses; then nothing
+        is handed over (every joint keeps its command)."""
+        commands = list(self.latest_commands)
         for j, mode in enumerate(modes):
             if mode in POSITION_MODES:
                 k, b, ff = gains[j]
-                self.spring.publish(j, mode, q_set=setpoints[j], stiffness=k, damping=b, tau_ff=ff,
-                                    coactivation=self.coactivation[j])
-            elif self.spring.command(j).mode != MODE_DISABLED:
-                self.spring.publish(j, MODE_DISABLED)
-        self._positional = tuple(m in POSITION_MODES for m in modes)
+                commands[j] = self.spring.command_for(j, mode, q_set=setpoints[j], stiffness=k, damping=b,
+                                                      tau_ff=ff, coactivation=self.coactivation[j])
+            elif commands[j].mode != MODE_DISABLED:
+                commands[j] = self.spring.command_for(j, MODE_DISABLED)
+        self._hand_over_position(tuple(commands), tuple(m in POSITION_MODES for m in modes))
 
     def enter_position(self, joint: int) -> None:
         """A joint switches into a position mode: its pot history starts afresh (a stale
         previous reading would look like a slipped pot), and its set-point tracking has no
         history (no set-point rate, nothing integrated)."""
-        self.spring.clear_faults(joint)
-        if self.tracking is not None:
-            self.tracking.reset(joint)
+        self.hand_over(self._start_afresh, joint)
 
     def step_background(self, raw: Sequence[int]) -> None:
-        """The background work of one PWM period at the latest pot readings (link thread or
-        lockstep loop; not the tick)."""
+        """The background work of one PWM period at these pot readings (link thread or
+        lockstep loop; not the tick): the table computed now, handed to the tick."""
         if self.background is not None:
-            self.background.step(raw)
+            self.hand_over(self.background.install, self.background.table_for(raw))
 
     def set_foot_forces(self, forces: Sequence[float]) -> None:
-        """The newest FOOT_FORCES; ValueError (naming leg and component) if unusable."""
+        """The newest FOOT_FORCES, for the next background step; ValueError (naming leg and
+        component) if unusable."""
         if self.background is not None:
             self.background.set_foot_forces(forces)
 
     def publish_safe(self) -> None:
         if self.background is not None:
-            self.background.clear_foot_forces()
-        self._positional = (False,) * self.joints
-        self.spring.disable_all()
+            self.background.clear_foot_forces()  # the next table has no feed-forward
+        self._hand_over_position(disabled(self.latest_commands), (False,) * self.joints)
         self.open_loop.publish_safe()
+
+    def _hand_over_position(self, commands: tuple[JointCommand, ...], positional: tuple[bool, ...]) -> None:
+        self.latest_commands, self.latest_positional = commands, positional
+        self.hand_over(self._install_position, commands, positional)
+
+    # ---- installs: the tick adopts them (or they are made at once) ---------------------------
+    def _install_position(self, commands: tuple[JointCommand, ...], positional: tuple[bool, ...]) -> None:
+        self.spring.install(commands)
+        self._positional = positional
+
+    def _start_afresh(self, joint: int) -> None:
+        self.spring.clear_faults(joint)
+        if self.tracking is not None:
+            self.tracking.reset(joint)
 
     def record_joint(self, joint: int, mode: list[int], setpoint: list[float], torque: list[float],
                      velocity: list[float], fault: list[int]) -> None:
@@ -142,10 +178,10 @@ class CommandedLaw:
         (`SpringLaw.record_joint`: mode 2 or 3, set-point, torque after the limits, velocity
         estimate, fault; torque and velocity NaN once faulted). Any other joint went through
         `OpenLoopDuty`: mode 1 (open-loop) when it had a duty, 0 when disabled (or the link is
-        safe); set-point, torque and velocity NaN (that law has none), fault 0. The link thread
-        may replace the command between `duty` and this call (a few µs in a realtime run; never
-        in lockstep or replay): then the new command's mode shows a period early. Real-time:
-        reads and stores only (NAN is one shared float, nothing is allocated)."""
+        safe); set-point, torque and velocity NaN (that law has none), fault 0. The command is
+        the one `duty` used: the node's changes are adopted at the start of a step, never
+        between these two calls. Real-time: reads and stores only (NAN is one shared float,
+        nothing is allocated)."""
         if self._positional[joint]:
             self.spring.record_joint(joint, mode, setpoint, torque, velocity, fault)
             return

@@ -94,6 +94,11 @@ class JointCommand(NamedTuple):
     flexor_duty: float = 0.0
 
 
+def disabled(commands: Sequence[JointCommand]) -> tuple[JointCommand, ...]:
+    """The same commands, every joint's mode disabled (the safe state keeps the set-points)."""
+    return tuple(c if c.mode == MODE_DISABLED else c._replace(mode=MODE_DISABLED) for c in commands)
+
+
 class _Joint(NamedTuple):
     """Per-joint constants, fixed at construction."""
 
@@ -206,10 +211,18 @@ class SpringLaw:
     def publish(self, joint: int, mode: int, q_set: float | None = None, stiffness: float = 0.0,
                 damping: float = 0.0, tau_ff: float = 0.0, coactivation: float = 0.0,
                 extensor_duty: float = 0.0, flexor_duty: float = 0.0) -> JointCommand:
-        """Validate and install joint `joint`'s command; takes effect at its next period.
+        """Validate and install joint `joint`'s command (`command_for`, `install`); takes
+        effect at its next period. Not real-time."""
+        cmd = self.command_for(joint, mode, q_set, stiffness, damping, tau_ff, coactivation,
+                               extensor_duty, flexor_duty)
+        self._commands[joint] = cmd  # one store
+        return cmd
 
-        Raises ValueError naming the joint and the field for anything non-finite or out of
-        range (nothing is clamped silently). Not real-time."""
+    def command_for(self, joint: int, mode: int, q_set: float | None = None, stiffness: float = 0.0,
+                    damping: float = 0.0, tau_ff: float = 0.0, coactivation: float = 0.0,
+                    extensor_duty: float = 0.0, flexor_duty: float = 0.0) -> JointCommand:
+        """Joint `joint`'s command, validated: a ValueError names the joint and the field for
+        anything non-finite or out of range (nothing is clamped silently). Pure."""
         if not 0 <= joint < len(self._joints):
             raise ValueError(f"joint {joint} does not exist (0..{len(self._joints) - 1})")
         name = f"joint {joint} ({self.names[joint]})"
@@ -228,15 +241,22 @@ class SpringLaw:
             _field(name, "extensor_duty", extensor_duty, 0.0, 100.0),
             _field(name, "flexor_duty", flexor_duty, 0.0, 100.0),
         )
-        self._commands[joint] = cmd  # one store
         return cmd
 
     def command(self, joint: int) -> JointCommand:
         return self._commands[joint]
 
+    @property
+    def commands(self) -> tuple[JointCommand, ...]:
+        return tuple(self._commands)
+
+    def install(self, commands: Sequence[JointCommand]) -> None:
+        """Every joint's command at once (prepared by `command_for`): one store each, no
+        allocation. Real-time (the tick adopts a commit with it, `llc.commits`)."""
+        self._commands[:] = commands
+
     def disable_all(self) -> None:
-        for joint in range(len(self._joints)):
-            self._commands[joint] = self._commands[joint]._replace(mode=MODE_DISABLED)
+        self.install(disabled(self.commands))
 
     def clear_faults(self, joint: int) -> None:
         """Unlatch joint `joint`'s fault; its next period starts afresh (no jump check, qdot 0)."""
