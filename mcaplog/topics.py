@@ -108,13 +108,15 @@ FOXGLOVE_LOG_SCHEMA: dict[str, Any] = {
 LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
 
 
-def _object(title: str, props: dict[str, tuple[str, str]], required: bool = True) -> dict[str, Any]:
-    """A flat JSON schema: props name -> (json type, description)."""
+def _object(title: str, props: dict[str, tuple[str, str]], required: bool = True,
+            optional: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A flat JSON schema: props name -> (json type, description); `optional`: fields a log
+    written before they existed lacks (readers take their absence)."""
     return {
         "title": title,
         "type": "object",
         "properties": {k: {"type": t, "description": d} for k, (t, d) in props.items()},
-        "required": list(props) if required else [],
+        "required": [k for k in props if k not in optional] if required else [],
     }
 
 
@@ -152,9 +154,10 @@ LLC_TAKE_SCHEMA = _object("robot3.LlcTake", {
     "frames": ("integer", "command frames taken: those of /llc/link direction 0 logged since the "
                           "previous take"),
     "sensor": ("integer", "the period of the sensor frame whose pot counts the node read (-1: none "
-                          "sent yet, the live samples)"),
-    "valves_stopped": ("boolean", "the scheduler's stop (watchdog, ESTOP) in force from the tick on"),
-})
+                          "sent yet, the live samples; absent in older logs)"),
+    "valves_stopped": ("boolean", "the scheduler's stop (watchdog, ESTOP) in force from the tick on "
+                                  "(absent in older logs)"),
+}, optional=("sensor", "valves_stopped"))
 HLC_STATE_SCHEMA = _object("robot3.HlcState", {
     "period": ("integer", "HLC period index"),
     "scenario": ("string", ""),

@@ -182,6 +182,24 @@ def test_a_flipped_mask_bit_is_reported_at_its_tick(simple_run: Path, tmp_path: 
     assert r["differences"] == 2
 
 
+def test_a_log_from_before_takes_named_their_sensor_frame_and_stop_still_replays(
+        simple_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """/llc/takes without `sensor` and `valves_stopped` (logs from before the tick adopted the
+    node's hand-offs): the newest sensor frame sent is read, and the stops are not fed to the
+    duties check; a lockstep run replays as cleanly as before."""
+    topic = T.BY_NAME["/llc/takes"]
+
+    def older(m: LoggedMessage) -> bytes | None:
+        if m.topic != "/llc/takes":
+            return None
+        body = T.decode(topic, m.data)
+        assert "sensor" in body and "valves_stopped" in body
+        return json.dumps({k: body[k] for k in ("period", "tick", "kind", "frames")}).encode()
+
+    _rewrite(simple_run, tmp_path / "older", "llc", older)
+    _assert_llc_clean(tmp_path / "older", capsys)
+
+
 def test_a_what_if_replay_under_another_pulse_scheme_differs_in_the_scheduler(
         simple_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
     capsys.readouterr()
