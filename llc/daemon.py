@@ -354,7 +354,9 @@ class LlcLink:
             return take_tick
         commits, give_up = self.node.commits, self.time_ns() + round(ADOPTION_WAIT_S * 1e9)
         while (tick := commits.adopted_at(seq)) is None:
-            if self._stop or self.loop.stop_requested or self.time_ns() >= give_up:
+            if self._stop or self.loop.stop_requested:  # the tick loop is ending: it may never
+                return take_tick
+            if self.time_ns() >= give_up:
                 self.adoptions_late += 1
                 return take_tick
             time.sleep(ADOPTION_POLL_S)
