@@ -334,10 +334,11 @@ class ValveModelConfig:
 
 
 @dataclass(frozen=True)
-class BenchConfig:
-    """The seed's Figure 37 test bench, one per joint: two antagonistic simplified cylinders
+class RigConfig:
+    """The seed's Figure 37 test rig ("test bench" in the seed), one per joint: two antagonistic
+    simplified cylinders
     (inflate 50/(s+50), exhaust 30/(s+30), 0..supply gauge) moving a lightly damped mass.
-    `sim_backend.bench_plant` documents how mass and stiffness follow from these."""
+    `sim_backend.rig_plant` documents how mass and stiffness follow from these."""
 
     supply_pa: float = 689_476.0  # 100 psig
     inflate_rate: float = 50.0  # 1/s, first-order pole of a filling chamber
@@ -354,7 +355,7 @@ class BenchConfig:
         _require(0.0 < self.inflate_rate <= 1e4, "inflate_rate must be in (0, 1e4] 1/s")
         _require(0.0 < self.exhaust_rate <= 1e4, "exhaust_rate must be in (0, 1e4] 1/s")
         _require(0.1 <= self.cutoff_hz <= 1000, "cutoff_hz must be 0.1..1000")
-        _require(  # the bench keeps the mass in its complex modal coordinate
+        _require(  # the rig keeps the mass in its complex modal coordinate
             0.0 < self.damping_ratio <= 0.95, "damping_ratio must be in (0, 0.95] (under-damped)"
         )
         _require(0.0 < self.travel_m <= 1.0, "travel_m must be in (0, 1] m")
@@ -953,7 +954,7 @@ class Robot3Config:
     llc: LlcConfig = field(default_factory=LlcConfig)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     valve_model: ValveModelConfig = field(default_factory=ValveModelConfig)
-    bench: BenchConfig = field(default_factory=BenchConfig)
+    rig: RigConfig = field(default_factory=RigConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     link: LinkConfig = field(default_factory=LinkConfig)
     log: LogConfig = field(default_factory=LogConfig)

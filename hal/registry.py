@@ -14,8 +14,9 @@ if TYPE_CHECKING:
 
 BACKENDS: dict[str, tuple[str, str]] = {
     "null": ("hal.null", "NullHal"),
-    "bench": ("sim_backend.bench_hal", "BenchHal"),
+    "rig": ("sim_backend.rig_hal", "RigHal"),
     "sim": ("sim_backend.sim_hal", "SimHal"),
+    "replay": ("hal.replay", "ReplayHal"),  # a recorded run's samples (`robot3 replay --into llc`)
     "gpiod": ("hal.gpiod_backend", "GpiodOutputs"),
     "pair": ("hal.paired", "PairedHal"),
     "comedi": ("hal.comedi_backend", "ComediIO"),

@@ -3,7 +3,7 @@
     q       = the joint angles from the sensor frame's pot counts (`RobotConfig.joint_angles`)
     plan    = the behaviour's plan at time t (`hlc.behaviours`)
     forces  = the posture controller's foot forces for the plan's stance legs and target
-              (`hlc.posture.controller`, seed chapter 3), or none when the plan says so
+              (`hlc.posture.foot_forces`, seed chapter 3), or none when the plan says so
     q_set   = each foot's set-point through the minimum strain energy IK (`hlc.ik.tracker`,
               seed chapter 5; or its trained network, `hlc.ik.network_ik`, with
               `hlc.ik.runtime = "network"`), as JOINT_SETPOINTS counts (0..4095 over
@@ -28,9 +28,10 @@ from config.schema import Robot3Config
 from hlc.behaviours import Plan
 from hlc.ik.network_ik import NetworkBodyIK
 from hlc.ik.tracker import BodyIK
-from hlc.posture.controller import PostureController, PostureOutput
 from hlc.posture.estimate import BodyEstimate, reference_footholds, standing_angles
+from hlc.posture.foot_forces import PostureController, PostureOutput
 from protocol import catalog as cat
+from protocol.setpoints import counts_of
 
 Array = npt.NDArray[np.float64]
 
@@ -109,8 +110,7 @@ class HlcController:
         self.steps = 0
 
     def setpoint_counts(self, q: Array) -> tuple[int, ...]:
-        frac = (np.clip(q, self._lo, self._hi) - self._lo) / (self._hi - self._lo)
-        return tuple(int(c) for c in np.rint(frac * 4095.0))
+        return counts_of(q, self._lo, self._hi)
 
     def step(self, counts: npt.ArrayLike, t: float, dt: float) -> tuple[cat.FootForces, cat.JointSetpoints]:
         """One period at time `t` (s since the behaviour started), `dt` since the last step."""

@@ -30,8 +30,8 @@ from typing import Any
 from config.schema import GaitConfig, JointGainsConfig, Robot3Config
 from hlc.behaviours import GaitBehaviour, PushupBehaviour, StandBehaviour
 from hlc.controller import Behaviour, HlcController
-from llc.params import COACTIVATION_BASE, FF_LEAD_BASE, INTEGRAL_BASE, VELOCITY_FF_BASE
 from protocol import catalog as cat
+from protocol.params import COACTIVATION_BASE, FF_LEAD_BASE, INTEGRAL_BASE, VELOCITY_FF_BASE
 from protocol.session import HlcSession
 
 POSTURE_SCENARIOS = ("stand", "shove", "payload", "airwalk", "walk")

@@ -4,7 +4,7 @@ A scenario is asked for its commands once per PWM period while the link is up, w
 period counted from the first period after the first handshake (so a duty file's rows keep
 their meaning across a link loss and recovery), and is told of every new session so it can
 submit its transactions again (the LLC forgets every joint's mode when a session ends).
-Pure: no I/O, no clock. The posture controller itself (issue 7) will be one more scenario.
+Pure: no I/O, no clock. The posture scenarios are in `hlc.posture_scenarios`.
 """
 
 from __future__ import annotations
@@ -13,13 +13,13 @@ import contextlib
 from collections.abc import Sequence
 from typing import Protocol
 
+from config.dutyfile import DutyRow
 from config.schema import Robot3Config
-from llc.dutyfile import DutyRow
 from protocol import catalog as cat
 from protocol.session import HlcSession
 
 Command = cat.FootForces | cat.JointSetpoints | cat.DutyCycles  # the latest-value state messages
-SCENARIOS = ("sweep", "open-loop", "stand", "shove", "payload", "airwalk", "walk")  # the last five:
+SCENARIOS = ("valve-sweep", "open-loop", "stand", "shove", "payload", "airwalk", "walk")  # the last five:
 # hlc.posture_scenarios (posture control, IK, gait)
 
 
@@ -35,45 +35,20 @@ class Scenario(Protocol):
         ...
 
 
-def posture_commands(period: int) -> list[Command]:
-    """The posture loop's traffic, without its controller: six feet's forces and every
-    joint's set-point, changing every period (a load pattern for the link's figures)."""
-    f = float(period % 50)
-    forces = tuple(f + i for i in range(3 * cat.FEET))
-    setpoints = tuple((period * 7 + 131 * j) % 4096 for j in range(cat.JOINTS))
-    return [cat.FootForces(force=forces), cat.JointSetpoints(position=setpoints)]
-
-
-class PostureLoad:
-    """`posture_commands` every period and nothing else (no ENABLE: the joints stay disabled,
-    no valve moves): the downlink of the posture loop, for `robot3 bench protocol`."""
-
-    name = "posture-load"
-
-    def on_session(self, session: HlcSession) -> None:
-        pass
-
-    def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Command]:
-        return posture_commands(period)
-
-
 def enable_all(session: HlcSession, joints: int, mode: int = cat.MODE_OPEN_LOOP) -> None:
     """Submit ENABLE of every joint; a full transaction queue (a long-dead link) is left as it is."""
     with contextlib.suppress(OverflowError):
         session.submit(cat.Enable(txn=0, joint_mask=(1 << joints) - 1, mode=mode))
 
 
-class SweepScenario:
+class ValveSweepScenario:
     """Open-loop duty sweep: every valve follows a triangle 0..100..0 % over `sweep_s`, each
     valve 1/V of a cycle after the one before: one DUTY_CYCLES (55 bytes, 38 % of the 144
-    bytes a period 115200 bps carries downlink) every period. `posture=True` adds the posture
-    loop's FOOT_FORCES and JOINT_SETPOINTS (`posture_commands`), which
-    the LLC ignores in open-loop mode: 141 of 144 bytes, a load test of the downlink, not a
-    way to run (a real posture loop sends no duties)."""
+    bytes a period 115200 bps carries downlink) every period."""
 
-    name = "sweep"
+    name = "valve-sweep"
 
-    def __init__(self, cfg: Robot3Config, sweep_s: float = 4.0, posture: bool = False) -> None:
+    def __init__(self, cfg: Robot3Config, sweep_s: float = 4.0) -> None:
         self.joints = len(cfg.robot.joints)
         self.valves = cfg.robot.valves
         periods = max(2, round(sweep_s * cfg.llc.pwm_hz))
@@ -81,7 +56,6 @@ class SweepScenario:
         self._wave = tuple(round(100 * (k / half if k < half else (periods - k) / half))
                            for k in range(periods))
         self._offset = tuple(v * periods // self.valves for v in range(self.valves))
-        self.posture = posture
 
     def duty(self, period: int) -> tuple[int, ...]:
         wave, n = self._wave, len(self._wave)
@@ -92,13 +66,10 @@ class SweepScenario:
 
     def plan(self, period: int) -> dict[str, object]:
         """For the log: where in the sweep the HLC is (valve 0's phase)."""
-        return {"sweep_phase": (period % len(self._wave)) / len(self._wave), "posture": self.posture}
+        return {"sweep_phase": (period % len(self._wave)) / len(self._wave)}
 
     def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Command]:
-        out: list[Command] = [cat.DutyCycles(duty=self.duty(period))]
-        if self.posture:  # FOOT_FORCES and JOINT_SETPOINTS
-            out += posture_commands(period)
-        return out
+        return [cat.DutyCycles(duty=self.duty(period))]
 
 
 class OpenLoopScenario:

@@ -76,10 +76,9 @@ from protocol.writer import MAX_WAIT_S, LinkWriter
 
 TimeNs = Callable[[], int]
 if TYPE_CHECKING:
-    from mcaplog.recorders import LlcRecorder, SimRecorder
-    from sim_backend.truth import TruthRecorder
+    from mcaplog.recorders import LlcRecorder, SimRecorder, TruthRing
 
-    TruthSource = tuple[SimRecorder, TruthRecorder]
+    TruthSource = tuple[SimRecorder, TruthRing]
 SENSOR_GRACE_NS = 20_000  # the tick's own work before the tap has the frame, after its deadline
 SENSOR_POLL_S = 100e-6  # while a due sensor frame is not in the tap yet (a late tick)
 READS_PER_WAKE = 16  # bounded read loop: 16 x 4096 bytes is far beyond one period of 115200 bps
@@ -154,7 +153,7 @@ class LlcLink:
         self.session = self.node.session
         self.started = threading.Event()
         # called at the end of every pass, in this thread (the shell's systemd watchdog ping:
-        # `tools.sdnotify.LivenessPinger.poll`); must not block
+        # `deploy.sdnotify.LivenessPinger.poll`); must not block
         self.on_pass: Callable[[], None] | None = None
         self.error: BaseException | None = None
         self.period = 0  # the next period boundary to step
@@ -455,7 +454,7 @@ def open_llc_log(directory: str | Path | None, cfg: Robot3Config, hal: Hal, fram
 
 
 def _discard(frame: FrameRecord) -> None:
-    """Frames are for the logger (issue 5); until then the loop releases them at once."""
+    """Without a log nobody takes the frames: the loop releases them at once."""
 
 
 class LlcDaemon:

@@ -18,7 +18,9 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-DISABLED = 255  # a valve's duty slot when its joint is disabled
+from mcaplog.topics import DUTY_DISABLED
+
+DISABLED = DUTY_DISABLED  # a valve's duty slot when its joint is disabled (as `/llc/joints` logs it)
 NAN = float("nan")  # a per-joint float the law did not have this period (one object, never allocated)
 
 # A law's optional hook, `law.record_joint(joint, mode, setpoint, torque, velocity, fault)`: the

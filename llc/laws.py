@@ -4,7 +4,8 @@ A law returns the extensor and flexor duty (percent) of a joint for the period t
 at `tick`, or None to disable the joint (both valves off, no pretension). It runs inside
 the tick (real-time): no I/O, no allocation beyond small tuples, no blocking. The scheduler
 clamps and quantises what it returns; a NaN or out-of-range duty is counted, never driven.
-The spring-like position controller of a later issue is one more implementation.
+The LLC's law under HLC command is `llc.control.commanded.CommandedLaw` (open-loop joints through
+`OpenLoopDuty`, position joints through the spring law).
 """
 
 from __future__ import annotations

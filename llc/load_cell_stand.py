@@ -1,5 +1,5 @@
 """Valve-curve calibration on hardware: a joint held in a fixture, a load cell in line with its
-cylinder, both valves swept through the HAL (issue 6, seed section 4.2).
+cylinder, both valves swept through the HAL (seed section 4.2).
 
 The seed measured its valve curves on a bench: cylinder fixed, force on a load cell, duty
 stepped. `LoadCellStand` does that through any HAL backend the LLC runs on: the LLC's own

@@ -41,6 +41,7 @@ from protocol import catalog as cat
 from protocol.codec import Frame
 from protocol.freshness import SENSOR_DEPENDENT
 from protocol.session import Identity, LinkState, LlcSession, Outgoing
+from protocol.setpoints import angle_of
 
 SENSOR_FRAMES_KEPT = 4  # a shell names the newest sent or the one before (a replay's late take)
 LATE_EDGES_US = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 125.0, 200.0, 500.0, 1000.0, 2000.0)
@@ -277,7 +278,7 @@ class LlcNode:
         or where none has come yet, the angle the joint had when it entered position mode."""
         if not isinstance(message, cat.JointSetpoints):
             return list(self.commands.hold)
-        return [j.min_rad + (j.max_rad - j.min_rad) * pos / 4095.0
+        return [angle_of(pos, j.min_rad, j.max_rad)
                 for j, pos in zip(self.cfg.robot.joints, message.position, strict=True)]
 
     # ---- status -----------------------------------------------------------------------

@@ -188,7 +188,7 @@ def check_machine(cfg: Robot3Config, sys: SystemReader | None = None) -> list[Ch
                         f"{'unlimited' if rtprio == resource.RLIM_INFINITY else rtprio} "
                         f"(wanted {rt.fifo_priority})",
                         "" if fifo_ok else "LimitRTPRIO= / AmbientCapabilities=CAP_SYS_NICE in the unit "
-                        "(tools/systemd/), or an rtprio line in /etc/security/limits.conf"))
+                        "(deploy/systemd/), or an rtprio line in /etc/security/limits.conf"))
     memlock = sys.rlimit(resource.RLIMIT_MEMLOCK)[0]
     lock_ok = bool(caps >> CAP_IPC_LOCK & 1) or memlock == resource.RLIM_INFINITY
     checks.append(Check("memory lock", lock_ok,

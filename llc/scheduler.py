@@ -58,7 +58,7 @@ class TickScheduler:
 
     Duty dithering (`llc.duty_dither`, off by default): the valves run at whole-percent duty
     (one tick of a 100-tick period), so a law asking 30.4 % gets 30 % for ever, and on a steep
-    valve one percent of duty is more than 5 % of the force (issue 6). With dithering on, each
+    valve one percent of duty is more than 5 % of the force. With dithering on, each
     valve's fractional duty is diffused over its PWM periods (first-order sigma-delta): the
     law's float duty plus that valve's carried residual is rounded to whole percent (halves
     up), and the residual (wanted minus driven, in [-0.5, 0.5)) carries into the valve's next
@@ -269,7 +269,7 @@ class TickScheduler:
                 except Exception:
                     self.record_errors += 1
                     _record_unknown(frame, joint)
-        record = frame.duty  # what the log shows was commanded (issue 5)
+        record = frame.duty  # what the log shows was commanded (/llc/joints)
         if duty is None:
             engine.disable(tick, ext)
             engine.disable(tick, flex)

@@ -4,7 +4,7 @@
 foxglove-sdk WebSocket server instead of writing it to a file: same topic names, schema names,
 schema encodings and schema data as the MCAP files (`Topic.schema_data()`), messages in CDR or
 JSON exactly as encoded for the file, log time passed through. Foxglove connects to
-ws://localhost:8765 and a layout made for the files (tools/foxglove/) works unchanged.
+ws://localhost:8765 and a layout made for the files (deploy/foxglove/) works unchanged.
 
 One server per process: the llc, hlc and sim sinks of a simulation all live in one process and
 must share one port, so sinks get theirs from `live_server()` (or are handed a `LiveServer`).

@@ -21,10 +21,9 @@ import platform
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from config.schema import Robot3Config
-from llc.frames import DISABLED, FrameRecord
 from mcaplog import topics as T
 from mcaplog.handoff import LogSink, PipeSink
 from mcaplog.topics import LOG_LEVELS, Process
@@ -123,6 +122,24 @@ class _Recorder:
         self.sink.put(topic, time_ns, json.dumps(body, separators=(",", ":")).encode())
 
 
+class TickFrame(Protocol):
+    """What the LLC recorder reads of one scheduler frame (`llc.frames.FrameRecord`)."""
+
+    first_tick: int
+    tick_hz: int
+    samples: int
+    valve_mask: list[int]
+    adc_channel: list[int]
+    adc_raw: list[int]
+    adc_tick: list[int]
+    duty: list[int]  # by valve; `topics.DUTY_DISABLED` when its joint was off
+    mode: list[int]  # by joint (empty: a frame without the law's record)
+    setpoint: list[float]
+    torque: list[float]
+    velocity: list[float]
+    fault: list[int]
+
+
 class LlcRecorder(_Recorder):
     process: Process = "llc"
 
@@ -140,7 +157,7 @@ class LlcRecorder(_Recorder):
         self._latest = [0] * cfg.robot.adc.channels  # counts carried over frames (a slot may skip one)
         self.frames = 0
 
-    def frame(self, rec: FrameRecord) -> None:
+    def frame(self, rec: TickFrame) -> None:
         """`/llc/ticks` and `/llc/joints` of one scheduler frame."""
         n = rec.samples
         t = self.tick_time(rec.first_tick)
@@ -163,7 +180,7 @@ class LlcRecorder(_Recorder):
             mode, setpoint, torque = rec.mode, rec.setpoint, rec.torque
             velocity, fault = rec.velocity, rec.fault
         else:
-            mode = [0 if e == DISABLED else 1 for e in ext]
+            mode = [0 if e == T.DUTY_DISABLED else 1 for e in ext]
             setpoint = torque = velocity = [math.nan] * len(ext)
             fault = [0] * len(ext)
         self.sink.put("/llc/joints", t, self._joints.encode(
@@ -206,6 +223,15 @@ def _plain(value: Any) -> Any:
     if isinstance(value, (bytes, bytearray)):
         return value.hex()
     return value
+
+
+class TruthRing(Protocol):
+    """The simulated plant's ring of ground-truth rows (`sim_backend.truth.TruthRecorder`), as
+    the log drains it: named column slices, and every row since the last drain."""
+
+    columns: dict[str, slice]
+
+    def drain(self) -> Any: ...
 
 
 class SimRecorder(_Recorder):

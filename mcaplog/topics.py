@@ -27,16 +27,20 @@ TICKS = MessageDef("robot3/Ticks", (
     Field("adc_tick", "uint32", 0, "tick of each sample, as an offset from first_tick"),
 ), "One scheduler frame (N = tick_hz / pwm_hz ticks): every tick's valve mask and every sample.")
 
+DUTY_DISABLED = 255  # a duty (%) field's value when the joint was disabled
+
 JOINT_PERIOD = MessageDef("robot3/JointPeriod", (
     Field("first_tick", "uint64", comment="first tick of the PWM period these values belong to"),
     Field("pot_raw", "uint16", 0, "per joint (config order): the pot's counts sampled this frame"),
     Field("angle", "float32", 0, "per joint: rad, scaled from pot_raw over the joint range"),
     Field("strain_raw", "uint16", 0, "per strain channel (config order, 3 per leg): counts"),
-    Field("duty_extensor", "uint8", 0, "per joint: commanded duty (%) of the extensor valve"),
-    Field("duty_flexor", "uint8", 0, "per joint: commanded duty (%) of the flexor valve"),
+    Field("duty_extensor", "uint8", 0, "per joint: commanded duty (%) of the extensor valve; 255 "
+          "when the joint was disabled"),
+    Field("duty_flexor", "uint8", 0, "per joint: commanded duty (%) of the flexor valve; 255 when "
+          "disabled"),
     Field("mode", "uint8", 0, "per joint: the law's mode, 0 disabled, 1 open-loop, 2 position, "
           "3 position + feed-forward (ENABLE's MODE_*; logs before the set-points: 0 or 1)"),
-    # appended with the position law (issue 6); older logs end after `mode` (`decode` reads them)
+    # appended with the position law; older logs end after `mode` (`decode` reads them)
     Field("setpoint", "float32", 0, "per joint: rad, the position set-point the law used; NaN "
           "outside the position modes"),
     Field("torque", "float32", 0, "per joint: N m, the torque the law commanded after the joint "

@@ -1,6 +1,6 @@
-"""Valve-curve calibration on the simulator's test stand, and how much it helps.
+"""Valve-curve calibration on the simulator's valve stand, and how much it helps.
 
-`calibrate(cfg)` measures every valve's steady F/F_max over a duty grid (`test_stand`), turns
+`calibrate(cfg)` measures every valve's steady F/F_max over a duty grid (`valve_stand`), turns
 each into the LLC's per-valve look-up table (`llc.control.valve_curve.ValveCurves`, the seed's
 section 4.2), and checks both curve sets the way the LLC uses them: for target forces, the
 duty each set commands (Eq. (21) alone, or the valve's table), run on the stand through the
@@ -23,7 +23,7 @@ from typing import Any
 
 from config.schema import Robot3Config
 from llc.control.valve_curve import ValveCurves, eq20, eq21
-from sim_backend.test_stand import ValveTestStand, measure_curves
+from sim_backend.valve_stand import ValveStand, measure_curves
 
 DUTY_GRID = tuple(range(101))  # the LLC's 1 % resolution: a coarser grid left 5.1 % on one seed
 # F/F_max targets of the check: the working range of a posture controller; below ~0.3 one
@@ -82,7 +82,7 @@ def tables_from(grid: Sequence[int], measured: Sequence[Sequence[float]]) -> Val
     return curves
 
 
-def _errors(stand: ValveTestStand, duty_of: Callable[[int, float], float],
+def _errors(stand: ValveStand, duty_of: Callable[[int, float], float],
             dither: bool = True) -> list[float]:
     """Per valve, the worst relative steady force error (%) over TARGETS of the float duties
     `duty_of(valve, target)` as the LLC drives them (its quantiser, dithered or not)."""
@@ -106,7 +106,7 @@ def calibrate(cfg: Robot3Config, grid: Sequence[int] = DUTY_GRID,
     curves = tables_from(grid, measured)
     distance = [max(abs(f - eq20(d)) for d, f in zip(grid, forces, strict=True)) for forces in measured]
     result = CalibrationResult(curves, tuple(grid), measured, distance)
-    stand = ValveTestStand(cfg)
+    stand = ValveStand(cfg)
     result.error_eq21_pct = _errors(stand, lambda k, target: eq21(target))
     if progress is not None:
         progress(len(grid) + len(TARGETS), steps)

@@ -1,4 +1,4 @@
-"""`robot3 study joint-step`: the spring law's step response and reachable stiffness (issue 6).
+"""`robot3 study joint-step`: the spring law's step response and reachable stiffness.
 
 One middle-leg joint in air (`sim_backend.step_response`), 10 deg step, for five laws:
 
@@ -15,8 +15,8 @@ Ratios: lead vs none (with and without coactivation) — Figure 41's claim —, 
 simple PWM (section 6.2's).
 
 Study conditions, each a deliberate choice the JSON reports:
-- Valve curves: the plant's own, measured per pulse scheme on the test stand
-  (`sim_backend.test_stand`), as a user would after `robot3 calibrate valves`. Eq. (21) is the
+- Valve curves: the plant's own, measured per pulse scheme on the valve stand
+  (`sim_backend.valve_stand`), as a user would after `robot3 calibrate valves`. Eq. (21) is the
   seed's 50 Hz curve; at 80 Hz the plant's valves give no force below ~32 % (the 4 ms open
   delay is 32 % of a 12.5 ms period) where Eq. (21) expects force from 23.6 %, so a law on
   Eq. (21) alone asks for up to ten times the force it gets at low effort.
@@ -46,7 +46,7 @@ from sim_backend.step_response import (
     reachable_stiffness,
     step_response,
 )
-from sim_backend.test_stand import measure_curves
+from sim_backend.valve_stand import measure_curves
 
 STIFFNESS_GRID = (2.0, 3.0, 4.0, 6.0, 8.0, 11.0, 16.0, 22.0, 32.0, 45.0, 64.0, 90.0)  # N m / rad
 CURVE_GRID = tuple(range(0, 101, 2))

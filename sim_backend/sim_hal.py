@@ -21,9 +21,9 @@ import numpy as np
 
 from config.schema import Robot3Config
 from hal.errors import HalError
-from sim_backend.bench_hal import PlantHal
 from sim_backend.mechanics import Mechanics, MechanicsOptions
 from sim_backend.pneumatics import Pneumatics
+from sim_backend.rig_hal import PlantHal
 from sim_backend.sensors import Sensors
 from sim_backend.truth import TruthLayout, TruthRecorder
 
@@ -176,7 +176,7 @@ class SimHal(PlantHal):
         return self.mechanics.body_pose()
 
     def truth(self) -> dict[str, object]:
-        """What the plant is really doing now, for the log (issue 5) and tools; not the tick path."""
+        """What the plant is really doing now, for the log and tools; not the tick path."""
         return {
             "tick": self.plant_tick,
             "body_pose": self.mechanics.body_pose(),

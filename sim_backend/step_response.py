@@ -1,4 +1,4 @@
-"""A joint's step response on the virtual Robot 3 under the LLC's spring law (issue 6).
+"""A joint's step response on the virtual Robot 3 under the LLC's spring law.
 
 The robot suspended (the legs in air), every joint held by `llc.control.joint_law.SpringLaw`
 in position mode at its standing angle (`Hold`: a soft, well-damped hold, so the other joints

@@ -55,7 +55,7 @@ live in `tools/study_cmd.py`.
     "small region above 95 % where the forces climb more steeply").
 
 `pulse_schemes` (Figures 37-39)
-    The open-loop frequency response of the bench (`sim_backend.bench_hal`, joint 0 only,
+    The open-loop frequency response of the bench (`sim_backend.rig_hal`, joint 0 only,
     the other joints commanded 0 %) driven through `TickScheduler` + `TickLoop` on the
     `VirtualClock` by each pulse scheme. As in the seed, each scheme's own valve curve (the
     `valve_curve` computation with that scheme's engine) is inverted into a look-up table,
@@ -226,7 +226,7 @@ def scheme_valve_curve(cfg: Robot3Config, scheme: str, pwm_hz: int, pfm_pulse_s:
     tick_hz = llc.tick_hz
     n = llc.ticks_per_period
     params = ValveParams.from_config(cfg.valve_model).in_ticks(tick_hz)
-    inflate, exhaust = cfg.bench.inflate_rate / tick_hz, cfg.bench.exhaust_rate / tick_hz
+    inflate, exhaust = cfg.rig.inflate_rate / tick_hz, cfg.rig.exhaust_rate / tick_hz
     settle = math.ceil(settle_s * tick_hz / n) * n
     out = []
     for duty in duties:
@@ -436,12 +436,12 @@ def frequency_response(cfg: Robot3Config, inverse: InverseCurve, freq_hz: float,
     from llc.clock import VirtualClock
     from llc.runner import TickLoop
     from llc.scheduler import TickScheduler
-    from sim_backend.bench_hal import BenchHal
+    from sim_backend.rig_hal import RigHal
 
     tick_hz = cfg.llc.tick_hz
     law = ForceSineLaw(inverse, amplitude, freq_hz, tick_hz)
     sched = TickScheduler.from_config(cfg, law)
-    hal = BenchHal.from_config(cfg)
+    hal = RigHal.from_config(cfg)
     clock = VirtualClock(tick_hz, epoch_ns=0)
     hal.open(clock)
     try:

@@ -4,7 +4,7 @@ The simulated plant knows what the controller can only estimate: the body pose, 
 state, the air in every chamber, the contact forces. `TruthRecorder` keeps it as one float64
 row per sample in a ring of `capacity` rows allocated up front; the plant writes a row every
 `sim.truth_hz` (never more than once per mechanics step) and a consumer (the MCAP logger,
-issue 5; tests; tools) drains them. The layout (`TruthLayout`) names every column, so the
+tests, tools) drains them. The layout (`TruthLayout`) names every column, so the
 logger can build its schemas (`/sim/body` is columns `body_pose`) without knowing the plant.
 
 One producer, one consumer, no lock: the producer never waits. A consumer more than

@@ -1,4 +1,4 @@
-"""Bad input from outside (issue 9): each gets one clear error line and a non-zero exit, or a
+"""Bad input from outside: each gets one clear error line and a non-zero exit, or a
 counted drop, never a traceback and never a driven valve.
 
 - a corrupted config file (not TOML, an unknown key, a wrong type, a value out of range):
@@ -87,7 +87,7 @@ def _llc(port: int, run: Path, seconds: float, *sets: str) -> subprocess.Popen[s
 
 def _hlc(port: int, seconds: float, *sets: str) -> dict[str, object]:
     args = [sys.executable, "-m", "tools.cli", "hlc", "--port", f"socket://127.0.0.1:{port}",
-            "--scenario", "sweep", "--duration", str(seconds), "--json"]
+            "--scenario", "valve-sweep", "--duration", str(seconds), "--json"]
     for s in sets:
         args += ["--set", s]
     done = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=120)

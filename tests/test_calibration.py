@@ -1,4 +1,4 @@
-"""`robot3 calibrate valves` on the simulator's test stand (sim_backend/test_stand.py, calibration.py)."""
+"""`robot3 calibrate valves` on the simulator's valve stand (sim_backend/valve_stand.py, calibration.py)."""
 
 from __future__ import annotations
 
@@ -10,13 +10,13 @@ import pytest
 from config import load_config
 from llc.control.valve_curve import ValveCurves, eq21
 from sim_backend.calibration import TARGETS
-from sim_backend.test_stand import ValveTestStand
+from sim_backend.valve_stand import ValveStand
 from tools.cli import main
 
 
 def test_the_stand_gives_zero_shut_full_open_and_same_valves_same_curves() -> None:
     cfg = load_config()
-    stand = ValveTestStand(cfg)
+    stand = ValveStand(cfg)
     assert stand.run([0.0] * 48).force == (0.0,) * 48
     full = stand.run([100.0] * 48).force
     assert min(full) > 0.99
@@ -36,7 +36,7 @@ def test_the_stand_through_the_llc_drives_what_the_quantiser_says() -> None:
     """Through the LLC's scheduler the stand's force at a whole-percent duty is its own PWM's
     (the same masks up to each joint's phase), and with dithering a fractional duty is driven
     as its average, between the forces of the two whole percents around it."""
-    stand = ValveTestStand(load_config())
+    stand = ValveStand(load_config())
     own = stand.run([40.0] * 48)
     via = stand.run([40.0] * 48, llc=True)
     assert via.duty == (40.0,) * 48
@@ -54,7 +54,7 @@ def test_the_stand_through_the_llc_drives_what_the_quantiser_says() -> None:
 
 def test_the_stand_refuses_a_wrong_duty_count() -> None:
     with pytest.raises(ValueError, match="47 duties for 48 valves"):
-        ValveTestStand(load_config()).run([0.0] * 47)
+        ValveStand(load_config()).run([0.0] * 47)
 
 
 def test_calibration_beats_eq21_on_spread_valves_and_the_command_writes_the_tables(
@@ -68,7 +68,7 @@ def test_calibration_beats_eq21_on_spread_valves_and_the_command_writes_the_tabl
     assert {"max_torque_error_pct_eq21", "max_torque_error_pct_calibrated",
             "max_torque_error_pct_calibrated_no_dither", "max_torque_error_pct_resolution_limit"} <= set(s)
     assert s["duty_dither"] is True
-    # issue 6: under 5 % with the LLC's duty dithering, where Eq. (21) is off by 40 % and more
+    # under 5 % with the LLC's duty dithering, where Eq. (21) is off by 40 % and more
     # (valves up to 40 % off, and the model is not Eq. (20))
     assert s["max_torque_error_pct_eq21"] > 40.0
     assert s["max_torque_error_pct_calibrated"] < 5.0
@@ -91,9 +91,9 @@ def test_calibration_beats_eq21_on_spread_valves_and_the_command_writes_the_tabl
 
 def test_off_the_simulator_the_command_needs_a_joint_with_a_load_cell(capsys: pytest.CaptureFixture[str],
                                                                       tmp_path: Path) -> None:
-    assert main(["calibrate", "valves", "--out", str(tmp_path / "x.json"), "--set", "llc.hal=bench"]) == 2
+    assert main(["calibrate", "valves", "--out", str(tmp_path / "x.json"), "--set", "llc.hal=rig"]) == 2
     assert "needs --joint" in capsys.readouterr().err
     out = str(tmp_path / "x.json")
-    assert main(["calibrate", "valves", "--out", out, "--hal", "bench", "--joint", "L2.ctf",
+    assert main(["calibrate", "valves", "--out", out, "--hal", "rig", "--joint", "L2.ctf",
                  "--yes"]) == 2  # no load cell configured: the stand refuses, nothing energized
     assert "load_cell_channel is not set" in capsys.readouterr().err

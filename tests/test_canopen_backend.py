@@ -435,14 +435,14 @@ def test_the_reduced_rate_configuration_passes_the_check_and_the_llc_runs_at_it(
     1/6), all 42 channels in 6 ticks — accepted by the config and by this backend, and the
     whole LLC + HLC loop runs at it (on the null plant here)."""
     from config import load_config
-    from hlc.scenarios import SweepScenario
-    from tools.sim_lockstep import run_lockstep
+    from hlc.scenarios import ValveSweepScenario
+    from timeline.lockstep import run_lockstep
 
     cfg = load_config(None, ["llc.hal=canopen", *REDUCED_RATE])
     hal = CanopenIO(cfg.hal.canopen, cfg.robot.adc.channels, cfg.robot.valves, cfg.robot.adc.bits)
     hal.check(cfg.llc.tick_hz, 7, False)  # does not raise
     null = load_config(None, ["llc.hal=null", *REDUCED_RATE])
-    result = run_lockstep(null, SweepScenario(null), 2.0, consume=lambda f: None)
+    result = run_lockstep(null, ValveSweepScenario(null), 2.0, consume=lambda f: None)
     assert result.ticks == 600 and result.hlc.sensors.received == 100
     assert result.llc.session.counters.link_lost == 0 and result.valves_safe_at_end
     with pytest.raises(ConfigError, match=r"tick_hz must be 250\.\.50000"):

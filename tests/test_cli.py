@@ -37,7 +37,7 @@ def test_unknown_override_key_exit_2(capsys: pytest.CaptureFixture[str]) -> None
 
 def test_sim_runs_lockstep_and_ends_with_valves_safe(capsys: pytest.CaptureFixture[str]) -> None:
     code = main(["sim", "--speed", "max", "--duration", "0.5", "--hal", "null", "--json",
-                 "--scenario", "sweep"])
+                 "--scenario", "valve-sweep"])
     assert code == 0
     s = _json(capsys)
     assert s["ticks"] == 4000 and s["frames"] == 40 and s["samples"] == 40 * 42
@@ -50,7 +50,7 @@ def test_sim_is_deterministic(capsys: pytest.CaptureFixture[str]) -> None:
     runs = []
     for _ in range(2):
         assert main(["sim", "--speed", "max", "--duration", "0.3", "--hal", "null", "--json",
-                     "--scenario", "sweep", "--set", "llc.pulse_scheme=pfm"]) == 0
+                     "--scenario", "valve-sweep", "--set", "llc.pulse_scheme=pfm"]) == 0
         s = _json(capsys)
         runs.append(tuple(s[k] for k in keys))
     assert runs[0] == runs[1]

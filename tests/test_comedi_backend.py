@@ -500,7 +500,7 @@ def test_from_config_reads_the_section_and_loads_the_library(monkeypatch: pytest
     monkeypatch.setattr(Comedilib, "load", classmethod(lambda cls, name="": fake))
     section = ComediConfig(device="/dev/comedi3", active_low=True)
     shim: Any = SimpleNamespace(robot=cfg.robot, llc=cfg.llc, hal=SimpleNamespace(comedi=section),
-                                **{k: getattr(cfg, k) for k in ("realtime", "sim", "bench", "calibration")})
+                                **{k: getattr(cfg, k) for k in ("realtime", "sim", "rig", "calibration")})
     hal = ComediIO.from_config(shim)
     assert hal.cfg is section and hal.channels == cfg.robot.adc.channels and hal.valves == cfg.robot.valves
     assert hal.slot_groups and all(len(g) >= 1 for g in hal.slot_groups)

@@ -44,11 +44,11 @@ def test_default_slot_table_staggers_the_joints_through_the_frame() -> None:
 
 def test_overrides_are_typed_and_applied() -> None:
     cfg = load_config(None, ["llc.pulse_scheme=predicted", "llc.pwm_hz=50",
-                             "robot.joints.3.max_rad=1.25", "bench.noise_counts=2"])
+                             "robot.joints.3.max_rad=1.25", "rig.noise_counts=2"])
     assert cfg.llc.pulse_scheme == "predicted"
     assert cfg.llc.ticks_per_period == 160
     assert cfg.robot.joints[3].max_rad == 1.25
-    assert cfg.bench.noise_counts == 2.0
+    assert cfg.rig.noise_counts == 2.0
 
 
 @pytest.mark.parametrize(

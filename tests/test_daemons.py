@@ -16,13 +16,13 @@ from pathlib import Path
 import pytest
 
 from config import Robot3Config, load_config
+from config.dutyfile import DutyRow
 from hal.null import NullHal
 from hlc.daemon import HlcDaemon, SensorStats
-from hlc.scenarios import Command, OpenLoopScenario, SweepScenario, enable_all
+from hlc.scenarios import Command, OpenLoopScenario, ValveSweepScenario, enable_all
 from llc.clock import VirtualClock
 from llc.control.commanded import CommandedLaw
 from llc.daemon import LlcDaemon, SensorTap
-from llc.dutyfile import DutyRow
 from llc.laws import ConstantDuty, OpenLoopDuty
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
@@ -163,11 +163,9 @@ def test_hlc_sensor_stats_count_gaps_and_jitter() -> None:
 
 def test_scenarios_sweep_every_valve_and_play_duty_files() -> None:
     cfg = _cfg()
-    sweep = SweepScenario(cfg)
+    sweep = ValveSweepScenario(cfg)
     first = sweep.commands(0, None)
     assert [type(m) for m in first] == [cat.DutyCycles]
-    loaded = SweepScenario(cfg, posture=True).commands(0, None)
-    assert [type(m) for m in loaded] == [cat.DutyCycles, cat.FootForces, cat.JointSetpoints]
     seen = [sweep.duty(p) for p in range(320)]
     assert min(min(d) for d in seen) == 0 and max(max(d) for d in seen) == 100
     assert len(set(seen[0])) > 10  # staggered
@@ -182,7 +180,7 @@ def test_scenarios_sweep_every_valve_and_play_duty_files() -> None:
     assert [duty_at(p) for p in range(7)] == [0, 0, 10, 10, 10, 70, 70]
 
 
-def test_the_llc_answers_enable_and_gains_and_refuses_what_belongs_to_later_issues() -> None:
+def test_the_llc_answers_enable_gains_and_parameters_and_refuses_what_its_law_cannot_do() -> None:
     cfg = _cfg()
     a, b = _pty()
     try:
@@ -355,7 +353,7 @@ def test_llc_and_hlc_cores_handshake_command_trip_the_watchdog_and_recover() -> 
 
 def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
     done = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "2", "--json",
-                           "--scenario", "sweep"],
+                           "--scenario", "valve-sweep"],
                           capture_output=True, text=True, timeout=90, cwd=REPO)
     assert done.returncode == 0, done.stderr
     lines = done.stdout.strip().splitlines()
@@ -385,7 +383,7 @@ def test_sim_reports_a_failed_daemons_last_stderr_line() -> None:
     (["llc", "--hal", "null", "--port", "nope://x"], 2, "unknown URL scheme"),
     (["hlc", "--port", "/nonexistent"], 1, "/nonexistent"),
     (["llc", "--log", "pyproject.toml"], 2, "not a directory"),
-    (["hlc", "--scenario", "fly"], 2, "unknown scenario 'fly' (sweep, open-loop, stand, shove"),
+    (["hlc", "--scenario", "fly"], 2, "unknown scenario 'fly' (valve-sweep, open-loop, stand, shove"),
     (["hlc", "--scenario", "open-loop"], 2, "--duty-file"),
     (["llc", "--duration", "0"], 2, "--duration"),
 ])

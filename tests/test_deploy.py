@@ -1,5 +1,5 @@
-"""Deployment pieces (issue 9): `robot3 llc --check-rt` on made-up machines, the daemons'
-rotating run directories (`--log-root`), and the systemd units under tools/systemd/."""
+"""Deployment pieces: `robot3 llc --check-rt` on made-up machines, the daemons'
+rotating run directories (`--log-root`), and the systemd units under deploy/systemd/."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from tools.common import new_run_dir
 from tools.errors import UsageError
 
 CFG = load_config()  # [realtime] cpu 1, fifo_priority 80, spin_s 50 us at 8 kHz
-UNITS = Path(__file__).resolve().parent.parent / "tools" / "systemd"
+UNITS = Path(__file__).resolve().parent.parent / "deploy" / "systemd"
 
 
 def machine(files: dict[str, str], version: str = "#1 SMP PREEMPT_DYNAMIC", caps: int = 0,

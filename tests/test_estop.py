@@ -126,7 +126,7 @@ class PairSchedule(EmulatedSchedule):
 
 class Pair:
     """LLC link + scheduler + MaskLog and an HLC daemon over the emulated 115200 bps line on one
-    virtual clock: the one timeline of `tools.sim_lockstep.run_lockstep`, with the HLC at hand."""
+    virtual clock: the one timeline of `timeline.lockstep.run_lockstep`, with the HLC at hand."""
 
     def __init__(self, cfg: Robot3Config = CFG, log_dir: Path | None = None) -> None:
         self.cfg = cfg
@@ -395,7 +395,7 @@ def test_a_concurrent_estop_never_leaves_an_energized_write_after_it_is_acknowle
 
 
 def test_the_watchdog_de_energizes_every_valve_at_the_next_tick_and_a_new_session_drives_again() -> None:
-    """Issue 6: the watchdog's safe state, like ESTOP, at the next tick — not at each joint's
+    """The watchdog's safe state, like ESTOP, at the next tick — not at each joint's
     next period start (with DUTY % pulses in flight that would be up to a PWM period later)."""
     pair = Pair()
     pair.run(20)

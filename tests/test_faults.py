@@ -1,4 +1,4 @@
-"""Faults the daemons survive (issue 9), staged by `tools.bench_faults` (the functions behind
+"""Faults the daemons survive, staged by `tools.bench_faults` (the functions behind
 `robot3 bench faults`, which prints the figures) and judged from the LLC's own log: every valve
 goes safe after the last good command, and a session drives the valves again afterwards,
 without restarting the LLC (and, for a cut link, without restarting the HLC either).

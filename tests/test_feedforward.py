@@ -1,4 +1,4 @@
-"""The posture controller's feed-forward in the LLC (issue 6): FOOT_FORCES -> tau = -J^T F from
+"""The posture controller's feed-forward in the LLC: FOOT_FORCES -> tau = -J^T F from
 the background work -> the spring law's torque in position + feed-forward mode."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from llc.control.commanded import CommandedLaw
 from llc.control.joint_law import MODE_POSITION, MODE_POSITION_FF
 from protocol import catalog as cat
 from protocol.session import HlcSession
-from tools.sim_lockstep import run_lockstep
+from timeline.lockstep import run_lockstep
 
 CFG = load_config(None, ["sim.suspended=true"])
 N = len(CFG.robot.joints)

@@ -1,4 +1,4 @@
-"""The Foxglove layout under tools/foxglove/ references only topics and fields that exist, so a
+"""The Foxglove layout under deploy/foxglove/ references only topics and fields that exist, so a
 renamed field or topic fails here rather than leaving an empty panel in the app."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 
 from mcaplog import topics as T
 
-LAYOUT = Path(__file__).resolve().parent.parent / "tools" / "foxglove" / "robot3_layout.json"
+LAYOUT = Path(__file__).resolve().parent.parent / "deploy" / "foxglove" / "robot3_layout.json"
 # Config keys whose value is a message path (a topic, optionally followed by fields).
 PATH_KEYS = {"value", "topicPath", "topicToRender", "diffTopicPath", "timestampPath", "xValuePath"}
 # Foxglove's message path, as far as we use it: topic, then .field or [index] steps.

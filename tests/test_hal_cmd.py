@@ -30,7 +30,7 @@ def test_probe_lists_the_backend_and_reads_every_channel(capsys: pytest.CaptureF
 
 
 # the backends that need no device, so open on every machine: probe must work on them here
-OPENS_EVERYWHERE = ("null", "sim", "bench")
+OPENS_EVERYWHERE = ("null", "sim", "rig")
 
 
 @pytest.mark.parametrize("name", sorted(BACKENDS))
@@ -46,6 +46,9 @@ def test_probe_works_on_every_backend_that_opens_here(name: str) -> None:
         pytest.skip(f"{name} cannot open on this machine: {exc}")
     try:
         r = probe(hal)
+    except HalError as exc:  # the replay backend has no samples but a recording's
+        assert name == "replay" and "the recording does not hold" in str(exc), exc
+        pytest.skip(f"{name} reads only a recorded run's samples: {exc}")
     finally:
         hal.close()
     assert r["backend"] == name and len(r["counts"]) == hal.capabilities.analog_channels

@@ -1,5 +1,5 @@
 """The HLC's posture scenarios: the run-time IK, the behaviours, the controller, the judges, and
-a short end-to-end `stand` from rest on the simulated robot (issue 7)."""
+a short end-to-end `stand` from rest on the simulated robot."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from config import load_config
 from hlc.behaviours import GaitBehaviour, PushupBehaviour, StandBehaviour
 from hlc.controller import HlcController
+from hlc.figures import ShoveJudge, distance_to_polyline, judge_for
 from hlc.gait.cruse import neighbour_pairs
 from hlc.ik.equilibrium import equilibrium_residual
 from hlc.ik.strain_energy import leg_models
@@ -28,10 +29,9 @@ from hlc.posture_scenarios import (
     shove_schedule,
 )
 from kinematics.legs import LegKinematics
-from llc.params import COACTIVATION_BASE, FF_LEAD_BASE, INTEGRAL_BASE, VELOCITY_FF_BASE
 from protocol import catalog as cat
-from tools.scenario_figures import ShoveJudge, distance_to_polyline, judge_for
-from tools.sim_lockstep import run_lockstep
+from protocol.params import COACTIVATION_BASE, FF_LEAD_BASE, INTEGRAL_BASE, VELOCITY_FF_BASE
+from timeline.lockstep import run_lockstep
 
 CFG = load_config()
 KIN = LegKinematics(CFG.robot)

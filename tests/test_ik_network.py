@@ -1,4 +1,4 @@
-"""hlc.ik.tables / hlc.ik.network / `robot3 ik`: the section 5.7 network (issue 7). Tiny grids."""
+"""hlc.ik.tables / hlc.ik.network / `robot3 ik`: the section 5.7 network. Tiny grids."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The IK network shipped for the packaged Robot 3 (`config/robot3_ik.json`, issue 18): up to
+"""The IK network shipped for the packaged Robot 3 (`config/robot3_ik.json`): up to
 date with the packaged config, in the package data, refused where used when it was trained for
 other legs, never read by the tracker; `hlc.ik.weights` resolved from its config file's folder."""
 

@@ -1,4 +1,4 @@
-"""Issue 6's safety requirements of the LLC's law, audited end to end.
+"""The safety requirements of the LLC's law, audited end to end.
 
 1. Hypothesis over the whole `CommandedLaw` (as the LLC builds it): arbitrary interleavings of
    publications (any floats, any mode ints), open-loop duties, lead switching, foot forces,
@@ -51,7 +51,7 @@ from mcaplog.reader import iter_run
 from protocol import catalog as cat
 from protocol.codec import decode_frame, decode_message
 from tests.test_position_mode import PositionStep
-from tools.sim_lockstep import LockstepResult, run_lockstep
+from timeline.lockstep import LockstepResult, run_lockstep
 
 CFG = load_config()
 JOINTS = CFG.robot.joints

@@ -252,16 +252,16 @@ def test_a_lockstep_run_serves_every_process_live_and_logs_too(tmp_path: Any,
     the files written as without it."""
     _sdk()
     from config import load_config
-    from hlc.scenarios import SweepScenario
+    from hlc.scenarios import ValveSweepScenario
     from mcaplog.reader import scan_file
-    from tools.sim_lockstep import run_lockstep
+    from timeline.lockstep import run_lockstep
 
     monkeypatch.setattr(live, "_shared", None)
     cfg = load_config()
     try:
         port = _free_port()
-        result = run_lockstep(cfg, SweepScenario(cfg), 0.5, consume=lambda f: None, log_dir=tmp_path / "run",
-                              live_port=port)
+        result = run_lockstep(cfg, ValveSweepScenario(cfg), 0.5, consume=lambda f: None,
+                              log_dir=tmp_path / "run", live_port=port)
         names = {name for name in live.live_server(port).channels()}
     finally:
         live.stop_live_server()

@@ -1,4 +1,4 @@
-"""Positive load feedback in the LLC's joint law (issue 6, seed 7.1.4): the robot's strain
+"""Positive load feedback in the LLC's joint law (seed 7.1.4): the robot's strain
 calibration (`robot.strain`, shared with the simulator's gages), counts -> leg-frame force
 (`llc.control.strain`), the spring law's `load_feedback` hook, PARAM_SET 0x0300 + j, off by
 default bit for bit, and on the suspended virtual robot a foot pushed by the ground."""
@@ -17,10 +17,11 @@ from llc.clock import VirtualClock
 from llc.control.commanded import CommandedLaw
 from llc.control.joint_law import FAULT_NUMERIC, MODE_POSITION, MODE_POSITION_FF, SpringLaw
 from llc.control.strain import LegLoadFeedback, StrainCalibration, default_load_feedback
-from llc.params import LOAD_FEEDBACK_BASE, LlcParams
+from llc.params import LlcParams
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
 from protocol import catalog as cat
+from protocol.params import LOAD_FEEDBACK_BASE
 from sim_backend.sensors import Sensors
 from sim_backend.sim_hal import SimHal
 

@@ -27,7 +27,7 @@ def decoded(run: Path, topic: str) -> list[dict]:  # type: ignore[type-arg]
 def lockstep_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     run = tmp_path_factory.mktemp("lockstep") / "run"
     assert main(["sim", "--speed", "max", "--duration", "1", "--log", str(run), "--json",
-                 "--scenario", "sweep"]) == 0
+                 "--scenario", "valve-sweep"]) == 0
     return run
 
 
@@ -65,7 +65,7 @@ def test_a_lockstep_run_logs_every_tick_every_frame_and_the_truth(lockstep_run: 
 def test_lockstep_logs_are_deterministic(lockstep_run: Path, tmp_path: Path) -> None:
     again = tmp_path / "again"
     assert main(["sim", "--speed", "max", "--duration", "1", "--log", str(again), "--json",
-                 "--scenario", "sweep"]) == 0
+                 "--scenario", "valve-sweep"]) == 0
     for topic in ("/llc/ticks", "/llc/joints", "/sim/joints", "/hlc/link"):
         a = [m.data for m in iter_run(lockstep_run, topics=[topic])]
         b = [m.data for m in iter_run(again, topics=[topic])]
@@ -79,7 +79,7 @@ def test_a_run_directory_is_never_overwritten(lockstep_run: Path, capsys: pytest
 
 def test_two_processes_each_write_their_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run = tmp_path / "rt"
-    assert main(["sim", "--duration", "1.5", "--log", str(run), "--json", "--scenario", "sweep"]) == 0
+    assert main(["sim", "--duration", "1.5", "--log", str(run), "--json", "--scenario", "valve-sweep"]) == 0
     capsys.readouterr()
     for name in ("llc", "hlc", "sim"):
         scan, _ = scan_file(run / f"{name}.mcap")

@@ -1,4 +1,4 @@
-"""Position mode end to end (issue 6): the HLC's ENABLE, GAINS and JOINT_SETPOINTS over the
+"""Position mode end to end: the HLC's ENABLE, GAINS and JOINT_SETPOINTS over the
 emulated link drive a joint of the virtual Robot 3 through the LLC's spring law."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from hlc.scenarios import Command
 from mcaplog.reader import iter_run
 from protocol import catalog as cat
 from protocol.session import HlcSession
-from tools.sim_lockstep import run_lockstep
+from timeline.lockstep import run_lockstep
 
 CFG = load_config(None, ["sim.suspended=true"])
 

@@ -13,7 +13,6 @@ from scipy.optimize import linprog  # type: ignore[import-untyped]
 
 from config import ConfigError, load_config
 from config.schema import PostureConfig
-from hlc.posture.controller import PostureController
 from hlc.posture.distribution import active_set_qp, center_of_pressure, distribute
 from hlc.posture.estimate import (
     BodyEstimator,
@@ -22,6 +21,7 @@ from hlc.posture.estimate import (
     reference_footholds,
     standing_angles,
 )
+from hlc.posture.foot_forces import PostureController
 from hlc.posture.virtual_model import Target, VirtualModel
 from kinematics.legs import LegKinematics
 

@@ -1,5 +1,5 @@
 """`robot.adc.pot_margin_rad`: pots whose travel reaches beyond the joint's stops, so a joint
-resting on a stop reads inside the rails (issue 7's stand-up from rest needs it)."""
+resting on a stop reads inside the rails (stand-up from rest needs it)."""
 
 from __future__ import annotations
 
@@ -90,7 +90,7 @@ class EnableWithoutSetpoints:
 
 
 def test_a_joint_entering_position_mode_beyond_its_stop_holds_at_the_stop() -> None:
-    from tools.sim_lockstep import run_lockstep
+    from timeline.lockstep import run_lockstep
 
     cfg = load_config(None, ["sim.rest_s=2.0"])
     result = run_lockstep(cfg, EnableWithoutSetpoints(len(cfg.robot.joints)), 0.5, consume=lambda f: None)

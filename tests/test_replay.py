@@ -12,27 +12,27 @@ import pytest
 
 from config import load_config
 from config.schema import Robot3Config
+from hal.replay import ReplayHal, ReplaySampleMissing
 from hlc.scenarios import Command
-from llc.replay import ReplayHal, ReplaySampleMissing
 from mcaplog import topics as T
 from mcaplog.reader import LoggedMessage, iter_run, scan_file
-from mcaplog.replay_hlc import load_hlc
-from mcaplog.replay_run import open_process
 from mcaplog.writer import RunLogWriter
 from protocol import catalog as cat
 from protocol.codec import decode_frame, decode_message, encode
 from protocol.session import HlcSession
+from replay.hlc import load_hlc
+from replay.run import open_process
+from timeline.lockstep import run_lockstep
 from tools.cli import main
 from tools.progress import ProgressBar, render
 from tools.replay_cmd import KeyControl, KeyReader, Pacer
-from tools.sim_lockstep import run_lockstep
 
 TICKS_PER_SECOND = 8000
 
 
 def _record(directory: Path, *extra: str) -> Path:
     assert main(["sim", "--speed", "max", "--duration", "1", "--log", str(directory), "--json",
-                 "--scenario", "sweep", *extra]) == 0
+                 "--scenario", "valve-sweep", *extra]) == 0
     return directory
 
 
@@ -254,7 +254,7 @@ def test_hlc_replay_of_a_lockstep_run_has_no_difference(simple_run: Path,
     capsys.readouterr()
     assert main(["replay", str(simple_run), "--into", "hlc", "--json"]) == 0
     r = _json(capsys)
-    assert r["scenario"] == "sweep" and r["steps_recorded"] == 80 and r["steps_compared"] == 80
+    assert r["scenario"] == "valve-sweep" and r["steps_recorded"] == 80 and r["steps_compared"] == 80
     assert r["frames_compared"] > 70
     assert r["differences"] == 0 and r["header_differences"] == 0 and r["session_id_differences"] == 0
 
@@ -346,7 +346,7 @@ class _Keys:
 
 
 def test_pacer_obeys_the_keys() -> None:
-    from mcaplog.replay_hlc import HlcStep
+    from replay.hlc import HlcStep
 
     step = HlcStep(0, 0)
     reader = _Keys("", " ", "", "s", "", "q")

@@ -1,4 +1,4 @@
-"""systemd's notify protocol (`tools.sdnotify`): the datagrams on a real AF_UNIX socket standing
+"""systemd's notify protocol (`deploy.sdnotify`): the datagrams on a real AF_UNIX socket standing
 in for systemd, the watchdog withheld when progress stops, failures counted not raised, and
 `robot3 llc` / `robot3 hlc` under it: READY, WATCHDOG pings, STOPPING on SIGTERM."""
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.sdnotify import LivenessPinger, SystemdNotifier
+from deploy.sdnotify import LivenessPinger, SystemdNotifier
 
 
 @pytest.fixture

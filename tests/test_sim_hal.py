@@ -101,7 +101,7 @@ def test_the_default_plant_is_the_virtual_robot_and_bench_has_no_body(
         capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sim", "--speed", "max", "--duration", "0.1", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["hal"] == "sim"
-    assert main(["sim", "--speed", "max", "--hal", "bench", "--duration", "0.1", "--json"]) == 0
+    assert main(["sim", "--speed", "max", "--hal", "rig", "--duration", "0.1", "--json"]) == 0
     assert "body_pose_end" not in json.loads(capsys.readouterr().out)
 
 

@@ -1,4 +1,4 @@
-"""`robot3 sim --speed max`: LLC, HLC, emulated line and plant in lockstep (tools/sim_lockstep.py)."""
+"""`robot3 sim --speed max`: LLC, HLC, emulated line and plant in lockstep (timeline/lockstep.py)."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ from pathlib import Path
 import pytest
 
 from config import load_config
-from hlc.scenarios import OpenLoopScenario, SweepScenario
-from llc.dutyfile import DutyRow
+from config.dutyfile import DutyRow
+from hlc.scenarios import OpenLoopScenario, ValveSweepScenario
 from llc.frames import FrameRecord
 from protocol import catalog as cat
 from protocol.wire import link_codec
+from timeline.lockstep import run_lockstep, summary
 from tools.cli import main
-from tools.sim_lockstep import run_lockstep, summary
 
 
 class Masks:
@@ -27,11 +27,11 @@ class Masks:
 
 
 def test_a_lockstep_run_is_reproducible_to_the_byte() -> None:
-    cfg = load_config(None, ["llc.hal=bench"])
+    cfg = load_config(None, ["llc.hal=rig"])
     runs = []
     for _ in range(2):
         masks = Masks()
-        result = run_lockstep(cfg, SweepScenario(cfg), 1.0, consume=masks)
+        result = run_lockstep(cfg, ValveSweepScenario(cfg), 1.0, consume=masks)
         s = summary(result)
         s.pop("wall_seconds")
         s.pop("realtime_factor")
@@ -62,8 +62,8 @@ def test_an_authenticated_link_runs_and_costs_16_bytes_a_frame(tmp_path: Path) -
     key.write_bytes(b"a shared secret of some length\n")
     plain_cfg = load_config(None, ["llc.hal=null"])
     auth_cfg = load_config(None, ["llc.hal=null", f"link.auth_key_file={json.dumps(str(key))}"])
-    plain = summary(run_lockstep(plain_cfg, SweepScenario(plain_cfg), 1.0, consume=Masks()))
-    auth = summary(run_lockstep(auth_cfg, SweepScenario(auth_cfg), 1.0, consume=Masks()))
+    plain = summary(run_lockstep(plain_cfg, ValveSweepScenario(plain_cfg), 1.0, consume=Masks()))
+    auth = summary(run_lockstep(auth_cfg, ValveSweepScenario(auth_cfg), 1.0, consume=Masks()))
     assert auth["sensor_frames_received"] == auth["sensor_frames_sent"] == 80
     assert auth["watchdog_trips"] == 0 and auth["transactions_ok"] == 1
     assert auth["uplink_bytes"] - plain["uplink_bytes"] >= 80 * 16

@@ -17,7 +17,7 @@ from sim_backend.step_response import (
     reachable_stiffness,
     step_response,
 )
-from sim_backend.test_stand import measure_curves
+from sim_backend.valve_stand import measure_curves
 
 # the study's plant: passive damping as the seed's Figure 40 system (sim_backend.joint_study)
 CFG = load_config(None, ["sim.suspended=true", "sim.pneumatics.damping_n_m_s=0.3"])

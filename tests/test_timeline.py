@@ -11,7 +11,7 @@ from protocol import catalog as cat
 from protocol.codec import decode_frame, encode
 from protocol.freshness import join
 from protocol.session import HlcSession, LinkState
-from tools.sim_lockstep import run_lockstep, summary
+from timeline.lockstep import run_lockstep, summary
 
 CFG = load_config(None, ["llc.hal=null"])
 N = CFG.llc.ticks_per_period

@@ -15,8 +15,9 @@ from config import load_config
 from llc.control.commanded import CommandedLaw
 from llc.control.joint_law import FAULT_NUMERIC, MODE_POSITION_FF
 from llc.control.tracking import SetpointTracking
-from llc.params import FF_LEAD_BASE, INTEGRAL_BASE, VELOCITY_FF_BASE, LlcParams
+from llc.params import LlcParams
 from protocol import catalog as cat
+from protocol.params import FF_LEAD_BASE, INTEGRAL_BASE, VELOCITY_FF_BASE
 
 CFG = load_config()
 HZ = CFG.llc.pwm_hz

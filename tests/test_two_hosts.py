@@ -1,4 +1,4 @@
-"""Two hosts on one machine (issue 9): network namespaces joined by a veth pair, the LLC in one
+"""Two hosts on one machine: network namespaces joined by a veth pair, the LLC in one
 with the simulator backend listening on `tcp-listen://`, the HLC in the other dialling it over
 `socket://`, HMAC authentication on. A peer without the key is dropped frame by frame and never
 gets a session; the authenticated HLC stands the robot up; both write into one run directory

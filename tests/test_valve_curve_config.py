@@ -1,5 +1,5 @@
 """`llc.valve_curves`: the LLC's law runs on the curve file the config points at, the active
-set is attached to the LLC's log, and the replay runs on the attached set (issue 6)."""
+set is attached to the LLC's log, and the replay runs on the attached set."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from llc.control.commanded import CommandedLaw
 from llc.control.valve_curve import ATTACHMENT_NAME, TableCurve, ValveCurves, eq20
 from mcaplog.reader import read_attachment
 from tests.test_replay import _TwoJointsInPosition
+from timeline.lockstep import run_lockstep
 from tools.cli import main
-from tools.sim_lockstep import run_lockstep
 
 
 def _curves_file(path: Path) -> Path:

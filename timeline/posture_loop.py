@@ -21,15 +21,38 @@ from typing import Any
 from config.schema import Robot3Config
 from hal.null import NullHal
 from hlc.daemon import HlcDaemon
-from hlc.scenarios import PostureLoad
+from hlc.scenarios import Command
 from llc.clock import VirtualClock, VirtualTime
 from llc.core import LlcCore
 from llc.daemon import LlcLink
 from llc.rtclock import RealTimeClock
+from protocol import catalog as cat
 from protocol.emulator import EmulatedLine, LineConfig
-from protocol.session import LOCKSTEP_HLC_SESSION_ID, LOCKSTEP_LLC_SESSION_ID, LinkCounters
+from protocol.session import LOCKSTEP_HLC_SESSION_ID, LOCKSTEP_LLC_SESSION_ID, HlcSession, LinkCounters
 from timeline.driver import EmulatedSchedule, Timeline
 from timeline.line_ends import LineEnd
+
+
+def posture_commands(period: int) -> list[Command]:
+    """The posture loop's traffic, without its controller: six feet's forces and every
+    joint's set-point, changing every period (the load pattern of the link's figures)."""
+    f = float(period % 50)
+    forces = tuple(f + i for i in range(3 * cat.FEET))
+    setpoints = tuple((period * 7 + 131 * j) % 4096 for j in range(cat.JOINTS))
+    return [cat.FootForces(force=forces), cat.JointSetpoints(position=setpoints)]
+
+
+class PostureLoad:
+    """`posture_commands` every period and nothing else (no ENABLE: the joints stay disabled,
+    no valve moves): the downlink of the posture loop, for `robot3 bench protocol`."""
+
+    name = "posture-load"
+
+    def on_session(self, session: HlcSession) -> None:
+        pass
+
+    def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Command]:
+        return posture_commands(period)
 
 
 class RestingCounts(NullHal):

@@ -39,18 +39,19 @@ def bench_sim(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str, Any]
     import tempfile
     from pathlib import Path
 
-    from hlc.scenarios import SweepScenario
-    from tools.sim_lockstep import run_lockstep
+    from hlc.scenarios import ValveSweepScenario
+    from timeline.lockstep import run_lockstep
 
     factors, plain = [], []
     received = sent = 0
     base = Path(tempfile.mkdtemp(prefix="robot3-bench-sim-"))
     try:
         for i in range(repeats):
-            result = run_lockstep(cfg, SweepScenario(cfg), seconds, consume=_discard, log_dir=base / f"r{i}")
+            result = run_lockstep(cfg, ValveSweepScenario(cfg), seconds, consume=_discard,
+                                  log_dir=base / f"r{i}")
             factors.append(result.ticks / cfg.llc.tick_hz / result.wall_s)
             received, sent = result.hlc.sensors.received, result.llc.node.sensor_frames_sent
-            bare = run_lockstep(cfg, SweepScenario(cfg), seconds, consume=_discard)
+            bare = run_lockstep(cfg, ValveSweepScenario(cfg), seconds, consume=_discard)
             plain.append(bare.ticks / cfg.llc.tick_hz / bare.wall_s)
     finally:
         shutil.rmtree(base, ignore_errors=True)

@@ -1,4 +1,4 @@
-"""`robot3 bench control`: what the LLC's full control law adds to the worst tick (issue 6).
+"""`robot3 bench control`: what the LLC's full control law adds to the worst tick.
 
 The tick scheduler alone (no HAL, no plant: the pot readings are a moving synthetic signal, so
 the velocity filter, both valve sides and the limit ramp all work) stepped tick by tick, each

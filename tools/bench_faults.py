@@ -1,6 +1,6 @@
-"""`robot3 bench faults`: the faults issue 9 names, staged on this machine and measured from the
-LLC's own log (`tests/test_faults.py` runs the same functions and holds them to what a loaded
-machine meets; this bench prints the figures).
+"""`robot3 bench faults`: the designed faults (a killed HLC, a noisy line, a stalled tick ...),
+staged on this machine and measured from the LLC's own log (`tests/test_faults.py` runs the
+same functions and holds them to what a loaded machine meets; this bench prints the figures).
 
 Each fault comes once the HLC (`stand`, `--status`) has commanded the robot for FAULT_AFTER_S
 without a break (`StatusLines`), and each run ends once the LLC's log shows a valve driven again

@@ -1,5 +1,5 @@
 """`robot3 bench gpiod`: what one valve write costs in Python on each of the gpiod backend's
-paths (issue 8), in one run, interleaved.
+paths, in one run, interleaved.
 
 No GPIO chip here, so the kernel call is replaced by a no-op on both paths; each path makes
 exactly one GPIO_V2_LINE_SET_VALUES_IOCTL per write on a real chip (libgpiod's C `set_values`

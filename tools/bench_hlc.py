@@ -1,6 +1,6 @@
-"""`robot3 bench hlc`: the HLC's posture step (issue 7), and its whole control step.
+"""`robot3 bench hlc`: the HLC's posture step, and its whole control step.
 
-- `posture_step_us`: `hlc.posture.controller.benchmark`: `PostureController.step` (forward
+- `posture_step_us`: `hlc.posture.foot_forces.benchmark`: `PostureController.step` (forward
   kinematics, the somatosensory estimate, the virtual model, the force distribution) with six
   stance legs, each step timed; the median of the repeats' medians. Target: <= 300 us.
 - `controller_step_us`: `hlc.controller.HlcController.step` walking (the gait, the posture step
@@ -49,7 +49,7 @@ def controller_benchmark(cfg: Robot3Config, steps: int = 400, repeats: int = 3) 
 
 
 def bench_hlc(cfg: Robot3Config, steps: int = 2000, repeats: int = 3) -> dict[str, Any]:
-    from hlc.posture.controller import benchmark
+    from hlc.posture.foot_forces import benchmark
 
     us = benchmark(cfg.robot, steps=steps, repeats=repeats, quiet=True)
     return {"posture_step_us": us, "posture_steps_per_repeat": steps, "stance_legs": 6,

@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from config import Robot3Config
-from hlc.scenarios import SweepScenario
+from hlc.scenarios import ValveSweepScenario
 from mcaplog.handoff import PipeSink
-from tools.sim_lockstep import run_lockstep
+from timeline.lockstep import run_lockstep
 
 
 def _discard(frame: object) -> None:
@@ -35,7 +35,7 @@ def _discard(frame: object) -> None:
 
 def _cpu_run(cfg: Robot3Config, seconds: float, log_dir: Path | None) -> tuple[float, Any]:
     cpu0 = time.process_time()
-    result = run_lockstep(cfg, SweepScenario(cfg), seconds, consume=_discard, log_dir=log_dir,
+    result = run_lockstep(cfg, ValveSweepScenario(cfg), seconds, consume=_discard, log_dir=log_dir,
                           log_blocking=False)
     return time.process_time() - cpu0, result
 

@@ -2,7 +2,7 @@
 `robot3 calibrate joints`: measure each joint's apparent pneumatic damping in air.
 
 On the simulator (the `sim` plant, the default; `--set sim.valve_variability=0.4` for valves up
-to the seed's "40 % off"): the test stand of `sim_backend/test_stand.py` holds every joint
+to the seed's "40 % off"): the valve stand of `sim_backend/valve_stand.py` holds every joint
 still and measures each valve's steady force over duties 0..100 %, writes the tables to
 `--out` (the format of `llc.control.valve_curve.ValveCurves`), says how far each valve is from
 the seed's Eq. (20), and checks what the tables buy: the worst steady torque error of any
@@ -22,7 +22,7 @@ triangle wave under the `[hlc.airwalk]` stiffness and the `[hlc.joints]` damping
 coactivation; each joint's apparent pneumatic damping B_p (`sim_backend.joint_damping`), printed
 as the `hlc.airwalk.pneumatic_damping_n_m_s` line to put in the config, and with `--out` written
 as JSON. On hardware the same experiment needs the robot hung in the air and set-points through
-the LLC daemon: not built (issue 7 needed the simulator's).
+the LLC daemon: not built (only the simulator's is).
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
                                **result.summary()}
     if args.plot:
         summary["plot"] = _plot(result.grid, result.measured,
-                                "Valve curves on the simulator's test stand (joint held still, simple PWM)",
+                                "Valve curves on the simulator's valve stand (joint held still, simple PWM)",
                                 Path(args.plot))
     report(summary, args.json, _print)
     return 0

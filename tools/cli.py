@@ -32,7 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "study": ("tools.study_cmd", "reproductions of the seed's studies"),
     "log": ("tools.log_cmd", "inspect, check, export, plot and merge MCAP logs"),
     "replay": ("tools.replay_cmd", "replay a recorded run into the LLC or the HLC"),
-    "calibrate": ("tools.calibrate_cmd", "calibrate per-valve curves (on the simulator's test stand)"),
+    "calibrate": ("tools.calibrate_cmd", "calibrate per-valve curves (on the simulator's valve stand)"),
     "ik": ("tools.ik_cmd", "inverse kinematics tables and network (train, eval)"),
     "hal": ("tools.hal_cmd", "probe a HAL backend, or toggle its outputs one at a time"),
 }

@@ -1,4 +1,4 @@
-"""`robot3 hal probe|toggle --hal NAME`: look at a HAL backend and exercise its outputs (issue 8).
+"""`robot3 hal probe|toggle --hal NAME`: look at a HAL backend and exercise its outputs.
 
 - `probe`: builds and opens the backend from the config (which puts every output in its safe
   state), prints what it declares and sees (`Hal.describe`: capabilities, and the backend's

@@ -1,6 +1,6 @@
 """`robot3 hlc`: the HLC daemon on a serial port (the shell around `hlc.daemon.HlcDaemon`).
 
-Scenario `sweep` (default) enables every joint open-loop and sweeps every valve's duty, with
+Scenario `valve-sweep` (default) enables every joint open-loop and sweeps every valve's duty, with
 the posture loop's traffic beside it; `open-loop` plays the contract's `--duty-file`. Ends on
 SIGINT/SIGTERM or after `--duration`: nothing is sent after that, the port is closed and a
 summary printed. SIGUSR1 sends ESTOP engage, SIGUSR2 ESTOP release and the scenario's ENABLE
@@ -15,22 +15,22 @@ import sys
 import time
 from typing import Any
 
+from config.dutyfile import DutyFileError, read_duty_file
 from config.schema import Robot3Config
+from deploy.sdnotify import LivenessPinger, SystemdNotifier
 from hlc.daemon import HlcDaemon
 from hlc.posture_scenarios import POSTURE_SCENARIOS, PostureScenario, build_posture_scenario
-from hlc.scenarios import SCENARIOS, OpenLoopScenario, Scenario, SweepScenario
-from llc.dutyfile import DutyFileError, read_duty_file
+from hlc.scenarios import SCENARIOS, OpenLoopScenario, Scenario, ValveSweepScenario
 from protocol.transport import open_port
 from tools.common import add_live_arguments, add_log_root_arguments, config_from, log_dir_from, report
 from tools.errors import UsageError
 from tools.llc_cmd import check_duration, check_port_url, stop_on_signals
-from tools.sdnotify import LivenessPinger, SystemdNotifier
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--port", metavar="URL", default=None,
                         help="pyserial URL or device path (default: link.port from the config)")
-    parser.add_argument("--scenario", default="sweep",
+    parser.add_argument("--scenario", default="valve-sweep",
                         help="sweep (default), open-loop (needs --duty-file), or a posture scenario: "
                              "stand, shove, payload, airwalk, walk")
     parser.add_argument("--duty-file", metavar="CSV", default=None,
@@ -57,8 +57,8 @@ def build_scenario(name: str, duty_file: str | None, cfg: Robot3Config) -> Scena
             raise UsageError(str(exc)) from None
     if duty_file is not None:
         raise UsageError("--duty-file goes with --scenario open-loop")
-    if name == "sweep":
-        return SweepScenario(cfg)
+    if name == "valve-sweep":
+        return ValveSweepScenario(cfg)
     if name in POSTURE_SCENARIOS:
         return build_posture_scenario(name, cfg)
     raise UsageError(f"unknown scenario {name!r} ({', '.join(SCENARIOS)})")

@@ -1,4 +1,4 @@
-"""`robot3 ik train|eval`: the inverse kinematics network of seed section 5.7 (issue 7).
+"""`robot3 ik train|eval`: the inverse kinematics network of seed section 5.7.
 
 - `train [--out PATH] [--spacing-mm N] [--neurons-per-joint K] [--iterations N] [--starts N]
   [--polish N] [--jobs N]`: builds each leg's minimum strain energy table over its walking workspace
@@ -6,7 +6,7 @@
   user's cache folder, see `cache_dir`), trains Eq. (55) on it (`hlc.ik.network`,
   Levenberg-Marquardt, seeded: `--starts` random starts scouted, the `--polish` cheapest
   trained fully, the least median foot error kept; `--jobs` legs side by side in worker
-  processes, `tools.ik_train_jobs`) with a progress bar on stderr, and writes the weights, each
+  processes, `hlc.ik.train_jobs`) with a progress bar on stderr, and writes the weights, each
   leg stamped with the leg model it was trained for (`network.stamped`), to `--out` (default:
   `default_out`: the config's `hlc.ik.weights`, except that the network shipped in the package
   folder is never overwritten without `--out`: then `ik_weights.json` in the current
@@ -192,7 +192,7 @@ def mirror_partner(legs: dict[str, Any], name: str) -> str | None:
 
 def train_all(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     from hlc.ik import network, tables
-    from tools.ik_train_jobs import TrainJob, train_in_parallel
+    from hlc.ik.train_jobs import TrainJob, train_in_parallel
     from tools.progress import ProgressBar
 
     if not 2.0 <= args.spacing_mm <= 60.0:
@@ -362,7 +362,7 @@ def _eval(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     path = args.weights or cfg.hlc.ik.weights
     if not path:
         raise UsageError("no IK network: hlc.ik.weights is empty and no --weights given "
-                         "(train one with `robot3 ik train`, issue 7)")
+                         "(train one with `robot3 ik train`)")
     legs = leg_models(cfg.robot)
     try:
         nets = network.load(path)

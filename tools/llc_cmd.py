@@ -23,14 +23,14 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from deploy.sdnotify import LivenessPinger, SystemdNotifier
 from hal import create_hal
 from llc.daemon import LlcDaemon
 from llc.rtsetup import RealtimeSetup
 from protocol.transport import open_port
+from timeline.lockstep import plant_summary
 from tools.common import add_live_arguments, add_log_root_arguments, config_from, log_dir_from, report
 from tools.errors import UsageError
-from tools.sdnotify import LivenessPinger, SystemdNotifier
-from tools.sim_lockstep import plant_summary
 
 # The tick waits for the GIL at most this long when the link thread holds it (CPython's
 # default, 5 ms, is 40 ticks). Lower costs the link thread more forced switches.

@@ -1,9 +1,9 @@
 """`robot3 replay RUN --into llc|hlc`: play a recorded run back into a fresh LLC or HLC.
 
 `--into llc` re-runs the LLC on the run's recorded samples and commands in virtual time and
-reports every tick whose valve mask differs from the recording (`mcaplog.replay_llc`).
+reports every tick whose valve mask differs from the recording (`replay.llc`).
 `--into hlc` feeds the run's sensor stream to a fresh HLC and reports where its decisions
-differ (`mcaplog.replay_hlc`), as fast as possible or at `--rate`, over a `--start/--until`
+differ (`replay.hlc`), as fast as possible or at `--rate`, over a `--start/--until`
 window, repeated with `--loop`; on a terminal, space pauses and resumes, `s` steps one period
 while paused, `q` quits. Exit 0 when nothing differs, 1 when something does.
 
@@ -25,7 +25,7 @@ from tools.common import parse_factor
 from tools.errors import UsageError
 
 if TYPE_CHECKING:
-    from mcaplog.replay_hlc import HlcStep
+    from replay.hlc import HlcStep
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
@@ -167,7 +167,7 @@ def parse_rate(text: str) -> float | None:
 
 # ---- the command -------------------------------------------------------------------------------
 def run(args: argparse.Namespace) -> int:
-    from mcaplog.replay_run import ReplayError
+    from replay.run import ReplayError
 
     if args.config is not None:
         raise UsageError("--config: a replay runs the config the run recorded; change it with --set")
@@ -180,8 +180,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_llc(args: argparse.Namespace) -> int:
-    from mcaplog.replay_llc import replay_llc
-    from mcaplog.replay_run import open_process
+    from replay.llc import replay_llc
+    from replay.run import open_process
     from tools.progress import ProgressBar
 
     used = [opt for opt, on in (("--rate", args.rate != "max"), ("--start", args.start is not None),
@@ -201,8 +201,8 @@ def _run_llc(args: argparse.Namespace) -> int:
 
 
 def _run_hlc(args: argparse.Namespace) -> int:
-    from mcaplog.replay_hlc import load_hlc, replay_hlc, report
-    from mcaplog.replay_run import open_process
+    from replay.hlc import load_hlc, replay_hlc, report
+    from replay.run import open_process
     from tools.hlc_cmd import build_scenario
     from tools.progress import ProgressBar
 

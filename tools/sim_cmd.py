@@ -6,12 +6,12 @@ processes (`robot3 llc`, `robot3 hlc`) joined by the link emulator's pty relay
 another). The HLC commands the scenario: `walk` (the default) stands the robot up from rest
 and walks it; `stand`, `shove`, `payload`, `airwalk` are the other posture scenarios (the
 config they need, `hlc.posture_scenarios.scenario_overrides`, is set here for both daemons);
-`sweep` sweeps every valve's duty open-loop; `open-loop` plays a `--duty-file`. On a terminal
+`valve-sweep` sweeps every valve's duty open-loop; `open-loop` plays a `--duty-file`. On a terminal
 the HLC's status line shows what the robot is doing. The summary combines both daemons' reports.
 
 `--speed max` or a FACTOR runs LLC, HLC, emulated line and plant in this process on the
-virtual clock (`tools.sim_lockstep`, deterministic); a posture scenario's figures
-(`tools.scenario_figures`) are measured there. Ctrl-C ends either cleanly.
+virtual clock (`timeline.lockstep`, deterministic); a posture scenario's figures
+(`hlc.figures`) are measured there. Ctrl-C ends either cleanly.
 """
 
 from __future__ import annotations
@@ -32,15 +32,15 @@ from types import FrameType
 from typing import Any
 
 from config import Robot3Config
+from hlc.figures import Judge, judge_for
 from hlc.posture_scenarios import PostureScenario, scenario_overrides
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
+from timeline.lockstep import run_lockstep
+from timeline.lockstep import summary as lockstep_summary
 from tools.common import add_live_arguments, check_log_dir, config_from, parse_factor, report
 from tools.errors import UsageError
 from tools.hlc_cmd import STATUS_PREFIX, build_scenario
-from tools.scenario_figures import Judge, judge_for
-from tools.sim_lockstep import run_lockstep
-from tools.sim_lockstep import summary as lockstep_summary
 
 DEFAULT_DURATION_S = 20.0  # the default scenario: 3 s to stand up, then 17 s of walking
 RELAY_START_S = 10.0  # for the relay's first line (the pty paths)
@@ -130,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
 
 def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scenario, speed: Speed,
                     duration: float, log_dir: Path | None = None) -> int:
-    """LLC, HLC, emulated line and plant in one process on the virtual clock (`sim_lockstep`)."""
+    """LLC, HLC, emulated line and plant in one process on the virtual clock (`timeline.lockstep`)."""
     tally = FrameTally(cfg.robot.valves)
     status = sys.stderr.isatty() and not args.json
     stop = {"requested": False}

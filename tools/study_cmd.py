@@ -8,7 +8,7 @@
   scheme, magnitudes normalised with each scheme's own valve curve (Figure 39).
 - `joint-step`: a middle-leg joint's 10 deg step in air under the LLC's spring law: rise
   time, overshoot, steady-state error and the stiffness reachable at damping ratio 0.5 for P,
-  P + coactivation, P + lead, both, and P under predicted PWM (issue 6; Figures 40-41,
+  P + coactivation, P + lead, both, and P under predicted PWM (Figures 40-41,
   section 6.2). `sim_backend.joint_study` gives the conditions.
 - `gait`: the footfall pattern (swing bars per leg) of the Cruse leg coordination (seed
   Appendix) at a fast speed (a tripod, Figure 23) and a slow one (`hlc.gait.study`).

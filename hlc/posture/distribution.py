@@ -38,7 +38,7 @@ C_N1), feet p_l = (x_l, y_l, z_l) relative to the body origin. Per foot
    |c*| <= max_push_ratio.
 
 Merging into and out of stance (seed section 4.2): each leg has a stance weight w_l in 0..1
-that ramps over `ramp_s` (`hlc.posture.controller`). The ramp enters the optimisation in two
+that ramps over `ramp_s` (`hlc.posture.foot_forces`). The ramp enters the optimisation in two
 places, both continuous in w: the leg's desired responsibility n*_l = w_l / sum w (so a leg
 that is merging asks for little load), and its upper bound u_l = w_l (so an unloading leg's
 n_l is driven to 0 by the time w_l reaches 0, and a loading leg can take at most w_l). A leg

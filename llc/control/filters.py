@@ -75,7 +75,7 @@ Bad inputs: a NaN, an infinity or a magnitude above ``max_abs_input`` (1e6, far 
 error in rad or force in N; it also keeps the arithmetic far from overflow) is refused with a
 ValueError naming the joint, and that joint's state is left untouched, so one bad sample
 neither poisons the filter (a NaN in a recursive state never leaves) nor yields a finite but
-meaningless torque. The joint law validates its sensors first (issue 6's safety rules); this
+meaningless torque. The joint law validates its sensors first (its safety rules); this
 is the last guard. One chained comparison per input, so it costs nothing measurable.
 
 ``python -m llc.control.filters`` prints the median cost of one ``step`` of each filter.

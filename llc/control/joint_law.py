@@ -420,7 +420,7 @@ def _field(name: str, field: str, value: object, lo: float, hi: float) -> float:
 # ---- micro-benchmark: python -m llc.control.joint_law ------------------------------------
 def _bench_arm(cfg: Robot3Config) -> MomentArm:
     """A stand-in moment arm of the right size and shape (peak mid-range, 20 mm x stroke/2"):
-    the LLC will get precomputed transmission factors from its background work (issue 6)."""
+    the LLC's own come precomputed from its background work (`llc.control.background`)."""
     mids = tuple((j.min_rad + j.max_rad) / 2.0 for j in cfg.robot.joints)
     peaks = tuple(0.4 * j.cylinder.stroke_m for j in cfg.robot.joints)
     cos = math.cos

@@ -1,7 +1,7 @@
 """`robot3 replay RUN --into llc`: re-run the LLC on a run's recorded inputs, tick by tick.
 
 Two checks run side by side on the virtual clock, each a fresh scheduler on the run's own
-config fed the recorded analog samples (`llc.replay.ReplayHal`):
+config fed the recorded analog samples (`hal.replay.ReplayHal`):
 
 - **link**: a fresh LLC — the daemon's own link shell and node (`llc.daemon.LlcLink`,
   `llc.node.LlcNode`) over its real-time core (`llc.core.LlcCore`: the law built from the run's
@@ -35,11 +35,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from config.schema import Robot3Config
+from hal.replay import ReplayHal
 from llc.control.valve_curve import ValveCurveError, ValveCurves
 from llc.frames import DISABLED, FrameRecord
 from llc.laws import Duty
-from llc.replay import ReplayHal
-from mcaplog.replay_run import FrameComparison, ProcessLog, ReplayError, RunClock, ScriptedTransport
+from replay.run import FrameComparison, ProcessLog, ReplayError, RunClock, ScriptedTransport
 from timeline.driver import HandOff, Schedule
 
 FIRST_DIFFERENCES = 10  # differences listed per check; all are counted

@@ -11,15 +11,19 @@ import csv
 from dataclasses import dataclass
 from pathlib import Path
 
-from llc.errors import LlcError
+from config.errors import ConfigError
 
 
-class DutyFileError(LlcError):
+class DutyFileError(ConfigError):
+    """A duty file that cannot be used: the file, the line and why ("PATH:LINE: reason")."""
+
     def __init__(self, path: str, line: int, reason: str) -> None:
-        super().__init__(f"{path}:{line}: {reason}")
+        super().__init__(path, str(line), reason)
         self.path = path
         self.line = line
-        self.reason = reason
+
+    def __str__(self) -> str:
+        return f"{self.path}:{self.line}: {self.reason}"
 
 
 @dataclass(frozen=True)

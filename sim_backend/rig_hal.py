@@ -1,4 +1,4 @@
-"""`bench`: the Figure 37 test bench (`bench_plant`) behind the HAL, in lockstep with the tick.
+"""`rig`: the Figure 37 test rig (`rig_plant`) behind the HAL, in lockstep with the tick.
 
 Tick semantics: `write_outputs(k, mask)` is the CPT from the start of tick k (time k/tick_hz,
 `cfg.llc.tick_hz`) until the next write; `read_channels(k, ...)` samples at time k/tick_hz.
@@ -7,9 +7,9 @@ reads. The safe-state write (`tick` -1) takes effect at the latest tick seen.
 
 Real-time cost: an unchanged mask costs one XOR; changed bits switch only their joints'
 valves; a read advances only the joint behind the channel. Nothing runs per tick otherwise
-(see `bench_plant`). `measure_cost` times it under realistic valve traffic:
+(see `rig_plant`). `measure_cost` times it under realistic valve traffic:
 
-    python -m sim_backend.bench_hal [ticks]
+    python -m sim_backend.rig_hal [ticks]
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from config.slots import build_slot_plan
 from hal.base import Capabilities, Hal
 from hal.errors import HalError
 from hal.null import NullHal
-from sim_backend.bench_plant import BenchPlant, JointTruth
+from sim_backend.rig_plant import JointTruth, RigPlant
 
 
 def plant_capabilities(cfg: Robot3Config) -> Capabilities:
@@ -56,12 +56,12 @@ class PlantHal(Hal):
         return self._caps
 
 
-class BenchHal(PlantHal):
-    name = "bench"
+class RigHal(PlantHal):
+    name = "rig"
 
     def __init__(self, cfg: Robot3Config) -> None:
         super().__init__(cfg)
-        self.plant = BenchPlant(cfg)
+        self.plant = RigPlant(cfg)
         self._readers = self.plant.readers
         self._mask = 0  # the CPT the plant has been given
         self._tick = 0  # the latest tick seen
@@ -72,7 +72,7 @@ class BenchHal(PlantHal):
         return max(self._tick, self.plant.now)
 
     def truth(self) -> tuple[JointTruth, ...]:
-        """Every joint's bench at the latest tick seen (not real-time)."""
+        """Every joint's rig at the latest tick seen (not real-time)."""
         return self.plant.truth(self.tick)
 
     def describe(self) -> dict[str, object]:
@@ -99,7 +99,7 @@ class BenchHal(PlantHal):
         elif tick == -1:
             tick = self._tick = max(self._tick, self.plant.now)
         else:
-            raise HalError(f"bench: write at tick {tick} after tick {self._tick}")
+            raise HalError(f"rig: write at tick {tick} after tick {self._tick}")
         changed = mask ^ self._mask
         if changed:
             self._mask = mask
@@ -107,7 +107,7 @@ class BenchHal(PlantHal):
 
     def _do_read(self, tick: int, channels: Sequence[int], out: list[int]) -> None:
         if tick < self._tick:  # a later write would otherwise land in a joint's past
-            raise HalError(f"bench: read at tick {tick} after tick {self._tick}")
+            raise HalError(f"rig: read at tick {tick} after tick {self._tick}")
         self._tick = tick
         readers = self._readers
         for ch in channels:
@@ -162,9 +162,9 @@ class _VirtualClock:
 
 
 def measure_cost(cfg: Robot3Config, ticks: int) -> float:
-    """Microseconds per tick of write_outputs + read_channels on a fresh `bench` HAL
+    """Microseconds per tick of write_outputs + read_channels on a fresh `rig` HAL
     (including the base class and the driving loop; compare `NullHal` for that part)."""
-    hal = BenchHal.from_config(cfg)
+    hal = RigHal.from_config(cfg)
     hal.open(_VirtualClock())
     try:
         return drive(hal, cfg, ticks)
@@ -182,7 +182,7 @@ def _main(argv: Sequence[str]) -> None:
     baseline = drive(null, cfg, ticks)
     null.close()
     cost = measure_cost(cfg, ticks)
-    print(f"bench: {cost:.2f} us/tick; null backend, same loop: {baseline:.2f} us/tick "
+    print(f"rig: {cost:.2f} us/tick; null backend, same loop: {baseline:.2f} us/tick "
           f"({ticks} ticks)")
 
 

@@ -1,4 +1,4 @@
-"""The seed's Figure 37 test bench, one per joint: two antagonistic simplified air cylinders,
+"""The seed's Figure 37 test rig, one per joint: two antagonistic simplified air cylinders,
 fed through the valve model, moving a lightly damped mass on a spring.
 
 Per joint (areas from the joint's `CylinderConfig`):
@@ -53,7 +53,7 @@ from math import ceil as _ceil
 import numpy as np
 import numpy.typing as npt
 
-from config.schema import BenchConfig, JointConfig, Robot3Config
+from config.schema import JointConfig, RigConfig, Robot3Config
 from sim_backend.valve import NEVER, Valve, ValveParams
 
 TABLE_TICKS = 256  # longest jump taken from the table; longer ones are chained
@@ -69,7 +69,7 @@ Matrix = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class MassSpring:
-    """The bench's damped mass, in SI units."""
+    """The rig's damped mass, in SI units."""
 
     mass_kg: float
     stiffness_n_per_m: float
@@ -99,7 +99,7 @@ def natural_frequency_hz(cutoff_hz: float, damping_ratio: float) -> float:
 
 @dataclass(frozen=True)
 class JointTruth:
-    """What a joint's bench is doing at one tick (for tests and tools, not the tick path)."""
+    """What a joint's rig is doing at one tick (for tests and tools, not the tick path)."""
 
     name: str
     tick: int
@@ -141,11 +141,11 @@ class Transitions:
     velocity: complex  # v = 2 Re(velocity * xi); x = Re(xi)
 
     @classmethod
-    def build(cls, bench: BenchConfig, flex_to_ext_area: float, tick_hz: int,
+    def build(cls, rig: RigConfig, flex_to_ext_area: float, tick_hz: int,
               ticks: int = TABLE_TICKS) -> Transitions:
         h = 1.0 / tick_hz
-        wn = 2.0 * math.pi * natural_frequency_hz(bench.cutoff_hz, bench.damping_ratio)
-        mass = np.array([[0.0, 1.0], [-wn * wn, -2.0 * bench.damping_ratio * wn]])
+        wn = 2.0 * math.pi * natural_frequency_hz(rig.cutoff_hz, rig.damping_ratio)
+        mass = np.array([[0.0, 1.0], [-wn * wn, -2.0 * rig.damping_ratio * wn]])
         eigenvalues, vectors = np.linalg.eig(mass)
         k = int(np.argmax(eigenvalues.imag))  # the pair is complex as damping_ratio < 1
         right = vectors[:, k] * (0.5 / vectors[0, k])  # so that x = r_x xi + conj = Re(xi)
@@ -154,8 +154,8 @@ class Transitions:
         rows: list[list[Row]] = []
         for combo in range(4):
             ext_open, flex_open = bool(combo & 2), bool(combo & 1)
-            a_ext = bench.inflate_rate if ext_open else bench.exhaust_rate
-            a_flex = bench.inflate_rate if flex_open else bench.exhaust_rate
+            a_ext = rig.inflate_rate if ext_open else rig.exhaust_rate
+            a_flex = rig.inflate_rate if flex_open else rig.exhaust_rate
             t_ext, t_flex = float(ext_open), float(flex_open)
             a = np.zeros((5, 5))  # on (p_ext, p_flex, x, v, 1)
             a[0, 0], a[0, 4] = -a_ext, a_ext * t_ext
@@ -182,7 +182,7 @@ class Transitions:
 
 
 class Adc:
-    """Float reading -> clipped integer counts, with the bench's optional seeded noise."""
+    """Float reading -> clipped integer counts, with the rig's optional seeded noise."""
 
     def __init__(self, bits: int, noise_counts: float, seed: int) -> None:
         self.max_count = (1 << bits) - 1
@@ -208,13 +208,13 @@ class Adc:
         return self.counts(self.half_span)
 
 
-class BenchValve(Valve):
-    """A valve of a joint's bench: the valve model plus its share of the joint's schedule of
-    tick-quantised APT changes (`JointBench.changes`)."""
+class RigValve(Valve):
+    """A valve of a joint's rig: the valve model plus its share of the joint's schedule of
+    tick-quantised APT changes (`JointRig.changes`)."""
 
     __slots__ = ("bit", "changes", "joint", "pending")
 
-    def __init__(self, params: ValveParams, joint: JointBench, bit: int) -> None:
+    def __init__(self, params: ValveParams, joint: JointRig, bit: int) -> None:
         super().__init__(params)
         self.joint = joint
         self.bit = bit  # this valve's bit in the joint's valve combination
@@ -256,8 +256,8 @@ class BenchValve(Valve):
             joint.advance(tick)
 
 
-class JointBench:
-    """One joint's bench. Times are integer ticks; the state is kept at tick `t` only."""
+class JointRig:
+    """One joint's rig. Times are integer ticks; the state is kept at tick `t` only."""
 
     __slots__ = (
         "_counts", "_rows", "changes", "combo", "config", "ext_valve", "flex_to_ext_area",
@@ -265,25 +265,25 @@ class JointBench:
         "pot_offset", "pot_scale", "strain_scale", "supply_pa", "t", "transitions", "xi",
     )
 
-    def __init__(self, joint: JointConfig, bench: BenchConfig, valve: ValveParams,
+    def __init__(self, joint: JointConfig, rig: RigConfig, valve: ValveParams,
                  transitions: Transitions, adc: Adc) -> None:
         self.config = joint
-        self.supply_pa = bench.supply_pa
+        self.supply_pa = rig.supply_pa
         self.flex_to_ext_area = joint.cylinder.flexor_area_m2 / joint.cylinder.extensor_area_m2
-        self.full_force_n = bench.supply_pa * joint.cylinder.extensor_area_m2
-        self.full_deflection_m = bench.full_force_deflection * bench.travel_m / 2.0
+        self.full_force_n = rig.supply_pa * joint.cylinder.extensor_area_m2
+        self.full_deflection_m = rig.full_force_deflection * rig.travel_m / 2.0
         self.mass = MassSpring.design(
-            bench.cutoff_hz, bench.damping_ratio, self.full_force_n / self.full_deflection_m
+            rig.cutoff_hz, rig.damping_ratio, self.full_force_n / self.full_deflection_m
         )
         self.transitions = transitions
         self._rows = transitions.rows
         self._counts = adc.counts
         self.pot_offset = adc.half_span
-        self.pot_scale = adc.half_span * bench.full_force_deflection  # counts per unit x
+        self.pot_scale = adc.half_span * rig.full_force_deflection  # counts per unit x
         self.strain_scale = adc.half_span  # counts per unit force (full_force_n)
         self.changes: list[int] = []
-        self.ext_valve = BenchValve(valve, self, 2)
-        self.flex_valve = BenchValve(valve, self, 1)
+        self.ext_valve = RigValve(valve, self, 2)
+        self.flex_valve = RigValve(valve, self, 1)
         self.reset()
 
     def reset(self) -> None:
@@ -362,21 +362,21 @@ def _unwired(tick: int, energized: bool) -> None:
     """The edge handler of a valve no joint uses."""
 
 
-class BenchPlant:
-    """Every joint's bench, and the valve-number and channel-number maps onto them."""
+class RigPlant:
+    """Every joint's rig, and the valve-number and channel-number maps onto them."""
 
     def __init__(self, cfg: Robot3Config) -> None:
-        bench = cfg.bench
+        rig = cfg.rig
         self.tick_hz = cfg.llc.tick_hz
         self.valve_params = ValveParams.from_config(cfg.valve_model).in_ticks(self.tick_hz)
-        self.adc = Adc(cfg.robot.adc.bits, bench.noise_counts, bench.seed)
+        self.adc = Adc(cfg.robot.adc.bits, rig.noise_counts, rig.seed)
         shared: dict[float, Transitions] = {}  # joints with the same area ratio share one
-        joints: list[JointBench] = []
+        joints: list[JointRig] = []
         for jc in cfg.robot.joints:
             ratio = jc.cylinder.flexor_area_m2 / jc.cylinder.extensor_area_m2
             if ratio not in shared:
-                shared[ratio] = Transitions.build(bench, ratio, self.tick_hz)
-            joints.append(JointBench(jc, bench, self.valve_params, shared[ratio], self.adc))
+                shared[ratio] = Transitions.build(rig, ratio, self.tick_hz)
+            joints.append(JointRig(jc, rig, self.valve_params, shared[ratio], self.adc))
         self.joints = tuple(joints)
 
         edges: list[Callable[[int, bool], None]] = [_unwired] * cfg.robot.valves

@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from config.schema import Robot3Config
-from mcaplog.replay_run import (
+from protocol import catalog as cat
+from replay.run import (
     FrameComparison,
     ProcessLog,
     ReplayError,
@@ -38,7 +39,6 @@ from mcaplog.replay_run import (
     ScriptedTransport,
     decode_wire,
 )
-from protocol import catalog as cat
 from timeline.driver import Schedule
 
 if TYPE_CHECKING:

@@ -1,5 +1,5 @@
-"""The `bench` backend (sim_backend/bench_hal.py over bench_plant.py): its counts against a
-plain per-tick reference of the Figure 37 bench, its statics and dynamics, determinism, the
+"""The `rig` backend (sim_backend/rig_hal.py over rig_plant.py): its counts against a
+plain per-tick reference of the Figure 37 rig, its statics and dynamics, determinism, the
 HAL contract, and the lazy event schedule against reading every tick."""
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from config import Robot3Config, load_config
 from hal import HalError, create_hal
-from sim_backend.bench_hal import BenchHal, traffic
-from sim_backend.bench_plant import (
+from sim_backend.rig_hal import RigHal, traffic
+from sim_backend.rig_plant import (
     _MAX_SCHEDULED,
     TABLE_TICKS,
     MassSpring,
@@ -34,13 +34,13 @@ class Clock:
         return 0
 
 
-def open_hal(cfg: Robot3Config = CFG) -> BenchHal:
-    hal = BenchHal.from_config(cfg)
+def open_hal(cfg: Robot3Config = CFG) -> RigHal:
+    hal = RigHal.from_config(cfg)
     hal.open(Clock())
     return hal
 
 
-def read(hal: BenchHal, tick: int, channels: Sequence[int] = ALL) -> list[int]:
+def read(hal: RigHal, tick: int, channels: Sequence[int] = ALL) -> list[int]:
     out = [-1] * hal.capabilities.analog_channels
     hal.read_channels(tick, channels, out)
     return out
@@ -60,9 +60,9 @@ def strain_channel(joint: int, cfg: Robot3Config = CFG) -> int | None:
     return cfg.robot.leg(jc.leg).strain_channels[index] if index < 3 else None
 
 
-# ---- the reference: bench_plant's docstring, stepped plainly -------------------------------
+# ---- the reference: rig_plant's docstring, stepped plainly -------------------------------
 class ReferenceJoint:
-    """One joint's bench in SI units, stepped a tick at a time: a SteppedValve per valve (8
+    """One joint's rig in SI units, stepped a tick at a time: a SteppedValve per valve (8
     steps a tick) whose APT at the tick's midpoint is held over the tick (the documented
     quantisation), the chambers by their exact exponentials toward supply or 0, the mass
     m x'' + c x' + k x = p_ext A_ext - p_flex A_flex by RK4 at 1/8 tick."""
@@ -70,7 +70,7 @@ class ReferenceJoint:
     SUB = 8
 
     def __init__(self, cfg: Robot3Config, joint: int) -> None:
-        jc, b = cfg.robot.joints[joint], cfg.bench
+        jc, b = cfg.robot.joints[joint], cfg.rig
         self.h = 1.0 / cfg.llc.tick_hz
         params = ValveParams.from_config(cfg.valve_model)
         self.valves = (SteppedValve(params), SteppedValve(params))
@@ -198,7 +198,7 @@ def test_random_cpt_matches_the_reference_tick_by_tick(plan: list[tuple[int, boo
             assert abs(out[pot_ch] - ref.pot()) <= 0.5 + 1e-6, k
             assert abs(out[strain_ch] - ref.strain()) <= 0.5 + 1e-6, k
             ref.tick(ext, flex)
-            truth = hal.plant.joints[joint].truth(k)  # the APT the bench holds over tick k
+            truth = hal.plant.joints[joint].truth(k)  # the APT the rig holds over tick k
             assert (truth.ext_open, truth.flex_open) == ref.apt, k
             k += 1
 
@@ -210,7 +210,7 @@ def test_one_sided_full_supply_holds_the_documented_deflection(joint: int) -> No
     assert strain_ch is not None
     cylinder = CFG.robot.joints[joint].cylinder
     ratio = cylinder.flexor_area_m2 / cylinder.extensor_area_m2
-    d = CFG.bench.full_force_deflection
+    d = CFG.rig.full_force_deflection
     hal = open_hal()
     hal.write_outputs(0, valve_bits(joint, True, False))
     out = read(hal, 24_000)  # 3 s: the chamber and the ringing have long settled
@@ -237,14 +237,14 @@ def test_a_step_of_supply_overshoots_less_than_a_force_step_and_stays_on_scale()
     assert final * 1.02 < peak < final * 1.372 and max(pots) < 4095
     # the chamber fills from the tick the valve opens (4 ms = 32 ticks): the rod force jumps
     assert [c[24] for c in counts[:33]] == [2048] * 33
-    fill = 1 - math.exp(-CFG.bench.inflate_rate / CFG.llc.tick_hz)  # one tick of 50/(s + 50)
+    fill = 1 - math.exp(-CFG.rig.inflate_rate / CFG.llc.tick_hz)  # one tick of 50/(s + 50)
     assert abs(counts[33][24] - HALF_SPAN * (1 + fill)) <= 0.5 and counts[33][24] > 2055
 
 
 def test_mass_design_golden_numbers_for_a_three_quarter_inch_bore() -> None:
     assert natural_frequency_hz(10.0, 0.3) == pytest.approx(6.88, abs=0.005)
-    force = CFG.bench.supply_pa * CFG.robot.joints[0].cylinder.extensor_area_m2
-    k = force / (CFG.bench.full_force_deflection * CFG.bench.travel_m / 2)
+    force = CFG.rig.supply_pa * CFG.robot.joints[0].cylinder.extensor_area_m2
+    k = force / (CFG.rig.full_force_deflection * CFG.rig.travel_m / 2)
     ms = MassSpring.design(10.0, 0.3, k)
     assert force == pytest.approx(196, abs=0.6)
     assert k == pytest.approx(15.7e3, rel=0.003)
@@ -269,7 +269,7 @@ def test_designed_mass_has_its_minus_3_db_point_at_the_cutoff(fc: float, zeta: f
 
 
 def test_transition_table_free_response_is_the_damped_oscillator() -> None:
-    b, h = CFG.bench, 1.0 / CFG.llc.tick_hz
+    b, h = CFG.rig, 1.0 / CFG.llc.tick_hz
     table = Transitions.build(b, 0.9, CFG.llc.tick_hz)
     wn = 2 * math.pi * natural_frequency_hz(b.cutoff_hz, b.damping_ratio)
     wd = wn * math.sqrt(1 - b.damping_ratio**2)
@@ -316,7 +316,7 @@ def test_a_pulse_of_exactly_the_cold_open_delay_opens_whatever_the_delay() -> No
 
 
 # ---- determinism ------------------------------------------------------------------------
-def run_traffic(hal: BenchHal, cfg: Robot3Config, ticks: int) -> list[list[int]]:
+def run_traffic(hal: RigHal, cfg: Robot3Config, ticks: int) -> list[list[int]]:
     """Write `traffic` every tick and read every channel every tick."""
     masks = traffic(cfg)
     counts = []
@@ -327,7 +327,7 @@ def run_traffic(hal: BenchHal, cfg: Robot3Config, ticks: int) -> list[list[int]]
 
 
 def test_same_inputs_give_bit_identical_counts_with_noise_and_after_reopen() -> None:
-    noisy = load_config(None, ["bench.noise_counts=2", "bench.seed=7"])
+    noisy = load_config(None, ["rig.noise_counts=2", "rig.seed=7"])
     first, second = open_hal(noisy), open_hal(noisy)
     a, b = run_traffic(first, noisy, 900), run_traffic(second, noisy, 900)
     assert a == b
@@ -338,7 +338,7 @@ def test_same_inputs_give_bit_identical_counts_with_noise_and_after_reopen() -> 
     first.open(Clock())
     assert first.tick == 0 and all(not j.ext_valve.energized for j in first.plant.joints)
     assert run_traffic(first, noisy, 900) == a  # the plant and the noise are back at tick 0
-    other_seed = load_config(None, ["bench.noise_counts=2", "bench.seed=8"])
+    other_seed = load_config(None, ["rig.noise_counts=2", "rig.seed=8"])
     assert run_traffic(open_hal(other_seed), other_seed, 900) != a
 
 
@@ -353,7 +353,7 @@ def test_reopen_puts_the_bench_back_at_rest() -> None:
 
 
 # ---- the HAL contract -------------------------------------------------------------------
-def energized(hal: BenchHal) -> list[bool]:
+def energized(hal: RigHal) -> list[bool]:
     return [v.energized for j in hal.plant.joints for v in (j.ext_valve, j.flex_valve)]
 
 
@@ -378,7 +378,7 @@ def test_a_write_before_the_latest_tick_faults_into_the_safe_state() -> None:
     mask = valve_bits(0, True, False)
     hal.write_outputs(0, mask)
     hal.write_outputs(100, mask)
-    with pytest.raises(HalError, match="bench: write at tick 50 after tick 100"):
+    with pytest.raises(HalError, match="rig: write at tick 50 after tick 100"):
         hal.write_outputs(50, mask | 1 << 9)
     assert hal.is_open and hal.last_mask == 0 and not any(energized(hal))
     # the safe state took effect at tick 100, the latest seen: i(100 ticks) = 0.993 closes
@@ -441,8 +441,8 @@ def test_channel_map_follows_the_config(overrides: list[str]) -> None:
 
 
 def test_the_registry_builds_it_by_name() -> None:
-    hal = create_hal("bench", CFG)
-    assert isinstance(hal, BenchHal) and hal.name == "bench" and not hal.is_open
+    hal = create_hal("rig", CFG)
+    assert isinstance(hal, RigHal) and hal.name == "rig" and not hal.is_open
     caps = hal.capabilities
     assert (caps.analog_channels, caps.adc_bits, caps.digital_outputs) == (42, 12, 48)
     assert caps.samples_all_channels_each_tick

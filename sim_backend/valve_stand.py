@@ -1,4 +1,4 @@
-"""The valve test stand on the simulator: every joint held still, each valve's steady force.
+"""The valve valve stand on the simulator: every joint held still, each valve's steady force.
 
 `robot3 calibrate valves` on the simulator (seed section 4.2: a valve curve per valve,
 measured with the joint held still). The robot's own 48 valves and chambers
@@ -50,7 +50,7 @@ class StandResult:
     # LLC the mean of the whole percents it drove over the periods the force is averaged over
 
 
-class ValveTestStand:
+class ValveStand:
     def __init__(self, cfg: Robot3Config) -> None:
         self.cfg = cfg
         self.tick_hz = cfg.llc.tick_hz
@@ -159,7 +159,7 @@ def measure_curves(cfg: Robot3Config, duties: Sequence[int],
     """F / F_max of every valve at each of `duties` (all valves at the same duty per run):
     result[k][i] is valve k at duties[i]. `pulse_scheme`: through the LLC's scheduler under
     that scheme (None: the stand's own simple PWM)."""
-    stand = ValveTestStand(cfg)
+    stand = ValveStand(cfg)
     out: list[list[float]] = [[] for _ in range(stand.valves)]
     for i, d in enumerate(duties):
         if pulse_scheme is None:

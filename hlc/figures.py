@@ -1,4 +1,4 @@
-"""The posture scenarios' figures, measured on the simulated plant's truth (issue 7).
+"""The posture scenarios' figures, measured on the simulated plant's truth.
 
 A judge watches one lockstep run: after every period it reads the plant's truth (body pose,
 joint angles) and what the HLC commanded, and at the end returns its figures with the target
