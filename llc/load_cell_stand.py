@@ -1,7 +1,7 @@
 """Valve-curve calibration on hardware: a joint held in a fixture, a load cell in line with its
 cylinder, both valves swept through the HAL (seed section 4.2).
 
-The seed measured its valve curves on a bench: cylinder fixed, force on a load cell, duty
+The seed measured its valve curves on a load-cell stand: cylinder fixed, force on a load cell, duty
 stepped. `LoadCellStand` does that through any HAL backend the LLC runs on: the LLC's own
 tick scheduler and pulse scheme (`llc.pulse_scheme`), a law that drives only the valve being
 measured (every other joint disabled, so every other valve is de-energized), the load cell

@@ -10,7 +10,7 @@ draws two factors uniform in [1 - v, 1 + v] from `random.Random(sim.pneumatics.s
 delay factor d_k scaling both its open and close delays (so tau and 1/r scale by d_k; d_k is
 floored at 0.05 so a delay never reaches 0), and a gain factor g_k scaling its orifice areas
 (inlet and exhaust). v = 0 gives factors of exactly 1: identical valves. The APT is
-tick-quantised exactly as in the bench (`valve.effective_tick`: the APT of tick m is the
+tick-quantised exactly as in the rig (`valve.effective_tick`: the APT of tick m is the
 model's at m + 1/2), and each `advance` integrates with the open time of every valve in the
 step counted to the tick, so the 4 ms open / 1 ms close of the shared model hold here.
 

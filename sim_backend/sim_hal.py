@@ -7,7 +7,7 @@ APT changes resolved to the tick inside `advance`); the rigid body steps at `sim
 (explicit coupling: the torque of step s is applied over step s + 1). Sensors are sampled at
 the tick the scheduler reads them, from the newest mechanics state.
 
-Tick semantics as the `bench` backend: `write_outputs(k, mask)` is the commanded valve state
+Tick semantics as the `rig` backend: `write_outputs(k, mask)` is the commanded valve state
 from the start of tick k; `read_channels(k, ...)` samples at tick k; ticks never go back. Not
 real-time in the hardware sense (a mechanics step costs tens of µs), but nothing here does I/O.
 """

@@ -55,7 +55,7 @@ live in `tools/study_cmd.py`.
     "small region above 95 % where the forces climb more steeply").
 
 `pulse_schemes` (Figures 37-39)
-    The open-loop frequency response of the bench (`sim_backend.rig_hal`, joint 0 only,
+    The open-loop frequency response of the rig (`sim_backend.rig_hal`, joint 0 only,
     the other joints commanded 0 %) driven through `TickScheduler` + `TickLoop` on the
     `VirtualClock` by each pulse scheme. As in the seed, each scheme's own valve curve (the
     `valve_curve` computation with that scheme's engine) is inverted into a look-up table,
@@ -432,7 +432,7 @@ def fit_sine(t: Array, y: Array, freq_hz: float) -> tuple[float, float]:
 def frequency_response(cfg: Robot3Config, inverse: InverseCurve, freq_hz: float, amplitude: float,
                        settle_s: float = 0.5, min_measure_s: float = 0.6,
                        sample_ticks: int = 8) -> tuple[float, float]:
-    """One scheme (as `cfg` sets it) at one frequency on the bench: (magnitude, phase rad)."""
+    """One scheme (as `cfg` sets it) at one frequency on the rig: (magnitude, phase rad)."""
     from llc.clock import VirtualClock
     from llc.runner import TickLoop
     from llc.scheduler import TickScheduler
@@ -471,7 +471,7 @@ def pulse_schemes(cfg: Robot3Config, freqs_hz: Sequence[float] = DEFAULT_FREQS_H
                   schemes: Sequence[str] = tuple(SCHEMES), amplitude: float = 0.3,
                   settle_s: float = 0.5, min_measure_s: float = 0.6) -> dict[str, Any]:
     """Figure 39 from the model: per scheme, normalised magnitude and phase (deg, unwrapped,
-    lag negative) of the bench's position response to a sinusoidal force command."""
+    lag negative) of the rig's position response to a sinusoidal force command."""
     if not 0.0 < amplitude <= 0.5:
         raise ValueError("amplitude must be in (0, 0.5]")
     phase: dict[str, list[float]] = {}

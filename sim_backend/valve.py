@@ -47,7 +47,7 @@ Two implementations of the same model:
 - `SteppedValve`: the block diagram stepped at a fixed dt: the reference the tests compare
   `Valve` against.
 
-Tick quantisation (used by the bench plant, not by `Valve`): a plant that holds the APT
+Tick quantisation (used by the rig plant, not by `Valve`): a plant that holds the APT
 constant through each tick takes the APT of tick k to be the continuous APT at the tick's
 midpoint (k + 1/2) dt; an APT change at time t therefore takes effect from tick
 `effective_tick(t)` = ceil(t/dt - 1/2), i.e. rounded to the nearest tick boundary. The

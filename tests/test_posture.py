@@ -283,7 +283,7 @@ def test_estimate_from_joint_angles_through_fk(pose: tuple[float, ...]) -> None:
     assert est.as_array() == pytest.approx(np.array(pose), abs=1e-9)
 
 
-# ---- virtual model, controller, config, bench ----------------------------------------------
+# ---- virtual model, controller, config, benchmark -------------------------------------------
 
 def test_virtual_model_springs_and_dampers() -> None:
     g = PostureConfig()

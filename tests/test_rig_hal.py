@@ -144,7 +144,7 @@ def driven_pattern(tick: int) -> tuple[bool, bool]:
 
 
 @pytest.mark.parametrize("joint", [0, 12])  # a 3/4-inch L1 joint (strain 24), an L2 twin 1.5-inch (32)
-def test_counts_match_a_plain_reference_of_the_bench(joint: int) -> None:
+def test_counts_match_a_plain_reference_of_the_rig(joint: int) -> None:
     ticks = 2400  # 300 ms
     hal = open_hal()
     ref = ReferenceJoint(CFG, joint)
@@ -285,7 +285,7 @@ def test_transition_table_free_response_is_the_damped_oscillator() -> None:
         assert x == pytest.approx(expected, abs=1e-12)
 
 
-def test_nominal_valve_delays_are_whole_ticks_on_the_bench() -> None:
+def test_nominal_valve_delays_are_whole_ticks_on_the_rig() -> None:
     hal = open_hal()
     hal.write_outputs(0, valve_bits(0, True, False))
     joint = hal.plant.joints[0]
@@ -342,7 +342,7 @@ def test_same_inputs_give_bit_identical_counts_with_noise_and_after_reopen() -> 
     assert run_traffic(open_hal(other_seed), other_seed, 900) != a
 
 
-def test_reopen_puts_the_bench_back_at_rest() -> None:
+def test_reopen_puts_the_rig_back_at_rest() -> None:
     hal = open_hal()
     hal.write_outputs(0, (1 << CFG.robot.valves) - 1)
     assert read(hal, 3000) != read(open_hal(), 0)

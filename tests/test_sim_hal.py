@@ -97,7 +97,7 @@ def test_the_lockstep_sim_runs_the_whole_robot_on_the_sim_hal(capsys: pytest.Cap
     assert s["truth_rows"] == 50 and 0.0 < s["body_pose_end"]["z"] < 0.5
 
 
-def test_the_default_plant_is_the_virtual_robot_and_bench_has_no_body(
+def test_the_default_plant_is_the_virtual_robot_and_the_rig_has_no_body(
         capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sim", "--speed", "max", "--duration", "0.1", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["hal"] == "sim"

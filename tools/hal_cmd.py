@@ -78,7 +78,7 @@ def _confirm(hal: Hal, valves: list[int], on_s: float) -> bool:
 
 
 PROBE_TICK = 0  # the reads are the first tick's: tick -1 means a safe-state write, and a
-# simulated backend (sim, bench) refuses a read before the tick its plant is at
+# simulated backend (sim, rig) refuses a read before the tick its plant is at
 
 
 def probe(hal: Hal) -> dict[str, Any]:

@@ -4,7 +4,7 @@
   `llc.pwm_hz` (Figure 31).
 - `valve-curve`: steady-state F/F_max vs duty at `--pwm-hz` (default 50), with the seed's
   sigmoid Eq. (20) fitted (Figure 13).
-- `pulse-schemes`: open-loop frequency response of the Figure 37 bench under each pulse
+- `pulse-schemes`: open-loop frequency response of the Figure 37 rig under each pulse
   scheme, magnitudes normalised with each scheme's own valve curve (Figure 39).
 - `joint-step`: a middle-leg joint's 10 deg step in air under the LLC's spring law: rise
   time, overshoot, steady-state error and the stiffness reachable at damping ratio 0.5 for P,
@@ -304,7 +304,7 @@ def plot_pulse_schemes(fig: dict[str, Any], path: Path) -> None:
         ph_ax.plot(freqs, phases, marker="o", ms=3, label=label)
     mag_ax.set_xscale("log")
     mag_ax.set_ylabel("normalised magnitude (dB)")
-    figure.suptitle("Open-loop response of the Figure 37 bench (joint 0) per pulse scheme\n"
+    figure.suptitle("Open-loop response of the Figure 37 rig (joint 0) per pulse scheme\n"
                     "magnitudes normalised by each scheme's own valve curve; cf. seed Figure 39",
                     fontsize=11)
     mag_ax.grid(True, which="both", alpha=0.4)

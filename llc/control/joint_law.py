@@ -418,7 +418,7 @@ def _field(name: str, field: str, value: object, lo: float, hi: float) -> float:
 
 
 # ---- micro-benchmark: python -m llc.control.joint_law ------------------------------------
-def _bench_arm(cfg: Robot3Config) -> MomentArm:
+def _stand_in_arm(cfg: Robot3Config) -> MomentArm:
     """A stand-in moment arm of the right size and shape (peak mid-range, 20 mm x stroke/2"):
     the LLC's own come precomputed from its background work (`llc.control.background`)."""
     mids = tuple((j.min_rad + j.max_rad) / 2.0 for j in cfg.robot.joints)
@@ -434,7 +434,7 @@ def benchmark(repeats: int = 2000) -> dict[str, float]:
     from config import load_config
 
     cfg = load_config()
-    law = SpringLaw.from_config(cfg, _bench_arm(cfg), cfg.sim.pneumatics.supply_pa)
+    law = SpringLaw.from_config(cfg, _stand_in_arm(cfg), cfg.sim.pneumatics.supply_pa)
     joints = cfg.robot.joints
     raw = [2048] * cfg.robot.adc.channels
     for j, jc in enumerate(joints):
