@@ -104,13 +104,20 @@ def test_continuous_is_refused_where_the_hal_cannot_sample_every_channel(
 
 
 def test_bench_sim_json_has_the_contract_key(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "sim", "--seconds", "0.1", "--repeats", "1", "--json",
-                 "--set", "llc.hal=null"]) == 0
+    assert main(["bench", "sim", "--seconds", "0.1", "--repeats", "1", "--json"]) == 0
     figures = _json(capsys)
-    # the pinned figure is the median of the repeats, each simulated seconds per wall second
+    # the pinned figure is the median of the repeats, each simulated seconds per wall second, of
+    # the main job's workload, which the JSON names
     assert figures["realtime_factor"] == statistics.median(figures["realtime_factors"])
-    assert figures["ticks_per_run"] == 0.1 * 8000 and figures["us_per_tick"] == pytest.approx(
-        1e6 / (figures["realtime_factor"] * 8000))
+    assert figures["workload"] == "walk" and figures["seconds_per_run"] == 0.1
+    assert figures["hal"] == "sim" and figures["ik_runtime"] == "tracker" and figures["logging"]
+    assert figures["sweep_realtime_factor"] > 0 and figures["realtime_factor_without_log"] > 0
+    # where the simulated millisecond went: every part timed, the buckets exclusive (the parts
+    # and what was left add up to the instrumented run's wall time)
+    parts = figures["us_per_sim_ms_by_part"]
+    assert {"plant", "llc", "hlc", "log"} <= set(parts) and all(parts[p] > 0 for p in ("plant", "llc", "hlc"))
+    total = sum(parts.values())
+    assert total == pytest.approx(1e6 / (figures["instrumented_realtime_factor"] * 1000), rel=0.05)
 
 
 def test_console_script_is_installed() -> None:

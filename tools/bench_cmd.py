@@ -7,7 +7,6 @@ machines are noisy. `--json` prints one object: the figures by name.
 from __future__ import annotations
 
 import argparse
-import statistics
 from collections.abc import Callable
 from typing import Any
 
@@ -23,63 +22,14 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--byte-error-rate", type=float, default=1e-3, metavar="P",
                         help="bench faults: the noisy line's byte error rate (default 1e-3)")
     parser.add_argument("--seconds", type=float, default=None,
-                        help="simulated seconds per repeat (bench sim: default 5; bench protocol "
+                        help="simulated seconds per repeat (bench sim: default 10; bench protocol "
                         "runs the posture loop for at least 10; bench logger: default 60)")
     parser.add_argument("--repeats", type=int, default=3, help="repeats; the median is reported")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
-def bench_sim(cfg: Robot3Config, seconds: float, repeats: int) -> dict[str, Any]:
-    """The whole robot in lockstep on the virtual clock, as `robot3 sim --speed max --log DIR`
-    runs it: scheduler, pulse engine, HAL plant, the LLC's and the HLC's link logic, the
-    emulated 115200 bps line, and the full MCAP log (three writer processes; the loop waits
-    for them rather than drop). Real-time factor = simulated s per wall s. Each repeat also
-    runs once without the log, so the log's cost is a ratio measured in the same minute."""
-    import shutil
-    import tempfile
-    from pathlib import Path
-
-    from hlc.scenarios import ValveSweepScenario
-    from timeline.lockstep import run_lockstep
-
-    factors, plain = [], []
-    received = sent = 0
-    base = Path(tempfile.mkdtemp(prefix="robot3-bench-sim-"))
-    try:
-        for i in range(repeats):
-            result = run_lockstep(cfg, ValveSweepScenario(cfg), seconds, consume=_discard,
-                                  log_dir=base / f"r{i}")
-            factors.append(result.ticks / cfg.llc.tick_hz / result.wall_s)
-            received, sent = result.hlc.sensors.received, result.llc.node.sensor_frames_sent
-            bare = run_lockstep(cfg, ValveSweepScenario(cfg), seconds, consume=_discard)
-            plain.append(bare.ticks / cfg.llc.tick_hz / bare.wall_s)
-    finally:
-        shutil.rmtree(base, ignore_errors=True)
-    median = statistics.median(factors)
-    return {
-        "realtime_factor": median,
-        "realtime_factors": factors,
-        "realtime_factor_without_log": statistics.median(plain),
-        "realtime_factors_without_log": plain,
-        "us_per_tick": 1e6 / (median * cfg.llc.tick_hz),
-        "ticks_per_run": round(seconds * cfg.llc.tick_hz),
-        "hal": cfg.llc.hal,
-        "pulse_scheme": cfg.llc.pulse_scheme,
-        "valves": cfg.robot.valves,
-        "tick_hz": cfg.llc.tick_hz,
-        "hlc_and_link": True,
-        "sensor_frames_received": received,
-        "sensor_frames_sent": sent,
-        "logging": True,
-    }
-
-
-def _discard(frame: object) -> None:
-    pass
-
-
 BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]] = {
-    "sim": lambda cfg, args: bench_sim(cfg, args.seconds, args.repeats),
+    "sim": lambda cfg, args: _bench_sim(cfg, args),
     "protocol": lambda cfg, args: _bench_protocol(cfg, args),
     "logger": lambda cfg, args: _bench_logger(cfg, args),
     "control": lambda cfg, args: _bench_control(cfg, args),
@@ -92,6 +42,15 @@ BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]]
 def summary() -> str:
     """The command's one-line help (`robot3 --help`), from the table: a new bench appears in it."""
     return f"benchmarks ({', '.join(BENCHES)}, all)"
+
+
+def _bench_sim(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
+    from hlc.posture_scenarios import scenario_overrides
+    from tools.bench_sim import bench_sim
+
+    # each scenario on the config `robot3 sim` gives it: the user's, with what the scenario needs
+    return bench_sim(lambda name: config_from(args, list(scenario_overrides(name))),
+                     args.seconds if args.seconds_given else 10.0, args.repeats)
 
 
 def _bench_faults(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:

@@ -12,8 +12,9 @@ on it points back into the range (the KKT sign), or the solution without it stay
 
 A target that cannot be reached inside the limits (beyond the leg's reach) gets the nearest
 posture the position-only least-squares Newton finds inside them; `reached` says which, and
-`LegTracker.misses` counts them. Pure numpy, deterministic, no I/O. Cost: about 0.1 ms for a
-rear leg, 0.4-0.6 ms for a middle or front leg per solve on this project's machine.
+`LegTracker.misses` counts them. The solve is compiled (`hlc.ik.compiled.track`: the same
+arithmetic as `LegTracker.solve_reference`, which spells it out in numpy on
+`strain_energy.newton_equilibrium`, the offline methods' Newton). Deterministic, no I/O.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from config.schema import RobotConfig
+from hlc.ik import compiled
 from hlc.ik.equilibrium import Array, foot_force
 from hlc.ik.strain_energy import LegModel, leg_models, newton_equilibrium
 
@@ -49,6 +51,8 @@ class LegTracker:
         self.force = foot_force(leg.jacobian(self.q), leg.k, self.q - leg.q_mr)
         self.held = np.zeros(leg.n, dtype=bool)
         self.misses = 0
+        self._slots, self._geom = compiled.leg_constants(leg)
+        self._q_mr = leg.q_mr
 
     def reset(self, q: npt.ArrayLike) -> None:
         """Continue from posture `q` (e.g. the measured joint angles)."""
@@ -62,6 +66,19 @@ class LegTracker:
         p_d = np.asarray(target, dtype=np.float64).reshape(3)
         if not np.all(np.isfinite(p_d)):
             raise ValueError(f"{leg.name}: foot target must be finite, got {p_d.tolist()}")
+        q, force, held, error, reached = compiled.track(
+            self.q, self.force, self.held, self._slots, self._geom, leg.k, self._q_mr, leg.lower, leg.upper,
+            p_d, 1e-7, NEWTON_ITERS, REACH_TOL_M)
+        if not reached:
+            self.misses += 1
+        self.q, self.force, self.held = q, force, held
+        return TrackResult(q.copy(), float(error), bool(reached), tuple(bool(h) for h in held))
+
+    def solve_reference(self, target: npt.ArrayLike) -> TrackResult:
+        """`solve` in numpy (the Newton of `strain_energy`, the steps spelled out): the
+        reference the compiled `track` is held to (tests/test_ik_compiled.py)."""
+        leg = self.leg
+        p_d = np.asarray(target, dtype=np.float64).reshape(3)
         lo, hi = leg.lower, leg.upper
         self._release()
         q, force, held = self.q, self.force, self.held.copy()
