@@ -459,18 +459,30 @@ def test_steps_allocate_nothing_that_survives_a_call() -> None:
     for n in range(100):  # warm up
         lead.step(0, 0.001 * n)
         lf.step(0, 1.0, 2.0, 0.001 * n)
+    import threading
+
+    import llc.control.filters as filters_module
+
+    # what the filters' own code holds (another thread of the process, a pytest-xdist worker's
+    # channel, allocates meanwhile: counted apart)
+    own = [tracemalloc.Filter(True, filters_module.__file__)]
+    alone = threading.active_count() == 1
     tracemalloc.start()
     try:
+        before = tracemalloc.take_snapshot().filter_traces(own)
         tracemalloc.reset_peak()
         base, _ = tracemalloc.get_traced_memory()
         for n in range(5000):
             lead.step(0, 0.001 * n)
             lf.step(0, 1.0, 2.0, 0.001 * n)
         now, peak = tracemalloc.get_traced_memory()
+        after = tracemalloc.take_snapshot().filter_traces(own)
     finally:
         tracemalloc.stop()
-    assert now - base < 512  # a handful of boxed floats at most, no growth
-    assert peak - base < 1024
+    grown = sum(stat.size_diff for stat in after.compare_to(before, "filename"))
+    assert grown < 512  # a handful of boxed floats at most, no growth
+    if alone:  # the peak is the whole process's: only meaningful with no other thread
+        assert now - base < 512 and peak - base < 1024
 
 
 def test_cost_report_runs(capsys: pytest.CaptureFixture[str]) -> None:
