@@ -106,6 +106,12 @@ class LegKinematics:
         except KeyError:
             raise ValueError(f"leg {leg!r} is not in the joint table {self.legs}") from None
 
+    def chain_constants(self, leg: str) -> tuple[tuple[int, ...], tuple[float, ...]]:
+        """Leg `leg`'s chain as numbers, for a compiled copy of it (`hlc.ik.compiled`): each
+        joint's slot, and (side, shoulder x, signed shoulder y, coxa, femur, tibia) in m."""
+        p = self._params[self.leg_index(leg)]
+        return p.slots, (p.s, p.sx, p.sy, p.coxa, p.femur, p.tibia)
+
     def _one(self, leg: str, q_leg: npt.ArrayLike) -> tuple[Vec3, Rows]:
         i = self.leg_index(leg)
         ql = _floats(q_leg)

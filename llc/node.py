@@ -186,8 +186,10 @@ class LlcNode:
         seq, credit, ack = self.session.header(queued)
         self.sensor_frames_sent += 1
         period = first_tick // self.n
-        self._sent[period] = counts
-        self._sent.pop(period - SENSOR_FRAMES_KEPT, None)
+        sent = self._sent
+        sent[period] = counts
+        while len(sent) > SENSOR_FRAMES_KEPT:  # the oldest out (a dropped frame leaves a gap)
+            del sent[min(sent)]
         if not self.session.safe:
             self.sensor_frames_in_session += 1
         return Outgoing(cat.SensorFrame(tick=first_tick & 0xFFFFFFFF, counts=counts), seq, credit, ack)

@@ -166,3 +166,31 @@ def test_a_two_process_real_time_walk_replays_into_the_llc_without_a_difference(
     link = report["link"]
     assert report["command_frames_fed"] > 20 and link["ticks_compared"] >= 20_000
     assert link["ticks_differing"] == 0 and link["duty_frames_differing"] == 0, link["first_differences"]
+
+
+def test_the_node_keeps_the_last_few_sensor_frames_and_reads_the_one_named() -> None:
+    from llc.node import SENSOR_FRAMES_KEPT, LlcNode
+
+    class Quiet:
+        def rx_errors(self) -> tuple[int, int]:
+            return 0, 0
+
+        def tx_dropped(self) -> int:
+            return 0
+
+        def counters(self) -> dict[str, int]:
+            return {}
+
+    cfg = load_config()
+    core = LlcCore.build(cfg, NullHal.from_config(cfg), VirtualClock(cfg.llc.tick_hz))
+    node = LlcNode(cfg, core.law, core.loop, core.tap, Quiet())
+    n, channels = cfg.llc.ticks_per_period, cfg.robot.adc.channels
+    for period in (0, 1, 2, 5, 9, 10, 11, 30):  # frames dropped between some: gaps
+        node.sensor_frame(period * n, tuple([period] * channels))
+    assert len(node._sent) == SENSOR_FRAMES_KEPT and sorted(node._sent) == [9, 10, 11, 30]
+    node.boundary(31, 31 * n, [])  # no session: nothing to publish, but the pots are chosen
+    assert node.computed_from == 30 and node.last_commit is None
+    node.boundary(32, 32 * n, [], sensor=10)
+    assert node.computed_from == 10 and node._pots()[0] == 10
+    node.boundary(33, 33 * n, [], sensor=2)  # no longer kept: the newest, counted
+    assert node.computed_from == 30 and node.sensor_frames_missing == 1

@@ -251,8 +251,5 @@ def leg_constants(leg: object) -> tuple[npt.NDArray[np.int64], Array]:
     from hlc.ik.strain_energy import LegModel
 
     assert isinstance(leg, LegModel)
-    params = leg.kin._params[leg.kin.leg_index(leg.name)]
-    slots = np.array(params.slots, dtype=np.int64)
-    geom = np.array([params.s, params.sx, params.sy, params.coxa, params.femur, params.tibia],
-                    dtype=np.float64)
-    return slots, geom
+    slots, geom = leg.kin.chain_constants(leg.name)
+    return np.array(slots, dtype=np.int64), np.array(geom, dtype=np.float64)
