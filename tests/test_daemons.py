@@ -325,8 +325,9 @@ def test_llc_and_hlc_cores_handshake_command_trip_the_watchdog_and_recover() -> 
 
         hlc.request_stop()  # the HLC goes silent: the watchdog makes every valve safe
         hlc_thread.join(5.0)
-        assert _until(lambda: llc.session.safe)
-        assert llc.session.counters.link_lost >= 1 and llc.law.safe
+        # the session goes safe in the link thread; the law at the next tick, which adopts it
+        assert _until(lambda: llc.session.safe and llc.law.safe)
+        assert llc.session.counters.link_lost >= 1
         assert _until(lambda: all(mask == 0 for _, mask in hal.masks[-ticks:]))
         assert hal.last_mask == 0
 
