@@ -140,7 +140,8 @@ import numpy.typing as npt
 
 from config.schema import PneumaticsConfig, Robot3Config, ValveModelConfig
 from kinematics.linkage import Transmissions
-from sim_backend.valve import Valve, ValveParams
+from sim_backend import air_kernels as kernels
+from sim_backend.valve import ValveParams, phase_current
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -224,7 +225,11 @@ class Pneumatics:
             d = self.delay_factor[k]
             scaled = ValveModelConfig(vm.open_delay_cold_s * d, vm.close_delay_full_s * d, vm.threshold)
             self.valve_params.append(ValveParams.from_config(scaled).in_ticks(self.tick_hz))
-        self.valves = [Valve(p) for p in self.valve_params]
+        # each valve's model at its last edge (`air_kernels` rows), and its constants
+        self._valve_state: Array = np.zeros((5, self.n_valves))
+        self._valve_constants: Array = np.array([p.switch_constants() for p in self.valve_params]).T.copy()
+        self._chamber_of: IntArray = np.array(self._chamber_of_valve, dtype=np.intp)
+        self._last_edge = 0  # the tick of the latest valve edge: edges come in time order
 
         gain = np.array([self.gain_factor[v] for v in chamber_valve])
         self.inlet_cda: Array = pc.inlet_cda_m2 * gain
@@ -296,31 +301,11 @@ class Pneumatics:
         m = 2 * n + n_legs + 1
         self._pr: Array = np.zeros(m)  # entries a configuration does not use stay 0
         self._psi: Array = np.empty(m)
-        self._psi_j: IntArray = np.empty(m, dtype=np.intp)
-        self._psi_b: Array = np.empty(m)  # 1.0 / 0.0
-        self._psi_r: Array = np.empty((m, 3))
-        self._psi_f: Array = np.empty(m)
         self._psi_scale = float(PSI_TABLE_POINTS - 1)
-        self._psi_views: dict[int, tuple[Array, ...]] = {}  # for the two lengths in use
-        self._psi_index: dict[int, IntArray] = {}
-        for k in (2 * n, m):
-            r = self._psi_r[:k]
-            cols = (r[:, 0], r[:, 1], r[:, 2])
-            self._psi_views[k] = (self._pr[:k], self._psi_f[:k], self._psi_b[:k], r, *cols, self._psi[:k])
-            self._psi_index[k] = self._psi_j[:k]
         self._buf: Array = np.empty((8, n))
-        self._work = tuple(self._buf[:4])
-        self._open_b = np.empty(n, dtype=bool)
         self._vol_spare: Array = np.empty(n)
         self.volume: Array = np.zeros(n)
-        self._orifice_p: Array = np.ones(2 * n)  # [1 (filling), p (venting)]: p is its second half
-        self.p: Array = self._orifice_p[n:]  # absolute
-        self._coef: Array = np.empty(2 * n)
-        self._coef_in, self._coef_out = self._coef[:n], self._coef[n:]
-        self._dp: Array = np.empty(2 * n)
-        self._dp_in, self._dp_out = self._dp[:n], self._dp[n:]
-        self._g: Array = np.empty(n)
-        self._pr_in, self._pr_out = self._pr[:n], self._pr[n : 2 * n]
+        self.p: Array = np.empty(n)  # absolute
         self.open_at_edge: Array = np.zeros(n)  # 1.0 / 0.0 per chamber's valve
         self.change_tick: Array = np.full(n, math.inf)  # effective tick of the pending APT change
         self.acc_open: Array = np.zeros(n)  # open ticks since the last advance
@@ -339,8 +324,9 @@ class Pneumatics:
         if not given), the supply network charged to supply."""
         self.tick = 0
         self.mask = 0
-        for v in self.valves:
-            v.reset()
+        self._valve_state.fill(0.0)  # cold, de-energized and shut at tick 0
+        self._valve_state[kernels.CHANGE_TIME] = math.inf
+        self._last_edge = 0
         q = self.transmissions.mid_rad if joint_angles is None else np.asarray(joint_angles, float)
         self._volumes(self.transmissions.piston_position(q), self.volume)
         self.p.fill(self.p_atm)
@@ -361,21 +347,10 @@ class Pneumatics:
         return out
 
     def _psi_lookup(self, k: int) -> Array:
-        """psi of self._pr[:k] into self._psi[:k]: np.interp(pr, psi_x, psi_y) to the bit
-        (the same segment, the same arithmetic) by direct index on the uniform grid, with
-        pr >= 0; pr above 1 gives psi(1) = 0, np.interp's right value."""
-        pr, fj, b, rows, x, slope, y, out = self._psi_views[k]
-        j = self._psi_index[k]
-        table = self._psi_rows
-        np.multiply(pr, self._psi_scale, out=fj)
-        j[...] = fj  # truncates: the segment, or the next one if pr (N-1) rounded up onto it
-        table.take(j, axis=0, out=rows, mode="clip")  # beyond the last point: slope 0, y 0
-        fj -= np.greater(x, pr, out=b)
-        j[...] = fj
-        table.take(j, axis=0, out=rows, mode="clip")
-        np.subtract(pr, x, out=out)
-        out *= slope
-        out += y
+        """psi of self._pr[:k] into self._psi[:k] (`air_kernels.psi_at`: np.interp on the
+        table to the bit, pr >= 0; above 1 psi(1) = 0, np.interp's right value)."""
+        out = self._psi[:k]
+        kernels.psi_lookup(self._pr[:k], out, self._psi_rows, self._psi_scale)
         return out
 
     # ---- the tick path ----------------------------------------------------------------------
@@ -384,37 +359,13 @@ class Pneumatics:
         changed = (mask ^ self.mask) & ((1 << self.n_valves) - 1)
         if not changed:
             return
-        if tick < self.tick:
-            raise ValueError(f"valve mask at tick {tick} is before tick {self.tick}")
+        if tick < self.tick or tick < self._last_edge:
+            raise ValueError(f"valve mask at tick {tick} is before tick {max(self.tick, self._last_edge)}")
         self.mask = mask
-        chamber_of = self._chamber_of_valve
-        oa, ct, acc, frm = self.open_at_edge, self.change_tick, self.acc_open, self.acc_from
-        while changed:
-            low = changed & -changed
-            changed ^= low
-            k = low.bit_length() - 1
-            valve = self.valves[k]
-            c = chamber_of[k]
-            if c < 0:  # a valve no chamber uses: keep its model for the truth accessors
-                valve.switch(tick, mask & low != 0)
-                continue
-            a, t = frm[c], float(tick)
-            change = ct[c]
-            if oa[c]:  # open time in [a, tick) of the phase that ends now
-                acc[c] += max(0.0, min(change, t) - a)
-            else:
-                acc[c] += max(0.0, t - max(change, a))
-            frm[c] = t
-            valve.switch(tick, mask & low != 0)
-            # the APT over [tick, ...): flips at the effective tick of the model's change
-            change = valve.change_time
-            eff = math.ceil(change - 0.5) if change != math.inf else math.inf
-            if eff <= tick:  # the new phase flips within this tick's first half
-                oa[c] = 0.0 if valve.open_at_edge else 1.0
-                ct[c] = math.inf
-            else:
-                oa[c] = 1.0 if valve.open_at_edge else 0.0
-                ct[c] = eff
+        self._last_edge = tick
+        kernels.valve_edges(tick, mask, changed, self._chamber_of, self._valve_state,
+                            self._valve_constants, self.open_at_edge, self.change_tick,
+                            self.acc_open, self.acc_from)
 
     def advance(self, to_tick: int, joint_angles: Array, joint_velocities: Array) -> Array:
         """Advance the air from the last call to `to_tick` with the joints at `joint_angles`
@@ -427,39 +378,23 @@ class Pneumatics:
         qd = joint_velocities
         x, arm = self.transmissions.geometry(np.asarray(joint_angles, dtype=float))
         volume = self._volumes(x, self._vol_spare)
-        p, p_lo, p_hi = self.p, self.p_atm, self.p_supply
-        w0, w1, w2, w3 = self._work
-        # the volume change at fixed mass (isothermal), clamped as below
-        ratio = np.divide(self.volume, volume, out=w0)
-        p *= ratio
-        np.minimum(np.maximum(p, p_lo, out=p), p_hi, out=p)
+        p = self.p
+        kernels.compress(p, self.volume, volume, self.p_atm, self.p_supply)
         if span > 0:
-            # open ticks of each valve in [acc_from, to_tick) of its current phase (APT
-            # `open_at_edge`, flipping at `change_tick`; a change already behind acc_from
-            # clips to it, so flipped phases need no bookkeeping), plus those before. All
-            # whole ticks: exact in floating point.
-            a, end = self.acc_from, float(to_tick)
-            c = np.maximum(self.change_tick, a, out=w1)
-            np.minimum(c, end, out=c)
-            d1 = np.subtract(c, a, out=w2)  # open ticks if open at the edge
-            rest = np.subtract(end, c, out=w3)  # open ticks if shut at the edge
-            np.copyto(rest, d1, where=np.greater(self.open_at_edge, 0.0, out=self._open_b))
-            f = np.add(self.acc_open, rest, out=self.open_fraction)
-            f *= 1.0 / span
-            self.acc_open.fill(0.0)
-            a.fill(end)
+            f = self.open_fraction
+            kernels.open_fractions(span, float(to_tick), self.open_at_edge, self.change_tick,
+                                   self.acc_open, self.acc_from, f)
             if self.network:
                 self._integrate_network(span, f, volume)
             else:
-                self._integrate(span, f, volume)
+                kernels.integrate_direct(p, f, volume, span * self.tick_s / self.substeps * self.rt,
+                                         self.substeps, self._c_in, self._c_out, self.p_atm,
+                                         self.p_supply, self._psi_rows, self._psi_scale)
         self._vol_spare = self.volume
         self.volume = volume
         self.tick = to_tick
-        n = self.n_joints
-        force = p[:n] * self.a_ext
-        force -= p[n:] * self.a_flex
-        force -= self._force_atm
-        torque = force * arm
+        force, torque = np.empty(self.n_joints), np.empty(self.n_joints)  # the caller keeps them
+        kernels.cylinder_torques(p, self.a_ext, self.a_flex, self._force_atm, arm, force, torque)
         if self.damping:
             torque = torque - self.damping * np.asarray(qd, dtype=float)
         if self.config.friction_n:
@@ -468,32 +403,8 @@ class Pneumatics:
         self.torque = torque
         return torque
 
-    def _integrate(self, span: int, f: Array, volume: Array) -> None:
-        """`substeps` explicit steps on p at fixed volume (dp = R T / V dm), every valve fed
-        at supply; psi from its table, one lookup over both orifices of all chambers, and
-        both orifices' dp in one product over the 2 x 48 orifices (`_orifice_p` is [1, p]):
-        dp = a_in psi_in 1 + (-a_out) psi_out p, rounded exactly as a_in psi_in - a_out psi_out p."""
-        p, p_lo, p_hi, n = self.p, self.p_atm, self.p_supply, self._n
-        coef, a_in, a_out = self._coef, self._coef_in, self._coef_out
-        g = np.divide(span * self.tick_s / self.substeps * self.rt, volume, out=self._g)
-        np.multiply(f, g, out=a_in)
-        a_in *= self._c_in  # dp per unit psi, filling (p_up = supply)
-        np.subtract(f, 1.0, out=a_out)
-        a_out *= g
-        a_out *= self._c_out  # minus dp per unit psi and Pa of p_up, venting
-        pr_in, pr_out, inv_ps = self._pr_in, self._pr_out, 1.0 / p_hi
-        dp, dp_in, dp_out, both, orifice_p = self._dp, self._dp_in, self._dp_out, 2 * n, self._orifice_p
-        for _ in range(self.substeps):
-            np.multiply(p, inv_ps, out=pr_in)
-            np.divide(p_lo, p, out=pr_out)
-            np.multiply(coef, self._psi_lookup(both), out=dp)
-            dp *= orifice_p
-            np.add(dp_in, dp_out, out=dp_in)
-            p += dp_in
-            np.minimum(np.maximum(p, p_lo, out=p), p_hi, out=p)
-
     def _integrate_network(self, span: int, f: Array, volume: Array) -> None:
-        """As `_integrate`, each valve fed from its leg's manifold (dp = R T / V dm there too,
+        """As `air_kernels.integrate_direct`, each valve fed from its leg's manifold (dp = R T / V dm there too,
         the chambers' inflow taken out of it) and the nodes integrated alongside, in more
         substeps if a node is stiff (NODE_STEP_MAX)."""
         p, p_lo, p_hi, buf, n, legs = self.p, self.p_atm, self.p_supply, self._buf, self._n, self._n_legs
@@ -584,19 +495,21 @@ class Pneumatics:
 
     def valve_energized(self) -> list[bool]:
         """The CPT per valve number."""
-        return [v.energized for v in self.valves]
+        return [bool(e) for e in self._valve_state[kernels.ENERGIZED]]
 
     def valve_open(self, tick: int) -> list[bool]:
         """The (tick-quantised) APT over `tick` per valve number (tick >= the last edge)."""
-        out = []
-        for k, v in enumerate(self.valves):
-            c = self._chamber_of_valve[k]
-            if c < 0:
-                out.append(v.is_open(tick + 0.5))
+        state, out = self._valve_state, []
+        for k, c in enumerate(self._chamber_of_valve):
+            if c < 0:  # the model's APT at the tick's midpoint
+                out.append(bool(state[kernels.OPEN_AT_EDGE, k]) != (tick + 0.5 >= state[kernels.CHANGE_TIME, k]))
             else:
                 out.append(bool(self.open_at_edge[c]) != (tick >= self.change_tick[c]))
         return out
 
     def valve_currents(self, tick: int) -> list[float]:
         """The valve model's 'current' (0..1) per valve number at `tick`."""
-        return [v.current(float(tick)) for v in self.valves]
+        s, c = self._valve_state, self._valve_constants
+        return [phase_current(float(tick), bool(s[kernels.ENERGIZED, k]), s[kernels.EDGE_TIME, k],
+                              s[kernels.EDGE_CURRENT, k], c[kernels.TAU, k], c[kernels.RATE, k])
+                for k in range(self.n_valves)]

@@ -61,10 +61,46 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from numba import njit
+
 from config.schema import ValveModelConfig
 
 NEVER = math.inf  # `Valve.change_time` when the current phase holds no APT change
-_exp, _log, _ulp = math.exp, math.log, math.ulp
+
+
+@njit(cache=True)
+def switch_phase(t: float, energized: bool, edge_time: float, edge_current: float,
+                 open_at_edge: bool, change_time: float, tau: float, rate: float,
+                 threshold: float, log_shut: float, tie: float) -> tuple[float, bool, float]:
+    """A CPT edge at time t (after `edge_time`) to `energized`, from the phase that began at
+    `edge_time` with `edge_current` (the other CPT): the new phase's (current at t, APT at t,
+    time of its one APT change or NEVER). Pure and compiled: `Valve.switch` and the robot
+    plant's valve edges (`pneumatics.valve_edges`) both call it, so the model exists once."""
+    dt = t - edge_time
+    if energized:  # was discharging; the charge phase takes over, shut below threshold
+        i = edge_current - dt * rate
+        if i >= threshold:
+            return i, True, NEVER
+        if i < 0.0:
+            i = 0.0
+        return i, False, t + tau * (math.log(1.0 - i) - log_shut)
+    # was charging; an open valve now stays open until the current is gone
+    i = 1.0 - (1.0 - edge_current) * math.exp(-dt / tau)
+    # A pulse exactly as long as the open delay is a tie in the model; it opens, whatever
+    # the rounding of tau * ln(...) (hence the tolerance, ~1e-9 tau). 4 ulp(t), as math.ulp.
+    ulp = math.nextafter(abs(t), math.inf) - abs(t)
+    is_open = open_at_edge or t >= change_time - tie - 4.0 * ulp
+    return i, is_open, (t + i / rate if is_open else NEVER)
+
+
+def phase_current(t: float, energized: bool, edge_time: float, edge_current: float,
+                  tau: float, rate: float) -> float:
+    """The model's current at time t in the phase that began at `edge_time` (truth, tools)."""
+    dt = t - edge_time
+    if energized:
+        return 1.0 - (1.0 - edge_current) * math.exp(-dt / tau)
+    i = edge_current - dt * rate
+    return i if i > 0.0 else 0.0
 
 
 @dataclass(frozen=True)
@@ -87,6 +123,12 @@ class ValveParams:
     def in_ticks(self, tick_hz: float) -> ValveParams:
         """The same model with time measured in ticks of `tick_hz` (for tick-driven plants)."""
         return ValveParams(self.tau * tick_hz, self.discharge_rate / tick_hz, self.threshold)
+
+    def switch_constants(self) -> tuple[float, float, float, float, float]:
+        """(tau, discharge rate, threshold, ln(1 - threshold), tie) for `switch_phase`: the
+        charge time from i is tau (ln(1 - i) - ln(1 - threshold)); edges within the tie
+        (1e-9 tau) of the open instant count as after it."""
+        return (self.tau, self.discharge_rate, self.threshold, math.log1p(-self.threshold), 1e-9 * self.tau)
 
     def time_to_open(self, i0: float) -> float:
         """Charging time from i0 until the valve opens (0 if i0 is already at threshold)."""
@@ -113,11 +155,7 @@ class Valve:
 
     def __init__(self, params: ValveParams, t: float = 0.0) -> None:
         self.params = params
-        self._tau = params.tau
-        self._rate = params.discharge_rate
-        self._threshold = params.threshold
-        self._log_shut = math.log1p(-params.threshold)  # charge time from i: tau (this - ln(1-i))
-        self._tie = 1e-9 * params.tau  # edges this close to the open instant count as after it
+        self._tau, self._rate, self._threshold, self._log_shut, self._tie = params.switch_constants()
         self.reset(t)
 
     def reset(self, t: float = 0.0) -> None:
@@ -130,46 +168,23 @@ class Valve:
 
     def current(self, t: float) -> float:
         """The model's current at time t (t at or after the last edge)."""
-        dt = t - self.edge_time
-        if self.energized:
-            return 1.0 - (1.0 - self.edge_current) * _exp(-dt / self._tau)
-        i = self.edge_current - dt * self._rate
-        return i if i > 0.0 else 0.0
+        return phase_current(t, self.energized, self.edge_time, self.edge_current, self._tau, self._rate)
 
     def is_open(self, t: float) -> bool:
         """The APT at time t (t at or after the last edge)."""
         return self.open_at_edge != (t >= self.change_time)
 
     def switch(self, t: float, energized: bool) -> None:
-        """A CPT edge at time t. Setting the CPT it already has changes nothing.
-
-        On a plant's tick path, so `current` and `is_open` are written out inline here.
-        """
+        """A CPT edge at time t. Setting the CPT it already has changes nothing."""
         if energized == self.energized:
             return
-        dt = t - self.edge_time
-        if dt < 0.0:
+        if t < self.edge_time:
             raise ValueError(f"valve edge at {t} is before the previous edge at {self.edge_time}")
-        if energized:  # was discharging; the charge phase takes over, shut below threshold
-            i = self.edge_current - dt * self._rate
-            if i >= self._threshold:
-                is_open, change = True, NEVER
-            else:
-                if i < 0.0:
-                    i = 0.0
-                is_open = False
-                change = t + self._tau * (_log(1.0 - i) - self._log_shut)
-        else:  # was charging; an open valve now stays open until the current is gone
-            i = 1.0 - (1.0 - self.edge_current) * _exp(-dt / self._tau)
-            # A pulse exactly as long as the open delay is a tie in the model; it opens,
-            # whatever the rounding of tau * ln(...) (hence the tolerance, ~1e-9 tau).
-            is_open = self.open_at_edge or t >= self.change_time - self._tie - 4.0 * _ulp(t)
-            change = t + i / self._rate if is_open else NEVER
+        self.edge_current, self.open_at_edge, self.change_time = switch_phase(
+            float(t), energized, float(self.edge_time), self.edge_current, self.open_at_edge,
+            self.change_time, self._tau, self._rate, self._threshold, self._log_shut, self._tie)
         self.edge_time = t
-        self.edge_current = i
         self.energized = energized
-        self.open_at_edge = is_open
-        self.change_time = change
 
 
 def effective_tick(t_ticks: float) -> int:

@@ -1,0 +1,145 @@
+"""The air's tick path, compiled (numba): the valve edges, the open fractions, the chambers'
+integration and the cylinder forces of `pneumatics.Pneumatics`, whose docstring is the model.
+
+Why compiled: the air is 48 chambers of scalar arithmetic, and numpy on 48-element arrays pays
+its call overhead (about 1 us a call, some 40 calls per millisecond of air) many times over the
+arithmetic; the valve edges were a Python loop over the changed bits. Each kernel here does
+exactly the floating-point operations the numpy code did, in the same order and with no fast-math
+(no reassociation, no fused multiply-add), per chamber instead of per array: the same bits
+(`tests/test_pneumatics.py` holds hashes and a reference trace recorded with the numpy code).
+
+No I/O, no allocation: every array is the caller's, preallocated.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from sim_backend.valve import switch_phase
+
+Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+
+# rows of the valve state array (`valve_edges`)
+EDGE_TIME, EDGE_CURRENT, ENERGIZED, OPEN_AT_EDGE, CHANGE_TIME = range(5)
+# rows of the valve constants array
+TAU, RATE, THRESHOLD, LOG_SHUT, TIE = range(5)
+
+
+@njit(cache=True)
+def psi_at(pr: float, rows: Array, scale: float) -> float:
+    """psi(pr) from its table of rows (x_j, slope_j, y_j) on a uniform grid: np.interp to the
+    bit (the same segment, the same arithmetic), pr >= 0; above 1 the last row (psi(1) = 0)."""
+    last = rows.shape[0] - 1
+    fj = pr * scale
+    j = min(int(fj), last)  # truncates: the segment, or the next one if pr (N-1) rounded up onto it
+    if rows[j, 0] > pr:
+        j = min(max(int(fj - 1.0), 0), last)
+    return (pr - rows[j, 0]) * rows[j, 1] + rows[j, 2]
+
+
+@njit(cache=True)
+def psi_lookup(pr: Array, out: Array, rows: Array, scale: float) -> None:
+    """`psi_at` over an array, into `out` (the supply network's numpy integration)."""
+    for i in range(pr.shape[0]):
+        out[i] = psi_at(pr[i], rows, scale)
+
+
+@njit(cache=True)
+def valve_edges(tick: int, mask: int, changed: int, chamber_of: IntArray, state: Array,
+                constants: Array, open_at_edge: Array, change_tick: Array, acc_open: Array,
+                acc_from: Array) -> None:
+    """The CPT edges of `changed` (bit k: valve k) at `tick` to `mask`: each valve's model
+    (`switch_phase`) and, for a valve feeding a chamber, its chamber's open ticks so far
+    (`acc_open` up to `acc_from`) and its tick-quantised APT from here (`open_at_edge`,
+    flipping at `change_tick`: the effective tick of the model's change)."""
+    t = float(tick)
+    for k in range(chamber_of.shape[0]):
+        if not (changed >> k) & 1:
+            continue
+        c = chamber_of[k]
+        if c >= 0:  # open time in [acc_from, tick) of the phase that ends now
+            a, change = acc_from[c], change_tick[c]
+            if open_at_edge[c]:
+                acc_open[c] += max(0.0, min(change, t) - a)
+            else:
+                acc_open[c] += max(0.0, t - max(change, a))
+            acc_from[c] = t
+        on = (mask >> k) & 1 == 1
+        current, is_open, change = switch_phase(
+            t, on, state[EDGE_TIME, k], state[EDGE_CURRENT, k], state[OPEN_AT_EDGE, k] != 0.0,
+            state[CHANGE_TIME, k], constants[TAU, k], constants[RATE, k], constants[THRESHOLD, k],
+            constants[LOG_SHUT, k], constants[TIE, k])
+        state[EDGE_TIME, k] = t
+        state[EDGE_CURRENT, k] = current
+        state[ENERGIZED, k] = 1.0 if on else 0.0
+        state[OPEN_AT_EDGE, k] = 1.0 if is_open else 0.0
+        state[CHANGE_TIME, k] = change
+        if c < 0:
+            continue
+        eff = math.inf if change == math.inf else float(math.ceil(change - 0.5))
+        if eff <= t:  # the new phase flips within this tick's first half
+            open_at_edge[c] = 0.0 if is_open else 1.0
+            change_tick[c] = math.inf
+        else:
+            open_at_edge[c] = 1.0 if is_open else 0.0
+            change_tick[c] = eff
+
+
+@njit(cache=True)
+def compress(p: Array, old_volume: Array, volume: Array, p_lo: float, p_hi: float) -> None:
+    """The volume change at fixed mass (isothermal), clamped to [p_lo, p_hi]."""
+    for i in range(p.shape[0]):
+        p[i] = min(max(p[i] * (old_volume[i] / volume[i]), p_lo), p_hi)
+
+
+@njit(cache=True)
+def open_fractions(span: int, end: float, open_at_edge: Array, change_tick: Array,
+                   acc_open: Array, acc_from: Array, f: Array) -> None:
+    """Each chamber's open fraction of the step ending at tick `end`: the open ticks of its
+    current phase in [acc_from, end) (a change already behind acc_from clips to it) plus those
+    counted before (`acc_open`), over `span`; all whole ticks, so exact. Resets the counts."""
+    inv_span = 1.0 / span
+    for i in range(f.shape[0]):
+        a = acc_from[i]
+        c = min(max(change_tick[i], a), end)
+        rest = c - a if open_at_edge[i] > 0.0 else end - c
+        f[i] = (acc_open[i] + rest) * inv_span
+        acc_open[i] = 0.0
+        acc_from[i] = end
+
+
+@njit(cache=True)
+def integrate_direct(p: Array, f: Array, volume: Array, g_scale: float, substeps: int,
+                     c_in: Array, c_out: Array, p_lo: float, p_hi: float, rows: Array,
+                     scale: float) -> None:
+    """`substeps` explicit steps on each chamber's p at fixed volume, every valve fed at supply
+    (`Pneumatics._integrate`'s model): dp = f g c_in psi(p / p_s) + (f - 1) g c_out psi(p_atm / p) p,
+    g = g_scale / V, clamped to [p_lo, p_hi] after each step."""
+    inv_ps = 1.0 / p_hi
+    for i in range(p.shape[0]):
+        g = g_scale / volume[i]
+        a_in = f[i] * g * c_in[i]  # dp per unit psi, filling (p_up = supply)
+        a_out = (f[i] - 1.0) * g * c_out[i]  # minus dp per unit psi and Pa of p_up, venting
+        pi = p[i]
+        for _ in range(substeps):
+            dp_in = a_in * psi_at(pi * inv_ps, rows, scale)
+            dp_out = a_out * psi_at(p_lo / pi, rows, scale) * pi
+            pi = min(max(pi + (dp_in + dp_out), p_lo), p_hi)
+        p[i] = pi
+
+
+@njit(cache=True)
+def cylinder_torques(p: Array, a_ext: Array, a_flex: Array, force_atm: Array, arm: Array,
+                     force: Array, torque: Array) -> None:
+    """F = p_ext A_ext - p_flex A_flex - p_atm (A_ext - A_flex) per joint (gauge exact), and
+    torque = F r(q)."""
+    n = force.shape[0]
+    for j in range(n):
+        fj = p[j] * a_ext[j] - p[n + j] * a_flex[j] - force_atm[j]
+        force[j] = fj
+        torque[j] = fj * arm[j]
