@@ -39,7 +39,8 @@ def psi_at(pr: float, rows: Array, scale: float) -> float:
     j = min(int(fj), last)  # truncates: the segment, or the next one if pr (N-1) rounded up onto it
     if rows[j, 0] > pr:
         j = min(max(int(fj - 1.0), 0), last)
-    return (pr - rows[j, 0]) * rows[j, 1] + rows[j, 2]
+    value: float = (pr - rows[j, 0]) * rows[j, 1] + rows[j, 2]
+    return value
 
 
 @njit(cache=True)

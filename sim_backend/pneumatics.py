@@ -404,9 +404,9 @@ class Pneumatics:
         return torque
 
     def _integrate_network(self, span: int, f: Array, volume: Array) -> None:
-        """As `air_kernels.integrate_direct`, each valve fed from its leg's manifold (dp = R T / V dm there too,
-        the chambers' inflow taken out of it) and the nodes integrated alongside, in more
-        substeps if a node is stiff (NODE_STEP_MAX)."""
+        """As `air_kernels.integrate_direct`, each valve fed from its leg's manifold (dp = R T / V
+        dm there too, the chambers' inflow taken out of it) and the nodes integrated alongside,
+        in more substeps if a node is stiff (NODE_STEP_MAX)."""
         p, p_lo, p_hi, buf, n, legs = self.p, self.p_atm, self.p_supply, self._buf, self._n, self._n_legs
         dt = span * self.tick_s
         steps = max(self.substeps, math.ceil(dt * self._node_rate / NODE_STEP_MAX))
@@ -502,7 +502,8 @@ class Pneumatics:
         state, out = self._valve_state, []
         for k, c in enumerate(self._chamber_of_valve):
             if c < 0:  # the model's APT at the tick's midpoint
-                out.append(bool(state[kernels.OPEN_AT_EDGE, k]) != (tick + 0.5 >= state[kernels.CHANGE_TIME, k]))
+                half = tick + 0.5
+                out.append(bool(state[kernels.OPEN_AT_EDGE, k]) != (half >= state[kernels.CHANGE_TIME, k]))
             else:
                 out.append(bool(self.open_at_edge[c]) != (tick >= self.change_tick[c]))
         return out
