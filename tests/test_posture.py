@@ -13,7 +13,7 @@ from scipy.optimize import linprog  # type: ignore[import-untyped]
 
 from config import ConfigError, load_config
 from config.schema import PostureConfig
-from hlc.posture.distribution import active_set_qp, center_of_pressure, distribute
+from hlc.posture.distribution import active_set_qp, center_of_pressure, distribute, distribute_load
 from hlc.posture.estimate import (
     BodyEstimator,
     estimate_from_feet,
@@ -133,6 +133,29 @@ def test_active_set_matches_enumeration_of_active_sets(problem: tuple[np.ndarray
                 best = min(best, 0.5 * float(((x - n_star) ** 2).sum()))
     e = 0.5 * float(((res.x - n_star) ** 2).sum())
     assert e <= best * (1 + 1e-9) + 1e-12  # equal to rounding (the KKT solves differ)
+
+
+@pytest.mark.parametrize("legs", [(0, 1, 2, 3, 4, 5), (0, 3, 4), (1, 2, 5), (0, 1, 4, 5), (0, 1, 2, 3, 5)])
+def test_unreachable_cop_converges_on_the_support_polygons_edge(legs: tuple[int, ...]) -> None:
+    """A COP beyond the support polygon, all round it: phase 1 lands on an edge (two legs
+    loaded, three equality rows: degenerate, the multipliers not unique) and the main solve
+    must still stop at the optimum in a few iterations, not cycle to `max_iter` (it did in 23
+    of 398 solves of a 10 s walk)."""
+    xy = FEET0[list(legs), :2]
+    d = len(legs)
+    centre = xy.mean(axis=0)
+    for angle, radius in itertools.product(np.linspace(0.0, 2.0 * math.pi, 72, endpoint=False), (0.3, 2.0)):
+        cop = (float(centre[0] + radius * math.cos(angle)), float(centre[1] + radius * math.sin(angle)))
+        n_star = np.full(d, 1.0 / d)
+        load = distribute_load(xy, cop, n_star, np.ones(d))
+        assert not load.feasible
+        # a few iterations per leg (at most 5 d + 1 seen over 720 directions and three radii),
+        # where a cycling solve runs to max_iter = 100 alone
+        assert load.converged and load.iterations <= 6 * d, (angle, load)
+        assert (load.n >= 0.0).all() and math.isclose(float(load.n.sum()), 1.0, abs_tol=1e-12)
+        # the achieved COP is where phase 1 put it, on the polygon's boundary
+        assert np.allclose(xy.T @ load.n, load.cop, atol=1e-12)
+        assert not _reachable(xy, (2.0 * load.cop[0] - centre[0], 2.0 * load.cop[1] - centre[1]), np.ones(d))
 
 
 def test_level_feet_reproduce_all_six_components() -> None:

@@ -75,12 +75,24 @@ def active_set_qp(h: Array, g: Array, a: Array, b: Array, lo: Array, hi: Array, 
     positive semidefinite, positive definite on the feasible directions for a unique answer),
     from `x0` within the bounds (the equality may be off: full steps restore it). Each
     iteration solves the subproblem's KKT system by least squares (exact where it is regular,
-    the minimum-norm solution where free legs are too few or collinear)."""
+    the minimum-norm solution where free legs are too few or collinear).
+
+    Degenerate points (anti-cycling): where the free legs' equality rows are dependent (an
+    unreachable COP projected onto an edge of the support polygon: two legs, three rows) the
+    multipliers are not unique, and the least-squares ones may call for releasing a bound that
+    the next solve clamps again at once, with no step (released, blocked, released, or a longer
+    loop through other bounds), until `max_iter`: 23 of 398 solves of a 10 s walk did, 2,300
+    of their 3,041 iterations. So while x stays put (no step longer than `tol`) each working
+    set remembers the bound it released; back at that working set, that bound stays clamped and
+    the next most wrong-signed one is tried; with none left, no release gives a feasible
+    descent and the point is optimal."""
     n, m = len(x0), len(b)
     x = np.clip(np.asarray(x0, dtype=np.float64), lo, hi)
     state = np.zeros(n, dtype=np.int8)  # 0 free, -1 clamped at lo, +1 clamped at hi
     state[x <= lo] = -1
     state[(x >= hi) & (state == 0)] = 1
+    stalled = np.zeros(n, dtype=bool)  # bounds released at this x that led back here
+    released_at: dict[bytes, int] = {}  # working set -> the bound released from it, at this x
     for it in range(1, max_iter + 1):
         free = state == 0
         fixed = ~free
@@ -111,20 +123,31 @@ def active_set_qp(h: Array, g: Array, a: Array, b: Array, lo: Array, hi: Array, 
                 if step < alpha:
                     alpha, block, side = step, idx[j], 1
         if block >= 0:  # clamp the blocking leg, re-solve
+            if alpha * float(np.abs(p).max()) > tol:  # x moves: any bound may be worth releasing
+                stalled[:] = False
+                released_at.clear()
             x[free] = xf + max(alpha, 0.0) * p
             x[block] = lo[block] if side < 0 else hi[block]
             state[block] = side
             continue
+        if k and float(np.abs(p).max()) > tol:
+            stalled[:] = False
+            released_at.clear()
         x[free] = target
         if not fixed.any():
             return QpResult(x, it, True)
         # multipliers of the clamped bounds: h x + g = a^T mu + nu, nu >= 0 at lo, <= 0 at hi
         nu = h @ x + g - a.T @ mu
         wrong = np.where(state < 0, -nu, np.where(state > 0, nu, 0.0))
+        working = state.tobytes()
+        if working in released_at:  # back here with no step: that release leads nowhere
+            stalled[released_at[working]] = True
+        wrong[stalled] = 0.0
         j = int(np.argmax(wrong))
         if wrong[j] <= tol * (1.0 + float(np.abs(g).max())):
             return QpResult(x, it, True)
         state[j] = 0  # release the most wrong-signed bound
+        released_at[working] = j
     return QpResult(x, max_iter, False)
 
 
@@ -140,6 +163,7 @@ class LoadResult:
     cop: tuple[float, float]  # the COP they realise (the desired one when feasible)
     feasible: bool
     iterations: int
+    converged: bool = True  # both active-set solves met their optimality test
 
 
 def distribute_load(xy: Array, cop: tuple[float, float], n_star: Array, upper: Array) -> LoadResult:
@@ -173,7 +197,8 @@ def distribute_load(xy: Array, cop: tuple[float, float], n_star: Array, upper: A
     n = main.x
     feasible = feasible and main.converged
     achieved = (float(xy[:, 0] @ n), float(xy[:, 1] @ n))
-    return LoadResult(n, cop if feasible else achieved, feasible, p1.iterations + main.iterations)
+    return LoadResult(n, cop if feasible else achieved, feasible, p1.iterations + main.iterations,
+                      p1.converged and main.converged)
 
 
 def push_targets(jac_level: list[Array], max_ratio: float) -> Array:
