@@ -268,6 +268,7 @@ def _rpy(quat_wxyz: FloatArray) -> tuple[float, float, float]:
 
 
 _LEG_AXES = [1, 0, 2]  # leg (outward, forward, up) from the coxa's (y, x, z)
+_INTEGRATION_STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # what `mj_setState` needs to go on to the bit
 
 
 class Mechanics:
@@ -304,6 +305,7 @@ class Mechanics:
         self._ray_groups = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
         self._force6 = np.zeros(6, dtype=np.float64)
         self.seed = 0
+        self._rested: dict[int, FloatArray] = {}  # seed -> the state `rest_s` settles to
         self.reset(0)
 
     @classmethod
@@ -349,11 +351,18 @@ class Mechanics:
         self._steps = 0
         mujoco.mj_forward(self.model, self.data)
         if self.options.rest_s > 0.0:  # lie down unpowered, then restart the clock at rest
-            self.data.ctrl[:] = 0.0
-            for _ in range(round(self.options.rest_s / self.timestep_s)):
-                mujoco.mj_step(self.model, self.data)
-            self.data.time = 0.0
-            self.data.qvel[:] = 0.0
+            rested = self._rested.get(self.seed)
+            if rested is None:
+                self.data.ctrl[:] = 0.0
+                for _ in range(round(self.options.rest_s / self.timestep_s)):
+                    mujoco.mj_step(self.model, self.data)
+                self.data.time = 0.0
+                self.data.qvel[:] = 0.0
+                rested = np.empty(mujoco.mj_stateSize(self.model, _INTEGRATION_STATE))
+                mujoco.mj_getState(self.model, self.data, rested, _INTEGRATION_STATE)
+                self._rested[self.seed] = rested
+            else:  # the same settle again (a few thousand steps): its end state, to the bit
+                mujoco.mj_setState(self.model, self.data, rested, _INTEGRATION_STATE)
             mujoco.mj_forward(self.model, self.data)
 
     def step(self, joint_torques: npt.ArrayLike, dt: float | None = None) -> None:

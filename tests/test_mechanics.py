@@ -263,3 +263,29 @@ def test_leg_frame_turns_with_the_coxa(gamma: float) -> None:
     # into the leg plane (outward) and out of it (forward) by the coxa's yaw
     assert legs[0] == pytest.approx((10.0 * math.sin(gamma), 10.0 * math.cos(gamma), 0.0), abs=1e-9)
     assert legs[1:] == pytest.approx(np.zeros((5, 3)), abs=1e-12)
+
+
+def test_a_second_rest_settle_is_the_first_to_the_bit() -> None:
+    """`rest_s`: the settle runs once per seed; a reset to the same seed restores its end state,
+    and the run from it is the run from a fresh settle, bit for bit (a different seed settles
+    anew)."""
+    def run(mech: Mechanics) -> np.ndarray:
+        rows = []
+        for k in range(200):
+            mech.step(0.5 * np.sin(0.01 * k + np.arange(len(mech.joint_names))))
+            rows.append(np.concatenate([mech.data.qpos, mech.data.qvel]))
+        return np.array(rows)
+
+    options = MechanicsOptions(rest_s=1.0)
+    fresh = run(Mechanics(CFG.robot, options))
+    mech = Mechanics(CFG.robot, options)
+    mech.reset(0)  # restored
+    assert np.array_equal(run(mech), fresh)
+    noisy = MechanicsOptions(rest_s=1.0, initial_noise_rad=0.01)
+    other = Mechanics(CFG.robot, noisy)
+    other.reset(1)
+    first = run(other)
+    other.reset(1)
+    assert np.array_equal(run(other), first)
+    other.reset(2)
+    assert not np.array_equal(run(other), first)
