@@ -313,7 +313,29 @@ class Pneumatics:
         self.open_fraction: Array = np.zeros(n)  # of the last advance
         self.force: Array = np.zeros(self.n_joints)
         self.torque: Array = np.zeros(self.n_joints)
+        self._compile_kernels()
         self.reset()
+
+    def _compile_kernels(self) -> None:
+        """Call every compiled kernel once, on scratch copies of this model's own arrays (the
+        types the tick path passes), so that numba compiles (or loads from its cache) here and
+        not at the first tick: a compile takes seconds, and a real-time LLC whose plant
+        compiled inside its first tick would fall that far behind."""
+        n, f = self._n, np.zeros(self._n)
+        p, acc, frm, oa = np.full(n, self.p_atm), np.zeros(n), np.zeros(n), np.zeros(n)
+        ct = np.full(n, math.inf)
+        state = np.zeros_like(self._valve_state)
+        state[kernels.CHANGE_TIME] = math.inf
+        kernels.valve_edges(0, 1, 1, self._chamber_of, state, self._valve_constants, oa, ct, acc, frm)
+        volume = np.ones(n)
+        kernels.compress(p, volume, volume, self.p_atm, self.p_supply)
+        kernels.open_fractions(8, 8.0, oa, ct, acc, frm, f)
+        kernels.integrate_direct(p, f, volume, 1e-3, self.substeps, self._c_in, self._c_out,
+                                 self.p_atm, self.p_supply, self._psi_rows, self._psi_scale)
+        joints = np.zeros(self.n_joints)
+        kernels.cylinder_torques(p, self.a_ext, self.a_flex, self._force_atm, joints, joints.copy(),
+                                 joints.copy())
+        kernels.psi_lookup(self._pr, self._psi, self._psi_rows, self._psi_scale)
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> Pneumatics:

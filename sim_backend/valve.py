@@ -93,6 +93,10 @@ def switch_phase(t: float, energized: bool, edge_time: float, edge_current: floa
     return i, is_open, (t + i / rate if is_open else NEVER)
 
 
+# compile (or load numba's cache) at import, not at a plant's first valve edge inside a tick
+switch_phase(1.0, True, 0.0, 0.0, False, NEVER, 1.0, 1.0, 0.5, math.log1p(-0.5), 1e-9)
+
+
 def phase_current(t: float, energized: bool, edge_time: float, edge_current: float,
                   tau: float, rate: float) -> float:
     """The model's current at time t in the phase that began at `edge_time` (truth, tools)."""
@@ -180,9 +184,11 @@ class Valve:
             return
         if t < self.edge_time:
             raise ValueError(f"valve edge at {t} is before the previous edge at {self.edge_time}")
+        # every argument of the one compiled signature (compiled at import, below)
         self.edge_current, self.open_at_edge, self.change_time = switch_phase(
-            float(t), energized, float(self.edge_time), self.edge_current, self.open_at_edge,
-            self.change_time, self._tau, self._rate, self._threshold, self._log_shut, self._tie)
+            float(t), bool(energized), float(self.edge_time), float(self.edge_current),
+            bool(self.open_at_edge), float(self.change_time), self._tau, self._rate, self._threshold,
+            self._log_shut, self._tie)
         self.edge_time = t
         self.energized = energized
 

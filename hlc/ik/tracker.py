@@ -53,6 +53,10 @@ class LegTracker:
         self.misses = 0
         self._slots, self._geom = compiled.leg_constants(leg)
         self._q_mr = leg.q_mr
+        # one solve on copies, so that numba compiles (or loads its cache) here, not in the
+        # HLC's first period: seconds on a fresh install, 0.1 s from the cache
+        compiled.track(self.q.copy(), self.force.copy(), self.held.copy(), self._slots, self._geom, leg.k,
+                       self._q_mr, leg.lower, leg.upper, np.zeros(3), 1e-7, NEWTON_ITERS, REACH_TOL_M)
 
     def reset(self, q: npt.ArrayLike) -> None:
         """Continue from posture `q` (e.g. the measured joint angles)."""
