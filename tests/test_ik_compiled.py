@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from config import load_config
 from hlc.ik import compiled
-from hlc.ik.strain_energy import LegModel, leg_models, newton_equilibrium
+from hlc.ik.strain_energy import LegModel, leg_models, newton_equilibrium_reference
 from hlc.ik.tracker import BodyIK
 from kinematics.legs import LegKinematics
 
@@ -21,7 +21,7 @@ offsets = st.lists(st.floats(-0.4, 0.4), min_size=5, max_size=5)
 
 def _leg(i: int) -> tuple[LegModel, np.ndarray, np.ndarray]:
     leg = MODELS[LEGS[i]]
-    slots, geom = compiled.leg_constants(leg)
+    slots, geom = leg.chain_arrays
     return leg, slots, geom
 
 
@@ -48,7 +48,7 @@ def test_the_compiled_newton_solves_as_the_reference_does(i: int, start: list[fl
     if 0 <= held < leg.n:
         free[held] = False
     force = np.zeros(3)
-    q_ref, f_ref, n_ref = newton_equilibrium(leg, target, q0, force, free, 1e-7, iters=6)
+    q_ref, f_ref, n_ref = newton_equilibrium_reference(leg, target, q0, force, free, 1e-7, iters=6)
     q_c, f_c, n_c = compiled.newton_equilibrium(q0, force, slots, geom, leg.k, leg.q_mr, target, free,
                                                 1e-7, 6, 0.2)
     if not np.all(np.isfinite(q_ref)):

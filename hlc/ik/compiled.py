@@ -9,8 +9,8 @@ least-squares step — is one compiled call, with the operations in the order of
 
 - `chain` is `kinematics.legs._Leg.chain` on floats;
 - `hessian` is `strain_energy.LegModel.hessian` (h = 1e-5, symmetrised);
-- `newton_equilibrium` and `newton_position` are `strain_energy.newton_equilibrium` and
-  `_newton_position`, with numpy's `lstsq` cutoff (rcond = eps max(M, N)).
+- `newton_equilibrium` and `newton_position` are `strain_energy.newton_equilibrium_reference`
+  and `_newton_position`, with numpy's `lstsq` cutoff (rcond = eps max(M, N)).
 
 `tests/test_ik_compiled.py` holds them to the reference: the chain to 1e-12 m, the solutions to
 1e-9 rad over random targets. The machine code is cached next to this file (numba's
@@ -244,12 +244,3 @@ def track(q0, force0, held0, slots, geom, k, q_mr, lo, hi, target, tol, iters, r
         reached = error <= reach_tol
         force = _foot_force(jac, k, q - q_mr)
     return q, force, held, error, reached
-
-
-def leg_constants(leg: object) -> tuple[npt.NDArray[np.int64], Array]:
-    """(slots, geom) of a `LegModel` for the compiled calls."""
-    from hlc.ik.strain_energy import LegModel
-
-    assert isinstance(leg, LegModel)
-    slots, geom = leg.kin.chain_constants(leg.name)
-    return np.array(slots, dtype=np.int64), np.array(geom, dtype=np.float64)

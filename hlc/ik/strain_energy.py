@@ -31,11 +31,13 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
 
+from hlc.ik import compiled
 from hlc.ik.equilibrium import Array, equilibrium_residual, foot_force, gamma, mmp_pinv, range_stiffness
 from kinematics.geometry import FEMUR_OFFSET_RAD, leg_geometry, side_of
 
@@ -86,6 +88,12 @@ class LegModel:
 
     def fk(self, q: npt.ArrayLike) -> Array:
         return self.kin.forward(self.name, q)
+
+    @cached_property
+    def chain_arrays(self) -> tuple[npt.NDArray[np.int64], Array]:
+        """(slots, geom): this leg's chain for the compiled solves (`hlc.ik.compiled`)."""
+        slots, geom = self.kin.chain_constants(self.name)
+        return np.array(slots, dtype=np.int64), np.array(geom, dtype=np.float64)
 
     def jacobian(self, q: npt.ArrayLike) -> Array:
         return self.kin.jacobian(self.name, q)
@@ -206,9 +214,25 @@ def _newton_position(leg: LegModel, target: Array, q: Array, free: BoolArray, it
 
 
 def newton_equilibrium(leg: LegModel, target: Array, q: Array, force: Array, free: BoolArray,
-                        tol: float, iters: int = 40, max_step: float = 0.2) -> tuple[Array, Array, int]:
+                       tol: float, iters: int = 40, max_step: float = 0.2) -> tuple[Array, Array, int]:
     """Solve K_f dq_f = J_f^T F (Eq. 25 over the free joints) and p(q) = target (Eq. 26) for
-    (q_f, F), Newton with the Jacobian [[K_f - Gamma_ff, -J_f^T], [J_f, 0]]."""
+    (q_f, F): `newton_equilibrium_reference`, compiled (`hlc.ik.compiled.newton_equilibrium`,
+    held to it within 1e-9 rad by tests/test_ik_compiled.py). Every offline method (quasi-static,
+    MMP, the tables) solves through it: in numpy one solve is a few hundred calls on arrays of
+    three to eight elements. A diverged solve gives a non-finite q (numpy's raised)."""
+    slots, geom = leg.chain_arrays
+    q_out, f_out, n = compiled.newton_equilibrium(
+        np.asarray(q, dtype=np.float64), np.asarray(force, dtype=np.float64), slots, geom, leg.k,
+        leg.q_mr, np.asarray(target, dtype=np.float64), np.asarray(free, dtype=np.bool_), tol, iters,
+        max_step)
+    return q_out, f_out, int(n)
+
+
+def newton_equilibrium_reference(leg: LegModel, target: Array, q: Array, force: Array,
+                                 free: BoolArray, tol: float, iters: int = 40,
+                                 max_step: float = 0.2) -> tuple[Array, Array, int]:
+    """`newton_equilibrium` in numpy, with the Jacobian [[K_f - Gamma_ff, -J_f^T], [J_f, 0]]:
+    the reference the compiled solve is held to."""
     q, force = q.copy(), force.copy()
     nf = int(free.sum())
     if nf <= 3:

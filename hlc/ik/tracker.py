@@ -14,7 +14,8 @@ A target that cannot be reached inside the limits (beyond the leg's reach) gets 
 posture the position-only least-squares Newton finds inside them; `reached` says which, and
 `LegTracker.misses` counts them. The solve is compiled (`hlc.ik.compiled.track`: the same
 arithmetic as `LegTracker.solve_reference`, which spells it out in numpy on
-`strain_energy.newton_equilibrium`, the offline methods' Newton). Deterministic, no I/O.
+`strain_energy.newton_equilibrium_reference`, the numpy spelling of the offline methods' Newton).
+Deterministic, no I/O.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ import numpy.typing as npt
 from config.schema import RobotConfig
 from hlc.ik import compiled
 from hlc.ik.equilibrium import Array, foot_force
-from hlc.ik.strain_energy import LegModel, leg_models, newton_equilibrium
+from hlc.ik.strain_energy import LegModel, leg_models, newton_equilibrium_reference
 
 REACH_TOL_M = 5e-4  # a solve this close to its target counts as reached
 NEWTON_ITERS = 6  # per solve: a warm start converges in 2-4
@@ -51,7 +52,7 @@ class LegTracker:
         self.force = foot_force(leg.jacobian(self.q), leg.k, self.q - leg.q_mr)
         self.held = np.zeros(leg.n, dtype=bool)
         self.misses = 0
-        self._slots, self._geom = compiled.leg_constants(leg)
+        self._slots, self._geom = leg.chain_arrays
         self._q_mr = leg.q_mr
         # one solve on copies, so that numba compiles (or loads its cache) here, not in the
         # HLC's first period: seconds on a fresh install, 0.1 s from the cache
@@ -87,7 +88,8 @@ class LegTracker:
         self._release()
         q, force, held = self.q, self.force, self.held.copy()
         for _ in range(leg.n):
-            q_try, f_try, _ = newton_equilibrium(leg, p_d, q, force, ~held, 1e-7, iters=NEWTON_ITERS)
+            q_try, f_try, _ = newton_equilibrium_reference(leg, p_d, q, force, ~held, 1e-7,
+                                                           iters=NEWTON_ITERS)
             if not np.all(np.isfinite(q_try)):
                 break
             out = ~held & ((q_try < lo) | (q_try > hi))
