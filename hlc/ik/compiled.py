@@ -244,3 +244,60 @@ def track(q0, force0, held0, slots, geom, k, q_mr, lo, hi, target, tol, iters, r
         reached = error <= reach_tol
         force = _foot_force(jac, k, q - q_mr)
     return q, force, held, error, reached
+
+
+@njit(cache=True)
+def quasi_static_run(q0, target, slots, geom, k, c, q_mr, lo, hi, kt, dt, t_max, sim_tol):  # type: ignore[no-untyped-def]
+    """Phase 1 of `strain_energy.quasi_static` (Eqs. 37-40): the linearised implicit Euler of
+    Eq. (38) under the pull F = t K_t e of Eq. (39), joints at a limit that would move outward
+    stopped (Eq. 40), until the foot is within `sim_tol`, it stalls (every 500 steps the error
+    must shrink by a tenth) or t reaches `t_max`. Returns (q, F, steps)."""
+    n = len(q0)
+    q = q0.copy()
+    foot, jac = np.empty(3), np.empty((3, n))
+    force = np.zeros(3)
+    t, steps, last_err = 0.0, 0, math.inf
+    while t < t_max:
+        steps += 1
+        t += dt
+        chain(q, slots, geom, foot, jac)
+        e = target - foot
+        force = t * kt * e
+        err = _norm(e)
+        if err < sim_tol and steps > 1:
+            break
+        if steps % 500 == 0:  # stalled (a limit, or a stretched leg): phase 2 takes over
+            if err > 0.9 * last_err:
+                break
+            last_err = err
+        # (C/dt + t K_t J^T J + K) dq = J^T F - K (q - q_mr)
+        rhs = jac.T @ force - k * (q - q_mr)
+        lhs = t * kt * (jac.T @ jac)
+        for i in range(n):
+            lhs[i, i] += c[i] / dt + k[i]
+        moving = np.ones(n, dtype=np.bool_)
+        dq = np.zeros(n)
+        for _ in range(n):
+            idx = np.nonzero(moving)[0]
+            m = len(idx)
+            sub = np.empty((m, m))
+            sub_rhs = np.empty(m)
+            for i in range(m):
+                sub_rhs[i] = rhs[idx[i]]
+                for j in range(m):
+                    sub[i, j] = lhs[idx[i], idx[j]]
+            dq[:] = 0.0
+            if m:
+                sol = np.linalg.solve(sub, sub_rhs)
+                for i in range(m):
+                    dq[idx[i]] = sol[i]
+            stopped = False
+            for i in range(n):
+                if moving[i] and ((q[i] >= hi[i] and dq[i] > 0.0) or (q[i] <= lo[i] and dq[i] < 0.0)):
+                    moving[i] = False
+                    stopped = True
+            if not stopped:
+                break
+        for i in range(n):
+            q[i] = min(max(q[i] + dq[i], lo[i]), hi[i])
+    return q, force, steps

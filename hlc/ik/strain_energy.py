@@ -272,33 +272,10 @@ def quasi_static(leg: LegModel, target: npt.ArrayLike, q0: npt.ArrayLike | None 
     if not leg.redundant:
         return _rear(leg, p_d, q, tol_m, "quasi-static")
     lo, hi = leg.lower, leg.upper
-    t, steps, force, last_err = 0.0, 0, np.zeros(3), math.inf
-    held = np.zeros(leg.n, dtype=bool)
-    while t < t_max:
-        steps += 1
-        t += dt
-        jac = leg.jacobian(q)
-        e = p_d - leg.fk(q)
-        force = t * kt * e  # Eq. (39)
-        err = float(np.linalg.norm(e))
-        if err < sim_tol_m and steps > 1:
-            break
-        if steps % 500 == 0:  # stalled (a limit, or a stretched leg): phase 2 takes over
-            if err > 0.9 * last_err:
-                break
-            last_err = err
-        # implicit Euler of Eq. (38), linearised: (C/dt + t K_t J^T J + K) dq = J^T F - K dq_mr
-        rhs = jac.T @ force - leg.k * (q - leg.q_mr)
-        lhs = np.diag(leg.c / dt + leg.k) + t * kt * jac.T @ jac
-        moving = np.ones(leg.n, dtype=bool)
-        for _ in range(leg.n):  # Eq. (40): stop joints at a limit that would move outward
-            dq = np.zeros(leg.n)
-            dq[moving] = np.linalg.solve(lhs[np.ix_(moving, moving)], rhs[moving])
-            stop = moving & (((q >= hi) & (dq > 0)) | ((q <= lo) & (dq < 0)))
-            if not stop.any():
-                break
-            moving &= ~stop
-        q = np.clip(q + dq, lo, hi)
+    # phase 1, the simulation (compiled: ten thousand steps of 5 x 5 algebra at most)
+    slots, geom = leg.chain_arrays
+    q, force, steps = compiled.quasi_static_run(q, p_d, slots, geom, leg.k, leg.c, leg.q_mr, lo, hi,
+                                                float(kt), float(dt), float(t_max), float(sim_tol_m))
     q, held, n = _exact_with_limits(leg, p_d, q, force, tol_m)
     sol = _solution(leg, q, p_d, tol_m * 10, "quasi-static", held, steps + n)
     if not sol.converged and retry:
