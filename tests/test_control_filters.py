@@ -9,6 +9,7 @@ so neither the analysis nor the implementation can drift alone.
 from __future__ import annotations
 
 import cmath
+import gc
 import itertools
 import math
 import tracemalloc
@@ -467,6 +468,10 @@ def test_steps_allocate_nothing_that_survives_a_call() -> None:
     # channel, allocates meanwhile: counted apart)
     own = [tracemalloc.Filter(True, filters_module.__file__)]
     alone = threading.active_count() == 1
+    # garbage of earlier tests in this process (a worker runs many) is collected now, not by a
+    # collection the loop's temporaries trigger, whose finalizers would allocate in the window
+    gc.collect()
+    gc.disable()
     tracemalloc.start()
     try:
         before = tracemalloc.take_snapshot().filter_traces(own)
@@ -479,6 +484,7 @@ def test_steps_allocate_nothing_that_survives_a_call() -> None:
         after = tracemalloc.take_snapshot().filter_traces(own)
     finally:
         tracemalloc.stop()
+        gc.enable()
     grown = sum(stat.size_diff for stat in after.compare_to(before, "filename"))
     assert grown < 512  # a handful of boxed floats at most, no growth
     if alone:  # the peak is the whole process's: only meaningful with no other thread
