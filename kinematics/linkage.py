@@ -38,6 +38,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from config.schema import JointConfig
 
@@ -73,6 +74,7 @@ class Transmissions:
         self._x0: Array = self.margin_m - self.l_min_m
         self._crank_k: Array = self.crank_m * k
         self._scratch: Array = self.mid_rad.copy()  # moment_arm_at's angles
+        self.geometry(self.mid_rad)  # compile (or load numba's cache) here, not in a tick
 
     @staticmethod
     def _l(theta: Array) -> Array:
@@ -93,11 +95,13 @@ class Transmissions:
         return self.geometry(q)[1]
 
     def geometry(self, q: Array) -> tuple[Array, Array]:
-        """(piston position, moment arm) with one pass of the trigonometry (the tick path)."""
-        th = self.theta(q)
-        ell = np.sqrt(self._k2_plus_1 - self._two_k * np.cos(th))
-        x = self.crank_m * ell + self._x0
-        return x, self._crank_k * np.sin(th) / ell
+        """(piston position, moment arm) with one pass of the trigonometry (the tick path:
+        compiled, `_geometry`)."""
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        x, arm = np.empty(q.shape[0]), np.empty(q.shape[0])
+        _geometry(q, self.min_rad, self.max_rad, self._offset, self._k2_plus_1, self._two_k,
+                  self.crank_m, self._x0, self._crank_k, x, arm)
+        return x, arm
 
     def moment_arm_at(self, joint: int, angle: float) -> float:
         """r of joint `joint` at `angle` (m), the others at mid-range: `geometry`'s value bit for
@@ -124,3 +128,18 @@ class Transmissions:
         slope: Array = self._crank_k * (ell2 * cos - BASE_TO_CRANK * sin * sin) / (ell2 * ell)
         slope *= (q >= self.min_rad) & (q <= self.max_rad)
         return arm, slope
+
+
+@njit(cache=True)
+def _geometry(q: Array, lo: Array, hi: Array, offset: Array, k2_plus_1: float, two_k: float,
+              crank: Array, x0: Array, crank_k: Array, x: Array, arm: Array) -> None:
+    """`Transmissions.geometry` per joint into `x` and `arm`: theta = clip(q) + offset,
+    l = sqrt(1 + k^2 - 2 k cos theta), x = a l + x0, r = a k sin(theta) / l. Compiled because
+    the plant calls it every millisecond and numpy on 24 elements is a dozen calls; the
+    operations are numpy's, in its order, with libm's cos and sin (numpy's own on this
+    machine's float64, to the bit: `tests/test_pneumatics.py` holds the plant's hashes)."""
+    for j in range(q.shape[0]):
+        th = min(max(q[j], lo[j]), hi[j]) + offset[j]
+        ell = math.sqrt(k2_plus_1 - two_k * math.cos(th))
+        x[j] = crank[j] * ell + x0[j]
+        arm[j] = crank_k[j] * math.sin(th) / ell
