@@ -115,30 +115,31 @@ class HlcController:
     def step(self, counts: npt.ArrayLike, t: float, dt: float) -> tuple[cat.FootForces, cat.JointSetpoints]:
         """One period at time `t` (s since the behaviour started), `dt` since the last step."""
         q = np.asarray(self.robot.joint_angles(list(np.asarray(counts).tolist())), dtype=np.float64)
-        est = self.posture.estimator.previous if self.steps else self._estimate(q)
+        est = self.posture.estimator.previous if self.steps else self._estimate(q)[0]
         plan = self.behaviour.plan(t, est)
         out: PostureOutput | None = None
         if plan.posture:
             out = self.posture.step(q, plan.stance, plan.target, dt)
-            est = out.estimate
+            est, feet = out.estimate, out.feet
             forces = out.foot_forces
         else:
             forces = self._zero_forces
-            est = self._estimate(q)  # for the log and the status line only
-        forces = self._swing_forces(q, plan, forces, dt)
+            est, feet = self._estimate(q)  # the estimate for the log and the status line only
+        forces = self._swing_forces(feet, plan, forces, dt)
         q_set, results = self.ik.solve(plan.feet)
         self.ik_misses.note(plan.phase, [r.reached for r in results])
         self.steps += 1
         self.last = StepRecord(t, q, plan, out, est, q_set, max(r.error_m for r in results))
         return cat.FootForces(force=forces), cat.JointSetpoints(position=self.setpoint_counts(q_set))
 
-    def _swing_forces(self, q: Array, plan: Plan, forces: tuple[float, ...], dt: float) -> tuple[float, ...]:
+    def _swing_forces(self, feet: Array, plan: Plan, forces: tuple[float, ...],
+                      dt: float) -> tuple[float, ...]:
         """A swinging foot (every foot, when air-walking) gets a Cartesian spring and damper to
         its set-point on top of the joint springs: the joint springs alone lift and carry a leg
         too slowly (measured: 1-13 mm of a 50 mm lift). As FOOT_FORCES are ground reactions,
-        the force on the foot is minus the entry."""
+        the force on the foot is minus the entry. `feet`: this period's foot centres (body
+        frame), from the forward kinematics the estimate ran."""
         # the velocities are differences over one period, so both are kept every period
-        feet = self.kin.foot_positions(q)
         vel = (feet - self._last_feet) / dt if self._last_feet is not None and dt > 0 else np.zeros_like(feet)
         self._last_feet = feet
         target_vel = (plan.feet - self._last_targets) / dt if self._last_targets is not None and dt > 0 \
@@ -154,6 +155,7 @@ class HlcController:
             out[i] = -pull
         return tuple(out.reshape(-1).tolist())
 
-    def _estimate(self, q: Array) -> BodyEstimate:
-        est, _, _, _ = self.posture.estimator.step(q, np.ones(len(self.kin.legs), dtype=bool))
-        return est
+    def _estimate(self, q: Array) -> tuple[BodyEstimate, Array]:
+        """The estimate with every foot down, and the body-frame feet it came from."""
+        est, feet, _, _ = self.posture.estimator.step(q, np.ones(len(self.kin.legs), dtype=bool))
+        return est, feet

@@ -19,6 +19,7 @@ Positions in m, velocities in m/s, in the body frame; these are the set-points a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -56,14 +57,34 @@ class StepFrame:
         if abs(float(f @ u)) > 1e-9:
             raise ValueError("forward and up must be perpendicular")
 
+    # the vectors as arrays, checked and converted once (read-only: every caller's arithmetic
+    # makes new arrays); a gait step reads them some twenty times
+    @cached_property
+    def centre_vec(self) -> Vec:
+        return _frozen(self.centre)
+
+    @cached_property
+    def forward_vec(self) -> Vec:
+        return _frozen(self.forward)
+
+    @cached_property
+    def up_vec(self) -> Vec:
+        return _frozen(self.up)
+
     def point(self, s: float) -> Vec:
         """The ground point at normalised step position `s`."""
-        return _vec(self.centre) + _vec(self.forward) * (s - 0.5) * self.stance_length_m
+        return self.centre_vec + self.forward_vec * (s - 0.5) * self.stance_length_m
+
+
+def _frozen(values: tuple[float, float, float]) -> Vec:
+    out = _vec(values).copy()
+    out.setflags(write=False)
+    return out
 
 
 def stance_point(frame: StepFrame, s: float, s_dot: float) -> tuple[Vec, Vec]:
     """Foot position and velocity on the stance line at `s` moving at `s_dot` (units/s)."""
-    return frame.point(s), _vec(frame.forward) * s_dot * frame.stance_length_m
+    return frame.point(s), frame.forward_vec * s_dot * frame.stance_length_m
 
 
 def swing_point(frame: StepFrame, liftoff: float, tau: float, duration_s: float,
@@ -77,7 +98,7 @@ def swing_point(frame: StepFrame, liftoff: float, tau: float, duration_s: float,
     bump = 64.0 * t**3 * (1.0 - t) ** 3
     dbump = 192.0 * t**2 * (1.0 - t) ** 2 * (1.0 - 2.0 * t)
     span = (target - liftoff) * frame.stance_length_m
-    forward, up = _vec(frame.forward), _vec(frame.up)
+    forward, up = frame.forward_vec, frame.up_vec
     p = frame.point(liftoff) + forward * span * m + up * frame.lift_height_m * bump
     v = (forward * span * dm + up * frame.lift_height_m * dbump) / duration_s
     return p, v

@@ -48,6 +48,7 @@ class PostureOutput:
     feasible: bool  # the COP was reachable
     weights: Array  # (legs,) stance weights used
     distribution: Distribution
+    feet: Array  # (legs, 3) foot centres in the body frame from the step's forward kinematics
 
 
 class PostureController:
@@ -88,7 +89,7 @@ class PostureController:
         time since the last step (s)."""
         stance = np.asarray(stance_flags, dtype=np.float64).reshape(self.legs)
         stance = (stance > 0.5).astype(np.float64)
-        est, _, level, jacs = self.estimator.step(joint_angles, stance > 0.5)
+        est, feet, level, jacs = self.estimator.step(joint_angles, stance > 0.5)
         weights = self.update_weights(stance, dt).copy()
         force, moment = self.model.step(est, target, dt)
         ch = heading_rotation(est.roll, est.pitch)
@@ -100,7 +101,7 @@ class PostureController:
                           g.max_push_ratio)
         body = dist.forces @ ch  # rows: C_h^T F_l
         return PostureOutput(tuple(body.reshape(-1).tolist()), est, force, moment, dist.n, dist.c,
-                             dist.cop, dist.cop_desired, dist.feasible, weights, dist)
+                             dist.cop, dist.cop_desired, dist.feasible, weights, dist, feet)
 
 
 def benchmark(robot: RobotConfig | None = None, steps: int = 2000, repeats: int = 5,
