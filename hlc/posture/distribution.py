@@ -50,16 +50,20 @@ feasible.)
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
+from hlc.posture import distribution_kernels as kernels
+from hlc.posture.distribution_kernels import COP_TOL_M, PHASE1_REGULARISATION
+
 Array = npt.NDArray[np.float64]
 
-PHASE1_REGULARISATION = 1e-12
-COP_TOL_M = 1e-9  # a COP this close to the reachable set counts as reachable
+__all__ = ["COP_TOL_M", "PHASE1_REGULARISATION", "Distribution", "LoadResult", "QpResult", "active_set_qp",
+           "center_of_pressure", "distribute", "distribute_load", "push_directions", "push_targets"]
+
+MAX_JOINTS = 5  # per leg: the width of the padded Jacobians the compiled distribution takes
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,70 +89,10 @@ def active_set_qp(h: Array, g: Array, a: Array, b: Array, lo: Array, hi: Array, 
     of their 3,041 iterations. So while x stays put (no step longer than `tol`) each working
     set remembers the bound it released; back at that working set, that bound stays clamped and
     the next most wrong-signed one is tried; with none left, no release gives a feasible
-    descent and the point is optimal."""
-    n, m = len(x0), len(b)
-    x = np.clip(np.asarray(x0, dtype=np.float64), lo, hi)
-    state = np.zeros(n, dtype=np.int8)  # 0 free, -1 clamped at lo, +1 clamped at hi
-    state[x <= lo] = -1
-    state[(x >= hi) & (state == 0)] = 1
-    stalled = np.zeros(n, dtype=bool)  # bounds released at this x that led back here
-    released_at: dict[bytes, int] = {}  # working set -> the bound released from it, at this x
-    for it in range(1, max_iter + 1):
-        free = state == 0
-        fixed = ~free
-        k = int(free.sum())
-        kkt = np.zeros((k + m, k + m))
-        kkt[:k, :k] = h[np.ix_(free, free)]
-        af = a[:, free]
-        kkt[:k, k:] = af.T
-        kkt[k:, :k] = af
-        rhs = np.empty(k + m)
-        rhs[:k] = -(g[free] + h[np.ix_(free, fixed)] @ x[fixed])
-        rhs[k:] = b - a[:, fixed] @ x[fixed]
-        sol = np.linalg.lstsq(kkt, rhs, rcond=1e-13)[0]
-        target = sol[:k]
-        mu = -sol[k:]
-        xf = x[free]
-        p = target - xf
-        # ratio test: the first bound the step to the subproblem's minimiser crosses
-        alpha, block, side = 1.0, -1, 0
-        idx = np.flatnonzero(free)
-        for j in range(k):
-            if target[j] < lo[idx[j]]:
-                step = (lo[idx[j]] - xf[j]) / p[j] if p[j] < 0 else 0.0
-                if step < alpha:
-                    alpha, block, side = step, idx[j], -1
-            elif target[j] > hi[idx[j]]:
-                step = (hi[idx[j]] - xf[j]) / p[j] if p[j] > 0 else 0.0
-                if step < alpha:
-                    alpha, block, side = step, idx[j], 1
-        if block >= 0:  # clamp the blocking leg, re-solve
-            if alpha * float(np.abs(p).max()) > tol:  # x moves: any bound may be worth releasing
-                stalled[:] = False
-                released_at.clear()
-            x[free] = xf + max(alpha, 0.0) * p
-            x[block] = lo[block] if side < 0 else hi[block]
-            state[block] = side
-            continue
-        if k and float(np.abs(p).max()) > tol:
-            stalled[:] = False
-            released_at.clear()
-        x[free] = target
-        if not fixed.any():
-            return QpResult(x, it, True)
-        # multipliers of the clamped bounds: h x + g = a^T mu + nu, nu >= 0 at lo, <= 0 at hi
-        nu = h @ x + g - a.T @ mu
-        wrong = np.where(state < 0, -nu, np.where(state > 0, nu, 0.0))
-        working = state.tobytes()
-        if working in released_at:  # back here with no step: that release leads nowhere
-            stalled[released_at[working]] = True
-        wrong[stalled] = 0.0
-        j = int(np.argmax(wrong))
-        if wrong[j] <= tol * (1.0 + float(np.abs(g).max())):
-            return QpResult(x, it, True)
-        state[j] = 0  # release the most wrong-signed bound
-        released_at[working] = j
-    return QpResult(x, max_iter, False)
+    descent and the point is optimal. Compiled: `distribution_kernels.active_set_qp`."""
+    x, iterations, converged = kernels.active_set_qp(
+        _f64(h), _f64(g), _f64(a), _f64(b), _f64(lo), _f64(hi), _f64(x0), int(max_iter), float(tol))
+    return QpResult(x, int(iterations), bool(converged))
 
 
 def center_of_pressure(force: Array, moment: Array, z: float) -> tuple[float, float]:
@@ -167,79 +111,29 @@ class LoadResult:
 
 
 def distribute_load(xy: Array, cop: tuple[float, float], n_star: Array, upper: Array) -> LoadResult:
-    """Minimise E_n (Eq. 17) under sum n = 1, the COP rows and 0 <= n <= upper (module doc)."""
-    d = len(n_star)
-    a = np.empty((3, d))
-    a[0] = 1.0
-    a[1:] = xy.T
-    b = np.array((1.0, cop[0], cop[1]))
-    lo = np.zeros(d)
-    # fast path: the equality-only solution, if it is within the bounds (the residual check is
-    # spelled out: np.allclose costs 19 us here, a twelfth of the whole posture step)
-    try:
-        lam = np.linalg.solve(a @ a.T, b - a @ n_star)
-        n = n_star + a.T @ lam
-        if (n >= 0.0).all() and (n <= upper).all() and float(np.abs(a @ n - b).max()) <= 1e-12:
-            return LoadResult(n, cop, True, 1)
-    except np.linalg.LinAlgError:
-        pass
-    # phase 1: a feasible start (or the nearest reachable COP)
-    eps = PHASE1_REGULARISATION
-    h1 = xy @ xy.T + eps * np.eye(d)
-    g1 = -(xy @ np.asarray(cop)) - eps * n_star
-    start = upper / upper.sum()
-    p1 = active_set_qp(h1, g1, a[:1], b[:1], lo, upper, start)
-    reached = xy.T @ p1.x
-    feasible = math.hypot(reached[0] - cop[0], reached[1] - cop[1]) <= COP_TOL_M
-    if not feasible:
-        b[1:] = reached
-    main = active_set_qp(np.eye(d), -n_star, a, b, lo, upper, p1.x)
-    n = main.x
-    feasible = feasible and main.converged
-    achieved = (float(xy[:, 0] @ n), float(xy[:, 1] @ n))
-    return LoadResult(n, cop if feasible else achieved, feasible, p1.iterations + main.iterations,
-                      p1.converged and main.converged)
+    """Minimise E_n (Eq. 17) under sum n = 1, the COP rows and 0 <= n <= upper (module doc):
+    the equality-only solution if it is within the bounds, else phase 1 and the active set."""
+    n, ax, ay, feasible, iterations, converged = kernels.distribute_load(
+        _f64(xy), float(cop[0]), float(cop[1]), _f64(n_star), _f64(upper))
+    return LoadResult(n, (float(ax), float(ay)), bool(feasible), int(iterations), bool(converged))
 
 
 def push_targets(jac_level: list[Array], max_ratio: float) -> Array:
     """(d, 2) c*: per leg the (c_x, c_y) minimising |J^T (c_x, c_y, 1)|^2, J the heading-frame
     foot Jacobian (3 x n_l) = C_h J_body; capped at |c*| <= max_ratio."""
-    out = np.zeros((len(jac_level), 2))
-    for i, j in enumerate(jac_level):
-        a1, a2, a3 = j[0], j[1], j[2]
-        s11, s12, s22 = a1 @ a1, a1 @ a2, a2 @ a2
-        ridge = 1e-9 * (s11 + s22) + 1e-15
-        s11 += ridge
-        s22 += ridge
-        r1, r2 = -(a1 @ a3), -(a2 @ a3)
-        det = s11 * s22 - s12 * s12
-        cx, cy = (s22 * r1 - s12 * r2) / det, (s11 * r2 - s12 * r1) / det
-        norm = math.hypot(cx, cy)
-        if norm > max_ratio:
-            cx, cy = cx * max_ratio / norm, cy * max_ratio / norm
-        out[i] = cx, cy
-    return out
+    jac, joints = _padded(jac_level)
+    result: Array = kernels.push_targets(jac, joints, float(max_ratio))
+    return result
 
 
 def push_directions(n: Array, xy: Array, c_star: Array, fx_fz: float, fy_fz: float, mz_fz: float) -> Array:
-    """(d, 2) c minimising E_c (Eq. 18) under rows 1, 2 and 5 of Eq. (8) (module doc)."""
-    d = len(n)
-    g = np.zeros((3, 2 * d))
-    g[0, 0::2] = n
-    g[1, 1::2] = n
-    g[2, 0::2] = -n * xy[:, 1]
-    g[2, 1::2] = n * xy[:, 0]
-    cs = c_star.reshape(-1)
-    if int((n > 1e-9).sum()) < 2:  # one loaded foot: M_z is x F_y - y F_x there, not free
-        g = g[:2]
-        r = np.array((fx_fz, fy_fz)) - g @ cs
-    else:
-        r = np.array((fx_fz, fy_fz, mz_fz)) - g @ cs
-    # the least change of c from c* meeting g c = r: the minimum-norm solution of g delta = r,
-    # by least squares on g itself (the normal equations g g^T would square its condition
-    # number: a leg carrying a sliver of load made them lose the force rows at 1e-6)
-    delta: Array = np.linalg.lstsq(g, r, rcond=None)[0]
-    return (cs + delta).reshape(d, 2)
+    """(d, 2) c minimising E_c (Eq. 18) under rows 1, 2 and 5 of Eq. (8) (module doc): the
+    minimum-norm least-squares change of c* on those rows themselves (the normal equations
+    g g^T would square their condition number: a leg carrying a sliver of load made them lose
+    the force rows at 1e-6)."""
+    result: Array = kernels.push_directions(_f64(n), _f64(xy), _f64(c_star), float(fx_fz), float(fy_fz),
+                                            float(mz_fz))
+    return result
 
 
 @dataclass(frozen=True, slots=True)
@@ -261,27 +155,25 @@ def distribute(feet: Array, weights: Array, force: Array, moment: Array, jac_lev
                min_fz: float = 1.0, max_fz: float = 1e4, max_push_ratio: float = 1.0) -> Distribution:
     """Foot forces from virtual `force`, `moment` (heading frame, about the body origin) for
     heading-frame `feet` (legs, 3) with stance weights `weights` (legs,) in 0..1; `jac_level`
-    the legs' heading-frame Jacobians (for c*). F_z is clamped to min_fz..max_fz."""
-    legs = len(weights)
-    part = np.flatnonzero(weights > 0.0)
-    w = weights[part]
-    fz = min(max(float(force[2]), min_fz), max_fz)
-    f = np.array((force[0], force[1], fz))
-    forces = np.zeros((legs, 3))
-    n_all, c_all, cs_all = np.zeros(legs), np.zeros((legs, 2)), np.zeros((legs, 2))
-    if len(part) == 0:
-        return Distribution(forces, n_all, c_all, cs_all, (0.0, 0.0), (0.0, 0.0), fz, False, 0)
-    sw = float(w.sum())
-    z = float(w @ feet[part, 2]) / sw
-    cop = center_of_pressure(f, moment, z)
-    upper = w / sw if sw < 1.0 else w.copy()
-    xy = feet[part, :2]
-    load = distribute_load(xy, cop, w / sw, upper)
-    n = load.n
-    c_star = push_targets([jac_level[i] for i in part], max_push_ratio)
-    c = push_directions(n, xy, c_star, f[0] / fz, f[1] / fz, float(moment[2]) / fz)
-    n_all[part], c_all[part], cs_all[part] = n, c, c_star
-    forces[part, 0] = n * fz * c[:, 0]
-    forces[part, 1] = n * fz * c[:, 1]
-    forces[part, 2] = n * fz
-    return Distribution(forces, n_all, c_all, cs_all, cop, load.cop, fz, load.feasible, load.iterations)
+    the legs' heading-frame Jacobians (for c*). F_z is clamped to min_fz..max_fz. One compiled
+    call (`distribution_kernels.distribute`)."""
+    jac, joints = _padded(jac_level)
+    forces, n, c, c_star, cop_d, cop, fz, feasible, iterations = kernels.distribute(
+        _f64(feet), _f64(weights), _f64(force), _f64(moment), jac, joints, float(min_fz), float(max_fz),
+        float(max_push_ratio))
+    return Distribution(forces, n, c, c_star, (float(cop_d[0]), float(cop_d[1])),
+                        (float(cop[0]), float(cop[1])), float(fz), bool(feasible), int(iterations))
+
+
+def _f64(values: npt.ArrayLike) -> Array:
+    return np.ascontiguousarray(values, dtype=np.float64)
+
+
+def _padded(jac_level: list[Array]) -> tuple[Array, npt.NDArray[np.int64]]:
+    """The legs' (3, n_l) Jacobians as one (legs, 3, MAX_JOINTS) array and their n_l."""
+    jac = np.zeros((len(jac_level), 3, MAX_JOINTS))
+    joints = np.empty(len(jac_level), dtype=np.int64)
+    for i, j in enumerate(jac_level):
+        joints[i] = j.shape[1]
+        jac[i, :, : j.shape[1]] = j
+    return jac, joints

@@ -65,6 +65,10 @@ class PostureController:
         self.weights = np.zeros(self.legs)
         self._started = False
         self._jac = [np.zeros((3, len(s))) for s in self.kin.slots]
+        # the compiled distribution compiles (or loads numba's cache) here, not in a period
+        legs = self.legs
+        distribute(np.zeros((legs, 3)), np.ones(legs), np.array((0.0, 0.0, 1.0)), np.zeros(3),
+                   [np.eye(3, len(s)) for s in self.kin.slots])
 
     def reset(self) -> None:
         self._started = False
