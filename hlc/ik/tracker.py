@@ -77,7 +77,7 @@ class LegTracker:
         if not reached:
             self.misses += 1
         self.q, self.force, self.held = q, force, held
-        return TrackResult(q.copy(), float(error), bool(reached), tuple(bool(h) for h in held))
+        return TrackResult(q.copy(), float(error), bool(reached), tuple(held.tolist()))
 
     def solve_reference(self, target: npt.ArrayLike) -> TrackResult:
         """`solve` in numpy (the Newton of `strain_energy`, the steps spelled out): the
