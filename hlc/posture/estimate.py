@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from hlc.posture import estimate_kernels as kernels
 from kinematics.geometry import standing_angle
 
 if TYPE_CHECKING:
@@ -74,10 +75,8 @@ ZERO_ESTIMATE = BodyEstimate(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
 
 def heading_rotation(roll: float, pitch: float) -> Array:
     """C_h = Ry(pitch) Rx(roll): body-frame vectors to the heading frame (3 x 3)."""
-    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-    return np.array(((cp, sp * sr, sp * cr),
-                     (0.0, cr, -sr),
-                     (-sp, cp * sr, cp * cr)))
+    result: Array = kernels.heading_rotation(float(roll), float(pitch))
+    return result
 
 
 def standing_angles(kin: LegKinematics) -> list[float]:
@@ -99,45 +98,16 @@ def estimate_from_feet(feet: Array, stance: npt.ArrayLike, reference_xy: Array,
                        fit: npt.ArrayLike | None = None) -> tuple[BodyEstimate, Array]:
     """The estimate from (legs, 3) body-frame foot centres and a stance mask, plus the
     (legs, 3) feet in the heading frame (what the force distribution uses). `fit` selects the
-    feet of the planar rigid fit (default: all, the seed's rule)."""
-    mask = np.asarray(stance, dtype=bool)
-    sf = feet[mask]
-    if len(sf) >= 3:
-        x, y, z = sf[:, 0], sf[:, 1], sf[:, 2]
-        sxx, sxy, syy = x @ x, x @ y, y @ y
-        sx, sy, nn = x.sum(), y.sum(), float(len(sf))
-        normal = np.array(((sxx, sxy, sx), (sxy, syy, sy), (sx, sy, nn)))
-        rhs = np.array((x @ z, y @ z, z.sum()))
-        try:
-            a, b, _ = np.linalg.solve(normal, rhs)
-            plane_ok = True
-        except np.linalg.LinAlgError:  # collinear stance feet
-            plane_ok = False
-    else:
-        plane_ok = False
-    if plane_ok:
-        # u = (-a, -b, 1) / |.|: roll = atan2(u_y, u_z), pitch = atan2(-u_x, hypot(u_y, u_z))
-        roll = math.atan2(-b, 1.0)
-        pitch = math.atan2(a, math.hypot(b, 1.0))
-    else:
-        roll, pitch = previous.roll, previous.pitch
-    level = feet @ heading_rotation(roll, pitch).T
-    height = float(-level[mask, 2].mean()) if plane_ok else previous.height
-    # planar rigid fit of the feet (all, unless told otherwise) to the reference footholds
-    chosen = np.ones(len(feet), dtype=bool) if fit is None else np.asarray(fit, dtype=bool)
-    if chosen.sum() < 2:
-        chosen = np.ones(len(feet), dtype=bool)
-    p = level[chosen, :2]
-    reference_xy = reference_xy[chosen]
-    pc, rc = p.mean(axis=0), reference_xy.mean(axis=0)
-    pt, rt = p - pc, reference_xy - rc
-    cross = float(pt[:, 0] @ rt[:, 1] - pt[:, 1] @ rt[:, 0])
-    dot = float((pt * rt).sum())
-    yaw = math.atan2(cross, dot)
-    cy, sy_ = math.cos(yaw), math.sin(yaw)
-    tx = rc[0] - (cy * pc[0] - sy_ * pc[1])
-    ty = rc[1] - (sy_ * pc[0] + cy * pc[1])
-    return BodyEstimate(float(tx), float(ty), height, roll, pitch, yaw, plane_ok), level
+    feet of the planar rigid fit (default: all, the seed's rule). One compiled call
+    (`estimate_kernels.estimate`)."""
+    feet = np.ascontiguousarray(feet, dtype=np.float64)
+    mask = np.ascontiguousarray(stance, dtype=np.bool_)
+    chosen = np.ones(len(feet), dtype=np.bool_) if fit is None else np.ascontiguousarray(fit, dtype=np.bool_)
+    x, y, height, roll, pitch, yaw, plane_ok, level = kernels.estimate(
+        feet, mask, np.ascontiguousarray(reference_xy, dtype=np.float64), float(previous.roll),
+        float(previous.pitch), float(previous.height), chosen)
+    return BodyEstimate(float(x), float(y), float(height), float(roll), float(pitch), float(yaw),
+                        bool(plane_ok)), level
 
 
 class BodyEstimator:

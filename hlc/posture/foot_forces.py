@@ -26,7 +26,7 @@ import numpy.typing as npt
 
 from config.schema import PostureConfig, RobotConfig
 from hlc.posture.distribution import Distribution, distribute
-from hlc.posture.estimate import BodyEstimate, BodyEstimator, heading_rotation
+from hlc.posture.estimate import BodyEstimate, BodyEstimator, estimate_from_feet, heading_rotation
 from hlc.posture.virtual_model import Target, VirtualModel
 from kinematics.legs import LegKinematics
 
@@ -65,10 +65,11 @@ class PostureController:
         self.weights = np.zeros(self.legs)
         self._started = False
         self._jac = [np.zeros((3, len(s))) for s in self.kin.slots]
-        # the compiled distribution compiles (or loads numba's cache) here, not in a period
+        # the compiled distribution and estimate compile (or load numba's cache) here, not in a period
         legs = self.legs
         distribute(np.zeros((legs, 3)), np.ones(legs), np.array((0.0, 0.0, 1.0)), np.zeros(3),
                    [np.eye(3, len(s)) for s in self.kin.slots])
+        estimate_from_feet(np.zeros((legs, 3)), np.ones(legs, dtype=bool), np.zeros((legs, 2)))
 
     def reset(self) -> None:
         self._started = False
