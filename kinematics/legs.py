@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from kinematics import chain_kernel
 from kinematics.geometry import FEMUR_OFFSET_RAD, JOINT_KINDS, leg_geometry, leg_joints, side_of
 
 if TYPE_CHECKING:
@@ -69,6 +70,22 @@ class LegKinematics:
         self._params: tuple[_Leg, ...] = tuple(
             _Leg.of(leg, joints, slots)
             for leg, joints, slots in zip(self.legs, self.joint_index, self.slots, strict=True))
+        self._padded_chains()
+        self.feet_and_jacobians(np.zeros(self.n_joints))  # compile (or load the cache) here
+
+    def _padded_chains(self) -> None:
+        """The legs' chains as arrays for `chain_kernel.all_legs` (`feet_and_jacobians`)."""
+        width = max(len(ix) for ix in self.joint_index)
+        legs = len(self.legs)
+        self._pad_joints = np.full((legs, width), -1, dtype=np.int64)
+        self._pad_slots = np.zeros((legs, width), dtype=np.int64)
+        self._pad_geom = np.empty((legs, 6))
+        for i, (ix, leg) in enumerate(zip(self.joint_index, self.legs, strict=True)):
+            self._pad_joints[i, : len(ix)] = ix
+            slots, geom = self.chain_constants(leg)
+            self._pad_slots[i, : len(slots)] = slots
+            self._pad_geom[i] = geom
+        self.max_leg_joints = width
 
     @classmethod
     def from_config(cls, cfg: Robot3Config | RobotConfig) -> LegKinematics:
@@ -90,6 +107,18 @@ class LegKinematics:
             feet.append(foot)
             jacs.append(rows)
         return tuple(feet), tuple(jacs)
+
+    def feet_and_jacobians(self, q: npt.ArrayLike) -> tuple[Array, Array]:
+        """`solve` as arrays, in one compiled call (`chain_kernel.all_legs`, the same bits):
+        (legs, 3) foot centres and (legs, 3, max_leg_joints) Jacobians, a leg's columns past its
+        own joints zero."""
+        qa = np.ascontiguousarray(q, dtype=np.float64)
+        if qa.shape != (self.n_joints,):
+            raise ValueError(f"q must have {self.n_joints} angles, got shape {qa.shape}")
+        feet = np.empty((len(self.legs), 3))
+        jac = np.zeros((len(self.legs), 3, self.max_leg_joints))
+        chain_kernel.all_legs(qa, self._pad_joints, self._pad_slots, self._pad_geom, feet, jac)
+        return feet, jac
 
     def foot_positions(self, q: npt.ArrayLike) -> Array:
         """(legs, 3) foot centres in the body frame (m) at config-order angles `q`."""

@@ -189,3 +189,20 @@ def test_moment_arm_at_is_the_linkage_geometry_bit_for_bit() -> None:
     q = rng.uniform(tr.min_rad, tr.max_rad)
     arms = tr.geometry(q)[1]
     assert [tr.moment_arm_at(j, float(q[j])) for j in range(len(q))] == arms.tolist()
+
+
+def test_the_compiled_all_legs_pass_is_solve_to_the_bit() -> None:
+    """`feet_and_jacobians` (one compiled call) gives `solve`'s floats exactly, at random
+    angles inside and beyond the ranges."""
+    cfg = load_config()
+    kin = LegKinematics(cfg.robot)
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        q = rng.uniform(-2.0, 2.0, kin.n_joints)
+        feet, jac = kin.feet_and_jacobians(q)
+        want_feet, want_rows = kin.solve(q.tolist())
+        assert np.array_equal(feet, np.array(want_feet))
+        for i, rows in enumerate(want_rows):
+            n = len(rows[0])
+            assert np.array_equal(jac[i, :, :n], np.array(rows))
+            assert not jac[i, :, n:].any()

@@ -7,7 +7,7 @@ solve — the leg's chain (`kinematics.legs`: foot centre and Jacobian), the Hes
 differences of the Jacobian, Gamma (Eq. 47), the Newton system of Eqs. (25)-(26) and its
 least-squares step — is one compiled call, with the operations in the order of the reference:
 
-- `chain` is `kinematics.legs._Leg.chain` on floats;
+- `chain` (`kinematics.chain_kernel`) is `kinematics.legs._Leg.chain` on floats, to the bit;
 - `hessian` is `strain_energy.LegModel.hessian` (h = 1e-5, symmetrised);
 - `newton_equilibrium` and `newton_position` are `strain_energy.newton_equilibrium_reference`
   and `_newton_position`, with numpy's `lstsq` cutoff (rcond = eps max(M, N)).
@@ -25,53 +25,11 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from kinematics.geometry import FEMUR_OFFSET_RAD
+from kinematics.chain_kernel import chain
 
 Array = npt.NDArray[np.float64]
-_G, _B, _A, _C, _F = 0, 1, 2, 3, 4  # the chain's slots (kinematics.legs)
 HESSIAN_STEP = 1e-5  # rad, as LegModel.hessian
 EPS = float(np.finfo(np.float64).eps)
-
-
-@njit(cache=True)
-def chain(q, slots, geom, foot, jac):  # type: ignore[no-untyped-def]
-    """Foot centre (3,) and Jacobian (3, n) of a leg at its own angles `q` (n,), written into
-    `foot` and `jac`. `slots`: each joint's chain slot; `geom`: (side, shoulder x, shoulder y
-    (signed), coxa, femur, tibia)."""
-    s, sx, sy, coxa, femur, tibia = geom[0], geom[1], geom[2], geom[3], geom[4], geom[5]
-    ang = np.zeros(5)
-    for n in range(len(slots)):
-        ang[slots[n]] = q[n]
-    e = ang[_C] - FEMUR_OFFSET_RAD
-    t = e - ang[_F]
-    ce, se, ct, st = math.cos(e), math.sin(e), math.cos(t), math.sin(t)
-    u = femur * ce + tibia * ct
-    h = femur * se + tibia * st
-    g, b, a = -s * ang[_G], ang[_B], s * ang[_A]
-    cg, sg, cb, sb, ca, sa = math.cos(g), math.sin(g), math.cos(b), math.sin(b), math.cos(a), math.sin(a)
-    vy, vz = s * u, h - coxa
-    x1, y1 = -sa * vy, ca * vy
-    x2, z2 = cb * x1 + sb * vz, cb * vz - sb * x1
-    rx, ry, rz = cg * x2 - sg * y1, sg * x2 + cg * y1, z2
-    for n in range(len(slots)):
-        k = slots[n]
-        if k == _G:
-            cx, cy, cz = s * ry, -s * rx, 0.0
-        elif k == _B:
-            cx, cy, cz = cg * rz, sg * rz, -sg * ry - cg * rx
-        elif k == _A:
-            ax, ay, az = s * sb * cg, s * sb * sg, s * cb
-            cx, cy, cz = ay * rz - az * ry, az * rx - ax * rz, ax * ry - ay * rx
-        else:
-            if k == _C:
-                wy, wz = -s * h, u
-            else:
-                wy, wz = s * tibia * st, -tibia * ct
-            x1, y1 = -sa * wy, ca * wy
-            x2, z2 = cb * x1 + sb * wz, cb * wz - sb * x1
-            cx, cy, cz = cg * x2 - sg * y1, sg * x2 + cg * y1, z2
-        jac[0, n], jac[1, n], jac[2, n] = cx, cy, cz
-    foot[0], foot[1], foot[2] = sx + rx, sy + ry, rz
 
 
 @njit(cache=True)

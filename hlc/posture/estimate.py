@@ -47,7 +47,7 @@ from hlc.posture import estimate_kernels as kernels
 from kinematics.geometry import standing_angle
 
 if TYPE_CHECKING:
-    from kinematics.legs import LegKinematics, Rows
+    from kinematics.legs import LegKinematics
 
 Array = npt.NDArray[np.float64]
 
@@ -124,12 +124,11 @@ class BodyEstimator:
         self._stance: npt.NDArray[np.bool_] | None = None
 
     def step(self, joint_angles: npt.ArrayLike, stance: npt.ArrayLike
-             ) -> tuple[BodyEstimate, Array, Array, tuple[Rows, ...]]:
+             ) -> tuple[BodyEstimate, Array, Array, tuple[Array, ...]]:
         """(estimate, body-frame feet (legs, 3), heading-frame feet (legs, 3), each leg's foot
         Jacobian rows from the same FK pass) at config-order joint angles."""
-        q = np.asarray(joint_angles, dtype=np.float64).tolist()
-        feet_t, jacs = self.kin.solve(q)
-        feet = np.array(feet_t, dtype=np.float64)
+        feet, jac = self.kin.feet_and_jacobians(joint_angles)
+        jacs = tuple(jac[i, :, : len(slots)] for i, slots in enumerate(self.kin.slots))
         mask = np.asarray(stance, dtype=bool)
         fit = None
         if self.track_footholds:
