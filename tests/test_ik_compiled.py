@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -90,3 +91,27 @@ def test_a_walking_trajectory_gives_the_reference_postures() -> None:
         assert not a.reached and not b.reached and a.held == b.held
         assert abs(a.error_m - b.error_m) < 1e-9
     assert [t.misses for t in fast.trackers] == [t.misses for t in slow.trackers]
+
+
+def test_all_legs_in_one_call_are_each_legs_solve_to_the_bit() -> None:
+    """`BodyIK.solve` of every leg (one compiled call, `track_legs`) against the same trajectory
+    solved leg by leg (`solve(feet, legs=...)`, each tracker's own call): the same joint angles,
+    held joints, errors and misses, bit for bit, through joint limits and out of reach."""
+    kin = LegKinematics(CFG.robot)
+    q0 = np.array([(j.min_rad + j.max_rad) / 2 for j in CFG.robot.joints])
+    feet0 = kin.foot_positions(q0)
+    together = BodyIK.for_robot(CFG.robot, kin.joint_index, q0)
+    apart = BodyIK.for_robot(CFG.robot, kin.joint_index, q0)
+    for p in range(200):
+        phase = 2 * np.pi * p / 80 + np.arange(6)[:, None]
+        feet = feet0 + np.hstack([0.12 * np.sin(phase), 0.01 * np.cos(phase), 0.08 * np.cos(phase)])
+        if p % 50 == 49:
+            feet = feet + np.array([0.0, 0.0, -0.6])  # beyond every leg's reach
+        qa, ra = together.solve(feet)
+        qb, rb = apart.solve(feet, legs=range(6))
+        assert np.array_equal(qa, qb)
+        assert [(r.held, r.reached, r.error_m) for r in ra] == [(r.held, r.reached, r.error_m) for r in rb]
+    assert [t.misses for t in together.trackers] == [t.misses for t in apart.trackers]
+    assert sum(t.misses for t in together.trackers) > 0
+    with pytest.raises(ValueError, match="finite"):
+        together.solve(np.full((6, 3), np.nan))

@@ -259,3 +259,23 @@ def quasi_static_run(q0, target, slots, geom, k, c, q_mr, lo, hi, kt, dt, t_max,
         for i in range(n):
             q[i] = min(max(q[i] + dq[i], lo[i]), hi[i])
     return q, force, steps
+
+
+@njit(cache=True)
+def track_legs(q, force, held, joints, slots, geom, k, q_mr, lo, hi, targets, tol, iters, reach_tol,  # type: ignore[no-untyped-def]
+               error, reached):
+    """`track` for every leg in one call, in place: leg i's state is row i of `q`, `force`,
+    `held` (its first `joints[i]` entries; the padded arrays `slots`, `k`, `q_mr`, `lo`, `hi`
+    likewise), its target row i of `targets`; its error and reached flag go to `error[i]`,
+    `reached[i]`. `BodyIK.solve` calls it where six calls cost a Python wrapper each."""
+    for i in range(q.shape[0]):
+        n = joints[i]
+        q_i, f_i, h_i, e_i, r_i = track(
+            q[i, :n].copy(), force[i].copy(), held[i, :n].copy(), slots[i, :n].copy(), geom[i],
+            k[i, :n].copy(), q_mr[i, :n].copy(), lo[i, :n].copy(), hi[i, :n].copy(), targets[i].copy(),
+            tol, iters, reach_tol)
+        q[i, :n] = q_i
+        force[i] = f_i
+        held[i, :n] = h_i
+        error[i] = e_i
+        reached[i] = r_i

@@ -145,6 +145,24 @@ class BodyIK:
         self.index = [list(ix) for ix in joint_index]
         self.trackers = [LegTracker(m, q0[ix]) for m, ix in zip(models.values(), self.index, strict=True)]
         self.q = q0.copy()
+        # every leg's constants padded to the widest leg, for `compiled.track_legs`
+        legs, width = len(self.trackers), max(t.leg.n for t in self.trackers)
+        self._joints = np.array([t.leg.n for t in self.trackers], dtype=np.int64)
+        self._slots = np.zeros((legs, width), dtype=np.int64)
+        self._geom = np.empty((legs, 6))
+        self._k, self._q_mr = np.zeros((legs, width)), np.zeros((legs, width))
+        self._lo, self._hi = np.zeros((legs, width)), np.zeros((legs, width))
+        for i, t in enumerate(self.trackers):
+            n = t.leg.n
+            self._slots[i, :n], self._geom[i] = t._slots, t._geom
+            self._k[i, :n], self._q_mr[i, :n] = t.leg.k, t.leg.q_mr
+            self._lo[i, :n], self._hi[i, :n] = t.leg.lower, t.leg.upper
+        self._width = width
+        # compile (or load numba's cache) here, not in the HLC's first period: a solve on copies
+        compiled.track_legs(np.zeros((legs, width)), np.zeros((legs, 3)),
+                            np.zeros((legs, width), dtype=np.bool_), self._joints, self._slots,
+                            self._geom, self._k, self._q_mr, self._lo, self._hi, np.zeros((legs, 3)),
+                            1e-7, NEWTON_ITERS, REACH_TOL_M, np.empty(legs), np.empty(legs, dtype=np.bool_))
 
     @classmethod
     def for_robot(cls, robot: RobotConfig, joint_index: Sequence[Sequence[int]], q0: npt.ArrayLike) -> BodyIK:
@@ -160,9 +178,39 @@ class BodyIK:
               legs: Sequence[int] | None = None) -> tuple[Array, list[TrackResult]]:
         """Joint angles for foot targets `feet` (legs, 3); with `legs`, only those legs move."""
         feet = np.asarray(feet, dtype=np.float64)
+        if legs is None and feet.shape == (len(self.trackers), 3):
+            return self._solve_all(feet)
         results = []
         for i in range(len(self.trackers)) if legs is None else legs:
             res = self.trackers[i].solve(feet[i])
             self.q[self.index[i]] = res.q
             results.append(res)
+        return self.q.copy(), results
+
+    def _solve_all(self, feet: Array) -> tuple[Array, list[TrackResult]]:
+        """Every leg's `LegTracker.solve` in one compiled call (`compiled.track_legs`: the same
+        `track` per leg, so the same answers), the trackers' state gathered and put back."""
+        bad = ~np.isfinite(feet).all(axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            name = self.trackers[i].leg.name
+            raise ValueError(f"{name}: foot target must be finite, got {feet[i].tolist()}")
+        legs, width = len(self.trackers), self._width
+        q, force = np.zeros((legs, width)), np.empty((legs, 3))
+        held = np.zeros((legs, width), dtype=np.bool_)
+        for i, t in enumerate(self.trackers):
+            n = t.leg.n
+            q[i, :n], force[i], held[i, :n] = t.q, t.force, t.held
+        error, reached = np.empty(legs), np.empty(legs, dtype=np.bool_)
+        compiled.track_legs(q, force, held, self._joints, self._slots, self._geom, self._k, self._q_mr,
+                            self._lo, self._hi, np.ascontiguousarray(feet), 1e-7, NEWTON_ITERS, REACH_TOL_M,
+                            error, reached)
+        results = []
+        for i, t in enumerate(self.trackers):
+            n = t.leg.n
+            t.q, t.force, t.held = q[i, :n].copy(), force[i].copy(), held[i, :n].copy()
+            if not reached[i]:
+                t.misses += 1
+            self.q[self.index[i]] = t.q
+            results.append(TrackResult(t.q.copy(), float(error[i]), bool(reached[i]), tuple(t.held.tolist())))
         return self.q.copy(), results
