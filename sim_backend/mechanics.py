@@ -20,6 +20,7 @@ from typing import Any
 import mujoco
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from config.schema import Robot3Config, RobotConfig
 from kinematics.geometry import FEMUR_OFFSET_RAD as FEMUR_OFFSET_RAD
@@ -267,7 +268,7 @@ def _rpy(quat_wxyz: FloatArray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-_LEG_AXES = [1, 0, 2]  # leg (outward, forward, up) from the coxa's (y, x, z)
+_LEG_AXES = np.array([1, 0, 2])  # leg (outward, forward, up) from the coxa's (y, x, z)
 _INTEGRATION_STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # what `mj_setState` needs to go on to the bit
 
 
@@ -307,6 +308,7 @@ class Mechanics:
         self.seed = 0
         self._rested: dict[int, FloatArray] = {}  # seed -> the state `rest_s` settles to
         self.reset(0)
+        self.leg_frame_forces()  # compile (or load numba's cache) here, not in a tick
 
     @classmethod
     def from_config(
@@ -432,11 +434,11 @@ class Mechanics:
         swapped (and y mirrored on the right); as the coxa and the body turn it turns with
         them, as gages on the leg would. `world`: the world-frame forces if already read."""
         f = self.foot_forces() if world is None else world
-        rot = self.data.xmat[self._coxa_bodies].reshape(-1, 3, 3)  # coxa axes as columns
-        # R^T f per leg, by broadcasting: np.matmul would call BLAS, whose worker thread then
-        # spins on the other core (measured: the writer processes lost a fifth of their CPU)
-        local = (f[:, :, None] * rot).sum(axis=1)
-        result: FloatArray = local[:, _LEG_AXES] * self._leg_sign
+        result: FloatArray = np.empty((len(self._coxa_bodies), 3))
+        # R^T f per leg (no np.matmul: BLAS's worker thread would spin on the other core, which
+        # cost the writer processes a fifth of their CPU), compiled: 14 -> 2 us
+        _leg_frame(np.ascontiguousarray(f, dtype=np.float64), self.data.xmat, self._coxa_bodies,
+                   _LEG_AXES, self._leg_sign, result)
         return result
 
     def contacts(self) -> npt.NDArray[np.bool_]:
@@ -467,3 +469,16 @@ class Mechanics:
 
     def info(self) -> dict[str, Any]:
         return {"nq": int(self.model.nq), "nv": int(self.model.nv), "timestep_s": self.timestep_s}
+
+
+@njit(cache=True)
+def _leg_frame(f, xmat, bodies, axes, sign, out):  # type: ignore[no-untyped-def]
+    """out[l, i] = (R_l^T f_l)[axes[i]] * sign[l, i], R_l the coxa body's rotation (`xmat`
+    rows, the axes as columns): the sum over the three world components in order, as numpy's
+    reduction over that axis adds them, so the same bits as the broadcast form it replaces."""
+    for leg in range(bodies.shape[0]):
+        b = bodies[leg]
+        for i in range(3):
+            k = axes[i]
+            c = f[leg, 0] * xmat[b, k] + f[leg, 1] * xmat[b, 3 + k] + f[leg, 2] * xmat[b, 6 + k]
+            out[leg, i] = c * sign[leg, i]

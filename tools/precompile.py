@@ -37,11 +37,13 @@ def _ik() -> None:
 def _plant_and_posture() -> None:
     from config import load_config
     from hlc.posture.foot_forces import PostureController
+    from sim_backend.mechanics import Mechanics
     from sim_backend.pneumatics import Pneumatics
 
     cfg = load_config()
     Pneumatics.from_config(cfg)  # the air, the valve edge and the linkage
-    PostureController(cfg.robot)  # the force distribution
+    Mechanics.from_config(cfg)  # the strain gages' leg frames
+    PostureController(cfg.robot)  # the force distribution, the estimate and the legs' chain
 
 
 PARTS: dict[str, Callable[[], None]] = {"ik": _ik, "plant": _plant_and_posture}
