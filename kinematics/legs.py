@@ -100,13 +100,13 @@ class LegKinematics:
         (m/rad). Plain floats, one pass."""
         if len(q) != self.n_joints:
             raise ValueError(f"q must have {self.n_joints} angles, got {len(q)}")
-        feet: list[Vec3] = []
-        jacs: list[Rows] = []
-        for leg in self._params:
-            foot, rows = leg.solve(q)
-            feet.append(foot)
-            jacs.append(rows)
-        return tuple(feet), tuple(jacs)
+        # the compiled pass (the float chain's bits), as tuples: the LLC's tick reads them
+        feet_a, jac_a = self.feet_and_jacobians(q)
+        feet: tuple[Vec3, ...] = tuple((f[0], f[1], f[2]) for f in feet_a.tolist())
+        jacs: tuple[Rows, ...] = tuple(
+            (tuple(rows[0][:len(slots)]), tuple(rows[1][:len(slots)]), tuple(rows[2][:len(slots)]))
+            for rows, slots in zip(jac_a.tolist(), self.slots, strict=True))
+        return feet, jacs
 
     def feet_and_jacobians(self, q: npt.ArrayLike) -> tuple[Array, Array]:
         """`solve` as arrays, in one compiled call (`chain_kernel.all_legs`, the same bits):

@@ -191,8 +191,9 @@ def test_moment_arm_at_is_the_linkage_geometry_bit_for_bit() -> None:
     assert [tr.moment_arm_at(j, float(q[j])) for j in range(len(q))] == arms.tolist()
 
 
-def test_the_compiled_all_legs_pass_is_solve_to_the_bit() -> None:
-    """`feet_and_jacobians` (one compiled call) gives `solve`'s floats exactly, at random
+def test_the_compiled_all_legs_pass_is_the_float_chain_to_the_bit() -> None:
+    """`feet_and_jacobians` and `solve` (one compiled call for every leg) give the float
+    chain's numbers exactly (`forward` and `jacobian`, one leg at a time in Python), at random
     angles inside and beyond the ranges."""
     cfg = load_config()
     kin = LegKinematics(cfg.robot)
@@ -200,9 +201,11 @@ def test_the_compiled_all_legs_pass_is_solve_to_the_bit() -> None:
     for _ in range(200):
         q = rng.uniform(-2.0, 2.0, kin.n_joints)
         feet, jac = kin.feet_and_jacobians(q)
-        want_feet, want_rows = kin.solve(q.tolist())
-        assert np.array_equal(feet, np.array(want_feet))
-        for i, rows in enumerate(want_rows):
-            n = len(rows[0])
-            assert np.array_equal(jac[i, :, :n], np.array(rows))
+        tuple_feet, tuple_rows = kin.solve(q.tolist())
+        for i, (leg, index) in enumerate(zip(kin.legs, kin.joint_index, strict=True)):
+            n = len(index)
+            want_foot, want_jac = kin.forward(leg, q[list(index)]), kin.jacobian(leg, q[list(index)])
+            assert np.array_equal(feet[i], want_foot) and np.array_equal(np.array(tuple_feet[i]), want_foot)
+            assert np.array_equal(jac[i, :, :n], want_jac)
+            assert np.array_equal(np.array(tuple_rows[i]), want_jac)
             assert not jac[i, :, n:].any()
