@@ -74,10 +74,15 @@ class LegTracker:
         q, force, held, error, reached = compiled.track(
             self.q, self.force, self.held, self._slots, self._geom, leg.k, self._q_mr, leg.lower, leg.upper,
             p_d, 1e-7, NEWTON_ITERS, REACH_TOL_M)
+        return self._adopt(q, force, held, float(error), bool(reached))
+
+    def _adopt(self, q: Array, force: Array, held: npt.NDArray[np.bool_], error: float,
+               reached: bool) -> TrackResult:
+        """A compiled solve's outcome (`solve`, `BodyIK`'s all-legs call) as this tracker's state."""
         if not reached:
             self.misses += 1
         self.q, self.force, self.held = q, force, held
-        return TrackResult(q.copy(), float(error), bool(reached), tuple(held.tolist()))
+        return TrackResult(q.copy(), error, reached, tuple(held.tolist()))
 
     def solve_reference(self, target: npt.ArrayLike) -> TrackResult:
         """`solve` in numpy (the Newton of `strain_energy`, the steps spelled out): the
@@ -208,9 +213,8 @@ class BodyIK:
         results = []
         for i, t in enumerate(self.trackers):
             n = t.leg.n
-            t.q, t.force, t.held = q[i, :n].copy(), force[i].copy(), held[i, :n].copy()
-            if not reached[i]:
-                t.misses += 1
-            self.q[self.index[i]] = t.q
-            results.append(TrackResult(t.q.copy(), float(error[i]), bool(reached[i]), tuple(t.held.tolist())))
+            res = t._adopt(q[i, :n].copy(), force[i].copy(), held[i, :n].copy(), float(error[i]),
+                           bool(reached[i]))
+            self.q[self.index[i]] = res.q
+            results.append(res)
         return self.q.copy(), results

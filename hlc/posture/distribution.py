@@ -97,8 +97,9 @@ def active_set_qp(h: Array, g: Array, a: Array, b: Array, lo: Array, hi: Array, 
 
 def center_of_pressure(force: Array, moment: Array, z: float) -> tuple[float, float]:
     """Eq. (16): (x_cop, y_cop) of the virtual leg producing `force`, `moment` (F_z > 0)."""
-    fx, fy, fz = force
-    return (z * fx - moment[1]) / fz, (z * fy + moment[0]) / fz
+    x, y = kernels.center_of_pressure(float(force[0]), float(force[1]), float(force[2]),
+                                      float(moment[0]), float(moment[1]), float(z))
+    return float(x), float(y)
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,6 +30,14 @@ TOL = 1e-12
 
 
 @njit(cache=True)
+def center_of_pressure(fx: float, fy: float, fz: float, mx: float, my: float,
+                       z: float) -> tuple[float, float]:
+    """Eq. (16): (x_cop, y_cop) of the virtual leg producing force (fx, fy, fz), moment
+    (mx, my, .) about the body origin, the stance feet at mean height z (F_z > 0)."""
+    return (z * fx - my) / fz, (z * fy + mx) / fz
+
+
+@njit(cache=True)
 def active_set_qp(h, g, a, b, lo, hi, x0, max_iter, tol):  # type: ignore[no-untyped-def]
     """(x, iterations, converged): `distribution.active_set_qp`'s primal active-set method for
     min 1/2 x^T h x + g^T x s.t. a x = b, lo <= x <= hi, with its anti-cycling memory (each
@@ -276,8 +284,7 @@ def distribute(feet, weights, force, moment, jac, joints, min_fz, max_fz, max_ra
     for r in range(part.shape[0]):
         z += w[r] * feet[part[r], 2]
     z /= sw
-    cop_x = (z * force[0] - moment[1]) / fz  # Eq. (16)
-    cop_y = (z * force[1] + moment[0]) / fz
+    cop_x, cop_y = center_of_pressure(force[0], force[1], fz, moment[0], moment[1], z)
     upper = w / sw if sw < 1.0 else w.copy()
     xy = np.empty((part.shape[0], 2))
     for r in range(part.shape[0]):
