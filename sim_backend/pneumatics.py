@@ -212,9 +212,9 @@ class Pneumatics:
 
         chamber_valve = [j.extensor_valve for j in joints] + [j.flexor_valve for j in joints]
         self.chamber_valve = tuple(chamber_valve)
-        self._chamber_of_valve = [-1] * self.n_valves
+        self._chamber_of: IntArray = np.full(self.n_valves, -1, dtype=np.intp)  # valve -> chamber, -1: none
         for c, v in enumerate(chamber_valve):
-            self._chamber_of_valve[v] = c
+            self._chamber_of[v] = c
 
         self.delay_factor, self.gain_factor = valve_factors(
             self.n_valves, cfg.sim.valve_variability, pc.seed
@@ -228,7 +228,6 @@ class Pneumatics:
         # each valve's model at its last edge (`air_kernels` rows), and its constants
         self._valve_state: Array = np.zeros((5, self.n_valves))
         self._valve_constants: Array = np.array([p.switch_constants() for p in self.valve_params]).T.copy()
-        self._chamber_of: IntArray = np.array(self._chamber_of_valve, dtype=np.intp)
         self._last_edge = 0  # the tick of the latest valve edge: edges come in time order
 
         gain = np.array([self.gain_factor[v] for v in chamber_valve])
@@ -522,7 +521,7 @@ class Pneumatics:
     def valve_open(self, tick: int) -> list[bool]:
         """The (tick-quantised) APT over `tick` per valve number (tick >= the last edge)."""
         state, out = self._valve_state, []
-        for k, c in enumerate(self._chamber_of_valve):
+        for k, c in enumerate(self._chamber_of.tolist()):
             if c < 0:  # the model's APT at the tick's midpoint
                 half = tick + 0.5
                 out.append(bool(state[kernels.OPEN_AT_EDGE, k]) != (half >= state[kernels.CHANGE_TIME, k]))
