@@ -94,11 +94,14 @@ class Transmissions:
         """dx/dq (m per rad), positive, per joint."""
         return self.geometry(q)[1]
 
-    def geometry(self, q: Array) -> tuple[Array, Array]:
+    def geometry(self, q: Array, x: Array | None = None, arm: Array | None = None) -> tuple[Array, Array]:
         """(piston position, moment arm) with one pass of the trigonometry (the tick path:
-        compiled, `_geometry`)."""
+        compiled, `_geometry`), into `x` and `arm` if given (float64, one per joint)."""
         q = np.ascontiguousarray(q, dtype=np.float64)
-        x, arm = np.empty(q.shape[0]), np.empty(q.shape[0])
+        if x is None:
+            x = np.empty(q.shape[0])
+        if arm is None:
+            arm = np.empty(q.shape[0])
         _geometry(q, self.min_rad, self.max_rad, self._offset, self._k2_plus_1, self._two_k,
                   self.crank_m, self._x0, self._crank_k, x, arm)
         return x, arm

@@ -92,10 +92,29 @@ def valve_edges(tick: int, mask: int, changed: int, chamber_of: IntArray, state:
 
 
 @njit(cache=True)
+def chamber_volumes(x: Array, vol_x: Array, vol_0: Array, volume: Array) -> None:
+    """Each chamber's volume at the pistons' positions `x` (one per joint): extensors first,
+    then flexors, volume = vol_x x + vol_0 (vol_x, vol_0: (2, joints))."""
+    n = x.shape[0]
+    for side in range(2):
+        for j in range(n):
+            volume[side * n + j] = vol_x[side, j] * x[j] + vol_0[side, j]
+
+
+@njit(cache=True)
 def compress(p: Array, old_volume: Array, volume: Array, p_lo: float, p_hi: float) -> None:
     """The volume change at fixed mass (isothermal), clamped to [p_lo, p_hi]."""
     for i in range(p.shape[0]):
         p[i] = min(max(p[i] * (old_volume[i] / volume[i]), p_lo), p_hi)
+
+
+@njit(cache=True)
+def move_pistons(x: Array, vol_x: Array, vol_0: Array, old_volume: Array, volume: Array,
+                 p: Array, p_lo: float, p_hi: float) -> None:
+    """The chambers' new volumes at the pistons' positions and the air compressed into them:
+    `chamber_volumes` then `compress`, one call (the plant's millisecond)."""
+    chamber_volumes(x, vol_x, vol_0, volume)
+    compress(p, old_volume, volume, p_lo, p_hi)
 
 
 @njit(cache=True)
@@ -144,3 +163,14 @@ def cylinder_torques(p: Array, a_ext: Array, a_flex: Array, force_atm: Array, ar
         fj = p[j] * a_ext[j] - p[n + j] * a_flex[j] - force_atm[j]
         force[j] = fj
         torque[j] = fj * arm[j]
+
+
+@njit(cache=True)
+def damped_joint_torques(p: Array, a_ext: Array, a_flex: Array, force_atm: Array, arm: Array,
+                         damping: float, qd: Array, force: Array, torque: Array) -> None:
+    """`cylinder_torques`, less the joints' viscous damping if there is any: torque - damping qd,
+    numpy's operations in its order (so the same bits as the array expression it replaces)."""
+    cylinder_torques(p, a_ext, a_flex, force_atm, arm, force, torque)
+    if damping:
+        for j in range(torque.shape[0]):
+            torque[j] = torque[j] - damping * qd[j]

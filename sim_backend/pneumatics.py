@@ -304,6 +304,8 @@ class Pneumatics:
         self._buf: Array = np.empty((8, n))
         self._vol_spare: Array = np.empty(n)
         self.volume: Array = np.zeros(n)
+        self._x: Array = np.zeros(self.n_joints)  # piston positions, m (of the last advance)
+        self._arm: Array = np.zeros(self.n_joints)  # moment arms, m
         self.p: Array = np.empty(n)  # absolute
         self.open_at_edge: Array = np.zeros(n)  # 1.0 / 0.0 per chamber's valve
         self.change_tick: Array = np.full(n, math.inf)  # effective tick of the pending APT change
@@ -327,13 +329,14 @@ class Pneumatics:
         state[kernels.CHANGE_TIME] = math.inf
         kernels.valve_edges(0, 1, 1, self._chamber_of, state, self._valve_constants, oa, ct, acc, frm)
         volume = np.ones(n)
-        kernels.compress(p, volume, volume, self.p_atm, self.p_supply)
+        kernels.move_pistons(self._x, self._vol_x, self._vol_0, volume, volume, p, self.p_atm,
+                             self.p_supply)
         kernels.open_fractions(8, 8.0, oa, ct, acc, frm, f)
         kernels.integrate_direct(p, f, volume, 1e-3, self.substeps, self._c_in, self._c_out,
                                  self.p_atm, self.p_supply, self._psi_rows, self._psi_scale)
         joints = np.zeros(self.n_joints)
-        kernels.cylinder_torques(p, self.a_ext, self.a_flex, self._force_atm, joints, joints.copy(),
-                                 joints.copy())
+        kernels.damped_joint_torques(p, self.a_ext, self.a_flex, self._force_atm, joints, 1.0,
+                                     joints.copy(), joints.copy(), joints.copy())
         kernels.psi_lookup(self._pr, self._psi, self._psi_rows, self._psi_scale)
 
     @classmethod
@@ -349,7 +352,8 @@ class Pneumatics:
         self._valve_state[kernels.CHANGE_TIME] = math.inf
         self._last_edge = 0
         q = self.transmissions.mid_rad if joint_angles is None else np.asarray(joint_angles, float)
-        self._volumes(self.transmissions.piston_position(q), self.volume)
+        kernels.chamber_volumes(self.transmissions.piston_position(q), self._vol_x, self._vol_0,
+                                self.volume)
         self.p.fill(self.p_atm)
         self.p_main = self.p_supply
         self.p_leg.fill(self.p_supply)
@@ -360,12 +364,6 @@ class Pneumatics:
         self.open_fraction[:] = 0.0
         self.force[:] = 0.0
         self.torque[:] = 0.0
-
-    def _volumes(self, x: Array, out: Array) -> Array:
-        v = out.reshape(2, self.n_joints)
-        np.multiply(self._vol_x, x, out=v)
-        v += self._vol_0
-        return out
 
     def _psi_lookup(self, k: int) -> Array:
         """psi of self._pr[:k] into self._psi[:k] (`air_kernels.psi_at`: np.interp on the
@@ -396,11 +394,11 @@ class Pneumatics:
         span = to_tick - t0
         if span < 0:
             raise ValueError(f"advance to tick {to_tick} is before tick {t0}")
-        qd = joint_velocities
-        x, arm = self.transmissions.geometry(np.asarray(joint_angles, dtype=float))
-        volume = self._volumes(x, self._vol_spare)
-        p = self.p
-        kernels.compress(p, self.volume, volume, self.p_atm, self.p_supply)
+        qd = np.asarray(joint_velocities, dtype=np.float64)
+        x, arm = self.transmissions.geometry(joint_angles, self._x, self._arm)
+        volume, p = self._vol_spare, self.p
+        kernels.move_pistons(x, self._vol_x, self._vol_0, self.volume, volume, p, self.p_atm,
+                             self.p_supply)
         if span > 0:
             f = self.open_fraction
             kernels.open_fractions(span, float(to_tick), self.open_at_edge, self.change_tick,
@@ -415,11 +413,10 @@ class Pneumatics:
         self.volume = volume
         self.tick = to_tick
         force, torque = np.empty(self.n_joints), np.empty(self.n_joints)  # the caller keeps them
-        kernels.cylinder_torques(p, self.a_ext, self.a_flex, self._force_atm, arm, force, torque)
-        if self.damping:
-            torque = torque - self.damping * np.asarray(qd, dtype=float)
+        kernels.damped_joint_torques(p, self.a_ext, self.a_flex, self._force_atm, arm, self.damping,
+                                     qd, force, torque)
         if self.config.friction_n:
-            torque = torque - self.friction_n * arm * np.tanh(np.asarray(qd, dtype=float) / self.friction_v)
+            torque -= self.friction_n * arm * np.tanh(qd / self.friction_v)
         self.force = force
         self.torque = torque
         return torque
