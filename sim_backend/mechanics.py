@@ -270,6 +270,11 @@ def _rpy(quat_wxyz: FloatArray) -> tuple[float, float, float]:
 
 _LEG_AXES = np.array([1, 0, 2])  # leg (outward, forward, up) from the coxa's (y, x, z)
 _INTEGRATION_STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # what `mj_setState` needs to go on to the bit
+# The settled state of `rest_s` per (MJCF, start pose, steps), for the whole process: a settle
+# is a few thousand MuJoCo steps (~0.12 s) that every new plant of the same robot repeats to
+# the bit (a test run builds hundreds, a bench ten). Oldest dropped past this many.
+_RESTED: dict[tuple[str, bytes, int], FloatArray] = {}
+_RESTED_KEPT = 32
 
 
 class Mechanics:
@@ -306,7 +311,6 @@ class Mechanics:
         self._ray_groups = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
         self._force6 = np.zeros(6, dtype=np.float64)
         self.seed = 0
-        self._rested: dict[int, FloatArray] = {}  # seed -> the state `rest_s` settles to
         self.reset(0)
         self.leg_frame_forces()  # compile (or load numba's cache) here, not in a tick
 
@@ -353,16 +357,20 @@ class Mechanics:
         self._steps = 0
         mujoco.mj_forward(self.model, self.data)
         if self.options.rest_s > 0.0:  # lie down unpowered, then restart the clock at rest
-            rested = self._rested.get(self.seed)
+            steps = round(self.options.rest_s / self.timestep_s)
+            key = (self.mjcf, q.tobytes(), steps)  # everything the settle depends on
+            rested = _RESTED.get(key)
             if rested is None:
                 self.data.ctrl[:] = 0.0
-                for _ in range(round(self.options.rest_s / self.timestep_s)):
+                for _ in range(steps):
                     mujoco.mj_step(self.model, self.data)
                 self.data.time = 0.0
                 self.data.qvel[:] = 0.0
                 rested = np.empty(mujoco.mj_stateSize(self.model, _INTEGRATION_STATE))
                 mujoco.mj_getState(self.model, self.data, rested, _INTEGRATION_STATE)
-                self._rested[self.seed] = rested
+                if len(_RESTED) >= _RESTED_KEPT:
+                    del _RESTED[next(iter(_RESTED))]
+                _RESTED[key] = rested
             else:  # the same settle again (a few thousand steps): its end state, to the bit
                 mujoco.mj_setState(self.model, self.data, rested, _INTEGRATION_STATE)
             mujoco.mj_forward(self.model, self.data)

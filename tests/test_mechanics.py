@@ -266,9 +266,10 @@ def test_leg_frame_turns_with_the_coxa(gamma: float) -> None:
 
 
 def test_a_second_rest_settle_is_the_first_to_the_bit() -> None:
-    """`rest_s`: the settle runs once per seed; a reset to the same seed restores its end state,
-    and the run from it is the run from a fresh settle, bit for bit (a different seed settles
-    anew)."""
+    """`rest_s`: the settle runs once per robot, start pose and seed in a process; a reset or a
+    new plant of the same robot restores its end state, and the run from it is the run from a
+    fresh settle, bit for bit (a different seed settles anew)."""
+    from sim_backend import mechanics
     def run(mech: Mechanics) -> np.ndarray:
         rows = []
         for k in range(200):
@@ -277,9 +278,12 @@ def test_a_second_rest_settle_is_the_first_to_the_bit() -> None:
         return np.array(rows)
 
     options = MechanicsOptions(rest_s=1.0)
-    fresh = run(Mechanics(CFG.robot, options))
-    mech = Mechanics(CFG.robot, options)
-    mech.reset(0)  # restored
+    mechanics._RESTED.clear()
+    fresh = run(Mechanics(CFG.robot, options))  # settled here
+    assert len(mechanics._RESTED) == 1
+    mech = Mechanics(CFG.robot, options)  # restored: another plant of the same robot
+    assert np.array_equal(run(mech), fresh)
+    mech.reset(0)  # restored again
     assert np.array_equal(run(mech), fresh)
     noisy = MechanicsOptions(rest_s=1.0, initial_noise_rad=0.01)
     other = Mechanics(CFG.robot, noisy)
