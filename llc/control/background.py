@@ -114,6 +114,9 @@ class FootForceFeedforward:
             f = []
             for k, axis in enumerate(AXES):
                 v = values[3 * i + k]
+                if type(v) is float and -lim <= v <= lim:  # the usual case (NaN fails it)
+                    f.append(v)
+                    continue
                 if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
                     raise ValueError(f"foot force of leg {leg}: f{axis} must be a number, got {v!r}")
                 fv = float(v)

@@ -162,6 +162,7 @@ class SpringLaw:
         # position modes; None: none (and exactly 0.0 while a joint's gains are off)
         self.tracking: Callable[[int, float, float], float] | None = None
         self.names = tuple(j.name for j in joints)
+        self._labels = tuple(f"joint {i} ({n})" for i, n in enumerate(self.names))  # for errors
         self.max_stiffness, self.max_damping, self.max_torque = max_stiffness, max_damping, max_torque
         self.pwm_hz = float(pwm_hz)
         self.alpha = 1.0 - math.exp(-2.0 * math.pi * velocity_cutoff_hz / pwm_hz)
@@ -225,7 +226,7 @@ class SpringLaw:
         anything non-finite or out of range (nothing is clamped silently). Pure."""
         if not 0 <= joint < len(self._joints):
             raise ValueError(f"joint {joint} does not exist (0..{len(self._joints) - 1})")
-        name = f"joint {joint} ({self.names[joint]})"
+        name = self._labels[joint]
         if mode not in (MODE_DISABLED, MODE_OPEN_LOOP, MODE_POSITION, MODE_POSITION_FF):
             raise ValueError(f"{name}: mode {mode!r} is not one of 0..3 {MODES}")
         lo, hi = self._setpoint_range[joint]
@@ -407,6 +408,8 @@ def _positive(name: str, value: float) -> None:
 
 
 def _field(name: str, field: str, value: object, lo: float, hi: float) -> float:
+    if type(value) is float and lo <= value <= hi:  # the usual case (NaN fails the comparison)
+        return value
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ValueError(f"{name}: {field} must be a number, got {value!r}")
     v = float(value)
