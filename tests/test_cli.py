@@ -112,12 +112,17 @@ def test_bench_sim_json_has_the_contract_key(capsys: pytest.CaptureFixture[str])
     assert figures["workload"] == "walk" and figures["seconds_per_run"] == 0.1
     assert figures["hal"] == "sim" and figures["ik_runtime"] == "tracker" and figures["logging"]
     assert figures["sweep_realtime_factor"] > 0 and figures["realtime_factor_without_log"] > 0
-    # where the simulated millisecond went: every part timed, the buckets exclusive (the parts
-    # and what was left add up to the instrumented run's wall time)
+    # where the simulated millisecond went: every part timed, the buckets exclusive (the raw
+    # buckets and what was left add up to the instrumented run's wall time; less the stopwatch's
+    # own cost, to that run's wall time less that cost), no bucket raised by the correction
     parts = figures["us_per_sim_ms_by_part"]
     assert {"plant", "llc", "hlc", "log"} <= set(parts) and all(parts[p] > 0 for p in ("plant", "llc", "hlc"))
-    total = sum(parts.values())
-    assert total == pytest.approx(1e6 / (figures["instrumented_realtime_factor"] * 1000), rel=0.05)
+    raw, corrected = figures["us_per_sim_ms_uncorrected"], figures["us_per_sim_ms"]
+    assert sum(raw.values()) == pytest.approx(1e3 / figures["instrumented_realtime_factor"], rel=0.05)
+    assert sum(parts.values()) == pytest.approx(1e3 / figures["breakdown_realtime_factor"], rel=0.05)
+    assert set(raw) == set(corrected) and all(corrected[k] <= raw[k] for k in raw)
+    cost = figures["stopwatch_us_per_call"]
+    assert cost["calls"] > 0 and cost["inside"] > 0 and cost["outside"] > 0
 
 
 def test_console_script_is_installed() -> None:

@@ -13,7 +13,15 @@ Where the time goes: one more run, instrumented (`Stopwatch`: timed wrappers aro
 methods, for that run only), so the instrumentation does not slow the pinned figure. Each
 bucket is exclusive — a method's time minus the time of the instrumented calls inside it — so
 the buckets add up to the run's wall time (`unaccounted`: the rest, the loop between them);
-each is reported as µs per simulated millisecond.
+each is reported as µs per simulated millisecond. The plant and the tick are called several
+times a tick, so the stopwatch's own cost per call would be a third of some buckets:
+`us_per_sim_ms` has it taken out of each bucket (`us_per_sim_ms_uncorrected` keeps the raw
+ones), at its cost on an empty method measured in the same command (`wrapper_cost`, about
+0.7 µs). In the workload a timed call costs more than in that warm loop (caches; about twice,
+from the instrumented run's excess over the pinned ones), so the correction is a lower bound:
+`breakdown_realtime_factor` (the instrumented run less the subtracted cost) stays below the
+pinned figure, and the buckets of many calls (the plant's scheduling, the tick loop) still
+carry some of the stopwatch.
 """
 
 from __future__ import annotations
@@ -39,8 +47,9 @@ WORKLOAD_TEXT = ("the walk scenario as `robot3 sim --speed max --log DIR` runs i
 
 @dataclass
 class _Bucket:
-    seconds: float = 0.0
+    seconds: float = 0.0  # exclusive: minus the time of the timed calls inside
     calls: int = 0
+    inner_calls: int = 0  # timed calls made from inside this bucket's calls
 
 
 @dataclass
@@ -48,14 +57,15 @@ class Stopwatch:
     """Exclusive time per bucket of the wrapped methods (see the module doc). One thread."""
 
     buckets: dict[str, _Bucket] = field(default_factory=dict)
-    _stack: list[list[float]] = field(default_factory=list)  # [child seconds] per active call
+    top_calls: int = 0  # timed calls made from outside every timed call
+    _stack: list[list[float]] = field(default_factory=list)  # [child seconds, child calls] per active call
 
     def wrap(self, bucket: str, method: Callable[..., Any]) -> Callable[..., Any]:
         slot = self.buckets.setdefault(bucket, _Bucket())
         stack, clock = self._stack, time.perf_counter
 
         def timed(*args: Any, **kwargs: Any) -> Any:
-            frame = [0.0]
+            frame = [0.0, 0]
             stack.append(frame)
             t0 = clock()
             try:
@@ -65,8 +75,12 @@ class Stopwatch:
                 stack.pop()
                 slot.seconds += spent - frame[0]
                 slot.calls += 1
+                slot.inner_calls += int(frame[1])
                 if stack:
                     stack[-1][0] += spent
+                    stack[-1][1] += 1
+                else:
+                    self.top_calls += 1
 
         return timed
 
@@ -83,6 +97,54 @@ class Stopwatch:
         finally:
             for cls, name, original in reversed(saved):
                 setattr(cls, name, original)
+
+
+@dataclass(frozen=True)
+class WrapperCost:
+    """What one timed call adds, in seconds: `inside` lands in the called method's own bucket
+    (between its two clock reads), `outside` in the caller's (the wrapper's entry and exit)."""
+
+    inside: float
+    outside: float
+
+
+def wrapper_cost(calls: int = 50_000, repeats: int = 5) -> WrapperCost:
+    """The stopwatch's own cost per timed call, measured on an empty method in a timed caller
+    against the same loop unwrapped (the median of `repeats`): what the breakdown subtracts, so
+    that a bucket of many cheap calls (the plant is called twice a tick) reports its methods,
+    not the instrumentation."""
+    def empty() -> None:
+        pass
+
+    inside, outside = [], []
+    for _ in range(repeats):
+        watch = Stopwatch()
+        timed_empty = watch.wrap("callee", empty)
+
+        def timed_loop() -> None:
+            for _ in range(calls):
+                timed_empty()
+
+        def bare_loop() -> None:
+            for _ in range(calls):
+                empty()
+
+        watch.wrap("caller", timed_loop)()
+        t0 = time.perf_counter()
+        bare_loop()
+        bare = (time.perf_counter() - t0) / calls  # the loop and the empty call itself
+        callee = watch.buckets["callee"].seconds / calls
+        caller = watch.buckets["caller"].seconds / calls
+        inside.append(max(0.0, callee - bare / 2))  # about half the bare call is inside the clocks
+        outside.append(max(0.0, caller - bare / 2))
+    return WrapperCost(statistics.median(inside), statistics.median(outside))
+
+
+def corrected_seconds(watch: Stopwatch, cost: WrapperCost) -> dict[str, float]:
+    """Each bucket's exclusive seconds less the stopwatch's own cost in it: `inside` per call
+    of its own, `outside` per timed call made from inside it."""
+    return {name: max(0.0, b.seconds - b.calls * cost.inside - b.inner_calls * cost.outside)
+            for name, b in watch.buckets.items()}
 
 
 def breakdown_targets() -> list[tuple[str, type, str]]:
@@ -152,6 +214,7 @@ def bench_sim(cfg_for: Callable[[str], Robot3Config], seconds: float, repeats: i
             factors.append(factor)
             plain.append(walk_run(walk_cfg, seconds, None)[0])
             sweep.append(walk_run(sweep_cfg, seconds, base / f"sweep{i}", "valve-sweep")[0])
+        cost = wrapper_cost()
         watch = Stopwatch()
         with watch.patched(breakdown_targets()):
             t0 = time.perf_counter()
@@ -160,9 +223,18 @@ def bench_sim(cfg_for: Callable[[str], Robot3Config], seconds: float, repeats: i
     finally:
         shutil.rmtree(base, ignore_errors=True)
     sim_ms = seconds * 1000.0
-    spent = {name: b.seconds for name, b in watch.buckets.items()}
-    per_ms = {name: round(s / sim_ms * 1e6, 1) for name, s in sorted(spent.items())}
-    per_ms["unaccounted"] = round((wall - sum(spent.values())) / sim_ms * 1e6, 1)
+    calls = sum(b.calls for b in watch.buckets.values())
+    overhead = calls * (cost.inside + cost.outside)  # the stopwatch's own share of `wall`
+    raw = {name: b.seconds for name, b in watch.buckets.items()}
+    spent = corrected_seconds(watch, cost)
+    unaccounted = max(0.0, wall - overhead - sum(spent.values()))  # less the top calls' outside
+
+    def per_sim_ms(seconds_by_bucket: dict[str, float], rest: float) -> dict[str, float]:
+        table = {name: round(s / sim_ms * 1e6, 1) for name, s in sorted(seconds_by_bucket.items())}
+        table["unaccounted"] = round(rest / sim_ms * 1e6, 1)
+        return table
+
+    per_ms = per_sim_ms(spent, unaccounted)
     groups: dict[str, float] = {}
     for name, value in per_ms.items():
         group = name.split(".")[0]
@@ -185,8 +257,12 @@ def bench_sim(cfg_for: Callable[[str], Robot3Config], seconds: float, repeats: i
         "figures": figures,
         "us_per_sim_ms": per_ms,
         "us_per_sim_ms_by_part": groups,
+        "us_per_sim_ms_uncorrected": per_sim_ms(raw, wall - sum(raw.values())),
+        "stopwatch_us_per_call": {"inside": round(cost.inside * 1e6, 3),
+                                  "outside": round(cost.outside * 1e6, 3), "calls": calls},
         "instrumented_wall_s": round(wall, 3),
         "instrumented_realtime_factor": round(seconds / wall, 3),
+        "breakdown_realtime_factor": round(seconds / (wall - overhead), 3),
     }
 
 
