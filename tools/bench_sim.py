@@ -116,22 +116,17 @@ def wrapper_cost(calls: int = 50_000, repeats: int = 5) -> WrapperCost:
     def empty() -> None:
         pass
 
+    def loop(method: Callable[[], None]) -> None:
+        for _ in range(calls):
+            method()
+
     inside, outside = [], []
     for _ in range(repeats):
         watch = Stopwatch()
         timed_empty = watch.wrap("callee", empty)
-
-        def timed_loop() -> None:
-            for _ in range(calls):
-                timed_empty()
-
-        def bare_loop() -> None:
-            for _ in range(calls):
-                empty()
-
-        watch.wrap("caller", timed_loop)()
+        watch.wrap("caller", loop)(timed_empty)
         t0 = time.perf_counter()
-        bare_loop()
+        loop(empty)
         bare = (time.perf_counter() - t0) / calls  # the loop and the empty call itself
         callee = watch.buckets["callee"].seconds / calls
         caller = watch.buckets["caller"].seconds / calls
