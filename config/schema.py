@@ -746,6 +746,24 @@ class PairConfig:
 
 
 @dataclass(frozen=True)
+class PlantProcessConfig:
+    """The `plant` HAL backend (`hal/plant_process.py`): the simulated robot in its own process
+    (`robot3 plant`, `sim_backend/plant_server.py`), joined to the LLC by a shared file."""
+
+    path: str = "/dev/shm/robot3-plant"  # the shared memory both map (hal/plant_shm.py)
+    capacity: int = 65536  # valve-mask changes the ring holds: 8 s of one a tick
+    poll_s: float = 0.0005  # the plant process looks for new ticks this often (it never spins)
+    stale_ms: float = 500.0  # a read of samples older than this faults: the plant has stopped
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.path, str) and self.path.startswith("/") and "\0" not in self.path,
+                 "hal.plant.path must be an absolute path")
+        _require(1024 <= self.capacity <= 1 << 24, "hal.plant.capacity must be 1024..16777216")
+        _require(1e-5 <= self.poll_s <= 0.01, "hal.plant.poll_s must be 10 us .. 10 ms")
+        _require(10.0 <= self.stale_ms <= 60_000.0, "hal.plant.stale_ms must be 10 .. 60000 ms")
+
+
+@dataclass(frozen=True)
 class HalConfig:
     """Settings of the hardware backends, one sub-section each (`llc.hal` picks the backend)."""
 
@@ -754,6 +772,7 @@ class HalConfig:
     comedi: ComediConfig = field(default_factory=ComediConfig)
     canopen: CanopenConfig = field(default_factory=CanopenConfig)
     pair: PairConfig = field(default_factory=PairConfig)
+    plant: PlantProcessConfig = field(default_factory=PlantProcessConfig)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "null": ("hal.null", "NullHal"),
     "rig": ("sim_backend.rig_hal", "RigHal"),
     "sim": ("sim_backend.sim_hal", "SimHal"),
+    "plant": ("hal.plant_process", "PlantProcessHal"),  # the sim plant in its own process
     "replay": ("hal.replay", "ReplayHal"),  # a recorded run's samples (`robot3 replay --into llc`)
     "gpiod": ("hal.gpiod_backend", "GpiodOutputs"),
     "pair": ("hal.paired", "PairedHal"),

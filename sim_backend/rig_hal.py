@@ -18,42 +18,14 @@ import gc
 import sys
 import time
 from collections.abc import Sequence
-from typing import Self
 
 from config.schema import Robot3Config
 from config.slots import build_slot_plan
-from hal.base import Capabilities, Hal
+from hal.base import Hal
 from hal.errors import HalError
 from hal.null import NullHal
+from hal.simulated import PlantHal
 from sim_backend.rig_plant import JointTruth, RigPlant
-
-
-def plant_capabilities(cfg: Robot3Config) -> Capabilities:
-    """What a simulated plant can do: any channel at any tick, as fast as the work allows, and
-    no outputs that go safe by themselves (there is no hardware to do it)."""
-    channels = cfg.robot.adc.channels
-    return Capabilities(
-        analog_channels=channels, adc_bits=cfg.robot.adc.bits, digital_outputs=cfg.robot.valves,
-        max_tick_hz=1_000_000, max_channels_per_slot=channels, samples_all_channels_each_tick=True,
-        has_hardware_safe_state=False,
-    )
-
-
-class PlantHal(Hal):
-    """Base of the simulated backends: what a simulated plant can do, and the constructor the
-    registry calls. Subclasses build their plant in `__init__(cfg)` and implement the hooks."""
-
-    def __init__(self, cfg: Robot3Config) -> None:
-        super().__init__()
-        self._caps = plant_capabilities(cfg)
-
-    @classmethod
-    def from_config(cls, cfg: Robot3Config) -> Self:
-        return cls(cfg)
-
-    @property
-    def capabilities(self) -> Capabilities:
-        return self._caps
 
 
 class RigHal(PlantHal):

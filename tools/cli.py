@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("tools.sim_cmd", "run the LLC against a simulated plant"),
     "llc": ("tools.llc_cmd", "the LLC daemon on a serial port"),
     "hlc": ("tools.hlc_cmd", "the HLC daemon on a serial port"),
+    "plant": ("tools.plant_cmd", "the simulated robot as its own process, for an LLC on the plant HAL"),
     "latency-test": ("tools.latency_cmd", "measure the real-time scheduler's tick lateness"),
     "bench": ("tools.bench_cmd", ""),  # "": the module's summary() says (derived from its table)
     "study": ("tools.study_cmd", "reproductions of the seed's studies"),

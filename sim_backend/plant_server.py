@@ -1,0 +1,160 @@
+"""The plant process's core: the `sim` plant (`SimHal`: MuJoCo, the air, the sensors) driven by
+the valve history an LLC writes into shared memory (`hal.plant_shm`), its samples published back.
+
+`serve()` is one step with no waiting: take the LLC's latest tick L (first: every edge at or
+before L was published before L was, `hal.plant_shm`), replay the edges up to L in order into
+the plant as the `sim` HAL's writes, sample every channel at L and publish the counts stamped L.
+So the plant's physics sees exactly the valve timeline the LLC wrote, tick for tick — the same
+calls the LLC's own `sim` HAL gets in lockstep; only the sampling differs: every channel at the
+served tick instead of each at the tick that reads it, so a sample is as old as the time since
+the last `serve` (`hal.plant_process` states the bound). The shell (`run`) sleeps
+`hal.plant.poll_s` between steps: the plant never spins, and on two CPUs it takes a tenth of one.
+
+The plant ends when the LLC closes (its safe-state write is served first), or fails — the
+LLC's edges outran the ring before they were taken (the history is lost: the plant cannot
+go on), or the plant raised — and says so in the shared header, which the LLC's next read sees.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from config.schema import Robot3Config
+from hal.plant_shm import (
+    LLC_CLOSED,
+    NO_TICK,
+    PLANT_DONE,
+    PLANT_FAILED,
+    PLANT_SERVING,
+    W_EDGES_WRITTEN,
+    W_LLC_STATE,
+    W_LLC_TICK,
+    W_PLANT_STATE,
+    W_PLANT_TICK,
+    W_SAMPLES_WRITTEN,
+    PlantMemory,
+    PlantShape,
+)
+from sim_backend.sim_hal import SimHal
+
+
+class PlantServerError(RuntimeError):
+    """The plant cannot go on (the message says why); the LLC sees PLANT_FAILED."""
+
+
+class _WallClock:
+    """The clock the plant's HAL is opened with: it never asks the time of a tick."""
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+
+@dataclass
+class ServeCounters:
+    serves: int = 0  # steps that advanced the plant
+    edges: int = 0  # valve-mask changes replayed
+    behind_max_ticks: int = 0  # the most ticks the LLC was ahead of the plant at a step
+    served_tick: int = NO_TICK  # the latest tick served
+
+
+class PlantServer:
+    """One plant for one LLC run (module doc). `memory`: the plant's side of the shared file."""
+
+    def __init__(self, cfg: Robot3Config, memory: PlantMemory, hal: SimHal | None = None) -> None:
+        self.cfg = cfg
+        self.memory = memory
+        self.hal = hal if hal is not None else SimHal(cfg)
+        self.channels = tuple(range(cfg.robot.adc.channels))
+        self.counts = [0] * len(self.channels)
+        self.counters = ServeCounters()
+        self._taken = 0  # edges replayed so far
+        self._tick = NO_TICK
+
+    @classmethod
+    def create(cls, cfg: Robot3Config, path: str | None = None) -> PlantServer:
+        pc = cfg.hal.plant
+        shape = PlantShape(cfg.llc.tick_hz, cfg.robot.valves, cfg.robot.adc.channels, pc.capacity)
+        return cls(cfg, PlantMemory.create(path or pc.path, shape))
+
+    def open(self) -> None:
+        """The plant at rest at tick 0, its samples of tick 0 published, then serving."""
+        self.hal.open(_WallClock())
+        self._publish(0)
+        self.memory.words[W_PLANT_STATE] = PLANT_SERVING
+
+    def close(self, failed: bool = False) -> None:
+        w = self.memory.words
+        w[W_PLANT_STATE] = PLANT_FAILED if failed else PLANT_DONE
+        if self.hal.is_open:
+            self.hal.close()
+        self.memory.close()
+
+    @property
+    def llc_closed(self) -> bool:
+        return self.memory.words[W_LLC_STATE] == LLC_CLOSED
+
+    # ---- the step -------------------------------------------------------------------------
+    def serve(self) -> bool:
+        """Bring the plant to the LLC's latest tick (module doc); True if it moved. Raises
+        PlantServerError when the valve history is lost."""
+        w = self.memory.words
+        latest = w[W_LLC_TICK]  # first: the edges up to it are all published by now
+        written = w[W_EDGES_WRITTEN]
+        capacity = self.memory.shape.capacity
+        if written - self._taken > capacity:
+            raise PlantServerError(f"plant: the LLC wrote {written - self._taken} valve changes the "
+                                   f"plant had not taken, more than the ring's {capacity} "
+                                   "(hal.plant.capacity): the valve history is lost")
+        ring, write = self.memory.edges, self.hal.write_outputs
+        i = self._taken
+        while i < written:
+            slot = ring + 2 * (i % capacity)
+            tick = w[slot]
+            if tick > latest:  # written after `latest` was read: the next step's
+                break
+            write(tick, w[slot + 1])
+            i += 1
+        self.counters.edges += i - self._taken
+        self._taken = i
+        if latest <= self._tick:
+            return False
+        behind = latest - self._tick
+        if behind > self.counters.behind_max_ticks and self._tick != NO_TICK:
+            self.counters.behind_max_ticks = behind
+        self._publish(latest)
+        return True
+
+    def _publish(self, tick: int) -> None:
+        counts = self.counts
+        self.hal.read_channels(tick, self.channels, counts)
+        w, base = self.memory.words, self.memory.samples
+        for ch, value in enumerate(counts):
+            w[base + ch] = value
+        w[W_PLANT_TICK] = tick  # after the samples: they are of this tick
+        w[W_SAMPLES_WRITTEN] += 1
+        self._tick = tick
+        self.counters.serves += 1
+        self.counters.served_tick = tick
+
+    # ---- the shell's loop -------------------------------------------------------------------
+    def run(self, should_stop: Callable[[], bool], after_step: Callable[[], None] | None = None,
+            deadline_s: float | None = None) -> str:
+        """Serve every `hal.plant.poll_s` until the LLC closes, `should_stop()`, or the
+        deadline (monotonic seconds); returns why it ended ("llc closed", "stopped",
+        "deadline"). `after_step` (the log's drain) runs after each step."""
+        poll = self.cfg.hal.plant.poll_s
+        sleep, now = time.sleep, time.monotonic
+        while True:
+            closed = self.llc_closed  # before the step: the safe-state write is then served
+            self.serve()
+            if after_step is not None:
+                after_step()
+            if closed:
+                return "llc closed"
+            if should_stop():
+                return "stopped"
+            if deadline_s is not None and now() >= deadline_s:
+                return "deadline"
+            sleep(poll)
