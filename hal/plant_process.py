@@ -72,7 +72,7 @@ class PlantProcessHal(PlantHal):
         self.memory, self._words = memory, w
         self._ring, self._capacity = memory.edges, memory.shape.capacity
         self._samples = memory.samples
-        self._mask, self._tick, self._edges = -1, 0, 0
+        self._mask, self._tick, self._edges, self._time0_sent = -1, 0, 0, False
         w[W_LLC_STATE] = LLC_OPEN
 
     def _do_close(self) -> None:
@@ -91,7 +91,7 @@ class PlantProcessHal(PlantHal):
             return  # the safe-state write of an open that failed, or after close
         if tick == -1:  # the safe state: at the latest tick written
             tick = self._tick
-        if not self._time0_sent and self._clock is not None:  # the clock runs from the first write
+        elif not self._time0_sent:  # the first tick's write: the clock has started
             w[W_TIME0_NS] = getattr(self._clock, "t0_wall_ns", 0)
             self._time0_sent = True
         if mask != self._mask:

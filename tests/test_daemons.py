@@ -366,6 +366,10 @@ def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
     assert hlc["sensor_frames_received"] >= 0.9 * llc["sensor_frames_sent"] > 0
     assert s["valves_safe_at_end"] is True and llc["valves_safe_at_end"] is True
     assert hlc["txn_ok"] >= 1 and llc["duty_updates"] >= 1
+    # the virtual robot in its own process, reached as hardware is: the LLC on the plant HAL
+    assert s["processes"] == "llc + hlc + plant + relay" and llc["hal"] == "plant"
+    assert s["plant"]["ended"] == "llc closed" and s["plant"]["error"] is None
+    assert s["plant"]["served_tick"] == llc["ticks"] - 1  # the LLC's last tick was served
 
 
 def test_sim_reports_a_failed_daemons_last_stderr_line() -> None:

@@ -81,10 +81,14 @@ def test_two_processes_each_write_their_file(tmp_path: Path, capsys: pytest.Capt
     run = tmp_path / "rt"
     assert main(["sim", "--duration", "1.5", "--log", str(run), "--json", "--scenario", "valve-sweep"]) == 0
     capsys.readouterr()
+    zero = set()
     for name in ("llc", "hlc", "sim"):
         scan, _ = scan_file(run / f"{name}.mcap")
         assert scan.complete, name
         assert scan.metadata["robot3.clock"]["source"] == "realtime"
+        if name != "hlc":  # the HLC's own clock starts on its own
+            zero.add(scan.metadata["robot3.clock"]["time0_ns"])
+    assert len(zero) == 1 and "0" not in zero  # the plant process logs on the LLC's tick 0
     assert main(["log", "check", str(run), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["ticks"]["gaps"] == 0 and report["ticks"]["frames"] >= 110

@@ -17,6 +17,7 @@ from typing import Any
 
 from hal.plant_shm import W_TIME0_NS
 from sim_backend.plant_server import PlantServer, PlantServerError
+from timeline.lockstep import plant_summary
 from tools.common import config_from, log_dir_from, report
 from tools.errors import UsageError
 
@@ -95,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
             log.finish()
         server.close(failed=failed is not None)
     c = server.counters
-    summary = {"role": "plant", "ended": ended, "path": server.memory.path, "served_tick": c.served_tick,
+    summary = {**plant_summary(server.hal), "role": "plant", "ended": ended, "path": server.memory.path,
+               "served_tick": c.served_tick,
                "serves": c.serves, "edges": c.edges, "behind_max_ticks": c.behind_max_ticks,
                "wall_seconds": round(time.monotonic() - wall0, 3),
                "error": None if failed is None else str(failed)}

@@ -2,10 +2,12 @@
 
 `--speed realtime` (the default) runs the deployed shape: the LLC and the HLC daemons as two
 processes (`robot3 llc`, `robot3 hlc`) joined by the link emulator's pty relay
-(`python -m protocol.relay`) at `link.baud`, the LLC on the virtual Robot 3 (`--hal` picks
-another). The HLC commands the scenario: `walk` (the default) stands the robot up from rest
-and walks it; `stand`, `shove`, `payload`, `airwalk` are the other posture scenarios (the
-config they need, `hlc.posture_scenarios.scenario_overrides`, is set here for both daemons);
+(`python -m protocol.relay`) at `link.baud`, the LLC on the virtual Robot 3, which runs in a
+third process as hardware would (`robot3 plant`, reached by the `plant` HAL over shared memory:
+the LLC process runs what it runs on the robot; `--hal` picks another backend). The HLC
+commands the scenario: `walk` (the default) stands the robot up from rest and walks it;
+`stand`, `shove`, `payload`, `airwalk` are the other posture scenarios (the config they need,
+`hlc.posture_scenarios.scenario_overrides`, is set here for both daemons);
 `valve-sweep` sweeps every valve's duty open-loop; `open-loop` plays a `--duty-file`. On a terminal
 the HLC's status line shows what the robot is doing. The summary combines both daemons' reports.
 
@@ -46,6 +48,7 @@ DEFAULT_DURATION_S = 20.0  # the default scenario: 3 s to stand up, then 17 s of
 RELAY_START_S = 10.0  # for the relay's first line (the pty paths)
 MARGIN_S = 30.0  # beyond --duration, for the daemons' start-up and summaries
 PORT_OPEN_S = 10.0  # for the HLC to have its port open before the LLC starts
+PLANT_START_S = 60.0  # for `robot3 plant` to serve: a fresh checkout compiles its kernels (~12 s)
 PR_SET_PDEATHSIG = 1
 
 
@@ -284,6 +287,18 @@ def _relay_ports(relay: subprocess.Popen[str]) -> tuple[str, str]:
         raise DaemonFailed(f"the link relay did not start: {last}") from None
 
 
+def _wait_serving(plant: subprocess.Popen[str]) -> None:
+    """Until `robot3 plant` says it serves (its first line on stderr), or it died."""
+    assert plant.stderr is not None
+    ready, _, _ = select.select([plant.stderr], [], [], PLANT_START_S)
+    line = plant.stderr.readline() if ready else ""
+    if "serving" not in line:
+        plant.kill()
+        _, err = plant.communicate()
+        last = (f"{line}{err}".strip().splitlines() or ["no output"])[-1]
+        raise DaemonFailed(f"the plant process did not start: {last}")
+
+
 def _wait_port_open(proc: subprocess.Popen[str], path: str) -> None:
     """Until `proc` holds `path` open (Linux: its /proc fd links), or it died, or PORT_OPEN_S.
 
@@ -402,6 +417,7 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
                 proc.send_signal(signal.SIGINT)  # each stops cleanly and still reports
 
     wall0 = time.perf_counter()
+    plant_path = f"/dev/shm/robot3-plant-{os.getpid()}"  # this run's: two runs never share one
     relay = _spawn([sys.executable, "-m", "protocol.relay", "--baud", str(cfg.link.baud)])
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     outputs: dict[str, tuple[str, str]] = {}
@@ -416,9 +432,15 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
                                        *hlc_extra, *log_args, *hlc_live, "--duration", backstop, "--json",
                                        "--status", *scenario_sets, *common])
         hlc_err = StatusReader(hlc, show=sys.stderr.isatty() and not args.json)
+        llc_hal = ["--hal", cfg.llc.hal]
+        if cfg.llc.hal == "sim":  # the virtual robot in its own process, as hardware is
+            shared = [*scenario_sets, *common, "--set", f"hal.plant.path={plant_path}"]
+            daemons["plant"] = _spawn([*cli, "plant", *log_args, "--duration", backstop, "--json", *shared])
+            _wait_serving(daemons["plant"])
+            llc_hal = ["--hal", "plant", "--set", f"hal.plant.path={plant_path}"]
         _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
-            llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, "--hal", cfg.llc.hal, *log_args,
+            llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, *llc_hal, *log_args,
                                            *llc_live, "--duration", repr(duration), "--json", *scenario_sets,
                                            *common])
             while llc.poll() is None and time.monotonic() < deadline:
@@ -428,6 +450,9 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
         while hlc.poll() is None and time.monotonic() < deadline:
             hlc_err.poll(0.02)
         hlc_err.done()
+        plant = daemons.get("plant")  # ends by itself once the LLC has closed its HAL
+        while plant is not None and plant.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
         for name, proc in daemons.items():
             if proc.poll() is None:
                 outputs[name] = _stop(proc)
@@ -437,6 +462,11 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
         reports = {name: _report(name, daemons[name], *outputs[name]) for name in daemons}
         if "LLC" not in reports:
             raise DaemonFailed("interrupted before the LLC daemon started")
+        plant_report = reports.get("plant")
+        if plant_report is not None:  # where the robot ended up is the plant's to say
+            for key in ("body_pose_end", "truth_rows"):
+                if key in plant_report:
+                    reports["LLC"][key] = plant_report[key]
     except DaemonFailed as exc:
         print(f"robot3 sim: {exc}", file=sys.stderr)
         return 1
@@ -451,6 +481,9 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
             signal.signal(sig, old)
     summary = combine(args, cfg, duration, reports["LLC"], reports["HLC"], relay_counters,
                       interrupted, time.perf_counter() - wall0)
+    if "plant" in reports:
+        summary["processes"] = "llc + hlc + plant + relay"
+        summary["plant"] = reports["plant"]
     report(summary, args.json, print_two_process_summary)
     return 0
 
