@@ -38,7 +38,7 @@ from hal.plant_shm import (
     W_PLANT_TICK,
     W_TIME0_NS,
     PlantMemory,
-    PlantShape,
+    plant_shape,
 )
 from hal.simulated import PlantHal
 
@@ -50,7 +50,7 @@ class PlantProcessHal(PlantHal):
         super().__init__(cfg)
         pc = cfg.hal.plant
         self.path = pc.path
-        self.shape = PlantShape(cfg.llc.tick_hz, cfg.robot.valves, cfg.robot.adc.channels, pc.capacity)
+        self.shape = plant_shape(cfg)
         self.stale_ticks = round(pc.stale_ms * 1e-3 * cfg.llc.tick_hz)
         self.memory: PlantMemory | None = None
         self.sample_age_max_ticks = 0  # the oldest sample a read saw (ticks behind the read)

@@ -29,7 +29,7 @@ the HLC commands. Each row carries both.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -40,6 +40,15 @@ from hlc.posture_scenarios import PostureScenario
 from kinematics.legs import LegKinematics
 
 Array = npt.NDArray[np.float64]
+
+
+class PlantTruth(Protocol):
+    """What a judge reads of the plant: the `sim` HAL in lockstep, or `hal.plant_shm.TruthView`
+    of a plant in its own process (which also says its own time, `plant_time_s`)."""
+
+    def body_pose(self) -> tuple[float, ...]: ...
+
+
 RETURN_MM = 6.0
 WINDOW_S = 2.5  # after a shove: the return is looked for this long
 
@@ -53,12 +62,15 @@ class Judge:
         # t (behaviour), x, y, z, roll, pitch, yaw, cop_x, cop_y, t (plant)
         self.rows: list[tuple[float, ...]] = []
 
-    def observe(self, period: int, hal: Hal) -> None:
-        x, y, z, roll, pitch, yaw = hal.body_pose()  # type: ignore[attr-defined]
+    def observe(self, period: int, hal: Hal | PlantTruth) -> None:
+        x, y, z, roll, pitch, yaw = hal.body_pose()  # type: ignore[union-attr]
         last = self.scenario.controller.last
         cop = last.posture.cop if last is not None and last.posture is not None else (math.nan, math.nan)
         t = last.t if last is not None else -math.inf
-        self.rows.append((t, x, y, z, roll, pitch, yaw, cop[0], cop[1], (period + 1) * self.dt))
+        # the plant's time: in lockstep the period's end; a plant in its own process says its own
+        plant_t = getattr(hal, "plant_time_s", None)
+        tp = (period + 1) * self.dt if plant_t is None else plant_t
+        self.rows.append((t, x, y, z, roll, pitch, yaw, cop[0], cop[1], tp))
 
     def array(self) -> Array:
         a = np.array(self.rows, dtype=np.float64).reshape(-1, 10)
@@ -131,12 +143,12 @@ class AirwalkJudge(Judge):
         self.commanded: list[Array] = []
         self.swing: list[tuple[bool, ...]] = []
 
-    def observe(self, period: int, hal: Hal) -> None:
+    def observe(self, period: int, hal: Hal | PlantTruth) -> None:
         super().observe(period, hal)
         last = self.scenario.controller.last
         if last is None or not last.plan.phase.startswith("air"):
             return
-        self.actual.append(self.kin.foot_positions(np.asarray(hal.q)))  # type: ignore[attr-defined]
+        self.actual.append(self.kin.foot_positions(np.asarray(hal.q)))  # type: ignore[union-attr]
         self.commanded.append(np.asarray(last.plan.feet, dtype=np.float64).copy())
         self.swing.append(tuple(not s for s in last.plan.stance))
 

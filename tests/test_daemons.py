@@ -372,6 +372,20 @@ def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
     assert s["plant"]["served_tick"] == llc["ticks"] - 1  # the LLC's last tick was served
 
 
+def test_sim_at_realtime_speed_judges_a_posture_scenario_on_the_plants_truth() -> None:
+    """The HLC reads the plant process's truth (`--judge`) as lockstep's judge reads the sim
+    HAL's: the scenario's figures in the summary, the body where the plant says it is."""
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "3", "--json",
+                           "--scenario", "stand"],
+                          capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert done.returncode == 0, done.stderr
+    s = json.loads(done.stdout.strip().splitlines()[-1])
+    figures = s["figures"]
+    assert {"height_end_m", "height_spread_last_2s_mm", "reached"} <= set(figures)
+    # the judge's last row is the plant's body at about the end of the run
+    assert figures["height_end_m"] == pytest.approx(s["plant"]["body_pose_end"]["z"], abs=0.02)
+
+
 def test_sim_reports_a_failed_daemons_last_stderr_line() -> None:
     from tools.sim_cmd import DaemonFailed, _report
 

@@ -10,6 +10,7 @@ again (`HlcDaemon.estop_on_signals`). Exit status as `robot3 llc`.
 from __future__ import annotations
 
 import argparse
+import json
 import secrets
 import sys
 import time
@@ -18,7 +19,10 @@ from typing import Any
 from config.dutyfile import DutyFileError, read_duty_file
 from config.schema import Robot3Config
 from deploy.sdnotify import LivenessPinger, SystemdNotifier
+from hal.errors import HalError
+from hal.plant_shm import PlantMemory, TruthView, plant_shape
 from hlc.daemon import HlcDaemon
+from hlc.figures import Judge, judge_for
 from hlc.posture_scenarios import POSTURE_SCENARIOS, PostureScenario, build_posture_scenario
 from hlc.scenarios import SCENARIOS, OpenLoopScenario, Scenario, ValveSweepScenario
 from protocol.transport import open_port
@@ -41,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     add_log_root_arguments(parser)
     add_live_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    parser.add_argument("--judge", metavar="PATH", default=None,
+                        help="judge the posture scenario on the truth of the plant process whose shared "
+                             "file is PATH (`robot3 sim` does): its figures in the summary and the log")
     parser.add_argument("--status", action="store_true",
                         help="a status line (STATUS_PREFIX ...) on stderr four times a second: what the "
                              "robot is doing (posture scenarios); `robot3 sim` shows it")
@@ -85,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
             recorder = HlcRecorder(sink, now, cfg.llc.tick_hz)
             recorder.event(now, "info", f"hlc started: scenario {scenario.name}, port {transport.name}")
         daemon = HlcDaemon(cfg, transport, scenario, session_id=secrets.randbits(32), recorder=recorder)
+        judge, truth = _judge(args.judge, scenario, cfg)
         with_status = args.status and isinstance(scenario, PostureScenario)
         status_every = max(1, cfg.llc.pwm_hz // 4) if with_status else 0
         pinger = LivenessPinger(notifier, lambda: daemon.periods)  # liveness = periods stepped
@@ -93,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
             if period == 0:
                 notifier.ready(f"scenario {scenario.name}, link {transport.name}")
             pinger.poll()
+            if judge is not None and truth is not None:
+                judge.observe(period, truth)
             if status_every and isinstance(scenario, PostureScenario):
                 _status(scenario, period, status_every)
 
@@ -102,11 +112,18 @@ def run(args: argparse.Namespace) -> int:
             notifier.stopping("stopping")
             daemon.request_stop()
 
+        figures: dict[str, Any] | None = None
         try:
             with stop_on_signals(stop), daemon.estop_on_signals():
                 summary = daemon.run(duration)
+            if judge is not None:
+                summary["figures"] = figures = judge.figures()
         finally:
+            if truth is not None:
+                truth.memory.close()
             if recorder is not None:
+                if figures is not None:
+                    recorder.event(time.time_ns(), "info", "figures: " + json.dumps(figures, sort_keys=True))
                 recorder.event(time.time_ns(), "info", f"hlc stopped after {daemon.periods} periods")
                 recorder.sink.close()
     finally:
@@ -121,6 +138,19 @@ def run(args: argparse.Namespace) -> int:
 
 
 STATUS_PREFIX = "status: "
+
+
+def _judge(path: str | None, scenario: Scenario, cfg: Robot3Config) -> tuple[Judge | None, TruthView | None]:
+    """The scenario's judge on the plant process's truth (`--judge PATH`), or nothing."""
+    if path is None:
+        return None, None
+    if not isinstance(scenario, PostureScenario):
+        raise UsageError(f"--judge: scenario {scenario.name} has no figures (a posture scenario has)")
+    try:
+        memory = PlantMemory.attach(path, plant_shape(cfg))
+    except HalError as exc:
+        raise UsageError(f"--judge {path}: {exc}") from None
+    return judge_for(scenario), TruthView(memory)
 
 
 def _status(scenario: PostureScenario, period: int, every: int) -> None:

@@ -3,7 +3,8 @@
 Creates the shared file (`hal.plant.path`), says `robot3 plant: serving at PATH` on stderr once
 an LLC may open it, and serves one LLC run (`sim_backend.plant_server`): it ends when that LLC
 closes its HAL, on SIGINT/SIGTERM, or after `--duration` (a backstop). With `--log DIR` it writes
-the plant's truth, `DIR/sim.mcap`, on the LLC's clock (the tick-0 time the LLC publishes).
+the plant's truth, `DIR/sim.mcap`, on the LLC's clock (the tick-0 time the LLC publishes), and
+with `--live` serves it to the Foxglove app (`robot3 sim --live` puts it on the live port + 2).
 Exit status: 0 done, 2 bad usage or config, 1 the plant failed (the message says why).
 """
 
@@ -18,7 +19,7 @@ from typing import Any
 from hal.plant_shm import W_TIME0_NS
 from sim_backend.plant_server import PlantServer, PlantServerError
 from timeline.lockstep import plant_summary
-from tools.common import config_from, log_dir_from, report
+from tools.common import add_live_arguments, config_from, log_dir_from, report
 from tools.errors import UsageError
 
 
@@ -26,19 +27,21 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--log", metavar="PATH", default=None, help="run directory for sim.mcap")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="end after S seconds even if the LLC has not closed (a backstop)")
+    add_live_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
 class TruthLog:
     """The plant's truth rows into `sim.mcap`, once the LLC has said when its tick 0 was."""
 
-    def __init__(self, server: PlantServer, directory: Any) -> None:
+    def __init__(self, server: PlantServer, directory: Any, live_port: int | None) -> None:
         from mcaplog.recorders import SimRecorder, make_sink
 
         cfg, hal = server.cfg, server.hal
         self.server = server
         self.clock = {"source": "realtime", "time0_ns": "0", "tick_hz": str(cfg.llc.tick_hz)}
-        self.sink = make_sink(directory, "sim", cfg, self.clock, attachments=hal.attachments())
+        self.sink = make_sink(directory, "sim", cfg, self.clock, attachments=hal.attachments(),
+                              live_port=live_port)
         ring = hal.truth_recorder
         self.recorder = SimRecorder(self.sink, cfg.llc.tick_hz, 0, ring.columns)
         self.ring = ring
@@ -83,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     wall0 = time.monotonic()
     try:
         server.open()
-        log = TruthLog(server, log_dir) if log_dir is not None else None
+        live = args.live_port if args.live else None
+        log = TruthLog(server, log_dir, live) if log_dir is not None or live is not None else None
         print(f"robot3 plant: serving at {server.memory.path}", file=sys.stderr, flush=True)
         deadline = None if args.duration is None else wall0 + args.duration
         ended = server.run(lambda: stop, None if log is None else log.drain, deadline)

@@ -35,7 +35,7 @@ from typing import Any
 
 from config import Robot3Config
 from hlc.figures import Judge, judge_for
-from hlc.posture_scenarios import PostureScenario, scenario_overrides
+from hlc.posture_scenarios import POSTURE_SCENARIOS, PostureScenario, scenario_overrides
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
 from timeline.lockstep import run_lockstep
@@ -228,13 +228,18 @@ def print_summary(s: dict[str, object]) -> None:
         where = ", ".join(f"{k} {v}" for k, v in {**ik["misses_by_leg"], **ik["misses_by_phase"]}.items())
         lines.append(f"  IK: {ik['runtime']}, {ik['misses']} foot targets missed"
                      + (f" ({where})" if where else ""))
-    figures = s.get("figures")
-    if isinstance(figures, dict):
-        reached = figures.get("reached")
-        verdict = "not judged" if reached is None else "target reached" if reached else "target NOT reached"
-        lines.append(f"  scenario figures ({verdict}):")
-        lines += [f"    {k}: {_short(v)}" for k, v in sorted(figures.items()) if k != "reached"]
+    lines += figures_lines(s.get("figures"))
     print("\n".join(lines))
+
+
+def figures_lines(figures: object) -> list[str]:
+    """A scenario's figures for a person (both speeds: judged on the plant's truth)."""
+    if not isinstance(figures, dict):
+        return []
+    reached = figures.get("reached")
+    verdict = "not judged" if reached is None else "target reached" if reached else "target NOT reached"
+    return [f"  scenario figures ({verdict}):",
+            *(f"    {k}: {_short(v)}" for k, v in sorted(figures.items()) if k != "reached")]
 
 
 def _loop_latency(s: dict[str, object]) -> str:
@@ -403,7 +408,8 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
     cli = [sys.executable, "-m", "tools.cli"]
     hlc_extra = ["--duty-file", os.path.abspath(args.duty_file)] if args.duty_file else []
     log_args = ["--log", str(log_dir)] if log_dir is not None else []
-    # two processes, two servers: the LLC's (/llc, /sim) on the port, the HLC's (/hlc) on the next
+    # three processes, three servers: the LLC's (/llc) on the port, the HLC's (/hlc) on the next,
+    # the plant's (/sim) on the one after
     llc_live = ["--live", "--live-port", str(args.live_port)] if args.live else []
     hlc_live = ["--live", "--live-port", str(args.live_port + 1)] if args.live else []
     daemons: dict[str, subprocess.Popen[str]] = {}
@@ -428,16 +434,20 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
         backstop = repr(duration + MARGIN_S)
         # what the scenario needs of the plant and of the HLC, before the user's --set, for both
         scenario_sets = [x for o in scenario_overrides(args.scenario) for x in ("--set", o)]
-        hlc = daemons["HLC"] = _spawn([*cli, "hlc", "--port", port_b, "--scenario", args.scenario,
-                                       *hlc_extra, *log_args, *hlc_live, "--duration", backstop, "--json",
-                                       "--status", *scenario_sets, *common])
-        hlc_err = StatusReader(hlc, show=sys.stderr.isatty() and not args.json)
-        llc_hal = ["--hal", cfg.llc.hal]
+        llc_hal, judge = ["--hal", cfg.llc.hal], []
         if cfg.llc.hal == "sim":  # the virtual robot in its own process, as hardware is
             shared = [*scenario_sets, *common, "--set", f"hal.plant.path={plant_path}"]
-            daemons["plant"] = _spawn([*cli, "plant", *log_args, "--duration", backstop, "--json", *shared])
+            plant_live = ["--live", "--live-port", str(args.live_port + 2)] if args.live else []
+            daemons["plant"] = _spawn([*cli, "plant", *log_args, *plant_live, "--duration", backstop,
+                                       "--json", *shared])
             _wait_serving(daemons["plant"])
             llc_hal = ["--hal", "plant", "--set", f"hal.plant.path={plant_path}"]
+            # a posture scenario is judged on the plant's truth, in the HLC as lockstep does
+            judge = ["--judge", plant_path] if args.scenario in POSTURE_SCENARIOS else []
+        hlc = daemons["HLC"] = _spawn([*cli, "hlc", "--port", port_b, "--scenario", args.scenario,
+                                       *hlc_extra, *log_args, *hlc_live, "--duration", backstop, "--json",
+                                       "--status", *judge, *scenario_sets, *common])
+        hlc_err = StatusReader(hlc, show=sys.stderr.isatty() and not args.json)
         _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
             llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, *llc_hal, *log_args,
@@ -484,6 +494,8 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
     if "plant" in reports:
         summary["processes"] = "llc + hlc + plant + relay"
         summary["plant"] = reports["plant"]
+    if "figures" in reports["HLC"]:
+        summary["figures"] = reports["HLC"]["figures"]
     report(summary, args.json, print_two_process_summary)
     return 0
 
@@ -564,5 +576,6 @@ def print_two_process_summary(s: dict[str, Any]) -> None:
     pose = s["llc"].get("body_pose_end") if isinstance(s.get("llc"), dict) else None
     if isinstance(pose, dict):
         print(f"  body at end: x {pose['x']:+.3f} y {pose['y']:+.3f} z {pose['z']:.3f} m, "
-              f"roll {math.degrees(pose['roll']):+.1f} pitch {math.degrees(pose['pitch']):+.1f} deg "
-              "(the scenario's figures are measured in lockstep runs: --speed max)")
+              f"roll {math.degrees(pose['roll']):+.1f} pitch {math.degrees(pose['pitch']):+.1f} deg")
+    for line in figures_lines(s.get("figures")):
+        print(line)
