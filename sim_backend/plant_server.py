@@ -35,7 +35,7 @@ from hal.plant_shm import (
     W_PLANT_TICK,
     W_SAMPLES_WRITTEN,
     PlantMemory,
-    PlantShape,
+    plant_shape,
 )
 from sim_backend.sim_hal import SimHal
 
@@ -74,9 +74,7 @@ class PlantServer:
 
     @classmethod
     def create(cls, cfg: Robot3Config, path: str | None = None) -> PlantServer:
-        pc = cfg.hal.plant
-        shape = PlantShape(cfg.llc.tick_hz, cfg.robot.valves, cfg.robot.adc.channels, pc.capacity)
-        return cls(cfg, PlantMemory.create(path or pc.path, shape))
+        return cls(cfg, PlantMemory.create(path or cfg.hal.plant.path, plant_shape(cfg)))
 
     def open(self) -> None:
         """The plant at rest at tick 0, its samples of tick 0 published, then serving."""
@@ -133,6 +131,7 @@ class PlantServer:
         for ch, value in enumerate(counts):
             w[base + ch] = value
         w[W_PLANT_TICK] = tick  # after the samples: they are of this tick
+        self.memory.write_truth(tick, self.hal.body_pose(), self.hal.q.tolist())
         w[W_SAMPLES_WRITTEN] += 1
         self._tick = tick
         self.counters.serves += 1

@@ -28,6 +28,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -397,12 +398,30 @@ def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM, wait_s: float 
 
 def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: float,
                       log_dir: Path | None = None) -> int:
-    """Relay, HLC and LLC as three processes; one summary of both daemons' reports.
+    """`robot3 sim` at real-time speed: `realtime_run`, its summary reported (exit 1 if a
+    daemon failed)."""
+    try:
+        summary = realtime_run(args, cfg, duration, log_dir)
+    except DaemonFailed as exc:
+        print(f"robot3 sim: {exc}", file=sys.stderr)
+        return 1
+    report(summary, args.json, print_two_process_summary)
+    return 0
 
-    The LLC's `--duration` is the run: the HLC starts first, the LLC once the HLC's port is
-    open, and the HLC is stopped (SIGTERM, a clean stop) when the LLC has ended, so every
-    sensor frame of the run has a listener. The HLC's own `--duration` is only a backstop.
-    """
+
+Watch = Callable[[dict[str, "subprocess.Popen[str]"]], None]
+
+
+def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
+                 log_dir: Path | None = None, watch: Watch | None = None) -> dict[str, Any]:
+    """Relay, plant (for the `sim` HAL), HLC and LLC as processes; one summary of their
+    reports. Raises DaemonFailed naming the process that failed.
+
+    The LLC's `--duration` is the run: the plant starts first, then the HLC, the LLC once the
+    HLC's port is open, and the HLC is stopped (SIGTERM, a clean stop) when the LLC has ended,
+    so every sensor frame of the run has a listener; the plant ends when the LLC has closed its
+    HAL. The others' own `--duration` is only a backstop. `watch(processes)`, if given, is
+    called every 20 ms while the LLC runs (`robot3 bench soak` reads their memory there)."""
     common = [*(["--config", args.config] if args.config else []),
               *(x for o in args.overrides for x in ("--set", o))]
     cli = [sys.executable, "-m", "tools.cli"]
@@ -455,6 +474,8 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
                                            *common])
             while llc.poll() is None and time.monotonic() < deadline:
                 hlc_err.poll(0.02)
+                if watch is not None:
+                    watch({**daemons, "relay": relay})
         if hlc.poll() is None:
             hlc.send_signal(signal.SIGTERM)  # the run is over: a clean stop, it still reports
         while hlc.poll() is None and time.monotonic() < deadline:
@@ -477,9 +498,6 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
             for key in ("body_pose_end", "truth_rows"):
                 if key in plant_report:
                     reports["LLC"][key] = plant_report[key]
-    except DaemonFailed as exc:
-        print(f"robot3 sim: {exc}", file=sys.stderr)
-        return 1
     finally:
         for proc in daemons.values():
             if proc.poll() is None:
@@ -496,8 +514,7 @@ def run_two_processes(args: argparse.Namespace, cfg: Robot3Config, duration: flo
         summary["plant"] = reports["plant"]
     if "figures" in reports["HLC"]:
         summary["figures"] = reports["HLC"]["figures"]
-    report(summary, args.json, print_two_process_summary)
-    return 0
+    return summary
 
 
 def combine(args: argparse.Namespace, cfg: Robot3Config, duration: float, llc: dict[str, Any],
