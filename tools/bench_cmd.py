@@ -25,6 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help="simulated seconds per repeat (bench sim: default 10; bench protocol "
                         "runs the posture loop for at least 10; bench logger: default 60)")
     parser.add_argument("--repeats", type=int, default=3, help="repeats; the median is reported")
+    parser.add_argument("--minutes", type=float, default=10.0,
+                        help="bench soak: minutes of walking on the wall clock (default 10)")
+    parser.add_argument("--baseline-seconds", type=float, default=30.0, metavar="S",
+                        help="bench soak: seconds of the bare-clock baseline run first (default 30)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -36,12 +40,15 @@ BENCHES: dict[str, Callable[[Robot3Config, argparse.Namespace], dict[str, Any]]]
     "hlc": lambda cfg, args: _bench_hlc(cfg, args),
     "gpiod": lambda cfg, args: _bench_gpiod(cfg, args),
     "faults": lambda cfg, args: _bench_faults(cfg, args),
+    "soak": lambda cfg, args: _bench_soak(cfg, args),
 }
+# minutes on the wall clock each: run by name only, never by `bench all`
+NOT_IN_ALL = frozenset({"soak"})
 
 
 def summary() -> str:
     """The command's one-line help (`robot3 --help`), from the table: a new bench appears in it."""
-    return f"benchmarks ({', '.join(BENCHES)}, all)"
+    return f"benchmarks ({', '.join(BENCHES)}, all but {', '.join(sorted(NOT_IN_ALL))})"
 
 
 def _bench_sim(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
@@ -51,6 +58,15 @@ def _bench_sim(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     # each scenario on the config `robot3 sim` gives it: the user's, with what the scenario needs
     return bench_sim(lambda name: config_from(args, list(scenario_overrides(name))),
                      args.seconds if args.seconds_given else 10.0, args.repeats)
+
+
+def _bench_soak(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
+    from tools.bench_soak import bench_soak
+
+    if not (0 < args.minutes <= 24 * 60 and 0 < args.baseline_seconds <= 3600):
+        raise UsageError(f"--minutes {args.minutes:g} must be > 0 and at most a day, --baseline-seconds "
+                         f"{args.baseline_seconds:g} > 0 and at most an hour")
+    return bench_soak(cfg, args.config, args.overrides, args.minutes, args.baseline_seconds)
 
 
 def _bench_faults(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
@@ -100,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from(args)
     if args.name in LATER:
         raise UsageError(f"bench {args.name} arrives with {LATER[args.name]}")
-    names = sorted(BENCHES) if args.name == "all" else [args.name]
+    names = sorted(set(BENCHES) - NOT_IN_ALL) if args.name == "all" else [args.name]
     figures: dict[str, Any] = {}
     for name in names:
         result = BENCHES[name](cfg, args)

@@ -16,6 +16,7 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Callable
 from types import FrameType
 from typing import Any
 
@@ -83,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
             wall = time.perf_counter() - wall
             baseline = None
             if args.baseline and not result.stopped_early:
-                baseline = bare_clock(RealTimeClock(tick_hz, cfg.realtime.spin_s), ticks, loop)
+                baseline = bare_clock(RealTimeClock(tick_hz, cfg.realtime.spin_s), ticks,
+                                      lambda: loop.stop_requested)
         finally:
             setup.restore()
     finally:
@@ -95,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     report = _report(args.hal, cfg.llc.pulse_scheme, result, clock, steps, wall, sched)
     report["null_side"] = completed
     if baseline is not None:
-        report["baseline"] = _lateness(baseline)
+        report["baseline"] = lateness(baseline)
     if args.json:
         emit_json(report)
     else:
@@ -116,20 +118,20 @@ def complete_with_null(hal: Hal, cfg: Robot3Config) -> tuple[Hal, str | None]:
     return hal, None
 
 
-def bare_clock(clock: RealTimeClock, ticks: int, loop: TickLoop) -> LatencyHistogram:
+def bare_clock(clock: RealTimeClock, ticks: int, should_stop: Callable[[], bool]) -> LatencyHistogram:
     """The same clock with nothing to do per tick: what the machine alone costs the loop
-    (host preemption, interrupts). Stops early, like the loop, on `loop.request_stop()`."""
+    (host preemption, interrupts). Stops early, as the loop does, once `should_stop()`."""
     hist = LatencyHistogram(clock.tick_ns)
     record, wait = hist.record, clock.wait
     clock.start()
     for tick in range(ticks):
         record(wait(tick))
-        if loop.stop_requested:
+        if should_stop():
             break
     return hist
 
 
-def _lateness(hist: LatencyHistogram) -> dict[str, Any]:
+def lateness(hist: LatencyHistogram) -> dict[str, Any]:
     s = hist.summary()
     return {
         "ticks": s.ticks,
@@ -145,7 +147,7 @@ def _report(hal_name: str, scheme: str, result: RunResult, clock: RealTimeClock,
             steps: list[StepResult], wall_s: float, sched: TickScheduler) -> dict[str, Any]:
     return {
         "tick_hz": clock.tick_hz,
-        **_lateness(result.histogram),
+        **lateness(result.histogram),
         "late_mean_us": round(result.histogram.mean_ns() * 1e-3, 3),
         "late_ticks": clock.late_ticks,
         "seconds": round(wall_s, 3),
