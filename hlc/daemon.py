@@ -30,7 +30,7 @@ import dataclasses
 import signal
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import FrameType
 from typing import TYPE_CHECKING, Any
@@ -40,6 +40,7 @@ from hlc.node import HlcNode
 from hlc.scenarios import Scenario
 from protocol import catalog as cat
 from protocol.codec import Frame
+from protocol.recent import RecentValues
 from protocol.session import LinkState, Transaction
 from protocol.tap import TappedReceiver, wire_header
 from protocol.transport import Transport
@@ -51,13 +52,6 @@ if TYPE_CHECKING:
     from mcaplog.recorders import HlcRecorder
 SAMPLES = 1 << 17  # per-frame figures kept (the newest ~27 minutes at 80 Hz): bounded memory
 READS_PER_WAKE = 16
-
-
-def percentile(values: Sequence[int], q: float) -> int | None:
-    if not values:
-        return None
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
 class SensorStats:
@@ -72,8 +66,8 @@ class SensorStats:
         self.first_tick: int | None = None
         self.last_tick: int | None = None
         self._last_arrival = 0
-        self.offsets_ns: deque[int] = deque(maxlen=SAMPLES)
-        self.jitter_ns: deque[int] = deque(maxlen=SAMPLES)  # |inter-arrival - period|
+        self.offsets_ns = RecentValues(SAMPLES)
+        self.jitter_ns = RecentValues(SAMPLES)  # |inter-arrival - period|
 
     def arrived(self, tick32: int, now_ns: int) -> None:
         last = self.last_tick
@@ -100,17 +94,17 @@ class SensorStats:
         def us(value: int | None) -> float | None:
             return None if value is None else round(value / 1000.0, 1)
 
-        jitter, offsets = list(self.jitter_ns), list(self.offsets_ns)
+        jitter, offsets = self.jitter_ns, self.offsets_ns
         return {
             "sensor_frames_received": self.received,
             "sensor_frames_expected": self.expected,
             "sensor_frames_out_of_order": self.out_of_order,
-            "jitter_p50_us": us(percentile(jitter, 0.5)),
-            "jitter_p99_us": us(percentile(jitter, 0.99)),
-            "jitter_max_us": us(max(jitter) if jitter else None),
+            "jitter_p50_us": us(jitter.percentile(0.5)),
+            "jitter_p99_us": us(jitter.percentile(0.99)),
+            "jitter_max_us": us(jitter.max()),
             "arrival_offset_ns": {
-                "min": min(offsets) if offsets else None, "p50": percentile(offsets, 0.5),
-                "p99": percentile(offsets, 0.99), "max": max(offsets) if offsets else None,
+                "min": offsets.min(), "p50": offsets.percentile(0.5),
+                "p99": offsets.percentile(0.99), "max": offsets.max(),
             },
         }
 
@@ -157,6 +151,7 @@ class HlcDaemon:
         # deque.append and popleft are atomic, so a request is never lost or half-seen
         self._estop_requests: deque[bool] = deque()
         self._faults_logged = 0
+        self._recoveries_logged = 0
 
     def request_stop(self) -> None:
         """End the loop at its next pass (from a signal handler or another thread); nothing
@@ -294,6 +289,10 @@ class HlcDaemon:
             if cleared:
                 rec.event(now, "info", f"LLC no longer reports: {fault_names(cleared)} (period {period})")
             self._faults_logged = faults
+        recoveries = getattr(self.scenario, "recoveries", ())
+        while self._recoveries_logged < len(recoveries):
+            rec.event(now, "warning", recoveries[self._recoveries_logged]["note"])
+            self._recoveries_logged += 1
         plan = getattr(self.scenario, "plan", None)
         rec.state(now, {
             "period": period, "scenario": self.scenario.name, "link_state": LinkState(state).name.lower(),
@@ -322,6 +321,8 @@ class HlcDaemon:
             "txn_pending": len(self.session.transactions),
             "estops": [{"engage": engage, "status": t.status} for engage, t in self.node.estops],
             "llc_faults_seen": fault_names(seen).split(", ") if (seen := self.node.llc_faults_seen) else [],
+            # each re-entry of the scenario after a lost session (`hlc.posture_scenarios`)
+            "recoveries": list(getattr(self.scenario, "recoveries", ())),
             "frames_in": c.frames_in,
             **self.sensors.summary(),
             "link": dataclasses.asdict(c),

@@ -18,8 +18,8 @@ them and writes them to the HLC's log (/hlc/events, "figures: {...}").
   angles, body frame) from the polyline of that leg's commanded foot set-points (target 5 mm),
   from the end of the first gait cycle (the legs catching up, the LLC's integrators winding up).
 - walk: forward travel (target >= 1.5 m in 60 s of walking; a shorter run is reported, not
-  judged), lowest height against half the standing height, largest |roll| and |pitch| (target
-  < 20 deg).
+  judged), the path walked (body x, y once a second) and the heading's change, lowest height
+  against half the standing height, largest |roll| and |pitch| (target < 20 deg).
 
 Two clocks: shoves happen in the plant's time (from its t = 0); the behaviours' windows (the
 rise, the push-ups, the start of walking) in the behaviour's, which starts at the first period
@@ -51,16 +51,39 @@ class PlantTruth(Protocol):
 
 RETURN_MM = 6.0
 WINDOW_S = 2.5  # after a shove: the return is looked for this long
+COLUMNS = 10  # t (behaviour), x, y, z, roll, pitch, yaw, cop_x, cop_y, t (plant)
+
+
+class TruthRows:
+    """The judge's rows in one float64 array, allocated and written through up front for the
+    periods the run is expected to last, so a long real-time run's memory stays flat (a list of
+    tuples grew the HLC by about 2 MB a minute); past that it doubles."""
+
+    def __init__(self, periods: int = 0) -> None:
+        self._a = np.full((max(periods, 256), COLUMNS), np.nan)  # full, not empty: pages touched now
+        self._n = 0
+
+    def append(self, row: tuple[float, ...]) -> None:
+        if self._n == len(self._a):
+            self._a = np.concatenate([self._a, np.full_like(self._a, np.nan)])
+        self._a[self._n] = row
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def array(self) -> Array:
+        """The rows so far (a view: the judges read it, a test may edit it)."""
+        return self._a[:self._n]
 
 
 class Judge:
     """Collects truth rows; subclasses compute the figures."""
 
-    def __init__(self, scenario: PostureScenario) -> None:
+    def __init__(self, scenario: PostureScenario, periods: int = 0) -> None:
         self.scenario = scenario
         self.dt = scenario.dt
-        # t (behaviour), x, y, z, roll, pitch, yaw, cop_x, cop_y, t (plant)
-        self.rows: list[tuple[float, ...]] = []
+        self.rows = TruthRows(periods)  # `periods`: how long the run is expected to last
 
     def observe(self, period: int, hal: Hal | PlantTruth) -> None:
         x, y, z, roll, pitch, yaw = hal.body_pose()  # type: ignore[union-attr]
@@ -73,7 +96,7 @@ class Judge:
         self.rows.append((t, x, y, z, roll, pitch, yaw, cop[0], cop[1], tp))
 
     def array(self) -> Array:
-        a = np.array(self.rows, dtype=np.float64).reshape(-1, 10)
+        a = self.rows.array()
         return a[np.isfinite(a[:, 0])]  # from the HLC's first command on
 
     def figures(self) -> dict[str, Any]:
@@ -136,8 +159,8 @@ class PayloadJudge(Judge):
 
 
 class AirwalkJudge(Judge):
-    def __init__(self, scenario: PostureScenario) -> None:
-        super().__init__(scenario)
+    def __init__(self, scenario: PostureScenario, periods: int = 0) -> None:
+        super().__init__(scenario, periods)
         self.kin = LegKinematics(scenario.cfg.robot)
         self.actual: list[Array] = []
         self.commanded: list[Array] = []
@@ -189,8 +212,19 @@ class WalkJudge(Judge):
         pitch = math.degrees(float(np.max(np.abs(walking[:, 5])))) if len(walking) else math.nan
         fell = not (low > 0.5 * h0 and roll < 20.0 and pitch < 20.0)
         seconds = float(walking[-1, 0] - walking[0, 0]) if len(walking) else 0.0
+        # the path walked, not only the forward travel: an unheld heading walks a circle (a
+        # 10-minute walk ends behind where it started); sampled once a second, so the body's
+        # sway within a step is not counted as distance
+        every = max(1, round(1.0 / self.dt))
+        track = walking[::every, 1:3] if len(walking) else np.zeros((0, 2))
+        if len(walking) and (len(walking) - 1) % every:
+            track = np.vstack([track, walking[-1:, 1:3]])
+        path = float(np.sum(np.hypot(*np.diff(track, axis=0).T))) if len(track) > 1 else 0.0
+        yaw = np.unwrap(walking[:, 6]) if len(walking) else walking[:, 6]  # turns of more than 180 deg
+        heading = math.degrees(float(yaw[-1] - yaw[0])) if len(walking) else math.nan
         out: dict[str, Any] = {
             "walking_s": seconds, "travel_m": travel, "speed_m_s": travel / seconds if seconds else 0.0,
+            "path_m": path, "heading_change_deg": heading,
             "standing_height_m": h0, "lowest_height_m": low, "max_abs_roll_deg": roll,
             "max_abs_pitch_deg": pitch, "fell": fell, "target_travel_m": 1.5}
         if fell or seconds >= 59.0:
@@ -205,5 +239,6 @@ JUDGES = {"stand": Judge, "shove": ShoveJudge, "payload": PayloadJudge, "airwalk
           "walk": WalkJudge}
 
 
-def judge_for(scenario: PostureScenario) -> Judge:
-    return JUDGES[scenario.name](scenario)
+def judge_for(scenario: PostureScenario, periods: int = 0) -> Judge:
+    """The scenario's judge, its rows allocated for `periods` (more only if the run goes on)."""
+    return JUDGES[scenario.name](scenario, periods)

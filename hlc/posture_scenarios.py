@@ -8,11 +8,14 @@ coactivation per joint, then the scenario's own parameter sets (the airwalk's se
 tracking, `[hlc.airwalk]`). ENABLE goes before the parameter sets: 24 of them take about 0.7 s
 of transaction round trips at 115200 bps, and the robot would hang limp meanwhile.
 
-A new session (a link lost and found again, an e-stop released) starts the scenario over: the
-LLC vented every valve meanwhile, so the robot has sagged or fallen, and a behaviour picking up
-where it was (a stand target already at full height, a gait stepping the whole gap at once)
-would jump. The controller and the behaviour are built afresh, with time from the first period
-after the session began.
+A new session (after a watchdog trip, an overrun trip or a link loss: each ends the LLC's
+session and vents every valve) re-enters the scenario from the robot's measured state: the
+robot has sagged or fallen meanwhile, and a behaviour picking up where it was (a stand target
+already at full height, a gait stepping the whole gap at once) would jump. The controller and
+the behaviour are built afresh, with time from the first period after the session began, so
+every scenario starts by rising from the height it measures (lying: it stands up first; the
+walk then stands before it steps). Each re-entry is a row of `recoveries` (the session, the
+period, the measured height and tilt), which the HLC daemon logs as an event and reports.
 
 `scenario_overrides(name)` is what the scenario needs of the config: of the simulated plant
 (shoves, a payload, the body suspended: on hardware the world's business) and of the HLC (the
@@ -74,6 +77,8 @@ class PostureScenario:
         self.joints = len(cfg.robot.joints)
         self.dt = 1.0 / cfg.llc.pwm_hz
         self.sessions = 0
+        self.recoveries: list[dict[str, Any]] = []  # one per re-entry, from its first estimate
+        self._recovering = False
         self._session: HlcSession | None = None
         self._setup: list[Any] = []
         self._restart()
@@ -88,6 +93,7 @@ class PostureScenario:
         self.sessions += 1
         if self.sessions > 1:
             self._restart()
+            self._recovering = True
         g = self.gains
         setup: list[Any] = [
             cat.Gains(txn=0, joint=cat.JOINT_ALL, stiffness=g.stiffness_n_m_rad, damping=g.damping_n_m_s,
@@ -123,7 +129,23 @@ class PostureScenario:
         if sensor is None:
             return self._last  # latest-value state: the last commands again
         self._last = list(self.controller.step(sensor.counts, self.time_s(period), self.dt))
+        if self._recovering and self.controller.last is not None:
+            self._recovering = False
+            self.recoveries.append(self._recovery(period))
         return self._last
+
+    def _recovery(self, period: int) -> dict[str, Any]:
+        """The re-entry's row: what the first estimate of the new session measured."""
+        last = self.controller.last
+        assert last is not None
+        e, standing = last.estimate, self.cfg.hlc.stand.height_m
+        lying = not (math.isfinite(e.height) and e.height > 0.5 * standing)
+        return {"session": self.sessions, "period": period, "height_m": round(float(e.height), 4),
+                "roll_deg": round(math.degrees(e.roll), 2), "pitch_deg": round(math.degrees(e.pitch), 2),
+                "lying": lying, "phase": last.plan.phase,
+                "note": (f"scenario {self.name} re-entered from the measured state (session "
+                         f"{self.sessions}): body {e.height:.3f} m high"
+                         + (", lying: standing up first" if lying else ", rising to the stand first"))}
 
     def status(self) -> str:
         """One line for a person: phase, estimated height and pose, stance legs."""

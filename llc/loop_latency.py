@@ -9,8 +9,9 @@ counted beside it. Bounded memory: the newest `SAMPLES` samples make the percent
 
 from __future__ import annotations
 
-from collections import deque
 from typing import Any
+
+from protocol.recent import RecentValues
 
 SAMPLES = 1 << 16  # the newest ~14 minutes at 80 Hz
 
@@ -20,7 +21,7 @@ class LoopLatency:
         self.tick_hz = tick_hz
         self.n = ticks_per_period
         self.sensor_slot = sensor_slot
-        self.samples: deque[int] = deque(maxlen=SAMPLES)  # in ticks
+        self.samples = RecentValues(SAMPLES)  # in ticks
         self.ages: dict[int, int] = {}  # age in periods -> commands taken at that age
         self.last_ticks: int | None = None
         self.last_age: int | None = None
@@ -39,16 +40,13 @@ class LoopLatency:
         return None if ticks is None else round(ticks * 1000.0 / self.tick_hz, 3)
 
     def percentile_ms(self, q: float) -> float | None:
-        if not self.samples:
-            return None
-        ordered = sorted(self.samples)
-        return self.ms(ordered[min(len(ordered) - 1, int(q * len(ordered)))])
+        return self.ms(self.samples.percentile(q))
 
     def summary(self) -> dict[str, Any]:
         return {
             "loop_latency_p50_ms": self.percentile_ms(0.5),
             "loop_latency_p99_ms": self.percentile_ms(0.99),
-            "loop_latency_max_ms": self.ms(max(self.samples)) if self.samples else None,
+            "loop_latency_max_ms": self.ms(self.samples.max()),
             "loop_latency_samples": len(self.samples),
             "command_ages": {str(age): count for age, count in sorted(self.ages.items())},
         }

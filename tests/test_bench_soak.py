@@ -84,5 +84,6 @@ def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory() 
     assert s["rss"]["growth_mb_max"] is not None
     # the walk judged on the plant's truth; the log written (and removed with its folder)
     assert isinstance(s["fell"], bool) and isinstance(s["travel_m"], float)
+    assert s["path_m"] >= abs(s["travel_m"]) - 0.01 and isinstance(s["heading_change_deg"], float)
     assert s["log_mb"] > 0 and s["valves_safe_at_end"] is True
     assert s["machine"]["cpus"] >= 1

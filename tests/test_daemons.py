@@ -155,7 +155,7 @@ def test_hlc_sensor_stats_count_gaps_and_jitter() -> None:
     for k, tick in enumerate((0, 100, 200, 400, 500)):  # frame 300 lost
         stats.arrived(tick, 1_000_000_000 + tick * 125_000 + (2_000 if k == 2 else 0))
     assert stats.received == 5 and stats.expected == 6
-    assert max(stats.jitter_ns) == 2_000 and len(stats.jitter_ns) == 3
+    assert stats.jitter_ns.max() == 2_000 and len(stats.jitter_ns) == 3
     stats.arrived(100, 0)
     assert stats.out_of_order == 1
     assert period == stats.period_ns

@@ -237,7 +237,8 @@ def test_shove_judge_measures_the_return_and_the_cop() -> None:
     assert len(f["shoves"]) == 1 and f["shoves"][0]["cop_toward_shove"]
     assert f["shoves"][0]["cop_y_change_m"] == pytest.approx(0.05 * math.copysign(1.0, fy))
     assert 0.0 < f["return_s_max"] < 0.5 and f["reached"]
-    judge.rows = [(*r[:8], -0.01 - (r[8] + 0.01), r[9]) for r in judge.rows]  # the COP moves away
+    cop_y = judge.rows.array()[:, 8]
+    cop_y[:] = -0.01 - (cop_y + 0.01)  # the COP moves away
     assert not judge.figures()["reached"]
 
 

@@ -134,3 +134,17 @@ def test_bench_protocol_prints_the_contract_keys(capsys: pytest.CaptureFixture[s
     sensor_wire_ms = 74 * 10 / 115200 * 1e3
     assert sensor_wire_ms <= report["latency_p50_ms"] <= report["latency_p99_ms"]
     assert report["fuzz_untouched_frames_lost"] <= report["fuzz_corruptions"]
+
+
+def test_recent_values_keeps_the_newest_and_draws_its_figures_from_them() -> None:
+    from protocol.recent import RecentValues
+
+    ring = RecentValues(4)
+    assert len(ring) == 0 and ring.percentile(0.5) is None and ring.max() is None
+    for v in (5, 1, 9, 3, 7, 2):  # the first two are pushed out
+        ring.append(v)
+    assert len(ring) == 4 and sorted(ring.values().tolist()) == [2, 3, 7, 9]
+    assert ring.min() == 2 and ring.max() == 9
+    assert ring.percentile(0.0) == 2 and ring.percentile(0.5) == 7 and ring.percentile(1.0) == 9
+    with pytest.raises(ValueError, match="capacity"):
+        RecentValues(0)

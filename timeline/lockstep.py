@@ -62,7 +62,8 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
                  live_port: int | None = None,
                  observe: Callable[[int, Hal], None] | None = None,
                  closing_note: Callable[[], str] | None = None,
-                 byte_error_rate: float = 0.0) -> LockstepResult:
+                 byte_error_rate: float = 0.0,
+                 line_cuts: tuple[tuple[float, float], ...] = ()) -> LockstepResult:
     """Run `duration_s` of simulated time. `consume` gets every frame record (the tally);
     `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run at a
     period boundary (Ctrl-C). With `log_dir`, the run directory gets llc.mcap, hlc.mcap and
@@ -73,14 +74,17 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     `observe(period, hal)` runs after each period's HLC step (a scenario's judge reads the
     plant's truth there); `closing_note()`, with a log, is written to /hlc/events at the end.
     `byte_error_rate`: each byte on either line is corrupted with this probability (bit errors
-    at the equivalent per-bit rate, seeded: the same run every time)."""
+    at the equivalent per-bit rate, seeded: the same run every time). `line_cuts`: (start, end)
+    windows of simulated seconds in which both lines are dead (a pulled cable: the watchdog
+    trips, the HLC loses the session and must recover when the line is back)."""
     if not 0.0 <= byte_error_rate < 1.0:
         raise ValueError(f"byte_error_rate must be 0..<1, got {byte_error_rate}")
     ber = 1.0 - (1.0 - byte_error_rate) ** (1.0 / 8.0)  # 8 data bits a byte
     vt = VirtualTime()
     time0 = time.time_ns()
-    up = EmulatedLine(LineConfig(baud=cfg.link.baud, bit_error_rate=ber, seed=1), label="uplink")
-    down = EmulatedLine(LineConfig(baud=cfg.link.baud, bit_error_rate=ber, seed=2), label="downlink")
+    cuts = tuple((round(a * 1e9), round(b * 1e9)) for a, b in line_cuts)
+    up = EmulatedLine(LineConfig(cfg.link.baud, bit_error_rate=ber, seed=1, cuts=cuts), label="uplink")
+    down = EmulatedLine(LineConfig(cfg.link.baud, bit_error_rate=ber, seed=2, cuts=cuts), label="downlink")
     llc_end, hlc_end = LineEnd("llc", up, down, vt), LineEnd("hlc", down, up, vt)
 
     clock = VirtualClock(cfg.llc.tick_hz)
@@ -195,6 +199,7 @@ def summary(result: LockstepResult) -> dict[str, Any]:
         "hlc_handshakes": hlc.session.counters.handshakes,
         "watchdog_trips": llc.session.counters.link_lost,
         "hlc_link_lost": hlc.session.counters.link_lost,
+        "recoveries": list(getattr(hlc.scenario, "recoveries", ())),  # the scenario re-entered
         "duty_updates": llc.node.duty_updates,
         "stale_commands": llc.session.counters.stale_commands,
         "arrivals_taken": llc.node.arrivals_taken,

@@ -146,7 +146,7 @@ def run_posture_loop(cfg: Robot3Config, seconds: float, bit_error_rate: float = 
         hal.close()
     # arrival minus first tick, as the HLC records it, less the sampling slot
     sampled = core.sensor_slot * tick_ns
-    wire = [offset - sampled for offset in hlc.sensors.offsets_ns]
+    wire = [int(offset) - sampled for offset in hlc.sensors.offsets_ns.values()]
     line_bits = LineConfig(baud=cfg.link.baud).bits_per_byte
     capacity = periods * n * tick_ns * cfg.link.baud // (line_bits * 1_000_000_000)
     return PostureLoopResult(

@@ -147,9 +147,12 @@ def soak_figures(run: dict[str, Any], base: dict[str, Any], rss: dict[str, Any],
         "watchdog_trips_before_end": run["watchdog_trips_before_end"],
         "overrun_trips": llc["overrun_trips"],
         "hlc_link_lost_before_end": run["hlc_link_lost_before_end"],
+        "recoveries": len(run.get("recoveries", [])),  # the walk re-entered after a lost session
         "valves_safe_at_end": run["valves_safe_at_end"],
         "fell": figures.get("fell"),  # from the plant's truth: lowest height under half standing
-        "travel_m": figures.get("travel_m"),
+        "travel_m": figures.get("travel_m"),  # forward, along x: a circling walk ends behind
+        "path_m": figures.get("path_m"),  # the distance walked, along the body's path
+        "heading_change_deg": figures.get("heading_change_deg"),
         "figures": figures,
         "ticks": run["ticks"],
         "overruns": run["overruns"],

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import secrets
 import sys
 import time
@@ -92,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
             recorder = HlcRecorder(sink, now, cfg.llc.tick_hz)
             recorder.event(now, "info", f"hlc started: scenario {scenario.name}, port {transport.name}")
         daemon = HlcDaemon(cfg, transport, scenario, session_id=secrets.randbits(32), recorder=recorder)
-        judge, truth = _judge(args.judge, scenario, cfg)
+        judge, truth = _judge(args.judge, scenario, cfg, duration)
         with_status = args.status and isinstance(scenario, PostureScenario)
         status_every = max(1, cfg.llc.pwm_hz // 4) if with_status else 0
         pinger = LivenessPinger(notifier, lambda: daemon.periods)  # liveness = periods stepped
@@ -140,8 +141,10 @@ def run(args: argparse.Namespace) -> int:
 STATUS_PREFIX = "status: "
 
 
-def _judge(path: str | None, scenario: Scenario, cfg: Robot3Config) -> tuple[Judge | None, TruthView | None]:
-    """The scenario's judge on the plant process's truth (`--judge PATH`), or nothing."""
+def _judge(path: str | None, scenario: Scenario, cfg: Robot3Config,
+           duration: float | None) -> tuple[Judge | None, TruthView | None]:
+    """The scenario's judge on the plant process's truth (`--judge PATH`), or nothing; its rows
+    allocated for the whole `--duration` up front (flat memory on the wall clock)."""
     if path is None:
         return None, None
     if not isinstance(scenario, PostureScenario):
@@ -150,7 +153,8 @@ def _judge(path: str | None, scenario: Scenario, cfg: Robot3Config) -> tuple[Jud
         memory = PlantMemory.attach(path, plant_shape(cfg))
     except HalError as exc:
         raise UsageError(f"--judge {path}: {exc}") from None
-    return judge_for(scenario), TruthView(memory)
+    periods = 0 if duration is None else math.ceil(duration * cfg.llc.pwm_hz) + 1
+    return judge_for(scenario, periods), TruthView(memory)
 
 
 def _status(scenario: PostureScenario, period: int, every: int) -> None:

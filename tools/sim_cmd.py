@@ -152,7 +152,8 @@ def run_in_lockstep(args: argparse.Namespace, cfg: Robot3Config, scenario: Scena
             sys.stderr.write(f"\r  sim {periods / cfg.llc.pwm_hz:7.2f} s  {status_line(scenario, tally)}  ")
             sys.stderr.flush()
 
-    judge = judge_for(scenario) if isinstance(scenario, PostureScenario) and cfg.llc.hal == "sim" else None
+    judge = (judge_for(scenario, math.ceil(duration * cfg.llc.pwm_hz) + 1)
+             if isinstance(scenario, PostureScenario) and cfg.llc.hal == "sim" else None)
     previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         result = run_lockstep(cfg, scenario, duration, consume=tally, pace=pace,
@@ -229,8 +230,16 @@ def print_summary(s: dict[str, object]) -> None:
         where = ", ".join(f"{k} {v}" for k, v in {**ik["misses_by_leg"], **ik["misses_by_phase"]}.items())
         lines.append(f"  IK: {ik['runtime']}, {ik['misses']} foot targets missed"
                      + (f" ({where})" if where else ""))
+    lines += recovery_lines(s.get("recoveries"))
     lines += figures_lines(s.get("figures"))
     print("\n".join(lines))
+
+
+def recovery_lines(recoveries: object) -> list[str]:
+    """Each re-entry of the scenario after a lost session, as the HLC noted it."""
+    if not isinstance(recoveries, list):
+        return []
+    return [f"  recovery: {row['note']}" for row in recoveries if isinstance(row, dict)]
 
 
 def figures_lines(figures: object) -> list[str]:
@@ -564,6 +573,7 @@ def combine(args: argparse.Namespace, cfg: Robot3Config, duration: float, llc: d
         "hlc_link_lost_before_end": lost_before_end,
         "txn_ok": hlc["txn_ok"],
         "txn_failed": hlc["txn_failed"],
+        "recoveries": hlc.get("recoveries", []),
         "valves_safe_at_end": llc["valves_safe_at_end"],
         "llc": llc,
         "hlc": hlc,
@@ -594,5 +604,5 @@ def print_two_process_summary(s: dict[str, Any]) -> None:
     if isinstance(pose, dict):
         print(f"  body at end: x {pose['x']:+.3f} y {pose['y']:+.3f} z {pose['z']:.3f} m, "
               f"roll {math.degrees(pose['roll']):+.1f} pitch {math.degrees(pose['pitch']):+.1f} deg")
-    for line in figures_lines(s.get("figures")):
+    for line in [*recovery_lines(s.get("recoveries")), *figures_lines(s.get("figures"))]:
         print(line)
