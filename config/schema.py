@@ -256,6 +256,9 @@ class LlcConfig:
     # the LLC goes safe (and takes no session) while more than this fraction of the last
     # second's ticks started over a tick late: stale duties are not driven; 0 = never
     overrun_limit: float = 0.5
+    # a tick this many tick periods late or more skips to the current slot, as a masked
+    # interrupt fires once when unmasked (llc/runner.py); 0 = run every tick, back to back
+    late_skip_ticks: int = 1
     slots: SlotConfig = field(default_factory=SlotConfig)
 
     def __post_init__(self) -> None:
@@ -263,6 +266,8 @@ class LlcConfig:
         _require(math.isfinite(self.overrun_limit) and 0.0 <= self.overrun_limit <= 1.0,
                  f"overrun_limit must be 0..1 (a fraction of the ticks), got {self.overrun_limit}")
         _require(50 <= self.pwm_hz <= 100, f"pwm_hz must be 50..100 (valve limits), got {self.pwm_hz}")
+        _require(0 <= self.late_skip_ticks <= self.tick_hz,
+                 f"late_skip_ticks must be 0..tick_hz (0 never skips), got {self.late_skip_ticks}")
         _require(
             self.tick_hz % self.pwm_hz == 0,
             f"tick_hz {self.tick_hz} is not a multiple of pwm_hz {self.pwm_hz}",

@@ -64,3 +64,18 @@ class VirtualTime:
 
     def __call__(self) -> int:
         return self.now_ns
+
+
+class StallingVirtualClock(VirtualClock):
+    """Simulated time with stalls: tick `t` of `stalls`
+    ({first tick: ticks skipped}) starts that many tick periods late, so the loop skips them
+    (`llc.runner`'s skip policy): a replay repeats a run's recorded stalls, a test injects some."""
+
+    def __init__(self, tick_hz: int, epoch_ns: int | None, stalls: dict[int, int]) -> None:
+        super().__init__(tick_hz, epoch_ns)
+        self.stalls = dict(stalls)
+
+    def wait(self, tick: int) -> int:
+        late = super().wait(tick)
+        skipped = self.stalls.get(tick)
+        return late if skipped is None else skipped * self.tick_ns

@@ -38,5 +38,6 @@ class LlcCore:
         sampling = [slot for slot in range(scheduler.n) if scheduler.channels(slot)]
         # the hook runs after the frame's last sample; a table that samples nothing sends at slot 0
         tap = SensorTap(scheduler.raw, max(sampling) if sampling else 0)
-        loop = TickLoop(scheduler, hal, clock, on_slot=(tap.slot, tap))
+        loop = TickLoop(scheduler, hal, clock, on_slot=(tap.slot, tap),
+                        late_skip_ticks=cfg.llc.late_skip_ticks)
         return cls(law, scheduler, tap, loop)

@@ -562,6 +562,8 @@ class LlcDaemon:
             "ticks": self.ticks,
             "frames": self.scheduler.counters.frames,
             "overruns": hist.overruns,
+            "skipped_ticks": self.loop.skips.skipped_ticks,  # in stalls (`llc.runner`'s skip policy)
+            "skip_events": self.loop.skips.written,
             "late_max_us": round(hist.max_ns / 1000.0, 1),
             "late_p99_us": round(hist.percentile_ns(0.99) / 1000.0, 1),
             "sensor_slot": self.sensor_slot,

@@ -37,6 +37,7 @@ from llc.loop_latency import LoopLatency
 from llc.runner import TickLoop
 from llc.supervisor import OverrunGuard
 from llc.tap import SensorTap
+from mcaplog.skips import skip_event
 from protocol import catalog as cat
 from protocol.codec import Frame
 from protocol.freshness import SENSOR_DEPENDENT
@@ -92,8 +93,10 @@ class LlcNode:
         # HELLO's identity from the same config on both sides (Identity.from_config)
         self.session = LlcSession(cfg.link, Identity.from_config(cfg, session_id), self.commands,
                                   on_session=self.commands.reset)
+        # late ticks: those run late and those skipped in a stall (`llc.runner`'s skip policy)
         self.guard = OverrunGuard(cfg.llc.overrun_limit, cfg.llc.pwm_hz, self.n,
-                                  lambda: self.loop.histogram.overruns, events)
+                                  lambda: self.loop.histogram.overruns + self.loop.skips.skipped_ticks,
+                                  events)
         self.latency = LoopLatency(cfg.llc.tick_hz, self.n, tap.slot)
         self.positional = isinstance(law, CommandedLaw)
         self.periods_stepped = 0
@@ -111,6 +114,7 @@ class LlcNode:
         self._background_since_boundary = False  # the background step ran at an arrival
         self._published: tuple[object, ...] | None = None
         self._last_overruns = 0
+        self._skips_logged = 0  # rows of the loop's SkipLog logged as events
         self._last_drops = 0
         self._logged_faults = [0] * len(cfg.robot.joints)  # the spring law's faults last logged
         self._last_state = self.session.state
@@ -326,6 +330,14 @@ class LlcNode:
                     else:
                         log.event("info", f"joint {jc.name}: fault cleared")
                     self._logged_faults[joint] = code
+        skips = self.loop.skips
+        if skips.written != self._skips_logged:
+            if skips.written - self._skips_logged > skips.capacity:
+                log.event("warning", f"{skips.written - self._skips_logged - skips.capacity} stalls "
+                                     "not itemised (the skip ring wrapped)")
+            for first, count, late_ns in skips.rows(self._skips_logged):
+                log.event("warning", skip_event(first, count, late_ns))
+            self._skips_logged = skips.written
         state = self.session.state
         if state != self._last_state:
             lost = state == LinkState.LINK_LOST
@@ -337,6 +349,7 @@ class LlcNode:
             hist, latency = self.loop.histogram, self.latency
             log.status({
                 "tick": period * self.n, "overruns": hist.overruns,
+                "skipped_ticks": self.loop.skips.skipped_ticks, "skip_events": self.loop.skips.written,
                 "late_p50_us": hist.percentile_ns(0.5) / 1000.0,
                 "late_p99_us": hist.percentile_ns(0.99) / 1000.0,
                 "late_max_us": hist.max_ns / 1000.0, "frames_dropped": self.scheduler.frames.dropped,

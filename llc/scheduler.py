@@ -34,6 +34,7 @@ class SchedulerCounters:
     bad_duty: int = 0  # NaN or non-number from a law: driven as 0
     clamped_duty: int = 0  # outside 0..100: clamped
     law_errors: int = 0  # the law raised: that joint disabled for the period
+    skipped: int = 0  # ticks that did not run (the tick loop's skip policy): no sample, no law
 
 
 def make_engine(scheme: str, plan: SlotPlan, valve_of_joint: Sequence[tuple[int, int]],
@@ -189,6 +190,34 @@ class TickScheduler:
         self.counters.ticks += 1
         if slot == n - 1:
             self.counters.frames += 1
+            self._frame = self.frames.push()
+            self._frame.tick_hz = self.tick_hz
+        return self.output
+
+    def skip(self, tick: int, held: int) -> int:
+        """Tick `tick` did not run (`llc.runner`'s skip policy: its slot passed in a stall):
+        the outputs held `held` through it, nothing was sampled, and no law runs (a joint
+        whose period began in it keeps what its last law gave the pulse engine, a period
+        more of the same duty). The engine steps through the tick, so its edges stay on
+        absolute time; the frame records the held mask and no sample. Returns the mask for
+        tick+1. Real-time."""
+        self.take_hand_offs(tick)  # a stop or a commit counts from here, as in `step`
+        n = self.n
+        slot = tick % n
+        frame = self._frame
+        if slot == 0:
+            frame.first_tick = tick
+            frame.samples = 0
+            frame.duty[:] = self._all_disabled
+        frame.valve_mask[slot] = held
+        engine = self.engine
+        engine.begin_tick(tick)
+        self.output = engine.end_tick(tick) & self._enabled_mask
+        counters = self.counters
+        counters.ticks += 1
+        counters.skipped += 1
+        if slot == n - 1:
+            counters.frames += 1
             self._frame = self.frames.push()
             self._frame.tick_hz = self.tick_hz
         return self.output

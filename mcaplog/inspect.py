@@ -16,6 +16,7 @@ from typing import Any
 from mcaplog.errors import LogFileError, SchemaError
 from mcaplog.reader import Scan, iter_file
 from mcaplog.runs import NS, files_by_process
+from mcaplog.skips import recorded_skips
 from mcaplog.topics import BY_NAME, LOG_LEVELS, decode
 
 WARNING = LOG_LEVELS["warning"]
@@ -192,6 +193,7 @@ def check(path: str | Path) -> dict[str, Any]:
     problems = _Problems()
     files: list[dict[str, Any]] = []
     ticks = _TickState()
+    stalls: dict[int, int] = {}  # the LLC's skipped ticks ({first tick: ticks}, its events)
     total = 0
     for paths in files_by_process(path).values():
         last_time: dict[str, int] = {}
@@ -223,6 +225,8 @@ def check(path: str | Path) -> dict[str, Any]:
                         continue
                     if m.topic == "/llc/ticks":
                         _check_frame(decoded, ticks, problems, where)
+                    elif m.topic == "/llc/events":
+                        stalls.update(recorded_skips([str(decoded.get("message", ""))]))
             except LogFileError as exc:  # damage the streaming reader cannot step over
                 scan.error = scan.error or str(exc)
                 problems.add("unreadable", str(exc), file=f.name)
@@ -240,7 +244,9 @@ def check(path: str | Path) -> dict[str, Any]:
             files.append(entry)
     tick_report: dict[str, Any] = {"frames": ticks.frames, "first_tick": ticks.first_tick,
                                    "end_tick": ticks.next_tick, "gaps": ticks.gaps,
-                                   "overlaps": ticks.overlaps}
+                                   "overlaps": ticks.overlaps,
+                                   # logged, held mask and no sample: contiguous, and accounted
+                                   "stalls": len(stalls), "skipped": sum(stalls.values())}
     return {
         "path": str(path),
         "ok": not problems.counts,

@@ -39,6 +39,7 @@ from hal.replay import ReplayHal
 from llc.control.valve_curve import ValveCurveError, ValveCurves
 from llc.frames import DISABLED, FrameRecord
 from llc.laws import Duty
+from mcaplog.skips import recorded_skips
 from replay.run import FrameComparison, ProcessLog, ReplayError, RunClock, ScriptedTransport
 from timeline.driver import HandOff, Schedule
 
@@ -271,8 +272,10 @@ class RecordedSchedule(Schedule):
 class LlcReplay:
     """Both checks' controllers, stepped one recorded frame at a time (`step`)."""
 
-    def __init__(self, cfg: Robot3Config, clock: RunClock, curves: ValveCurves | None = None) -> None:
-        from llc.clock import VirtualClock, VirtualTime
+    def __init__(self, cfg: Robot3Config, clock: RunClock, curves: ValveCurves | None = None,
+                 stalls: dict[int, int] | None = None) -> None:
+        """`stalls`: the run's skipped ticks ({first tick: ticks}, its /llc/events), repeated."""
+        from llc.clock import StallingVirtualClock, VirtualTime
         from llc.core import LlcCore
         from llc.daemon import LlcLink
         from llc.rtclock import RealTimeClock
@@ -286,7 +289,9 @@ class LlcReplay:
         self.tick_ns = 1_000_000_000 // clock.tick_hz
         self.hal = ReplayHal.from_config(cfg)
         # as `llc.daemon` builds the LLC, on the valve curves the run used (its attachment)
-        core = LlcCore.build(cfg, self.hal, VirtualClock(cfg.llc.tick_hz, clock.time0_ns), curves)
+        stalls = stalls or {}
+        run_clock = StallingVirtualClock(cfg.llc.tick_hz, clock.time0_ns, stalls)
+        core = LlcCore.build(cfg, self.hal, run_clock, curves)
         self.law, self.scheduler, self.loop, self.slot = core.law, core.scheduler, core.loop, core.sensor_slot
         self.vt = VirtualTime()
         self.transport = ScriptedTransport("replay-llc")
@@ -300,7 +305,8 @@ class LlcReplay:
         self.duty_scheduler = TickScheduler.from_config(cfg, self.duty_law)
         self.duty_hal = ReplayHal.from_config(cfg)
         self.duty_loop = TickLoop(self.duty_scheduler, self.duty_hal,
-                                  VirtualClock(cfg.llc.tick_hz, clock.time0_ns))
+                                  StallingVirtualClock(cfg.llc.tick_hz, clock.time0_ns, stalls),
+                                  late_skip_ticks=cfg.llc.late_skip_ticks)
         self.link_check = Check("link")
         self.duty_check = Check("duties")
         self.frames_without_duties = 0
@@ -381,7 +387,9 @@ def replay_llc(log: ProcessLog, progress: Progress | None = None,
         raise ReplayError(f"{log.files[0]}: the clock record says {clock.tick_hz} Hz, the config "
                           f"{cfg.llc.tick_hz} Hz")
     total = log.count("/llc/ticks")
-    replay = LlcReplay(cfg, clock, recorded_curves(log, cfg))
+    # the ticks the run skipped in stalls (its events): the replayed loops skip them too
+    stalls = recorded_skips(body.get("message", "") for _, body in log.messages("/llc/events"))
+    replay = LlcReplay(cfg, clock, recorded_curves(log, cfg), stalls)
     periods = 0
     try:
         # a realtime link thread wakes at each boundary and again for the sensor frame: a frame
@@ -405,6 +413,7 @@ def replay_llc(log: ProcessLog, progress: Progress | None = None,
         "pulse_scheme": cfg.llc.pulse_scheme, "tick_hz": cfg.llc.tick_hz, "periods": periods,
         "ticks_compared": link.ticks_compared,
         "command_frames_fed": replay.command_frames_fed,
+        "ticks_skipped": sum(stalls.values()),  # in the run's stalls, skipped again here
         "frames_without_duties": replay.frames_without_duties,
         "link": {**link.as_dict(names), "sent": replay.sent.as_dict()}, "duties": duty.as_dict(names),
         "differences": link.ticks_differing + duty.ticks_differing

@@ -260,13 +260,20 @@ class MaskLog(NullHal):
             self.masks.append((tick, mask))
 
     def energized(self, valve: int, ticks: int) -> int:
-        """Energized ticks of `valve` over the newest `ticks` consecutive ticks written (-1 until
-        that many have been)."""
-        window = self.masks[-ticks:]
-        if len(window) < ticks:
+        """Energized ticks of `valve` over the newest `ticks` ticks written or skipped (-1 until
+        that many have passed). A tick skipped in a stall (`llc.runner`) wrote nothing: the
+        outputs held the mask written before it."""
+        masks = self.masks
+        if not masks or masks[-1][0] - masks[0][0] + 1 < ticks:
             return -1
-        assert window[-1][0] - window[0][0] == ticks - 1  # no tick is ever skipped
-        return sum(mask >> valve & 1 for _, mask in window)
+        start, upper, total = masks[-1][0] - ticks + 1, masks[-1][0] + 1, 0
+        for tick, mask in reversed(masks):  # each mask holds from its tick to the next write
+            low = max(tick, start)
+            total += (upper - low) * (mask >> valve & 1)
+            upper = low
+            if upper <= start:
+                break
+        return total
 
 
 class FixedDuty:

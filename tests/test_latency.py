@@ -141,7 +141,7 @@ def test_baseline_runs_the_bare_clock_as_long(capsys: pytest.CaptureFixture[str]
     baseline = report["baseline"]
     assert isinstance(baseline, dict)
     assert baseline["ticks"] == report["ticks"] == 160
-    assert set(baseline) == {"ticks", *CONTRACT_KEYS[2:]}
+    assert set(baseline) == {"ticks", "skipped_ticks", *CONTRACT_KEYS[2:]}
     assert "baseline" not in (main(["latency-test", "--seconds", "0.01", "--json"]) or one_json(capsys))
 
 
@@ -157,8 +157,12 @@ def test_ctrl_c_ends_at_a_frame_boundary_with_valves_safe(
     made: list[NullHal] = []
 
     class InterruptedHal(NullHal):
+        interrupted = False
+
         def _do_write(self, tick: int, mask: int) -> None:
-            if tick == 120:
+            # the first write from tick 120 on: a stall may skip tick 120 itself (llc.runner)
+            if tick >= 120 and not self.interrupted:
+                self.interrupted = True
                 os.kill(os.getpid(), signal.SIGINT)
 
     def create(name: str, cfg: Robot3Config) -> NullHal:

@@ -138,7 +138,8 @@ def test_check_passes_a_valid_run(tmp_path: Path, capsys: pytest.CaptureFixture[
     run = write_run(tmp_path / "run")
     code, r = run_json(capsys, ["log", "check", str(run), "--json"])
     assert (code, r["ok"], r["complete"], r["problems"]) == (0, True, True, [])
-    assert r["ticks"] == {"frames": 20, "first_tick": 0, "end_tick": 2000, "gaps": 0, "overlaps": 0}
+    assert r["ticks"] == {"frames": 20, "first_tick": 0, "end_tick": 2000, "gaps": 0, "overlaps": 0,
+                          "stalls": 0, "skipped": 0}
     assert main(["log", "check", str(run)]) == 0
     assert "OK" in capsys.readouterr().out
 

@@ -22,7 +22,7 @@ from config.schema import Robot3Config
 from hal import Hal, create_hal
 from hlc.daemon import HlcDaemon
 from hlc.scenarios import Scenario
-from llc.clock import VirtualClock, VirtualTime
+from llc.clock import StallingVirtualClock, VirtualClock, VirtualTime
 from llc.core import LlcCore
 from llc.daemon import LlcLink, open_llc_log
 from llc.frames import FrameRecord
@@ -63,7 +63,8 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
                  observe: Callable[[int, Hal], None] | None = None,
                  closing_note: Callable[[], str] | None = None,
                  byte_error_rate: float = 0.0,
-                 line_cuts: tuple[tuple[float, float], ...] = ()) -> LockstepResult:
+                 line_cuts: tuple[tuple[float, float], ...] = (),
+                 stalls: dict[int, int] | None = None) -> LockstepResult:
     """Run `duration_s` of simulated time. `consume` gets every frame record (the tally);
     `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run at a
     period boundary (Ctrl-C). With `log_dir`, the run directory gets llc.mcap, hlc.mcap and
@@ -76,7 +77,9 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     `byte_error_rate`: each byte on either line is corrupted with this probability (bit errors
     at the equivalent per-bit rate, seeded: the same run every time). `line_cuts`: (start, end)
     windows of simulated seconds in which both lines are dead (a pulled cable: the watchdog
-    trips, the HLC loses the session and must recover when the line is back)."""
+    trips, the HLC loses the session and must recover when the line is back). `stalls`: {tick:
+    ticks} at which the LLC's tick starts that many ticks late (a stall of its CPU, injected:
+    the loop skips them as on the wall clock, `llc.runner`)."""
     if not 0.0 <= byte_error_rate < 1.0:
         raise ValueError(f"byte_error_rate must be 0..<1, got {byte_error_rate}")
     ber = 1.0 - (1.0 - byte_error_rate) ** (1.0 / 8.0)  # 8 data bits a byte
@@ -87,7 +90,7 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     down = EmulatedLine(LineConfig(cfg.link.baud, bit_error_rate=ber, seed=2, cuts=cuts), label="downlink")
     llc_end, hlc_end = LineEnd("llc", up, down, vt), LineEnd("hlc", down, up, vt)
 
-    clock = VirtualClock(cfg.llc.tick_hz)
+    clock = StallingVirtualClock(cfg.llc.tick_hz, None, stalls) if stalls else VirtualClock(cfg.llc.tick_hz)
     hal = create_hal(cfg.llc.hal, cfg)
     core = LlcCore.build(cfg, hal, clock)
     law, scheduler, loop = core.law, core.scheduler, core.loop

@@ -98,11 +98,13 @@ def baseline(cfg: Robot3Config, seconds: float) -> dict[str, Any]:
     setup = RealtimeSetup(cfg.realtime, clock.tick_ns)
     steps = setup.apply()
     try:
-        hist = bare_clock(clock, ticks, lambda: False)
+        hist, skipped = bare_clock(clock, ticks, lambda: False, cfg.llc.late_skip_ticks)
     finally:
         setup.restore()
     figures = lateness(hist)
-    figures["overrun_fraction"] = figures["overruns"] / max(1, figures["ticks"])
+    figures["ticks"] = ticks  # the ticks it ran through; a stall's are skipped, as in the LLC
+    figures["skipped_ticks"] = skipped
+    figures["overrun_fraction"] = figures["overruns"] / ticks
     figures["rt"] = {step.name: step.applied for step in steps}
     return figures
 

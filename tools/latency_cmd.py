@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     sched = TickScheduler.from_config(cfg, law)
     hal, completed = complete_with_null(create_hal(args.hal, cfg), cfg)
     clock = RealTimeClock(tick_hz, cfg.realtime.spin_s)
-    loop = TickLoop(sched, hal, clock)  # refuses a schedule the HAL cannot run
+    # refuses a schedule the HAL cannot run; skips a stall's ticks as the LLC does
+    loop = TickLoop(sched, hal, clock, late_skip_ticks=cfg.llc.late_skip_ticks)
     setup = RealtimeSetup(cfg.realtime, clock.tick_ns, mlock=args.mlock)
 
     def on_sigint(signum: int, frame: FrameType | None) -> None:
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
             baseline = None
             if args.baseline and not result.stopped_early:
                 baseline = bare_clock(RealTimeClock(tick_hz, cfg.realtime.spin_s), ticks,
-                                      lambda: loop.stop_requested)
+                                      lambda: loop.stop_requested, cfg.llc.late_skip_ticks)
         finally:
             setup.restore()
     finally:
@@ -97,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
     report = _report(args.hal, cfg.llc.pulse_scheme, result, clock, steps, wall, sched)
     report["null_side"] = completed
     if baseline is not None:
-        report["baseline"] = lateness(baseline)
+        hist, skipped = baseline
+        report["baseline"] = {**lateness(hist), "ticks": hist.count + skipped, "skipped_ticks": skipped}
     if args.json:
         emit_json(report)
     else:
@@ -118,17 +120,29 @@ def complete_with_null(hal: Hal, cfg: Robot3Config) -> tuple[Hal, str | None]:
     return hal, None
 
 
-def bare_clock(clock: RealTimeClock, ticks: int, should_stop: Callable[[], bool]) -> LatencyHistogram:
+def bare_clock(clock: RealTimeClock, ticks: int, should_stop: Callable[[], bool],
+               late_skip_ticks: int = 0) -> tuple[LatencyHistogram, int]:
     """The same clock with nothing to do per tick: what the machine alone costs the loop
-    (host preemption, interrupts). Stops early, as the loop does, once `should_stop()`."""
+    (host preemption, interrupts). Stops early, as the loop does, once `should_stop()`. With
+    `late_skip_ticks`, a stall skips to the current tick as the LLC's loop does (`llc.runner`),
+    so the two count stalls alike: (the lateness histogram, ticks skipped)."""
     hist = LatencyHistogram(clock.tick_ns)
-    record, wait = hist.record, clock.wait
+    record, wait, tick_ns = hist.record, clock.wait, clock.tick_ns
+    skip_ns = late_skip_ticks * tick_ns if late_skip_ticks else 1 << 62
+    skipped = 0
     clock.start()
-    for tick in range(ticks):
-        record(wait(tick))
+    tick = 0
+    while tick < ticks:
+        late = wait(tick)
+        record(late)
+        if late >= skip_ns:
+            jump = min(late // tick_ns, ticks - tick - 1)
+            skipped += jump
+            tick += jump
         if should_stop():
             break
-    return hist
+        tick += 1
+    return hist, skipped
 
 
 def lateness(hist: LatencyHistogram) -> dict[str, Any]:
@@ -148,8 +162,11 @@ def _report(hal_name: str, scheme: str, result: RunResult, clock: RealTimeClock,
     return {
         "tick_hz": clock.tick_hz,
         **lateness(result.histogram),
+        "ticks": result.ticks,  # run or skipped: the histogram has a stall's lateness once
         "late_mean_us": round(result.histogram.mean_ns() * 1e-3, 3),
         "late_ticks": clock.late_ticks,
+        "skipped_ticks": result.skipped_ticks,  # in stalls: the loop's skip policy (llc.late_skip_ticks)
+        "skip_events": result.skip_events,
         "seconds": round(wall_s, 3),
         "stopped_early": result.stopped_early,
         "hal": hal_name,
