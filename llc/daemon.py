@@ -49,6 +49,7 @@ import os
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -86,6 +87,7 @@ ROUND_TRIP_START_NS = 14_000_000  # sensor frame out to its commands in, first g
 ROUND_TRIP_STEP_NS = 500_000  # each time they were already there, the next wake comes this much sooner
 ARRIVAL_POLL_NS = 1_000_000  # when they were not there yet: look again this much later ...
 ARRIVAL_POLLS = 3  # ... this many times, then leave them to the boundary
+IN_FLIGHT = 4  # sensor frames awaiting their commands, at most (older ones are forgotten)
 ADOPTION_POLL_S = 50e-6  # a hand-off's commit: the tick adopts it at its next tick start ...
 ADOPTION_WAIT_S = 0.1  # ... or, stalled this long, the take is logged at its own tick (counted)
 LINK_PRIORITY_BELOW_TICK = 10  # the link thread's SCHED_FIFO priority, below the tick's
@@ -165,11 +167,12 @@ class LlcLink:
         self._last_sensor_tick = -1
         self._stop = False
         self._inbox: list[tuple[Frame, cat.Message]] = []
-        # when the commands computed from the newest sensor frame should be in (`_sleep`)
-        self._awaiting: int | None = None  # that frame's period, until its commands are taken
-        self._sent_ns = 0  # when it was sent
+        # the sensor frames whose commands are not in yet, oldest first: [period, sent ns, looks
+        # that found nothing]. The round trip (19-20 ms at 115200 bps with the HLC's step) is
+        # longer than a period, so two are in flight at once: the wake (`_sleep`) is for the
+        # oldest, and a frame's commands found at any pass teach the round trip
+        self._in_flight: deque[list[int]] = deque(maxlen=IN_FLIGHT)
         self._round_trip_ns = ROUND_TRIP_START_NS
-        self._polls = 0
 
     # ---- LinkIo and NodeLog, for the node ---------------------------------------------
     def rx_errors(self) -> tuple[int, int]:
@@ -277,26 +280,29 @@ class LlcLink:
             due = min(due, sensor_due if now < sensor_due else now + round(SENSOR_POLL_S * 1e9))
         if self.writer.pending_bytes:
             due = min(due, now + round(MAX_WAIT_S * 1e9))
-        if self._awaiting is not None and self._polls <= ARRIVAL_POLLS:
-            expected = self._sent_ns + self._round_trip_ns
+        if self._in_flight and self._in_flight[0][2] <= ARRIVAL_POLLS:
+            expected = self._in_flight[0][1] + self._round_trip_ns
             due = min(due, expected if now < expected else now + ARRIVAL_POLL_NS)
         if due > now:
             time.sleep((due - now) / 1e9)
 
     def _arrival_check(self, now: int) -> None:
-        """After a hand-off: are the newest sensor frame's commands in? Learn the round trip."""
-        if self._awaiting is None:
+        """After a hand-off: are a sent sensor frame's commands in? Learn the round trip."""
+        flight = self._in_flight
+        if not flight:
             return
         newest = self.node.latency.last_frame
-        if newest is not None and newest >= self._awaiting:
-            took = now - self._sent_ns
-            if self._polls == 0:  # already there at the first look: look sooner next time
+        found = None
+        while flight and newest is not None and flight[0][0] <= newest:
+            found = flight.popleft()  # its commands (or a newer frame's) are taken
+        if found is not None:
+            took = now - found[1]
+            if found[2] == 0:  # already there at the first look: look sooner next time
                 self._round_trip_ns = max(0, min(self._round_trip_ns, took) - ROUND_TRIP_STEP_NS)
-            else:
+            else:  # found after looks that missed them (or at a later wake): that is the time
                 self._round_trip_ns = took
-            self._awaiting = None
-        elif now >= self._sent_ns + self._round_trip_ns:
-            self._polls += 1
+        elif now >= flight[0][1] + self._round_trip_ns:
+            flight[0][2] += 1
 
     # ---- receive ----------------------------------------------------------------------
     def receive(self) -> None:
@@ -322,7 +328,7 @@ class LlcLink:
             out = self.node.sensor_frame(first_tick, counts, len(self._inbox))
             self._send(self.codec.encode(out.message, out.seq, out.credit, out.ack), urgent=True)
             self._last_sensor_tick = first_tick
-            self._awaiting, self._sent_ns, self._polls = first_tick // self.n, self.time_ns(), 0
+            self._in_flight.append([first_tick // self.n, self.time_ns(), 0])
 
     # ---- hand-offs to the node --------------------------------------------------------
     def step_period(self, period: int, take_tick: int | None = None, sensor: int | None = None) -> None:

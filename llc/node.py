@@ -331,13 +331,14 @@ class LlcNode:
                         log.event("info", f"joint {jc.name}: fault cleared")
                     self._logged_faults[joint] = code
         skips = self.loop.skips
-        if skips.written != self._skips_logged:
-            if skips.written - self._skips_logged > skips.capacity:
-                log.event("warning", f"{skips.written - self._skips_logged - skips.capacity} stalls "
+        written = skips.written  # once: the tick thread may add a row while these are logged
+        if written != self._skips_logged:
+            if written - self._skips_logged > skips.capacity:
+                log.event("warning", f"{written - self._skips_logged - skips.capacity} stalls "
                                      "not itemised (the skip ring wrapped)")
-            for first, count, late_ns in skips.rows(self._skips_logged):
+            for first, count, late_ns in skips.rows(self._skips_logged, written):
                 log.event("warning", skip_event(first, count, late_ns))
-            self._skips_logged = skips.written
+            self._skips_logged = written
         state = self.session.state
         if state != self._last_state:
             lost = state == LinkState.LINK_LOST

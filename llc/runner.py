@@ -62,9 +62,10 @@ class SkipLog:
         self.skipped_ticks += ticks
         self.written += 1
 
-    def rows(self, since: int) -> list[tuple[int, int, int]]:
-        """(first tick, ticks, late ns) of rows `since`.. `written` still held (not real-time)."""
-        end = self.written
+    def rows(self, since: int, end: int) -> list[tuple[int, int, int]]:
+        """(first tick, ticks, late ns) of rows `since`..`end` still held (not real-time). The
+        reader reads `written` once and passes it as `end`: the tick may add rows meanwhile,
+        which the next read then gets."""
         start = max(since, end - self.capacity)
         return [(self.first_tick[k % self.capacity], self.ticks[k % self.capacity],
                  self.late_ns[k % self.capacity]) for k in range(start, end)]

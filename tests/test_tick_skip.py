@@ -104,7 +104,7 @@ def test_a_5_ms_stall_holds_the_outputs_and_resumes_on_absolute_time() -> None:
     # nothing written or sampled through the stall; one stall of 40 ticks, counted
     assert not any(t in hal.written for t in stalled)
     assert not any(t in hal.reads for t in stalled)
-    assert loop.skips.rows(0) == [(150, 40, STALL_NS + 20_000)]
+    assert loop.skips.rows(0, loop.skips.written) == [(150, 40, STALL_NS + 20_000)]
     assert loop.skips.skipped_ticks == 40 == loop.scheduler.counters.skipped
     assert loop.scheduler.counters.ticks == 400 and loop.next_tick == 400
     # every other tick written, and after the stall the same masks as without it, tick for tick
@@ -166,7 +166,7 @@ def test_a_logged_stall_is_accounted_by_log_check_and_replayed_without_a_differe
     scenario = build_scenario("stand", None, cfg)
     result = run_lockstep(cfg, scenario, 2.0, consume=lambda rec: None, log_dir=tmp_path,
                           stalls={12_003: 40})
-    assert result.loop.skips.rows(0) == [(12_003, 40, 40 * TICK_NS)]
+    assert result.loop.skips.rows(0, result.loop.skips.written) == [(12_003, 40, 40 * TICK_NS)]
     report = check(tmp_path)
     assert report["ok"], report["problems"]
     assert report["ticks"]["gaps"] == 0 and report["ticks"]["end_tick"] == 16_000
