@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import sys
 import threading
 import time
@@ -63,7 +62,7 @@ from llc.core import LlcCore
 from llc.frames import FrameQueue, FrameRecord
 from llc.node import LlcNode
 from llc.rtclock import RealTimeClock
-from llc.rtsetup import RealtimeSetup, StepResult
+from llc.rtsetup import RealtimeSetup, StepResult, beside_the_tick
 from llc.tap import SensorTap
 
 __all__ = ["LlcDaemon", "LlcLink", "LlcLog", "SensorTap", "link_thread_setup", "open_llc_log"]
@@ -94,29 +93,8 @@ LINK_PRIORITY_BELOW_TICK = 10  # the link thread's SCHED_FIFO priority, below th
 
 
 def link_thread_setup(rt: RealtimeConfig) -> list[StepResult]:
-    """For the calling (link) thread: every CPU but the tick's, SCHED_FIFO below the tick.
-    Each step best effort and reported, like `RealtimeSetup`; nothing to undo (the thread ends)."""
-    results = []
-    cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
-    others = cpus - {rt.cpu}
-    if rt.cpu < 0 or not others:
-        results.append(StepResult("link_affinity", False, "no CPU to keep the tick's to itself"))
-    else:
-        try:
-            os.sched_setaffinity(0, others)
-            results.append(StepResult("link_affinity", True, f"cpus {sorted(others)}"))
-        except OSError as exc:
-            results.append(StepResult("link_affinity", False, str(exc)))
-    priority = rt.fifo_priority - LINK_PRIORITY_BELOW_TICK
-    if rt.fifo_priority <= 0:
-        results.append(StepResult("link_sched_fifo", False, "not requested (realtime.fifo_priority = 0)"))
-    else:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(1, priority)))
-            results.append(StepResult("link_sched_fifo", True, f"SCHED_FIFO priority {max(1, priority)}"))
-        except (OSError, AttributeError) as exc:
-            results.append(StepResult("link_sched_fifo", False, str(exc)))
-    return results
+    """For the calling (link) thread: every CPU but the tick's, SCHED_FIFO below the tick."""
+    return beside_the_tick(rt, LINK_PRIORITY_BELOW_TICK, "link")
 
 
 class LlcLink:

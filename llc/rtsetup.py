@@ -223,3 +223,32 @@ class RealtimeSetup:
         gc.disable()
         self._undo.append(lambda: _thaw(was_enabled))
         return StepResult(name, True, f"{gc.get_freeze_count()} objects frozen, cyclic GC off")
+
+
+def beside_the_tick(rt: RealtimeConfig, below: int, name: str) -> list[StepResult]:
+    """For the calling thread of a process or thread that must keep up with the tick without
+    taking its CPU (the LLC's link thread; the simulated plant, which stands in for hardware):
+    every CPU but the tick's, and SCHED_FIFO `below` the tick's priority (at least 1). Each
+    step best effort and reported as `{name}_affinity`, `{name}_sched_fifo`; nothing to undo
+    (the thread or the process ends)."""
+    results = []
+    cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else set()
+    others = cpus - {rt.cpu}
+    if rt.cpu < 0 or not others:
+        results.append(StepResult(f"{name}_affinity", False, "no CPU to keep the tick's to itself"))
+    else:
+        try:
+            os.sched_setaffinity(0, others)
+            results.append(StepResult(f"{name}_affinity", True, f"cpus {sorted(others)}"))
+        except OSError as exc:
+            results.append(StepResult(f"{name}_affinity", False, str(exc)))
+    priority = max(1, rt.fifo_priority - below)
+    if rt.fifo_priority <= 0:
+        results.append(StepResult(f"{name}_sched_fifo", False, "not requested (realtime.fifo_priority = 0)"))
+    else:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            results.append(StepResult(f"{name}_sched_fifo", True, f"SCHED_FIFO priority {priority}"))
+        except (OSError, AttributeError) as exc:
+            results.append(StepResult(f"{name}_sched_fifo", False, str(exc)))
+    return results

@@ -6,6 +6,14 @@ closes its HAL, on SIGINT/SIGTERM, or after `--duration` (a backstop). With `--l
 the plant's truth, `DIR/sim.mcap`, on the LLC's clock (the tick-0 time the LLC publishes), and
 with `--live` serves it to the Foxglove app (`robot3 sim --live` puts it on the live port + 2).
 Exit status: 0 done, 2 bad usage or config, 1 the plant failed (the message says why).
+
+The plant stands in for hardware, which no other task on the machine delays: once its log
+writers and live server are started, its serving thread takes every CPU but the tick's and
+SCHED_FIFO `PLANT_PRIORITY_BELOW_TICK` below the tick's (below the LLC's link thread too),
+as `[realtime]` allows (each step reported in the summary's `rt`). It sleeps `hal.plant.poll_s`
+between steps, so it never holds a CPU for long. Without it, a loaded machine (a test suite
+on both CPUs beside a real-time run) starved it past `hal.plant.stale_ms` and the LLC faulted
+on stale samples.
 """
 
 from __future__ import annotations
@@ -17,10 +25,13 @@ import time
 from typing import Any
 
 from hal.plant_shm import W_TIME0_NS
+from llc.rtsetup import beside_the_tick
 from sim_backend.plant_server import PlantServer, PlantServerError
 from timeline.lockstep import plant_summary
 from tools.common import add_live_arguments, config_from, log_dir_from, report
 from tools.errors import UsageError
+
+PLANT_PRIORITY_BELOW_TICK = 30  # the link thread is 10 below: the plant yields to it
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
@@ -83,11 +94,13 @@ def run(args: argparse.Namespace) -> int:
     log: TruthLog | None = None
     failed: Exception | None = None
     ended = "failed"
+    rt: list[Any] = []
     wall0 = time.monotonic()
     try:
         server.open()
         live = args.live_port if args.live else None
         log = TruthLog(server, log_dir, live) if log_dir is not None or live is not None else None
+        rt = beside_the_tick(cfg.realtime, PLANT_PRIORITY_BELOW_TICK, "plant")
         print(f"robot3 plant: serving at {server.memory.path}", file=sys.stderr, flush=True)
         deadline = None if args.duration is None else wall0 + args.duration
         ended = server.run(lambda: stop, None if log is None else log.drain, deadline)
@@ -104,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
                "served_tick": c.served_tick,
                "serves": c.serves, "edges": c.edges, "behind_max_ticks": c.behind_max_ticks,
                "wall_seconds": round(time.monotonic() - wall0, 3),
+               "rt": {step.name: step.detail if step.applied else f"not applied: {step.detail}"
+                      for step in rt},
                "error": None if failed is None else str(failed)}
     report(summary, args.json, lambda s: print(f"robot3 plant: {s['ended']} after tick {s['served_tick']}, "
                                                f"{s['serves']} steps, {s['edges']} valve changes"
