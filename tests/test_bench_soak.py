@@ -74,6 +74,8 @@ def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory() 
     assert s["baseline"]["ticks"] == 4000 and set(s["baseline"]["rt"]) >= {"sched_fifo", "cpu_affinity"}
     assert s["ticks"] == 48_000 and 0 <= s["overruns"] <= s["ticks"]
     assert s["overrun_fraction"] == pytest.approx(s["overruns"] / s["ticks"])
+    assert s["skipped_fraction"] == pytest.approx(s["skipped_ticks"] / s["ticks"])
+    assert 0 <= s["baseline"]["skipped_ticks"] <= 4000
     if s["baseline"]["overruns"]:
         ratio = s["overrun_fraction"] / s["baseline"]["overrun_fraction"]
         assert s["overrun_ratio_to_baseline"] == pytest.approx(ratio, abs=0.01)

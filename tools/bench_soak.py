@@ -105,6 +105,7 @@ def baseline(cfg: Robot3Config, seconds: float) -> dict[str, Any]:
     figures["ticks"] = ticks  # the ticks it ran through; a stall's are skipped, as in the LLC
     figures["skipped_ticks"] = skipped
     figures["overrun_fraction"] = figures["overruns"] / ticks
+    figures["skipped_fraction"] = skipped / ticks
     figures["rt"] = {step.name: step.applied for step in steps}
     return figures
 
@@ -160,6 +161,9 @@ def soak_figures(run: dict[str, Any], base: dict[str, Any], rss: dict[str, Any],
         "overruns": run["overruns"],
         "overrun_fraction": fraction,
         "late_max_us": run["late_max_us"],
+        # a stall is one overrun (its first tick) and its ticks skipped (`llc.runner`), in both
+        "skipped_ticks": llc.get("skipped_ticks"),
+        "skipped_fraction": (llc.get("skipped_ticks") or 0) / max(1, run["ticks"]),
         "baseline": base,
         "overrun_ratio_to_baseline": None if math.isinf(ratio) else round(ratio, 2),
         "loop_latency_p50_ms": run["loop_latency_p50_ms"],
