@@ -158,7 +158,22 @@ class TickScheduler:
 
     def step(self, tick: int) -> int:
         """Everything tick `tick` computes; returns the mask for tick+1. Real-time."""
-        self.take_hand_offs(tick)
+        return self._advance(tick, self.output, True)
+
+    def skip(self, tick: int, held: int) -> int:
+        """Tick `tick` did not run (`llc.runner`'s skip policy: its slot passed in a stall):
+        the outputs held `held` through it, nothing was sampled, and no law runs (a joint
+        whose period began in it keeps what its last law gave the pulse engine, a period
+        more of the same duty). The engine steps through the tick, so its edges stay on
+        absolute time; the frame records the held mask and no sample. Returns the mask for
+        tick+1. Real-time."""
+        self.counters.skipped += 1
+        return self._advance(tick, held, False)
+
+    def _advance(self, tick: int, written: int, ran: bool) -> int:
+        """One tick, run (`ran`: its samples recorded, its laws run) or skipped; `written`:
+        the mask the outputs had through it. Real-time."""
+        self.take_hand_offs(tick)  # a stop or a commit counts from here (a no-op after the loop's)
         n = self.n
         slot = tick % n
         frame = self._frame
@@ -166,8 +181,8 @@ class TickScheduler:
             frame.first_tick = tick
             frame.samples = 0
             frame.duty[:] = self._all_disabled
-        frame.valve_mask[slot] = self.output
-        chans = self._slot_channels[slot]
+        frame.valve_mask[slot] = written
+        chans = self._slot_channels[slot] if ran else ()
         if chans:
             raw = self.raw
             i = frame.samples
@@ -180,44 +195,17 @@ class TickScheduler:
 
         engine = self.engine
         engine.begin_tick(tick)
-        joints = self._all_joints if self._every_tick else self._starting[slot]
-        for joint in joints:
-            first = self._first[joint]
-            if tick >= first:
-                self._run_law(joint, tick, (tick - first) // n)
+        if ran:
+            joints = self._all_joints if self._every_tick else self._starting[slot]
+            for joint in joints:
+                first = self._first[joint]
+                if tick >= first:
+                    self._run_law(joint, tick, (tick - first) // n)
         self.output = engine.end_tick(tick) & self._enabled_mask
 
         self.counters.ticks += 1
         if slot == n - 1:
             self.counters.frames += 1
-            self._frame = self.frames.push()
-            self._frame.tick_hz = self.tick_hz
-        return self.output
-
-    def skip(self, tick: int, held: int) -> int:
-        """Tick `tick` did not run (`llc.runner`'s skip policy: its slot passed in a stall):
-        the outputs held `held` through it, nothing was sampled, and no law runs (a joint
-        whose period began in it keeps what its last law gave the pulse engine, a period
-        more of the same duty). The engine steps through the tick, so its edges stay on
-        absolute time; the frame records the held mask and no sample. Returns the mask for
-        tick+1. Real-time."""
-        self.take_hand_offs(tick)  # a stop or a commit counts from here, as in `step`
-        n = self.n
-        slot = tick % n
-        frame = self._frame
-        if slot == 0:
-            frame.first_tick = tick
-            frame.samples = 0
-            frame.duty[:] = self._all_disabled
-        frame.valve_mask[slot] = held
-        engine = self.engine
-        engine.begin_tick(tick)
-        self.output = engine.end_tick(tick) & self._enabled_mask
-        counters = self.counters
-        counters.ticks += 1
-        counters.skipped += 1
-        if slot == n - 1:
-            counters.frames += 1
             self._frame = self.frames.push()
             self._frame.tick_hz = self.tick_hz
         return self.output

@@ -11,17 +11,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Self
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from config import Robot3Config, load_config
-from hal.base import Capabilities, Hal
+from config import load_config
 from llc.clock import VirtualClock
 from llc.laws import ConstantDuty
 from llc.runner import TickLoop
 from llc.scheduler import TickScheduler
+from tests.test_hal_and_loop import RecordingHal
 from timeline.lockstep import run_lockstep
 
 TICK_NS = 125_000
@@ -40,38 +39,18 @@ class StallingClock(VirtualClock):
         return self.late_ns if tick == self.at else 0
 
 
-class WritesHal(Hal):
-    name = "writes"
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.written: dict[int, int] = {}
-        self.reads: list[int] = []
-
-    @classmethod
-    def from_config(cls, cfg: Robot3Config) -> Self:
-        return cls()
+class WritesHal(RecordingHal):
+    """The loop tests' recording HAL, its writes by tick (each tick written once at most)."""
 
     @property
-    def capabilities(self) -> Capabilities:
-        return Capabilities(42, 12, 48, 10_000, 1, False, False)
+    def written(self) -> dict[int, int]:
+        writes = [(tick, mask) for kind, tick, mask in self.calls if kind == "write" and tick >= 0]
+        assert len({tick for tick, _ in writes}) == len(writes), "a tick written twice"
+        return dict(writes)
 
-    def _do_open(self) -> None:
-        pass
-
-    def _do_close(self) -> None:
-        pass
-
-    def _do_write(self, tick: int, mask: int) -> None:
-        if tick < 0:  # open's and close's safe-state writes
-            return
-        assert tick not in self.written
-        self.written[tick] = mask
-
-    def _do_read(self, tick: int, channels: Sequence[int], out: list[int]) -> None:
-        self.reads.append(tick)
-        for ch in channels:
-            out[ch] = 2000
+    @property
+    def reads(self) -> list[int]:
+        return [tick for kind, tick, _ in self.calls if kind == "read"]
 
 
 def _run(ticks: int, at: int = -1, late_ns: int = 0, skip: int = 1, scheme: str = "simple",
