@@ -60,6 +60,7 @@ from llc.control.valve_curve import ATTACHMENT_NAME as CURVES_ATTACHMENT
 from llc.control.valve_curve import ValveCurves
 from llc.core import LlcCore
 from llc.frames import FrameQueue, FrameRecord
+from llc.latency import LATE_EDGES_US
 from llc.node import LlcNode
 from llc.rtclock import RealTimeClock
 from llc.rtsetup import RealtimeSetup, StepResult, beside_the_tick
@@ -549,7 +550,10 @@ class LlcDaemon:
             "skipped_ticks": self.loop.skips.skipped_ticks,  # in stalls (`llc.runner`'s skip policy)
             "skip_events": self.loop.skips.written,
             "late_max_us": round(hist.max_ns / 1000.0, 1),
+            "late_p50_us": round(hist.percentile_ns(0.5) / 1000.0, 1),
             "late_p99_us": round(hist.percentile_ns(0.99) / 1000.0, 1),
+            "late_p999_us": round(hist.percentile_ns(0.999) / 1000.0, 1),
+            "late_histogram": {"edges_us": list(LATE_EDGES_US), "counts": hist.bucket_counts(LATE_EDGES_US)},
             "sensor_slot": self.sensor_slot,
             "t0_monotonic_ns": self.clock.t0_ns,
             "sensor_frames_sent": node.sensor_frames_sent,

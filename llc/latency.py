@@ -11,6 +11,10 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 
+# the lateness histogram's edges wherever one is printed or logged (latency-test, /llc/status,
+# the LLC's summary): the tick period (125 us) and the skip policy's bound are among them
+LATE_EDGES_US = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 125.0, 200.0, 500.0, 1000.0, 2000.0)
+
 
 @dataclass(frozen=True)
 class LatencySummary:

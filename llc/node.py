@@ -32,6 +32,7 @@ from config.schema import Robot3Config
 from llc.commands import CommandHandler
 from llc.control.commanded import CommandedLaw
 from llc.control.joint_law import FAULT_JUMP, FAULT_NUMERIC, FAULT_RAIL_HIGH, FAULT_RAIL_LOW
+from llc.latency import LATE_EDGES_US
 from llc.laws import OpenLoopDuty
 from llc.loop_latency import LoopLatency
 from llc.runner import TickLoop
@@ -45,7 +46,6 @@ from protocol.session import Identity, LinkState, LlcSession, Outgoing
 from protocol.setpoints import angle_of
 
 SENSOR_FRAMES_KEPT = 4  # a shell names the newest sent or the one before (a replay's late take)
-LATE_EDGES_US = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 125.0, 200.0, 500.0, 1000.0, 2000.0)
 JOINT_FAULTS = {FAULT_RAIL_LOW: "pot at 0 counts (broken, or saturated low)",
                 FAULT_RAIL_HIGH: "pot at full scale (saturated)", FAULT_JUMP: "pot jumped (slipped)",
                 FAULT_NUMERIC: "law gave no finite duty"}

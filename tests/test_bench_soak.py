@@ -84,6 +84,10 @@ def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory() 
         row = s["rss"][name]
         assert row["samples"] >= 1 and row["rss_mb_at_end"] > 1.0, name
     assert s["rss"]["growth_mb_max"] is not None
+    # the pinned keys (CONTRACTS.md): the same figures under the names outside checks read
+    assert s["rss_mb"]["llc"] == [s["rss"]["llc"]["rss_mb_at_reference"], s["rss"]["llc"]["rss_mb_at_end"]]
+    assert s["baseline_overrun_fraction"] == s["baseline"]["overrun_fraction"]
+    assert s["watchdog_trips"] <= s["watchdog_trips_with_end"] and isinstance(s["link_lost"], int)
     # the walk judged on the plant's truth; the log written (and removed with its folder)
     assert isinstance(s["fell"], bool) and isinstance(s["travel_m"], float)
     assert s["path_m"] >= abs(s["travel_m"]) - 0.01 and isinstance(s["heading_change_deg"], float)

@@ -122,7 +122,7 @@ def test_latency_test_runs_an_outputs_only_backend_with_null_inputs(
         fake_gpiod: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
     """`robot3 latency-test --hal gpiod`: the gpiod lines are written every changed tick (the
     fake ioctl counts them) and the inputs come from the null backend."""
-    assert main(["latency-test", "--hal", "gpiod", "--seconds", "0.05", "--json",
+    assert main(["latency-test", "--scheduler-only", "--hal", "gpiod", "--seconds", "0.05", "--json",
                  "--set", "realtime.fifo_priority=0", "--set", "realtime.cpu=-1"]) == 0
     r = _json(capsys)
     assert r["hal"] == "gpiod" and r["null_side"] == "inputs" and r["ticks"] == 400

@@ -119,7 +119,7 @@ def one_json(capsys: pytest.CaptureFixture[str]) -> dict[str, object]:
 
 def test_json_has_the_contract_keys(capsys: pytest.CaptureFixture[str]) -> None:
     sigint_before = signal.getsignal(signal.SIGINT)
-    assert main(["latency-test", "--seconds", "0.05", "--json"]) == 0
+    assert main(["latency-test", "--scheduler-only", "--seconds", "0.05", "--json"]) == 0
     report = one_json(capsys)
     for key in CONTRACT_KEYS:
         assert key in report, key
@@ -136,17 +136,17 @@ def test_json_has_the_contract_keys(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_baseline_runs_the_bare_clock_as_long(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["latency-test", "--seconds", "0.02", "--baseline", "--json"]) == 0
+    assert main(["latency-test", "--scheduler-only", "--seconds", "0.02", "--baseline", "--json"]) == 0
     report = one_json(capsys)
     baseline = report["baseline"]
     assert isinstance(baseline, dict)
     assert baseline["ticks"] == report["ticks"] == 160
     assert set(baseline) == {"ticks", "skipped_ticks", *CONTRACT_KEYS[2:]}
-    assert "baseline" not in (main(["latency-test", "--seconds", "0.01", "--json"]) or one_json(capsys))
+    assert "baseline" not in (main(["latency-test", "--scheduler-only", "--seconds", "0.01", "--json"]) or one_json(capsys))
 
 
 def test_human_output_has_the_histogram_and_the_settings(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["latency-test", "--seconds", "0.02", "--set", "realtime.fifo_priority=0"]) == 0
+    assert main(["latency-test", "--scheduler-only", "--seconds", "0.02", "--set", "realtime.fifo_priority=0"]) == 0
     out = capsys.readouterr().out
     assert "tick lateness" in out and "overruns" in out and "p99.9" in out
     assert "sched_fifo" in out and "not requested" in out
@@ -171,7 +171,7 @@ def test_ctrl_c_ends_at_a_frame_boundary_with_valves_safe(
         return hal
 
     monkeypatch.setattr(latency_cmd, "create_hal", create)
-    assert main(["latency-test", "--seconds", "10", "--json"]) == 130
+    assert main(["latency-test", "--scheduler-only", "--seconds", "10", "--json"]) == 130
     report = one_json(capsys)
     assert report["stopped_early"] is True
     ticks = report["ticks"]
@@ -182,8 +182,37 @@ def test_ctrl_c_ends_at_a_frame_boundary_with_valves_safe(
 
 @pytest.mark.parametrize("argv", [["--seconds", "0"], ["--seconds", "nan"], ["--hal", "nope"]])
 def test_bad_arguments_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["latency-test", "--seconds", "0.01", *argv]) == 2
+    assert main(["latency-test", "--scheduler-only", "--seconds", "0.01", *argv]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_the_default_measures_the_deployed_llc_with_its_session_and_baseline(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """The LLC daemon with its law, link thread and log, a session with the HLC daemon over the
+    emulated line, and the bare clock as long in the same command. The figures themselves are
+    the command's to print on a quiet machine; here, what they are made of."""
+    assert main(["latency-test", "--seconds", "3", "--baseline", "--json"]) == 0
+    report = one_json(capsys)
+    for key in CONTRACT_KEYS:
+        assert key in report, key
+    assert report["mode"] == "deployed" and "link thread" in report["workload"]
+    assert report["tick_hz"] == 8000 and report["ticks"] == 24_000 and report["hal"] == "null"
+    assert 0 <= report["overruns"] <= report["ticks"]
+    # every tick waited for is in the histogram: all but those skipped, of which each stall's
+    # first was waited for (its lateness is the stall's)
+    waited = report["ticks"] - report["skipped_ticks"] + report["skip_events"]
+    assert sum(report["late_histogram"]["counts"]) == waited
+    # a session held and carried the traffic both ways, and the log was written
+    assert report["sensor_frames_sent_in_session"] > 0 and report["frames_in"] > 0
+    assert report["watchdog_trips"] == 0 and report["log_mb"] > 0
+    assert report["rt"]["sched_fifo"] in (True, False) and "link_sched_fifo" in report["rt"]
+    baseline = report["baseline"]
+    assert baseline["ticks"] == report["ticks"] and set(baseline["rt"]) >= {"sched_fifo", "cpu_affinity"}
+    if baseline["overruns"]:
+        want = (report["overruns"] / report["ticks"]) / (baseline["overruns"] / baseline["ticks"])
+        assert report["overrun_ratio_to_baseline"] == pytest.approx(want, abs=0.01)
+    else:
+        assert report["overrun_ratio_to_baseline"] is None
 
 
 @given(st.lists(st.integers(0, 3_000_000), max_size=300))
@@ -194,3 +223,10 @@ def test_bucket_counts_are_buckets_us_by_slices(lates: list[int]) -> None:
     edges = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 125.0, 200.0, 500.0, 1000.0, 2000.0)
     assert h.bucket_counts(edges) == h.buckets_us(edges)
     assert sum(h.bucket_counts(edges)) == len(lates)
+
+
+def test_the_deployed_run_refuses_an_unknown_hal_before_starting_anything(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["latency-test", "--seconds", "1", "--hal", "nope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope" in err[0]

@@ -25,9 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from config.schema import Robot3Config
-from llc.rtclock import RealTimeClock
-from llc.rtsetup import RealtimeSetup
-from tools.latency_cmd import bare_clock, lateness
+from tools.latency_cmd import baseline_run
 from tools.sim_cmd import DaemonFailed, realtime_run
 
 RSS_EVERY_S = 5.0
@@ -79,6 +77,12 @@ class RssSampler:
         return out
 
 
+def rss_pairs(rss: dict[str, Any]) -> dict[str, list[float | None]]:
+    """process -> [MB at the reference time (one minute in), MB at the end]: the pinned form."""
+    return {name: [row["rss_mb_at_reference"], row["rss_mb_at_end"]]
+            for name, row in rss.items() if isinstance(row, dict)}
+
+
 def rss_kb(pid: int) -> int | None:
     """A live process's resident set in kB, or None once it is gone."""
     try:
@@ -91,25 +95,6 @@ def rss_kb(pid: int) -> int | None:
     return None
 
 
-def baseline(cfg: Robot3Config, seconds: float) -> dict[str, Any]:
-    """The bare clock for `seconds` under the LLC's real-time settings, in this process."""
-    clock = RealTimeClock(cfg.llc.tick_hz, cfg.realtime.spin_s)
-    ticks = max(1, round(seconds * cfg.llc.tick_hz))
-    setup = RealtimeSetup(cfg.realtime, clock.tick_ns)
-    steps = setup.apply()
-    try:
-        hist, skipped = bare_clock(clock, ticks, lambda: False, cfg.llc.late_skip_ticks)
-    finally:
-        setup.restore()
-    figures = lateness(hist)
-    figures["ticks"] = ticks  # the ticks it ran through; a stall's are skipped, as in the LLC
-    figures["skipped_ticks"] = skipped
-    figures["overrun_fraction"] = figures["overruns"] / ticks
-    figures["skipped_fraction"] = skipped / ticks
-    figures["rt"] = {step.name: step.applied for step in steps}
-    return figures
-
-
 def soak_args(config_path: str | None, overrides: list[str]) -> argparse.Namespace:
     """What `realtime_run` reads of `robot3 sim`'s arguments, for the default walk."""
     return argparse.Namespace(config=config_path, overrides=list(overrides), scenario=SCENARIO,
@@ -119,7 +104,7 @@ def soak_args(config_path: str | None, overrides: list[str]) -> argparse.Namespa
 def bench_soak(cfg: Robot3Config, config_path: str | None, overrides: list[str], minutes: float,
                baseline_seconds: float) -> dict[str, Any]:
     duration = minutes * 60.0
-    base = baseline(cfg, baseline_seconds)
+    base = baseline_run(cfg, baseline_seconds)
     sampler = RssSampler()
     with tempfile.TemporaryDirectory(prefix="robot3-soak-") as log_dir:
         wall = time.perf_counter()
@@ -147,9 +132,12 @@ def soak_figures(run: dict[str, Any], base: dict[str, Any], rss: dict[str, Any],
         "minutes": minutes,
         "wall_seconds": round(wall_s, 1),
         "interrupted": run["interrupted"],
-        "watchdog_trips_before_end": run["watchdog_trips_before_end"],
+        # the pinned counts are the walk's: the run's end (the HLC stopping first) trips the
+        # LLC's watchdog and ends the HLC's session once by design, and is not counted
+        "watchdog_trips": run["watchdog_trips_before_end"],
         "overrun_trips": llc["overrun_trips"],
-        "hlc_link_lost_before_end": run["hlc_link_lost_before_end"],
+        "link_lost": run["hlc_link_lost_before_end"],
+        "watchdog_trips_with_end": run["watchdog_trips"],
         "recoveries": len(run.get("recoveries", [])),  # the walk re-entered after a lost session
         "valves_safe_at_end": run["valves_safe_at_end"],
         "fell": figures.get("fell"),  # from the plant's truth: lowest height under half standing
@@ -165,6 +153,7 @@ def soak_figures(run: dict[str, Any], base: dict[str, Any], rss: dict[str, Any],
         "skipped_ticks": llc.get("skipped_ticks"),
         "skipped_fraction": (llc.get("skipped_ticks") or 0) / max(1, run["ticks"]),
         "baseline": base,
+        "baseline_overrun_fraction": base["overrun_fraction"],
         "overrun_ratio_to_baseline": None if math.isinf(ratio) else round(ratio, 2),
         "loop_latency_p50_ms": run["loop_latency_p50_ms"],
         "loop_latency_p99_ms": run["loop_latency_p99_ms"],
@@ -172,6 +161,7 @@ def soak_figures(run: dict[str, Any], base: dict[str, Any], rss: dict[str, Any],
         "delivered_fraction_in_session": run["delivered_fraction_in_session"],
         "plant_behind_max_ticks": (run.get("plant") or {}).get("behind_max_ticks"),
         "rss": rss,
+        "rss_mb": rss_pairs(rss),
         "log_mb": round(log_mb, 1),
     }
 

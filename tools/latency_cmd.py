@@ -1,12 +1,15 @@
-"""`robot3 latency-test`: run the real scheduler on the real-time clock and report lateness.
+"""`robot3 latency-test`: the LLC's ticks on the real-time clock, and how late they start.
 
-The loop is the one the LLC runs: `TickLoop` with the full 48-valve frame (every valve at
-50 % duty, so every valve switches twice per PWM period) against the HAL named by `--hal`,
-on `RealTimeClock` with the `[realtime]` settings applied by `llc.rtsetup`. Lateness is how
-long after its absolute deadline each tick started; the person-readable output is a
-histogram in the manner of LinuxCNC's latency-test, `--json` gives one object with the
-contract keys. Ctrl-C ends the run at the next frame boundary, outputs safe; the ticks run
-so far are reported.
+By default it measures the deployed LLC (`tools.latency_deployed`): the daemon with its law,
+link thread and log, carrying a session with the HLC daemon at the real rates; the pinned
+`--json` keys are that run's. `--scheduler-only` measures the scheduler alone, in this
+process: `TickLoop` with the full 48-valve frame (every valve at 50 % duty, so every valve
+switches twice per PWM period) against the HAL named by `--hal`, on `RealTimeClock` with the
+`[realtime]` settings applied by `llc.rtsetup`, no link and no log. Lateness is how long after
+its absolute deadline each tick started; the person-readable output is a histogram in the
+manner of LinuxCNC's latency-test, `--json` gives one object with the contract keys. `--baseline`
+adds the bare clock, as long, under the same settings. Ctrl-C ends the run at the next frame
+boundary, outputs safe; the ticks run so far are reported.
 """
 
 from __future__ import annotations
@@ -21,12 +24,12 @@ from types import FrameType
 from typing import Any
 
 from config.schema import Robot3Config
-from hal import create_hal
+from hal import backend_class, create_hal
 from hal.base import Hal
 from hal.null import NullHal
 from hal.paired import PairedHal
 from llc.frames import FrameRecord
-from llc.latency import LatencyHistogram
+from llc.latency import LATE_EDGES_US, LatencyHistogram
 from llc.laws import ConstantDuty
 from llc.rtclock import RealTimeClock
 from llc.rtsetup import RealtimeSetup, StepResult
@@ -35,7 +38,6 @@ from llc.scheduler import TickScheduler
 from tools.common import config_from, emit_json, machine
 from tools.errors import UsageError
 
-EDGES_US: tuple[float, ...] = (1, 2, 5, 10, 20, 50, 100, 125, 250, 500, 1000, 2000)
 DUTY_PERCENT = 50.0
 
 
@@ -49,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--baseline", action="store_true",
                         help="also run the bare clock (no scheduler, no HAL) as long, under the "
                         "same settings: the machine's own lateness, for comparison")
+    parser.add_argument("--scheduler-only", action="store_true",
+                        help="the scheduler alone in this process (a constant law, no link, no log) "
+                        "instead of the deployed LLC daemon with its session")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -59,6 +64,56 @@ def _discard(frame: FrameRecord) -> None:
 def run(args: argparse.Namespace) -> int:
     if not (args.seconds > 0 and math.isfinite(args.seconds)):
         raise UsageError(f"--seconds must be > 0, got {args.seconds}")
+    if args.scheduler_only:
+        return run_scheduler_only(args)
+    return run_deployed(args)
+
+
+def run_deployed(args: argparse.Namespace) -> int:
+    from tools.latency_deployed import ratio_to_baseline
+    from tools.latency_deployed import run_deployed as deployed
+    from tools.sim_cmd import DaemonFailed
+
+    cfg = config_from(args, [f"llc.hal={args.hal}"])
+    backend_class(args.hal)  # an unknown backend, or one whose package is missing: refused here
+    try:
+        report = deployed(args, cfg)
+    except DaemonFailed as exc:
+        print(f"robot3 latency-test: {exc}", file=sys.stderr)
+        return 1
+    if args.baseline and not report["stopped_early"]:
+        report["baseline"] = baseline_run(cfg, args.seconds, args.mlock)
+        report["overrun_ratio_to_baseline"] = ratio_to_baseline(report, report["baseline"])
+    report["machine"] = machine()
+    if args.json:
+        emit_json(report)
+    else:
+        _print_deployed(report)
+    return 130 if report["stopped_early"] else 0
+
+
+def baseline_run(cfg: Robot3Config, seconds: float, mlock: bool = False) -> dict[str, Any]:
+    """The bare clock for `seconds` under the LLC's `[realtime]` settings, applied and undone
+    here (the deployed run's and `robot3 bench soak`'s baseline, beside daemons that ran in
+    processes of their own)."""
+    clock = RealTimeClock(cfg.llc.tick_hz, cfg.realtime.spin_s)
+    ticks = max(1, round(seconds * cfg.llc.tick_hz))
+    setup = RealtimeSetup(cfg.realtime, clock.tick_ns, mlock=mlock)
+    steps = setup.apply()
+    try:
+        hist, skipped = bare_clock(clock, ticks, lambda: False, cfg.llc.late_skip_ticks)
+    finally:
+        setup.restore()
+    figures = lateness(hist)
+    figures["ticks"] = ticks  # the ticks it ran through; a stall's are skipped, as in the LLC
+    figures["skipped_ticks"] = skipped
+    figures["overrun_fraction"] = figures["overruns"] / ticks
+    figures["skipped_fraction"] = skipped / ticks
+    figures["rt"] = {step.name: step.applied for step in steps}
+    return figures
+
+
+def run_scheduler_only(args: argparse.Namespace) -> int:
     cfg = config_from(args)
     tick_hz = cfg.llc.tick_hz
     ticks = max(1, round(args.seconds * tick_hz))
@@ -194,16 +249,8 @@ def _print_human(report: dict[str, Any], hist: LatencyHistogram, steps: list[Ste
         out.write(f"  {mark} {step.name:<13} {step.detail}\n")
     out.write(f"      spin          last {report['spin_us']:g} us before each deadline\n\n")
 
-    out.write("tick lateness (start after the absolute deadline):\n")
-    counts = hist.buckets_us(EDGES_US)
+    _print_histogram(LATE_EDGES_US, hist.buckets_us(LATE_EDGES_US))
     total = max(1, hist.count)
-    lows = (0.0, *EDGES_US)
-    peak = max(counts) or 1
-    for index, n in enumerate(counts):
-        low = lows[index]
-        label = f">= {low:g} us" if index == len(EDGES_US) else f"{low:g} .. {EDGES_US[index]:g} us"
-        bar = "#" * (0 if n == 0 else max(1, round(40 * math.log1p(n) / math.log1p(peak))))
-        out.write(f"  {label:>16} {n:>10} {100.0 * n / total:8.4f} %  {bar}\n")
     out.write(
         f"\n  p50 {report['late_p50_us']:.1f} us   p99 {report['late_p99_us']:.1f} us   "
         f"p99.9 {report['late_p999_us']:.1f} us   max {report['late_max_us']:.1f} us   "
@@ -211,11 +258,55 @@ def _print_human(report: dict[str, Any], hist: LatencyHistogram, steps: list[Ste
         f"  overruns (> {tick_us:g} us late): {report['overruns']}"
         f" ({report['overruns'] / total:.1e} of ticks)\n"
     )
-    if "baseline" in report:
-        b = report["baseline"]
-        out.write(
-            f"\n  bare clock, same settings, nothing per tick ({b['ticks']} ticks): p99 "
-            f"{b['late_p99_us']:.1f} us   p99.9 {b['late_p999_us']:.1f} us   max "
-            f"{b['late_max_us']:.1f} us   overruns {b['overruns']}\n"
-        )
+    _print_baseline(report)
+    out.flush()
+
+
+def _print_histogram(edges: tuple[float, ...] | list[float], counts: list[int]) -> None:
+    out = sys.stdout
+    out.write("tick lateness (start after the absolute deadline):\n")
+    total = max(1, sum(counts))
+    lows = (0.0, *edges)
+    peak = max(counts) or 1
+    for index, n in enumerate(counts):
+        low = lows[index]
+        label = f">= {low:g} us" if index == len(edges) else f"{low:g} .. {edges[index]:g} us"
+        bar = "#" * (0 if n == 0 else max(1, round(40 * math.log1p(n) / math.log1p(peak))))
+        out.write(f"  {label:>16} {n:>10} {100.0 * n / total:8.4f} %  {bar}\n")
+
+
+def _print_baseline(report: dict[str, Any]) -> None:
+    if "baseline" not in report:
+        return
+    b = report["baseline"]
+    sys.stdout.write(
+        f"\n  bare clock, same settings, nothing per tick ({b['ticks']} ticks): p99 "
+        f"{b['late_p99_us']:.1f} us   p99.9 {b['late_p999_us']:.1f} us   max "
+        f"{b['late_max_us']:.1f} us   overruns {b['overruns']}\n"
+    )
+    if "overrun_ratio_to_baseline" in report:
+        ratio = report["overrun_ratio_to_baseline"]
+        sys.stdout.write(f"  overruns against the bare clock's: "
+                         f"{'-- (the bare clock had none)' if ratio is None else f'{ratio:g} x'}\n")
+
+
+def _print_deployed(report: dict[str, Any]) -> None:
+    out = sys.stdout
+    rt = ", ".join(f"{name} {'yes' if on else 'no'}" for name, on in report["rt"].items())
+    out.write(
+        f"robot3 latency-test: {report['ticks']} ticks at {report['tick_hz']} Hz, "
+        f"{report['seconds']:.2f} s{' (stopped by Ctrl-C)' if report['stopped_early'] else ''}\n"
+        f"  {report['workload']}\n  real-time settings: {rt}\n"
+        f"  the session: {report['sensor_frames_sent_in_session']} sensor frames sent in it, "
+        f"{report['frames_in']} frames in, watchdog trips {report['watchdog_trips']}, log "
+        f"{report['log_mb']} MB\n\n")
+    hist = report["late_histogram"]
+    _print_histogram(hist["edges_us"], hist["counts"])
+    ticks = max(1, report["ticks"])
+    out.write(
+        f"\n  p50 {report['late_p50_us']:.1f} us   p99 {report['late_p99_us']:.1f} us   "
+        f"p99.9 {report['late_p999_us']:.1f} us   max {report['late_max_us']:.1f} us\n"
+        f"  overruns (> {1e6 / report['tick_hz']:g} us late): {report['overruns']} "
+        f"({report['overruns'] / ticks:.1e} of ticks), ticks skipped in stalls {report['skipped_ticks']}\n")
+    _print_baseline(report)
     out.flush()

@@ -28,7 +28,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -422,7 +422,8 @@ Watch = Callable[[dict[str, "subprocess.Popen[str]"]], None]
 
 
 def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
-                 log_dir: Path | None = None, watch: Watch | None = None) -> dict[str, Any]:
+                 log_dir: Path | None = None, watch: Watch | None = None,
+                 llc_args: Sequence[str] = ()) -> dict[str, Any]:
     """Relay, plant (for the `sim` HAL), HLC and LLC as processes; one summary of their
     reports. Raises DaemonFailed naming the process that failed.
 
@@ -430,7 +431,8 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
     HLC's port is open, and the HLC is stopped (SIGTERM, a clean stop) when the LLC has ended,
     so every sensor frame of the run has a listener; the plant ends when the LLC has closed its
     HAL. The others' own `--duration` is only a backstop. `watch(processes)`, if given, is
-    called every 20 ms while the LLC runs (`robot3 bench soak` reads their memory there)."""
+    called every 20 ms while the LLC runs (`robot3 bench soak` reads their memory there).
+    `llc_args`: more of `robot3 llc`'s options (`robot3 latency-test`'s `--mlock`)."""
     common = [*(["--config", args.config] if args.config else []),
               *(x for o in args.overrides for x in ("--set", o))]
     cli = [sys.executable, "-m", "tools.cli"]
@@ -479,7 +481,8 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
         _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
             llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, *llc_hal, *log_args,
-                                           *llc_live, "--duration", repr(duration), "--json", *scenario_sets,
+                                           *llc_live, *llc_args, "--duration", repr(duration), "--json",
+                                           *scenario_sets,
                                            *common])
             while llc.poll() is None and time.monotonic() < deadline:
                 hlc_err.poll(0.02)
