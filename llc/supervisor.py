@@ -4,7 +4,9 @@ Checked once per period boundary against the tick loop's count of late ticks: ov
 second (a ring of per-period counts) more late ticks than the limit allows ends the session
 (valves safe at the next tick) and refuses new ones until the rate is back under half the
 limit — duties that arrive late and stale must not drive valves. (The link's own watchdog is
-the session's, `protocol.session.LlcSession.supervise`.)
+the session's, `protocol.session.LlcSession.supervise`.) Why the default is 0.5, from the
+measured worst seconds of the deployed daemons (2.75 % quiet, 24.7 % beside a test suite on
+both CPUs): docs/TIMING.md, "The overrun guard".
 """
 
 from __future__ import annotations

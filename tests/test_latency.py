@@ -142,11 +142,13 @@ def test_baseline_runs_the_bare_clock_as_long(capsys: pytest.CaptureFixture[str]
     assert isinstance(baseline, dict)
     assert baseline["ticks"] == report["ticks"] == 160
     assert set(baseline) == {"ticks", "skipped_ticks", *CONTRACT_KEYS[2:]}
-    assert "baseline" not in (main(["latency-test", "--scheduler-only", "--seconds", "0.01", "--json"]) or one_json(capsys))
+    again = main(["latency-test", "--scheduler-only", "--seconds", "0.01", "--json"])
+    assert "baseline" not in (again or one_json(capsys))
 
 
 def test_human_output_has_the_histogram_and_the_settings(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["latency-test", "--scheduler-only", "--seconds", "0.02", "--set", "realtime.fifo_priority=0"]) == 0
+    assert main(["latency-test", "--scheduler-only", "--seconds", "0.02",
+                 "--set", "realtime.fifo_priority=0"]) == 0
     out = capsys.readouterr().out
     assert "tick lateness" in out and "overruns" in out and "p99.9" in out
     assert "sched_fifo" in out and "not requested" in out
