@@ -77,13 +77,15 @@ class LatencyHistogram:
     def percentile_ns(self, fraction: float, block: int = 256) -> int:
         """The smallest bin edge below which at least `fraction` of the ticks lie.
 
-        Not real-time, but called beside a running tick (the LLC's status, every 100 ms): the
-        bins are summed a block at a time at C speed, then walked within one block, so this
-        holds the GIL for tens of µs instead of the millisecond a walk of all 20,000 bins in
-        Python takes. Read while the tick adds to the bins it is off by at most those ticks.
+        Not real-time, but called beside a running tick (the LLC's status, every 100 ms), so it
+        never holds the GIL for long: the ticks are `count` (not a sum of all 20,000 bins, one
+        C call of ~0.1 ms that a waking tick would wait out: a late tick in every status period
+        of the deployed LLC), and the bins are summed a block at a time at C speed (a few µs a
+        call, the tick can take the GIL between them), then walked within one block. Read while
+        the tick adds to the bins it is off by at most those ticks.
         """
         bins = self._bins
-        count = sum(bins)
+        count = self.count
         if count == 0:
             return 0
         target, seen, last = fraction * count, 0, self._last
@@ -109,13 +111,15 @@ class LatencyHistogram:
             overruns=self.overruns,
         )
 
-    def bucket_counts(self, edges_us: tuple[float, ...]) -> list[int]:
-        """As `buckets_us`, but by slice sums at C speed (about 0.1 ms for the whole span, where
-        the walk takes milliseconds): for the LLC's status log beside a running tick. Edges
-        are rounded down to the bin width; the overflow bin counts in the last range."""
+    def bucket_counts(self, edges_us: tuple[float, ...], block: int = 256) -> list[int]:
+        """As `buckets_us`, but by slice sums at C speed, `block` bins a call (the whole span in
+        about 0.1 ms, where the walk takes milliseconds, and never more than a few µs of the
+        GIL at once): for the LLC's status log beside a running tick. Edges are rounded down
+        to the bin width; the overflow bin counts in the last range."""
         bins = self._bins
         cuts = [0, *(min(round(e * 1000) // self.BIN_NS, self._last) for e in edges_us), len(bins)]
-        return [sum(bins[a:b]) for a, b in itertools.pairwise(cuts)]
+        return [sum(sum(bins[i:min(i + block, b)]) for i in range(a, b, block))
+                for a, b in itertools.pairwise(cuts)]
 
     def buckets_us(self, edges_us: tuple[float, ...]) -> list[int]:
         """Tick counts in [0, e0), [e0, e1), ... [e_last, inf) for a printed histogram.

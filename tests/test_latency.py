@@ -223,7 +223,7 @@ def test_bucket_counts_are_buckets_us_by_slices(lates: list[int]) -> None:
     for late in lates:
         h.record(late)
     edges = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 125.0, 200.0, 500.0, 1000.0, 2000.0)
-    assert h.bucket_counts(edges) == h.buckets_us(edges)
+    assert h.bucket_counts(edges) == h.buckets_us(edges) == h.bucket_counts(edges, block=7)
     assert sum(h.bucket_counts(edges)) == len(lates)
 
 
