@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -93,3 +94,23 @@ def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory() 
     assert s["path_m"] >= abs(s["travel_m"]) - 0.01 and isinstance(s["heading_change_deg"], float)
     assert s["log_mb"] > 0 and s["valves_safe_at_end"] is True
     assert s["machine"]["cpus"] >= 1
+
+
+def test_the_two_host_soak_walks_over_authenticated_tcp_between_two_namespaces() -> None:
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and iproute2 for network namespaces")
+    done = subprocess.run([sys.executable, "-m", "tools.cli", "bench", "soak", "--two-hosts", "--minutes",
+                           "0.1", "--baseline-seconds", "0.5", "--json"],
+                          capture_output=True, text=True, timeout=170, cwd=REPO)
+    if done.returncode == 2 and "namespaces unavailable" in done.stderr:
+        pytest.skip(done.stderr.strip())
+    assert done.returncode == 0, done.stderr
+    s = json.loads(done.stdout.strip().splitlines()[-1])
+    assert "failed" not in s, s.get("failed")
+    assert s["two_hosts"] is True and "network namespace" in s["workload"] and "TCP" in s["workload"]
+    # the walk ran its whole time on the wall clock over the TCP link, with a session: sensor
+    # frames went up and commands came down, and none of the peer's frames failed the key
+    assert s["ticks"] == 48_000 and s["delivered_fraction_in_session"] is not None
+    assert "travel_m" in s["figures"] and isinstance(s["fell"], bool)
+    assert s["unauthenticated_frames"] == {"LLC": 0, "HLC": 0}
+    assert set(s["rss"]) >= {"llc", "hlc", "plant"} and "relay" not in s["rss"]

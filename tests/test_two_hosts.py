@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -26,41 +25,20 @@ from mcaplog import topics as T
 from mcaplog.reader import iter_run
 from tools.bench_faults import StatusLines, hlc_argv
 from tools.cli import main
+from tools.netns import NamespacesUnavailable, two_hosts
 
 PORT = 5555
 LEG_REACH_M = 0.33  # the front legs' foot depth below the body at full extension (the shortest)
 REPO = Path(__file__).resolve().parent.parent
 
 
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, text=True)
-
-
 @pytest.fixture
 def hosts() -> Iterator[tuple[str, str, str]]:
-    if os.geteuid() != 0 or shutil.which("ip") is None:
-        pytest.skip("needs root and iproute2 for network namespaces")
-    tag = f"{os.getpid() % 100000}"
-    llc_ns, hlc_ns = f"r3llc{tag}", f"r3hlc{tag}"
-    subnet = f"10.77.{os.getpid() % 250}"
     try:
-        _ip("netns", "add", llc_ns)
-        _ip("netns", "add", hlc_ns)
-        _ip("link", "add", f"r3a{tag}", "type", "veth", "peer", "name", f"r3b{tag}")
-    except subprocess.CalledProcessError as exc:
-        for ns in (llc_ns, hlc_ns):
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
-        pytest.skip(f"network namespaces unavailable here: {exc.stderr.strip()}")
-    try:
-        for ns, dev, addr in ((llc_ns, f"r3a{tag}", f"{subnet}.1"), (hlc_ns, f"r3b{tag}", f"{subnet}.2")):
-            _ip("link", "set", dev, "netns", ns)
-            _ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
-            _ip("-n", ns, "link", "set", dev, "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
-        yield llc_ns, hlc_ns, f"{subnet}.1"
-    finally:
-        for ns in (llc_ns, hlc_ns):
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        with two_hosts() as pair:
+            yield pair.llc_ns, pair.hlc_ns, pair.llc_addr
+    except NamespacesUnavailable as exc:
+        pytest.skip(str(exc))
 
 
 def _in(ns: str, *args: str) -> list[str]:

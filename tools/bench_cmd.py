@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help="bench soak: minutes of walking on the wall clock (default 10)")
     parser.add_argument("--baseline-seconds", type=float, default=30.0, metavar="S",
                         help="bench soak: seconds of the bare-clock baseline run first (default 30)")
+    parser.add_argument("--two-hosts", action="store_true",
+                        help="bench soak: the LLC and the HLC in two network namespaces over TCP with "
+                        "authentication, the two-host shape (root and iproute2)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -66,7 +69,13 @@ def _bench_soak(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     if not (0 < args.minutes <= 24 * 60 and 0 < args.baseline_seconds <= 3600):
         raise UsageError(f"--minutes {args.minutes:g} must be > 0 and at most a day, --baseline-seconds "
                          f"{args.baseline_seconds:g} > 0 and at most an hour")
-    return bench_soak(cfg, args.config, args.overrides, args.minutes, args.baseline_seconds)
+    from tools.netns import NamespacesUnavailable
+
+    try:
+        return bench_soak(cfg, args.config, args.overrides, args.minutes, args.baseline_seconds,
+                          two_hosts=args.two_hosts)
+    except NamespacesUnavailable as exc:
+        raise UsageError(f"--two-hosts: {exc}") from None
 
 
 def _bench_faults(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:

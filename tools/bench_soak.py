@@ -18,13 +18,16 @@ truth, judged in the HLC (`robot3 hlc --judge`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 from config.schema import Robot3Config
+from tools import netns
 from tools.latency_cmd import baseline_run
 from tools.sim_cmd import DaemonFailed, realtime_run
 
@@ -102,24 +105,40 @@ def soak_args(config_path: str | None, overrides: list[str]) -> argparse.Namespa
 
 
 def bench_soak(cfg: Robot3Config, config_path: str | None, overrides: list[str], minutes: float,
-               baseline_seconds: float) -> dict[str, Any]:
+               baseline_seconds: float, two_hosts: bool = False) -> dict[str, Any]:
+    """The soak (module docstring). `two_hosts`: the LLC (with the plant) and the HLC in two
+    network namespaces, joined over TCP with authentication (a fresh key for the run) instead
+    of the relay's emulated serial line (`tools.netns`; root and iproute2)."""
     duration = minutes * 60.0
     base = baseline_run(cfg, baseline_seconds)
     sampler = RssSampler()
-    with tempfile.TemporaryDirectory(prefix="robot3-soak-") as log_dir:
+    with tempfile.TemporaryDirectory(prefix="robot3-soak-") as work, contextlib.ExitStack() as stack:
+        log_dir, sets, hosts = Path(work) / "run", list(overrides), None
+        if two_hosts:
+            hosts = stack.enter_context(netns.two_hosts())
+            key = Path(work) / "link.key"
+            key.write_bytes(os.urandom(32).hex().encode())
+            sets.append(f"link.auth_key_file={key}")
         wall = time.perf_counter()
         try:
-            run = realtime_run(soak_args(config_path, overrides), cfg, duration, Path(log_dir), sampler)
+            run = realtime_run(soak_args(config_path, sets), cfg, duration, log_dir, sampler, hosts=hosts)
         except DaemonFailed as exc:
-            return {"workload": workload(minutes), "failed": str(exc), "baseline": base}
+            return {"workload": workload(minutes, two_hosts), "failed": str(exc), "baseline": base}
         wall = time.perf_counter() - wall
-        log_mb = sum(p.stat().st_size for p in Path(log_dir).rglob("*") if p.is_file()) / 2**20
-    return soak_figures(run, base, sampler.report(duration), minutes, wall, log_mb)
+        log_mb = sum(p.stat().st_size for p in log_dir.rglob("*") if p.is_file()) / 2**20
+    figures = soak_figures(run, base, sampler.report(duration), minutes, wall, log_mb)
+    figures["workload"] = workload(minutes, two_hosts)
+    figures["two_hosts"] = two_hosts
+    if two_hosts:  # the authentication held: every frame of the run's own peer was accepted
+        figures["unauthenticated_frames"] = {name: run[name.lower()]["decoder"].get("unauthenticated")
+                                             for name in ("LLC", "HLC")}
+    return figures
 
 
-def workload(minutes: float) -> str:
-    return (f"robot3 sim at real-time speed, scenario {SCENARIO}, {minutes:g} min, with the log: "
-            "relay + plant + hlc + llc processes")
+def workload(minutes: float, two_hosts: bool = False) -> str:
+    shape = ("plant + llc in one network namespace, hlc in another, over TCP with authentication"
+             if two_hosts else "relay + plant + hlc + llc processes")
+    return (f"robot3 sim at real-time speed, scenario {SCENARIO}, {minutes:g} min, with the log: {shape}")
 
 
 def soak_figures(run: dict[str, Any], base: dict[str, Any], rss: dict[str, Any], minutes: float,

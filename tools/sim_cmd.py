@@ -44,9 +44,11 @@ from timeline.lockstep import summary as lockstep_summary
 from tools.common import add_live_arguments, check_log_dir, config_from, parse_factor, report
 from tools.errors import UsageError
 from tools.hlc_cmd import STATUS_PREFIX, build_scenario
+from tools.netns import TwoHosts
 
 DEFAULT_DURATION_S = 20.0  # the default scenario: 3 s to stand up, then 17 s of walking
 RELAY_START_S = 10.0  # for the relay's first line (the pty paths)
+TWO_HOSTS_PORT = 5556  # the LLC's TCP port in the two-host shape (its namespace is the run's own)
 MARGIN_S = 30.0  # beyond --duration, for the daemons' start-up and summaries
 PORT_OPEN_S = 10.0  # for the HLC to have its port open before the LLC starts
 PLANT_START_S = 60.0  # for `robot3 plant` to serve: a fresh checkout compiles its kernels (~12 s)
@@ -423,7 +425,7 @@ Watch = Callable[[dict[str, "subprocess.Popen[str]"]], None]
 
 def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
                  log_dir: Path | None = None, watch: Watch | None = None,
-                 llc_args: Sequence[str] = ()) -> dict[str, Any]:
+                 llc_args: Sequence[str] = (), hosts: TwoHosts | None = None) -> dict[str, Any]:
     """Relay, plant (for the `sim` HAL), HLC and LLC as processes; one summary of their
     reports. Raises DaemonFailed naming the process that failed.
 
@@ -432,7 +434,12 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
     so every sensor frame of the run has a listener; the plant ends when the LLC has closed its
     HAL. The others' own `--duration` is only a backstop. `watch(processes)`, if given, is
     called every 20 ms while the LLC runs (`robot3 bench soak` reads their memory there).
-    `llc_args`: more of `robot3 llc`'s options (`robot3 latency-test`'s `--mlock`)."""
+    `llc_args`: more of `robot3 llc`'s options (`robot3 latency-test`'s `--mlock`).
+
+    `hosts` (`tools.netns`): the two-host shape instead of the relay — the LLC (and the plant,
+    its hardware) in one network namespace listening on TCP, the HLC in the other dialling it
+    (`tcp://`, which redials, so the order they come up in does not matter); authentication is
+    the config's (`link.auth_key_file`, through `args.overrides`)."""
     common = [*(["--config", args.config] if args.config else []),
               *(x for o in args.overrides for x in ("--set", o))]
     cli = [sys.executable, "-m", "tools.cli"]
@@ -454,12 +461,19 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
 
     wall0 = time.perf_counter()
     plant_path = f"/dev/shm/robot3-plant-{os.getpid()}"  # this run's: two runs never share one
-    relay = _spawn([sys.executable, "-m", "protocol.relay", "--baud", str(cfg.link.baud)])
+    relay = (_spawn([sys.executable, "-m", "protocol.relay", "--baud", str(cfg.link.baud)])
+             if hosts is None else None)
+    llc_in, hlc_in = ([], []) if hosts is None else (hosts.run_in(hosts.llc_ns), hosts.run_in(hosts.hlc_ns))
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     outputs: dict[str, tuple[str, str]] = {}
     relay_counters: dict[str, Any] = {}
     try:
-        port_a, port_b = _relay_ports(relay)
+        if relay is not None:
+            port_a, port_b = _relay_ports(relay)
+        else:
+            assert hosts is not None
+            port_a = f"tcp-listen://{hosts.llc_addr}:{TWO_HOSTS_PORT}"
+            port_b = f"tcp://{hosts.llc_addr}:{TWO_HOSTS_PORT}"
         deadline = time.monotonic() + duration + MARGIN_S
         backstop = repr(duration + MARGIN_S)
         # what the scenario needs of the plant and of the HLC, before the user's --set, for both
@@ -474,20 +488,21 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
             llc_hal = ["--hal", "plant", "--set", f"hal.plant.path={plant_path}"]
             # a posture scenario is judged on the plant's truth, in the HLC as lockstep does
             judge = ["--judge", plant_path] if args.scenario in POSTURE_SCENARIOS else []
-        hlc = daemons["HLC"] = _spawn([*cli, "hlc", "--port", port_b, "--scenario", args.scenario,
+        hlc = daemons["HLC"] = _spawn([*hlc_in, *cli, "hlc", "--port", port_b, "--scenario", args.scenario,
                                        *hlc_extra, *log_args, *hlc_live, "--duration", backstop, "--json",
                                        "--status", *judge, *scenario_sets, *common])
         hlc_err = StatusReader(hlc, show=sys.stderr.isatty() and not args.json)
-        _wait_port_open(hlc, port_b)
+        if relay is not None:  # a pty: the LLC starts once the HLC listens (a TCP dialler redials)
+            _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
-            llc = daemons["LLC"] = _spawn([*cli, "llc", "--port", port_a, *llc_hal, *log_args,
+            llc = daemons["LLC"] = _spawn([*llc_in, *cli, "llc", "--port", port_a, *llc_hal, *log_args,
                                            *llc_live, *llc_args, "--duration", repr(duration), "--json",
                                            *scenario_sets,
                                            *common])
             while llc.poll() is None and time.monotonic() < deadline:
                 hlc_err.poll(0.02)
                 if watch is not None:
-                    watch({**daemons, "relay": relay})
+                    watch({**daemons, **({"relay": relay} if relay is not None else {})})
         if hlc.poll() is None:
             hlc.send_signal(signal.SIGTERM)  # the run is over: a clean stop, it still reports
         while hlc.poll() is None and time.monotonic() < deadline:
@@ -514,14 +529,18 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
         for proc in daemons.values():
             if proc.poll() is None:
                 _stop(proc)
-        out, _ = _stop(relay)
-        with contextlib.suppress(ValueError, IndexError, TypeError):
-            relay_counters = json.loads(out.strip().splitlines()[-1]).get("counters", {})
+        if relay is not None:
+            out, _ = _stop(relay)
+            with contextlib.suppress(ValueError, IndexError, TypeError):
+                relay_counters = json.loads(out.strip().splitlines()[-1]).get("counters", {})
         for sig, old in previous.items():
             signal.signal(sig, old)
     summary = combine(args, cfg, duration, reports["LLC"], reports["HLC"], relay_counters,
                       interrupted, time.perf_counter() - wall0)
-    if "plant" in reports:
+    if hosts is not None:
+        summary["processes"] = "llc + hlc + plant in two network namespaces over TCP"
+        summary["two_hosts"] = {"llc_ns": hosts.llc_ns, "hlc_ns": hosts.hlc_ns, "port": port_a}
+    elif "plant" in reports:
         summary["processes"] = "llc + hlc + plant + relay"
         summary["plant"] = reports["plant"]
     if "figures" in reports["HLC"]:
