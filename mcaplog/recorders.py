@@ -96,6 +96,20 @@ def event_body(time_ns: int, level: str, message: str, name: str) -> dict[str, A
             "level": LOG_LEVELS[level], "message": message, "name": name, "file": "", "line": 0}
 
 
+def compact_json(body: dict[str, Any]) -> bytes:
+    """`json.dumps(body, separators=(",", ":"))`, the same bytes, one top-level value a call.
+
+    The LLC's recorders run in its link thread beside the tick, and one C call holds the GIL
+    for all of its length: the whole /llc/status at once is about 30 µs here, which a tick
+    waking during it waits out (docs/DEPLOY.md, the GIL rule); a value at a time, the tick can
+    take the GIL between them."""
+    if not all(type(key) is str for key in body):  # the rest as json.dumps would write it
+        return json.dumps(body, separators=(",", ":")).encode()
+    dumps = json.dumps
+    parts = [f"{dumps(key)}:{dumps(value, separators=(',', ':'))}" for key, value in body.items()]
+    return ("{" + ",".join(parts) + "}").encode()
+
+
 class _Recorder:
     process: Process
 
@@ -119,7 +133,7 @@ class _Recorder:
                       json.dumps(event_body(time_ns, level, message, self.process)).encode())
 
     def json(self, topic: str, time_ns: int, body: dict[str, Any]) -> None:
-        self.sink.put(topic, time_ns, json.dumps(body, separators=(",", ":")).encode())
+        self.sink.put(topic, time_ns, compact_json(body))
 
 
 class TickFrame(Protocol):
