@@ -227,6 +227,16 @@ def test_bucket_counts_are_buckets_us_by_slices(lates: list[int]) -> None:
     assert sum(h.bucket_counts(edges)) == len(lates)
 
 
+def test_the_deployed_run_on_the_simulator_puts_the_robot_in_a_process_of_its_own(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """`--hal sim` runs as `robot3 sim` does: the LLC on the plant process's backend (the HAL
+    is handed to the LLC alone, not set for every daemon, which would undo it)."""
+    assert main(["latency-test", "--hal", "sim", "--seconds", "2", "--json"]) == 0
+    report = one_json(capsys)
+    assert report["hal"] == "plant" and "process of its own" in report["workload"]
+    assert report["ticks"] == 16_000 and report["sensor_frames_sent_in_session"] > 0
+
+
 def test_the_deployed_run_refuses_an_unknown_hal_before_starting_anything(
         capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["latency-test", "--seconds", "1", "--hal", "nope"]) == 2

@@ -30,14 +30,17 @@ SCENARIO = "stand"  # the HLC's part: a session and its traffic at the real rate
 
 
 def workload(hal: str) -> str:
-    return (f"the deployed LLC daemon (robot3 llc: its law, link thread and log) on the {hal} HAL; "
+    where = " (the virtual Robot 3 in a process of its own)" if hal == "plant" else ""
+    return (f"the deployed LLC daemon (robot3 llc: its law, link thread and log) on the {hal} HAL{where}; "
             f"session traffic from the HLC daemon (scenario {SCENARIO}) over the emulated "
             "serial line (pty relay)")
 
 
-def deployed_args(args: argparse.Namespace, hal: str) -> argparse.Namespace:
-    """What `realtime_run` reads of `robot3 sim`'s arguments, for this run."""
-    return argparse.Namespace(config=args.config, overrides=[*args.overrides, f"llc.hal={hal}"],
+def deployed_args(args: argparse.Namespace) -> argparse.Namespace:
+    """What `realtime_run` reads of `robot3 sim`'s arguments, for this run. The HAL is not an
+    override: `realtime_run` gives the LLC `--hal` from the config it is handed (`plant`, the
+    plant process's, for `sim`), and an override would win over it in every daemon."""
+    return argparse.Namespace(config=args.config, overrides=list(args.overrides),
                               scenario=SCENARIO, duty_file=None, live=False, live_port=0, json=True)
 
 
@@ -45,7 +48,7 @@ def run_deployed(args: argparse.Namespace, cfg: Robot3Config) -> dict[str, Any]:
     """The daemons for `args.seconds`, with the log in a folder removed afterwards; the LLC's
     tick figures under latency-test's keys. Raises `tools.sim_cmd.DaemonFailed`."""
     with tempfile.TemporaryDirectory(prefix="robot3-latency-") as log_dir:
-        run = realtime_run(deployed_args(args, cfg.llc.hal), cfg, args.seconds, Path(log_dir),
+        run = realtime_run(deployed_args(args), cfg, args.seconds, Path(log_dir),
                            llc_args=["--mlock"] if args.mlock else [])
         log_mb = sum(p.stat().st_size for p in Path(log_dir).rglob("*") if p.is_file()) / 2**20
     return deployed_report(run, log_mb)
