@@ -482,7 +482,7 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
         if cfg.llc.hal == "sim":  # the virtual robot in its own process, as hardware is
             shared = [*scenario_sets, *common, "--set", f"hal.plant.path={plant_path}"]
             plant_live = ["--live", "--live-port", str(args.live_port + 2)] if args.live else []
-            daemons["plant"] = _spawn([*cli, "plant", *log_args, *plant_live, "--duration", backstop,
+            daemons["plant"] = _spawn([*llc_in, *cli, "plant", *log_args, *plant_live, "--duration", backstop,
                                        "--json", *shared])
             _wait_serving(daemons["plant"])
             llc_hal = ["--hal", "plant", "--set", f"hal.plant.path={plant_path}"]
