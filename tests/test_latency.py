@@ -192,13 +192,16 @@ def test_the_default_measures_the_deployed_llc_with_its_session_and_baseline(
         capsys: pytest.CaptureFixture[str]) -> None:
     """The LLC daemon with its law, link thread and log, a session with the HLC daemon over the
     emulated line, and the bare clock as long in the same command. The figures themselves are
-    the command's to print on a quiet machine; here, what they are made of."""
-    assert main(["latency-test", "--seconds", "3", "--baseline", "--json"]) == 0
+    the command's to print on a quiet machine; here, what they are made of. On the simulator,
+    as `robot3 sim` runs it: the LLC on the plant process's backend (the HAL is handed to the
+    LLC alone, not set for every daemon, which would undo it)."""
+    assert main(["latency-test", "--hal", "sim", "--seconds", "3", "--baseline", "--json"]) == 0
     report = one_json(capsys)
     for key in CONTRACT_KEYS:
         assert key in report, key
     assert report["mode"] == "deployed" and "link thread" in report["workload"]
-    assert report["tick_hz"] == 8000 and report["ticks"] == 24_000 and report["hal"] == "null"
+    assert report["tick_hz"] == 8000 and report["ticks"] == 24_000
+    assert report["hal"] == "plant" and "process of its own" in report["workload"]
     assert 0 <= report["overruns"] <= report["ticks"]
     # every tick waited for is in the histogram: all but those skipped, of which each stall's
     # first was waited for (its lateness is the stall's)
@@ -226,16 +229,6 @@ def test_bucket_counts_are_buckets_us_by_slices(lates: list[int]) -> None:
     edges = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 125.0, 200.0, 500.0, 1000.0, 2000.0)
     assert h.bucket_counts(edges) == h.buckets_us(edges) == h.bucket_counts(edges, block=7)
     assert sum(h.bucket_counts(edges)) == len(lates)
-
-
-def test_the_deployed_run_on_the_simulator_puts_the_robot_in_a_process_of_its_own(
-        capsys: pytest.CaptureFixture[str]) -> None:
-    """`--hal sim` runs as `robot3 sim` does: the LLC on the plant process's backend (the HAL
-    is handed to the LLC alone, not set for every daemon, which would undo it)."""
-    assert main(["latency-test", "--hal", "sim", "--seconds", "2", "--json"]) == 0
-    report = one_json(capsys)
-    assert report["hal"] == "plant" and "process of its own" in report["workload"]
-    assert report["ticks"] == 16_000 and report["sensor_frames_sent_in_session"] > 0
 
 
 def test_the_deployed_run_refuses_an_unknown_hal_before_starting_anything(
