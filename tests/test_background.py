@@ -204,12 +204,17 @@ def test_a_reader_thread_never_sees_a_mixed_table() -> None:
     seen: list[KinematicsTable] = []
 
     want = [0]  # every 10th step the writer waits (bounded) until the reader has seen it
+    newest = [0]  # the newest table the reader has seen: the writer's condition
     caught_up = threading.Event()
 
     def reader() -> None:
         while not stop.is_set() and len(seen) < 1_000_000:
             table = bg.published
             seen.append(table)
+            if table.seq > newest[0]:
+                newest[0] = table.seq
+            # a wake-up only: a reader preempted between this comparison and set() may set it
+            # for an older want, after the writer cleared it; the writer checks `newest`
             if table.seq >= want[0]:
                 caught_up.set()
 
@@ -225,7 +230,9 @@ def test_a_reader_thread_never_sees_a_mixed_table() -> None:
                 caught_up.clear()
             bg.step_angles(angles(k))
             if k % 10 == 0:
-                assert caught_up.wait(timeout=30.0), f"the reader never saw table {k}"
+                while newest[0] < k:
+                    assert caught_up.wait(timeout=30.0), f"the reader never saw table {k}"
+                    caught_up.clear()
     finally:
         stop.set()
         thread.join()
