@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.marks import REALTIME_PLANT
 from tools.bench_soak import RssSampler, rss_kb
 
 REPO = Path(__file__).resolve().parents[1]
@@ -63,6 +64,7 @@ def test_bench_soak_is_run_by_name_only() -> None:
     assert "all but soak" in summary()
 
 
+@REALTIME_PLANT
 def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory() -> None:
     done = subprocess.run([sys.executable, "-m", "tools.cli", "bench", "soak", "--minutes", "0.1",
                            "--baseline-seconds", "0.5", "--json"],
@@ -96,6 +98,7 @@ def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory() 
     assert s["machine"]["cpus"] >= 1
 
 
+@REALTIME_PLANT
 def test_the_two_host_soak_walks_over_authenticated_tcp_between_two_namespaces() -> None:
     if os.geteuid() != 0 or shutil.which("ip") is None:
         pytest.skip("needs root and iproute2 for network namespaces")

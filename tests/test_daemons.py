@@ -30,6 +30,7 @@ from protocol import catalog as cat
 from protocol.session import HlcSession, LinkState
 from protocol.transport import FdTransport, Transport, set_raw
 from protocol.writer import LinkWriter
+from tests.marks import REALTIME_PLANT
 from tools.cli import main
 
 REPO = Path(__file__).resolve().parent.parent
@@ -359,6 +360,7 @@ def test_llc_and_hlc_cores_handshake_command_trip_the_watchdog_and_recover() -> 
 
 # ---- (c) two processes through the relay ---------------------------------------------------
 
+@REALTIME_PLANT
 def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
     done = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "2", "--json",
                            "--scenario", "valve-sweep"],
@@ -379,6 +381,7 @@ def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
     assert s["plant"]["served_tick"] == llc["ticks"] - 1  # the LLC's last tick was served
 
 
+@REALTIME_PLANT
 def test_sim_at_realtime_speed_judges_a_posture_scenario_on_the_plants_truth() -> None:
     """The HLC reads the plant process's truth (`--judge`) as lockstep's judge reads the sim
     HAL's: the scenario's figures in the summary, the body where the plant says it is."""

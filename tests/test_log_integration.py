@@ -15,6 +15,7 @@ import pytest
 
 from mcaplog import topics as T
 from mcaplog.reader import iter_run, scan_file
+from tests.marks import REALTIME_PLANT
 from tools.cli import main
 
 
@@ -77,6 +78,7 @@ def test_a_run_directory_is_never_overwritten(lockstep_run: Path, capsys: pytest
     assert "already holds" in capsys.readouterr().err
 
 
+@REALTIME_PLANT
 def test_two_processes_each_write_their_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run = tmp_path / "rt"
     assert main(["sim", "--duration", "1.5", "--log", str(run), "--json", "--scenario", "valve-sweep"]) == 0
