@@ -759,6 +759,9 @@ class PlantProcessConfig:
     capacity: int = 65536  # valve-mask changes the ring holds: 8 s of one a tick
     poll_s: float = 0.0005  # the plant process looks for new ticks this often (it never spins)
     stale_ms: float = 500.0  # a read of samples older than this faults: the plant has stopped
+    # the LLC is stalled when its latest tick is older than this on the wall clock: the plant
+    # then lives on through the stall on the outputs it holds, as the robot would (plant_server)
+    hold_ms: float = 2.0
 
     def __post_init__(self) -> None:
         _require(isinstance(self.path, str) and self.path.startswith("/") and "\0" not in self.path,
@@ -766,6 +769,7 @@ class PlantProcessConfig:
         _require(1024 <= self.capacity <= 1 << 24, "hal.plant.capacity must be 1024..16777216")
         _require(1e-5 <= self.poll_s <= 0.01, "hal.plant.poll_s must be 10 us .. 10 ms")
         _require(10.0 <= self.stale_ms <= 60_000.0, "hal.plant.stale_ms must be 10 .. 60000 ms")
+        _require(0.5 <= self.hold_ms <= 1000.0, "hal.plant.hold_ms must be 0.5 .. 1000 ms")
 
 
 @dataclass(frozen=True)

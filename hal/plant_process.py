@@ -13,7 +13,11 @@ The LLC writes; the plant process (`robot3 plant`, `sim_backend.plant_server`) f
   it: about 1 - 2 ms, against the valves' 4 ms and the 12.5 ms PWM period.
 
 A late LLC shows as late, as on the robot: the plant is never ahead of the ticks the LLC has
-written. A plant that stops publishing is a failed device: a read whose samples are older than
+written while it runs; while it stalls (its latest tick more than `hal.plant.hold_ms` behind
+the wall clock) the plant goes on through the stall on the outputs held, as the robot's physics
+does, so the first sample after the stall is fresh (`sim_backend.plant_server`).
+
+A plant that stops publishing is a failed device: a read whose samples are older than
 `hal.plant.stale_ms` faults (the safe state, one error naming the plant and the age); an LLC that
 writes more edges than the ring holds before the plant took them is refused at the plant (it
 cannot know the valves' history), which then fails, and so does this side's next read.

@@ -10,6 +10,18 @@ served tick instead of each at the tick that reads it, so a sample is as old as 
 the last `serve` (`hal.plant_process` states the bound). The shell (`run`) sleeps
 `hal.plant.poll_s` between steps: the plant never spins, and on two CPUs it takes a tenth of one.
 
+A stalled LLC (a tick that started late, its thread preempted or waiting for the GIL: the
+LLC's skip policy, `llc.runner`) writes nothing while it stalls, and the valves hold what it
+wrote last, as a robot's outputs do while its interrupt is masked. The robot does not stop for
+that, and neither does the plant: when the LLC's latest tick is more than `hal.plant.hold_ms`
+behind the wall clock (the LLC's tick 0 is in the shared header), `serve(now_tick)` advances
+the plant to that far behind the clock on the held outputs, so the first sample the LLC reads
+after the stall is as fresh as any (a plant that waited for the LLC's next write gave it the
+state from before the stall: at 13 rad/s a joint moved 0.4 rad that the law did not see, and
+the next reading faulted it for a slipped pot). A mask the LLC wrote with a tick the plant has
+already passed (it was stamped before the stall and written after) takes effect when it is
+served, as a late write to a digital output does; `late_edges` counts them.
+
 The plant ends when the LLC closes (its safe-state write is served first), or fails — the
 LLC's edges outran the ring before they were taken (the history is lost: the plant cannot
 go on), or the plant raised — and says so in the shared header, which the LLC's next read sees.
@@ -34,6 +46,7 @@ from hal.plant_shm import (
     W_PLANT_STATE,
     W_PLANT_TICK,
     W_SAMPLES_WRITTEN,
+    W_TIME0_NS,
     PlantMemory,
     plant_shape,
 )
@@ -56,6 +69,9 @@ class ServeCounters:
     serves: int = 0  # steps that advanced the plant
     edges: int = 0  # valve-mask changes replayed
     behind_max_ticks: int = 0  # the most ticks the LLC was ahead of the plant at a step
+    held_ticks: int = 0  # ticks the plant went on through on held outputs (the LLC stalled)
+    holds: int = 0  # steps that did so
+    late_edges: int = 0  # masks written with a tick the plant had passed: served late
     served_tick: int = NO_TICK  # the latest tick served
 
 
@@ -71,6 +87,7 @@ class PlantServer:
         self.counters = ServeCounters()
         self._taken = 0  # edges replayed so far
         self._tick = NO_TICK
+        self.hold_ticks = max(1, round(cfg.hal.plant.hold_ms * 1e-3 * cfg.llc.tick_hz))
 
     @classmethod
     def create(cls, cfg: Robot3Config, path: str | None = None) -> PlantServer:
@@ -94,8 +111,10 @@ class PlantServer:
         return self.memory.words[W_LLC_STATE] == LLC_CLOSED
 
     # ---- the step -------------------------------------------------------------------------
-    def serve(self) -> bool:
-        """Bring the plant to the LLC's latest tick (module doc); True if it moved. Raises
+    def serve(self, now_tick: int | None = None) -> bool:
+        """Bring the plant to the LLC's latest tick, or, with `now_tick` (the tick the wall clock
+        is in, on the LLC's clock) and an LLC stalled longer than `hold_ticks`, to `hold_ticks`
+        behind the clock on the held outputs (module doc); True if it moved. Raises
         PlantServerError when the valve history is lost."""
         w = self.memory.words
         latest = w[W_LLC_TICK]  # first: the edges up to it are all published by now
@@ -106,22 +125,32 @@ class PlantServer:
                                    f"plant had not taken, more than the ring's {capacity} "
                                    "(hal.plant.capacity): the valve history is lost")
         ring, write = self.memory.edges, self.hal.write_outputs
+        served = self._tick
         i = self._taken
         while i < written:
             slot = ring + 2 * (i % capacity)
             tick = w[slot]
             if tick > latest:  # written after `latest` was read: the next step's
                 break
+            if tick < served:  # stamped before a stall the plant went on through: served now
+                self.counters.late_edges += 1
+                tick = served
             write(tick, w[slot + 1])
             i += 1
         self.counters.edges += i - self._taken
         self._taken = i
-        if latest <= self._tick:
+        target = latest
+        if now_tick is not None and now_tick - self.hold_ticks > latest:  # the LLC is stalled
+            target = now_tick - self.hold_ticks
+            if target > served:
+                self.counters.held_ticks += target - (latest if latest > served else served)
+                self.counters.holds += 1
+        if target <= served:
             return False
-        behind = latest - self._tick
-        if behind > self.counters.behind_max_ticks and self._tick != NO_TICK:
+        behind = latest - served
+        if behind > self.counters.behind_max_ticks and served != NO_TICK:
             self.counters.behind_max_ticks = behind
-        self._publish(latest)
+        self._publish(target)
         return True
 
     def _publish(self, tick: int) -> None:
@@ -138,6 +167,14 @@ class PlantServer:
         self.counters.served_tick = tick
 
     # ---- the shell's loop -------------------------------------------------------------------
+    def wall_tick(self) -> int | None:
+        """The tick the wall clock is in on the LLC's clock (its tick 0 from the shared header),
+        or None before the LLC's clock has started."""
+        t0 = self.memory.words[W_TIME0_NS]
+        if not t0:
+            return None
+        return (time.time_ns() - t0) * self.cfg.llc.tick_hz // 1_000_000_000
+
     def run(self, should_stop: Callable[[], bool], after_step: Callable[[], None] | None = None,
             deadline_s: float | None = None) -> str:
         """Serve every `hal.plant.poll_s` until the LLC closes, `should_stop()`, or the
@@ -147,7 +184,7 @@ class PlantServer:
         sleep, now = time.sleep, time.monotonic
         while True:
             closed = self.llc_closed  # before the step: the safe-state write is then served
-            self.serve()
+            self.serve(None if closed else self.wall_tick())
             if after_step is not None:
                 after_step()
             if closed:

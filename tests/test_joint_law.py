@@ -414,3 +414,22 @@ def test_beyond_a_limit_the_torque_points_back(joint: int, beyond: float, upper:
         assert law.torque[joint] <= 0.0 and net <= tol, (q, law.torque[joint], net)
     if q <= jc.min_rad + inset:
         assert law.torque[joint] >= 0.0 and net >= -tol, (q, law.torque[joint], net)
+
+
+def test_a_reading_after_skipped_periods_is_judged_by_the_time_that_passed() -> None:
+    # a stall skipped two of the joint's slots (llc.runner's skip policy): the joint moved for
+    # three periods with its valves held, so 1,500 counts is 500 a period, not a slip
+    law = make_law()  # max_jump_rad 0.25 = 733 counts per period on this joint
+    law.publish(0, MODE_POSITION, q_set=0.0, stiffness=5.0)
+    assert law.duty(0, 0, 0, raw_with(1000)) is not None
+    assert law.duty(0, 0, 3, raw_with(2500)) is not None
+    assert law.faults[0] == FAULT_NONE
+    moved = law.qdot[0]
+    once = make_law()
+    once.publish(0, MODE_POSITION, q_set=0.0, stiffness=5.0)
+    once.duty(0, 0, 0, raw_with(1000))
+    once.duty(0, 0, 1, raw_with(1500))
+    assert moved == pytest.approx(once.qdot[0])  # the same speed: 500 counts a period
+    # and a slip stays a slip: 1,500 counts in the next period
+    assert law.duty(0, 0, 4, raw_with(4000)) is None
+    assert law.faults[0] == FAULT_JUMP

@@ -229,3 +229,61 @@ def test_robot3_plant_serves_an_llc_in_another_process(tmp_path: Path) -> None:
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["ended"] == "llc closed" and summary["served_tick"] == 8000
     assert summary["edges"] >= 2 and not path.exists()
+
+
+def test_a_stalled_llc_leaves_the_plant_going_on_its_held_outputs(tmp_path: Path) -> None:
+    """While the LLC stalls (its latest tick more than `hal.plant.hold_ms` behind the wall
+    clock) the plant goes on to that far behind the clock on the mask the outputs hold, so the
+    LLC's first read after the stall is fresh; the physics is the lockstep plant's whose LLC
+    wrote the held mask through the stall, and a mask stamped before the stall but written
+    after it takes effect when served (a late digital write)."""
+    cfg = load_config(None, [])
+    hold = round(cfg.hal.plant.hold_ms * 1e-3 * cfg.llc.tick_hz)
+    rng = np.random.default_rng(11)
+    masks = [int(m) for m in rng.integers(0, 1 << 48, size=40)]
+
+    def mask_at(k: int) -> int:
+        return masks[(k // 100) % len(masks)] if k % 100 < 40 else 0
+
+    stall_from, now = 1000, 2000  # the LLC wrote ticks < 1000, then nothing until the clock was at 2000
+    late_mask = mask_at(stall_from - 1) ^ 0b1011  # stamped 1990, written after the plant served 1984
+    served_at = now - hold
+    reference = SimHal(cfg)
+    reference.open(VirtualClock(cfg.llc.tick_hz))
+    for k in range(3000):
+        if k < stall_from:
+            mask = mask_at(k)
+        elif k < served_at:
+            mask = mask_at(stall_from - 1)  # held
+        elif k < now:
+            mask = late_mask
+        else:
+            mask = mask_at(k)
+        reference.write_outputs(k, mask)
+
+    hal, server = _plant(tmp_path, [])
+    hal.open(VirtualClock(cfg.llc.tick_hz))
+    w = server.memory.words
+    for k in range(stall_from):
+        hal.write_outputs(k, mask_at(k))
+        if k % 10 == 0:
+            server.serve(k + hold)  # the clock within the hold of the LLC's tick: not stalled
+            assert w[W_PLANT_TICK] == k  # never ahead of the LLC
+    server.serve(stall_from - 1 + hold)
+    assert w[W_PLANT_TICK] == stall_from - 1 and server.counters.holds == 0
+    assert server.serve(now)  # the LLC stalls: the plant goes on without it
+    assert w[W_PLANT_TICK] == served_at
+    assert server.counters.held_ticks == served_at - (stall_from - 1) and server.counters.holds == 1
+    hal.write_outputs(served_at - 10, late_mask)  # stamped before the plant's tick
+    for k in range(now, 3000):
+        hal.write_outputs(k, mask_at(k))
+        if k % 7 == 0:
+            server.serve(k + 1)
+    server.serve()
+    assert server.counters.late_edges == 1
+    plant = server.hal
+    assert plant.plant_tick == reference.plant_tick
+    assert np.array_equal(plant.mechanics.data.qpos, reference.mechanics.data.qpos)
+    assert np.array_equal(plant.pneumatics.p, reference.pneumatics.p)
+    hal.close()
+    server.close()

@@ -179,6 +179,8 @@ def soak_figures(run: dict[str, Any], base: dict[str, Any], rss: dict[str, Any],
         "hlc_latency_p99_ms": run["latency_p99_ms"],
         "delivered_fraction_in_session": run["delivered_fraction_in_session"],
         "plant_behind_max_ticks": (run.get("plant") or {}).get("behind_max_ticks"),
+        # ticks the plant went on through while the LLC stalled, on the held outputs
+        "plant_held_ticks": (run.get("plant") or {}).get("held_ticks"),
         "rss": rss,
         "rss_mb": rss_pairs(rss),
         "log_mb": round(log_mb, 1),

@@ -116,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
     summary = {**plant_summary(server.hal), "role": "plant", "ended": ended, "path": server.memory.path,
                "served_tick": c.served_tick,
                "serves": c.serves, "edges": c.edges, "behind_max_ticks": c.behind_max_ticks,
+               "held_ticks": c.held_ticks, "holds": c.holds, "late_edges": c.late_edges,
                "wall_seconds": round(time.monotonic() - wall0, 3),
                "rt": {step.name: step.detail if step.applied else f"not applied: {step.detail}"
                       for step in rt},

@@ -8,14 +8,18 @@ floats and the returned tuple), for joint j:
    `sim_backend.sensors` maps them; margin 0: lesson 7.3.2's pot travel = joint range).
 2. Sensor check (latched faults, `FAULT_*`): a reading at a rail (<= `rail_counts` from 0 or
    from full scale: saturated channel, broken wiper or lead) or a change larger than
-   `max_jump_rad` since the previous period (a pot slipping on its shaft) disables the joint
-   (None: both valves off) until `clear_faults(j)`. The check runs in every mode, so a fault
+   `max_jump_rad` per period since the previous reading (a pot slipping on its shaft) disables
+   the joint (None: both valves off) until `clear_faults(j)`. The previous reading is normally
+   one period old; after a stall whose skipped ticks held the joint's slot (`llc.runner`'s skip
+   policy) it is as many periods old as passed, and the bound grows with them: the joint really
+   moved for that long, with its valves held. The check runs in every mode, so a fault
    is seen even while the joint is disabled. A stuck pot is not detected: a still joint reads
    the same, and nothing but the pot tells the law where the joint is.
 3. Velocity. qdot is a first-order low-pass of the difference quotient at the joint's
    update rate T = 1/pwm_hz: qdot_k = qdot_{k-1} + alpha ((q_k - q_{k-1})/T - qdot_{k-1}),
    alpha = 1 - exp(-2 pi f_c T) (f_c = `velocity_cutoff_hz`, default 10 Hz: alpha = 0.544 at
-   80 Hz). A position step D gives qdot = alpha D/T in its period, then decays by (1 - alpha)
+   80 Hz); across skipped periods the quotient divides by the time that passed. A position
+   step D gives qdot = alpha D/T in its period, then decays by (1 - alpha)
    per period; a ramp of slope s is followed with error s (1-alpha)^k. The first period after
    start or a fault clear has no previous reading and estimates qdot = 0.
 4. Torque (modes `MODE_POSITION`, `MODE_POSITION_FF`): tau = K (q_set - q) - B qdot + tau_ff
@@ -195,6 +199,7 @@ class SpringLaw:
         self.faults: list[int] = [FAULT_NONE] * n
         self.fault_counts: list[int] = [0] * n  # how often each joint has faulted (for status)
         self._prev: list[float] = [-1.0] * n  # previous pot count; < 0: none yet
+        self._prev_period: list[int] = [0] * n  # the period of that reading
         self.q: list[float] = [0.0] * n  # last estimates, for logging and tests
         self.qdot: list[float] = [0.0] * n
         self.torque: list[float] = [0.0] * n  # after the limit ramp
@@ -283,11 +288,15 @@ class SpringLaw:
             qdot = 0.0
         else:
             step = counts - prev
+            elapsed = period - self._prev_period[joint]
+            if elapsed > 1:  # the slot was skipped in a stall: the reading is that many periods old
+                step /= elapsed
             if step > max_jump or -step > max_jump:
                 return self._fault(joint, FAULT_JUMP)
             qdot = self.qdot[joint]
             qdot += self.alpha * (step * scale * self.pwm_hz - qdot)
         self._prev[joint] = counts
+        self._prev_period[joint] = period
         self.q[joint] = q
         self.qdot[joint] = qdot
 
