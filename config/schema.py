@@ -431,7 +431,7 @@ class PneumaticsConfig:
                  "(a line that large into a volume that small is too stiff to integrate)")
 
 
-SensorFaultKind = Literal["slip", "stuck", "saturate_high", "saturate_low"]
+SensorFaultKind = Literal["slip", "stuck", "saturate_high", "saturate_low", "glitch"]
 
 
 @dataclass(frozen=True)
@@ -439,17 +439,22 @@ class SensorFaultConfig:
     """One injected sensor fault: from `time_s` on, channel `channel` is faulty.
 
     slip: the reading jumps by `offset_counts` (a slipping pot); stuck: it holds the first
-    reading taken at or after `time_s`; saturate_high / saturate_low: it reads full scale / 0."""
+    reading taken at or after `time_s`; saturate_high / saturate_low: it reads full scale / 0;
+    glitch: it reads `offset_counts` off for `duration_s` only (a loose connector, a spike on
+    the line), then true again — the one fault that passes."""
 
     channel: int
     kind: SensorFaultKind
     time_s: float = 0.0
     offset_counts: float = 0.0
+    duration_s: float = 0.0  # glitch only: how long it lasts (at least one tick)
 
     def __post_init__(self) -> None:
         _require(0 <= self.channel < 64, f"fault channel must be 0..63, got {self.channel}")
         _require(0.0 <= self.time_s <= 1e6, "fault time_s must be 0..1e6 s")
         _require(abs(self.offset_counts) <= 1e5, "fault offset_counts must be within +-1e5")
+        _require(0.0 <= self.duration_s <= 1e6, "fault duration_s must be 0..1e6 s")
+        _require(self.duration_s == 0.0 or self.kind == "glitch", "fault duration_s is for a glitch only")
 
 
 @dataclass(frozen=True)
@@ -913,6 +918,20 @@ class JointGainsConfig:
 
 
 @dataclass(frozen=True)
+class RecoveryConfig:
+    """What the HLC does when the LLC disables a joint for its sensor (`hlc.posture_scenarios`)."""
+
+    # ENABLEs that re-arm the joints a sensor fault disabled, at most this many in any minute
+    # (0: never; the joints stay disabled). A glitch passes and the robot carries on; a pot
+    # that really slipped faults again at once, and after these the HLC leaves it disabled.
+    sensor_rearms_per_minute: int = 3
+
+    def __post_init__(self) -> None:
+        _require(0 <= self.sensor_rearms_per_minute <= 60,
+                 "hlc.recovery.sensor_rearms_per_minute must be 0..60")
+
+
+@dataclass(frozen=True)
 class StandConfig:
     """Standing (`hlc.behaviours`): the body's height above the feet and the rise from rest."""
 
@@ -973,6 +992,7 @@ class HlcConfig:
     ik: IkConfig = field(default_factory=IkConfig)
     joints: JointGainsConfig = field(default_factory=JointGainsConfig)
     stand: StandConfig = field(default_factory=StandConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     airwalk: AirwalkConfig = field(default_factory=AirwalkConfig)
 
 

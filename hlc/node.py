@@ -64,6 +64,9 @@ class HlcNode:
         if session.state == LinkState.RUNNING and before == LinkState.RUNNING:
             if self.first_command_period is None:
                 self.first_command_period = period
+            on_faults = getattr(self.scenario, "on_llc_faults", None)
+            if on_faults is not None:  # a scenario that recovers from the LLC's faults
+                on_faults(period - self.first_command_period, self.llc_faults)
             sensor = session.last_sensor
             for message in self.scenario.commands(period - self.first_command_period, sensor):
                 session.set_state(message)

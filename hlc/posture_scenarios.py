@@ -17,6 +17,14 @@ every scenario starts by rising from the height it measures (lying: it stands up
 walk then stands before it steps). Each re-entry is a row of `recoveries` (the session, the
 period, the measured height and tilt), which the HLC daemon logs as an event and reports.
 
+A joint the LLC disabled for its sensor (LLC_STATUS fault bit 3: a pot at a rail, or one that
+jumped) leaves the session running but the robot on one joint less, and it falls. The HLC then
+re-arms every such joint with one ENABLE (the LLC re-arms a faulted joint given a position mode
+again; the healthy ones are untouched) and re-enters the scenario from the measured state, as
+after a new session; at most `hlc.recovery.sensor_rearms_per_minute` times in any minute, and
+not within `REARM_SPACING_S` of the last (the fault bit the LLC reported before it took the
+ENABLE is still in flight). Past the budget the joints stay disabled and a row says so.
+
 `scenario_overrides(name)` is what the scenario needs of the config: of the simulated plant
 (shoves, a payload, the body suspended: on hardware the world's business) and of the HLC (the
 payload's weight in the posture feed-forward); `robot3 sim` applies them to both processes,
@@ -49,6 +57,9 @@ SHOVE_FIRST_S = 4.0
 # in 12 s of walking).
 SWING_S = 0.5
 WALK_SPEED_M_S = 0.08
+# Two LLC_STATUS intervals (8 periods each) and an ENABLE's round trip are under 0.3 s at 115200
+# bps: a second later the bit is from a new fault, not the one already re-armed.
+REARM_SPACING_S = 1.0
 
 
 def shove_schedule(duration_s: float = 120.0) -> list[list[float]]:
@@ -78,7 +89,9 @@ class PostureScenario:
         self.dt = 1.0 / cfg.llc.pwm_hz
         self.sessions = 0
         self.recoveries: list[dict[str, Any]] = []  # one per re-entry, from its first estimate
-        self._recovering = False
+        self._recovering: str | None = None  # why the coming re-entry happens
+        self._rearms: list[float] = []  # when (s of the run) each sensor-fault re-arm was sent
+        self._gave_up = False
         self._session: HlcSession | None = None
         self._setup: list[Any] = []
         self._restart()
@@ -93,7 +106,7 @@ class PostureScenario:
         self.sessions += 1
         if self.sessions > 1:
             self._restart()
-            self._recovering = True
+            self._recovering = f"session {self.sessions}"
         g = self.gains
         setup: list[Any] = [
             cat.Gains(txn=0, joint=cat.JOINT_ALL, stiffness=g.stiffness_n_m_rad, damping=g.damping_n_m_s,
@@ -123,28 +136,59 @@ class PostureScenario:
             self._first = period
         return (period - self._first) * self.dt
 
+    def on_llc_faults(self, period: int, faults: int) -> None:
+        """The newest LLC_STATUS's fault bits, every period of a running session: a sensor
+        fault is re-armed and the scenario re-entered, within the budget (module doc)."""
+        if not faults & cat.FAULT_SENSOR_RANGE or self._session is None:
+            return
+        t = period * self.dt
+        rearms = self._rearms
+        if rearms and t - rearms[-1] < REARM_SPACING_S:
+            return
+        budget = self.cfg.hlc.recovery.sensor_rearms_per_minute
+        if sum(1 for r in rearms if t - r < 60.0) >= budget:
+            if not self._gave_up:
+                self._gave_up = True
+                self.recoveries.append({
+                    "cause": "sensor fault", "period": period, "gave_up": True,
+                    "note": (f"scenario {self.name}: the LLC disabled a joint for its sensor again; "
+                             f"{budget} re-arms in the last minute (hlc.recovery.sensor_rearms_per_minute), "
+                             "so it stays disabled")})
+            return
+        try:
+            every = (1 << self.joints) - 1
+            self._session.submit(cat.Enable(txn=0, joint_mask=every, mode=cat.MODE_POSITION_FF))
+        except OverflowError:  # the transaction queue is full (a dying link): the next period
+            return
+        rearms.append(t)
+        del rearms[:-max(budget, 1)]  # only the newest `budget` matter
+        self._gave_up = False
+        self._restart()
+        self._recovering = "sensor fault"
+
     def commands(self, period: int, sensor: cat.SensorFrame | None) -> list[Any]:
         if self._setup:
             self._feed()
         if sensor is None:
             return self._last  # latest-value state: the last commands again
         self._last = list(self.controller.step(sensor.counts, self.time_s(period), self.dt))
-        if self._recovering and self.controller.last is not None:
-            self._recovering = False
-            self.recoveries.append(self._recovery(period))
+        if self._recovering is not None and self.controller.last is not None:
+            self.recoveries.append(self._recovery(period, self._recovering))
+            self._recovering = None
         return self._last
 
-    def _recovery(self, period: int) -> dict[str, Any]:
-        """The re-entry's row: what the first estimate of the new session measured."""
+    def _recovery(self, period: int, cause: str) -> dict[str, Any]:
+        """The re-entry's row: what the first estimate after it measured."""
         last = self.controller.last
         assert last is not None
         e, standing = last.estimate, self.cfg.hlc.stand.height_m
         lying = not (math.isfinite(e.height) and e.height > 0.5 * standing)
-        return {"session": self.sessions, "period": period, "height_m": round(float(e.height), 4),
+        return {"cause": cause, "session": self.sessions, "period": period,
+                "height_m": round(float(e.height), 4),
                 "roll_deg": round(math.degrees(e.roll), 2), "pitch_deg": round(math.degrees(e.pitch), 2),
                 "lying": lying, "phase": last.plan.phase,
-                "note": (f"scenario {self.name} re-entered from the measured state (session "
-                         f"{self.sessions}): body {e.height:.3f} m high"
+                "note": (f"scenario {self.name} re-entered from the measured state ({cause}): body "
+                         f"{e.height:.3f} m high"
                          + (", lying: standing up first" if lying else ", rising to the stand first"))}
 
     def status(self) -> str:

@@ -127,12 +127,20 @@ class CommandHandler:
                 if new != old:
                     name = self.cfg.robot.joints[joint].name
                     self.events("info", f"parameter {name}.mode: {MODE_NAMES[old]} -> {MODE_NAMES[new]}")
-                if new in POSITION_MODES and old not in POSITION_MODES:
+                rearm = new in POSITION_MODES and old in POSITION_MODES and self._faulted(joint)
+                if rearm:  # ENABLE of a joint the spring law disabled for its sensor re-arms it
+                    name = self.cfg.robot.joints[joint].name
+                    self.events("warning", f"joint {name} re-armed by ENABLE after a sensor fault")
+                if new in POSITION_MODES and (old not in POSITION_MODES or rearm):
                     assert isinstance(self.law, CommandedLaw)
                     self.hold[joint] = self.angle_now(joint)
                     self.law.enter_position(joint)
                 self.modes[joint] = new
         return cat.TxnResult(txn=message.txn, status=cat.STATUS_OK)
+
+    def _faulted(self, joint: int) -> bool:
+        """The spring law has latched a sensor fault on `joint` (`SpringLaw.faults`)."""
+        return isinstance(self.law, CommandedLaw) and bool(self.law.spring.faults[joint])
 
     def _gains(self, message: cat.Gains) -> cat.TxnResult:
         if not isinstance(self.law, CommandedLaw):

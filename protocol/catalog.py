@@ -301,7 +301,9 @@ class DutyCycles(Message):
 @message(24, "ENABLE", Kind.TRANSACTION, Direction.DOWN)
 @dataclass(frozen=True, slots=True)
 class Enable(Message):
-    """Set the control mode of a set of joints (the others keep theirs)."""
+    """Set the control mode of a set of joints (the others keep theirs). A position mode given
+    to a joint already in one re-arms it if the spring law disabled it for its sensor (a rail
+    or a jump, LLC_STATUS fault bit 3): its pot history starts afresh."""
 
     txn: int = field(metadata=wire(U8, doc="transaction id"))
     joint_mask: int = field(metadata=wire(U32, hi=JOINT_MASK_ALL, doc="bit j = joint j; 24 bits used"))

@@ -44,7 +44,8 @@ not depend on which other channels are read) -> faults -> round -> clip to 0..2^
 
 Faults (`sim.sensors.faults`, or `add_fault`), each from its time on (tick = round(time_s
 tick_hz)): slip adds `offset_counts` (a pot slipping on its shaft); stuck holds the reading
-of the first sample at or after its time; saturate_high / saturate_low read full scale / 0.
+of the first sample at or after its time; saturate_high / saturate_low read full scale / 0;
+glitch adds `offset_counts` for `duration_s` (at least one tick), then passes.
 """
 
 from __future__ import annotations
@@ -100,7 +101,7 @@ class Sensors:
 
         tau = sc.lpf_time_constant_s * self.tick_hz  # in ticks
         self._lpf_tau = tau
-        self._faults: list[list[tuple[int, str, float]] | None] = [None] * n
+        self._faults: list[list[tuple[int, str, float, int]] | None] = [None] * n
         for fault in sc.faults:
             self.add_fault(fault)
         self.reset()
@@ -121,7 +122,9 @@ class Sensors:
         """Inject a fault (see the module docstring); takes effect at its time."""
         if not 0 <= fault.channel < self.n_channels:
             raise ValueError(f"fault channel {fault.channel} is outside 0..{self.n_channels - 1}")
-        entry = (round(fault.time_s * self.tick_hz), fault.kind, fault.offset_counts)
+        start = round(fault.time_s * self.tick_hz)
+        end = start + max(1, round(fault.duration_s * self.tick_hz)) if fault.kind == "glitch" else -1
+        entry = (start, fault.kind, fault.offset_counts, end)
         faults = self._faults[fault.channel]
         if faults is None:
             faults = self._faults[fault.channel] = []
@@ -164,11 +167,14 @@ class Sensors:
             value += self._gauss[channel](0.0, noise)
         faults = self._faults[channel]
         if faults is not None:
-            for start, kind, offset in faults:
+            for start, kind, offset, end in faults:
                 if tick < start:
                     break
                 if kind == "slip":
                     value += offset
+                elif kind == "glitch":
+                    if tick < end:
+                        value += offset
                 elif kind == "saturate_high":
                     return self.max_count
                 elif kind == "saturate_low":

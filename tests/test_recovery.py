@@ -41,11 +41,14 @@ def test_a_line_cut_mid_walk_is_recovered_from_the_measured_state() -> None:
     sagged = float(z[(t >= CUT[0]) & (t < CUT[1] + 1.0)].min())
     assert sagged < standing - 0.03, (sagged, standing)  # valves vented: the body went down
     # ... and re-entered from there: one recovery row, measured at the new session's first step
-    (row,) = scenario.recoveries
+    # (rising from lying, joints can snap faster than the jump bound: those are re-armed too,
+    # tests/test_recovery_sensor.py)
+    (row,) = [r for r in scenario.recoveries if r["cause"] == "session 2"]
     assert row["session"] == 2 and row["phase"] == "rising" and row["period"] / cfg.llc.pwm_hz >= CUT[1]
     assert abs(row["height_m"] - sagged) < 0.03
     assert row["lying"] == (row["height_m"] < 0.5 * cfg.hlc.stand.height_m)  # the note says which
-    assert result.hlc.summary()["recoveries"] == [row] and summary(result)["recoveries"] == [row]
+    assert result.hlc.summary()["recoveries"] == scenario.recoveries == summary(result)["recoveries"]
+    assert scenario.recoveries[0] == row
     after = t >= CUT[1]
     # from the new session's first step: rising, not walking on where it left off
     first = next(i for i, r in enumerate(truth) if r[4] == 1)
