@@ -33,6 +33,7 @@ from hal.errors import HalError
 from hal.plant_shm import (
     LLC_CLOSED,
     LLC_OPEN,
+    LLC_STOPPED,
     PLANT_FAILED,
     PLANT_SERVING,
     W_EDGES_WRITTEN,
@@ -93,8 +94,10 @@ class PlantProcessHal(PlantHal):
         w = self._words
         if w is None:
             return  # the safe-state write of an open that failed, or after close
-        if tick == -1:  # the safe state: at the latest tick written
+        if tick == -1:  # the safe state: at the latest tick written; the ticks have ended
             tick = self._tick
+            if self._time0_sent:
+                w[W_LLC_STATE] = LLC_STOPPED  # not a stall: the plant stops at this tick
         elif not self._time0_sent:  # the first tick's write: the clock has started
             w[W_TIME0_NS] = getattr(self._clock, "t0_wall_ns", 0)
             self._time0_sent = True

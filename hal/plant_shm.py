@@ -45,8 +45,9 @@ HEADER_WORDS = 16
  W_EDGES_WRITTEN, W_TIME0_NS, W_PLANT_STATE, W_PLANT_TICK, W_PLANT_PID, W_SAMPLES_WRITTEN,
  W_JOINTS) = range(15)
 POSE = 6  # x, y, z, roll, pitch, yaw
-# LLC_STATE
-LLC_NONE, LLC_OPEN, LLC_CLOSED = 0, 1, 2
+# LLC_STATE (STOPPED: the safe state written from outside the tick, the tick loop has ended or
+# is ending; the plant no longer takes a quiet LLC for a stalled one)
+LLC_NONE, LLC_OPEN, LLC_CLOSED, LLC_STOPPED = 0, 1, 2, 3
 # PLANT_STATE
 PLANT_STARTING, PLANT_SERVING, PLANT_DONE, PLANT_FAILED = 0, 1, 2, 3
 NO_TICK = -1

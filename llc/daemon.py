@@ -513,10 +513,14 @@ class LlcDaemon:
                     todo = chunk if total is None else min(chunk, total - self.ticks)
                     self.ticks += self.loop.run(todo, consume=consume).ticks
             finally:
+                self.scheduler.estop()
+                # every valve de-energized now, while this thread is still the real-time one
+                # (restored, it may wait behind anything); for the plant this also ends its
+                # ticks, so it does not take the quiet that follows for a stall
+                self.hal.safe_state()
                 if setup is not None:
                     setup.restore()
-                self.scheduler.estop()
-                self.hal.close()  # every valve de-energized, now
+                self.hal.close()
         finally:
             self.link.stop()
             thread.join(timeout=2.0)

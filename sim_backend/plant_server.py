@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from config.schema import Robot3Config
 from hal.plant_shm import (
     LLC_CLOSED,
+    LLC_OPEN,
     NO_TICK,
     PLANT_DONE,
     PLANT_FAILED,
@@ -140,7 +141,8 @@ class PlantServer:
         self.counters.edges += i - self._taken
         self._taken = i
         target = latest
-        if now_tick is not None and now_tick - self.hold_ticks > latest:  # the LLC is stalled
+        if (now_tick is not None and now_tick - self.hold_ticks > latest  # the LLC is stalled ...
+                and w[W_LLC_STATE] == LLC_OPEN):  # ... not stopped (its safe-state write) or closed
             target = now_tick - self.hold_ticks
             if target > served:
                 self.counters.held_ticks += target - (latest if latest > served else served)
