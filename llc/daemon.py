@@ -88,6 +88,8 @@ ROUND_TRIP_STEP_NS = 500_000  # each time they were already there, the next wake
 ARRIVAL_POLL_NS = 1_000_000  # when they were not there yet: look again this much later ...
 ARRIVAL_POLLS = 3  # ... this many times, then leave them to the boundary
 IN_FLIGHT = 4  # sensor frames awaiting their commands, at most (older ones are forgotten)
+FOLLOW_UP_START_NS = 4_500_000  # a frame's next command after its first, first guess (a command's line time)
+TAIL_PROBE_EVERY = 8  # frames, while a frame's commands come all at once (no later one to look for)
 ADOPTION_POLL_S = 50e-6  # a hand-off's commit: the tick adopts it at its next tick start ...
 ADOPTION_WAIT_S = 0.1  # ... or, stalled this long, the take is logged at its own tick (counted)
 LINK_PRIORITY_BELOW_TICK = 10  # the link thread's SCHED_FIFO priority, below the tick's
@@ -152,6 +154,15 @@ class LlcLink:
         # oldest, and a frame's commands found at any pass teach the round trip
         self._in_flight: deque[list[int]] = deque(maxlen=IN_FLIGHT)
         self._round_trip_ns = ROUND_TRIP_START_NS
+        # the commands of one sensor frame come one after another (FOOT_FORCES, then
+        # JOINT_SETPOINTS: 4-5 ms apart at 115200 bps); the round trip is learned from the first,
+        # and the rest are looked for once, the learned gap after it: [frame, first taken ns,
+        # looked]. Without that look they waited for the next wake, the next sensor frame's
+        # send, 6-7 ms later (loop latency p99 26 ms)
+        self._tail: list[int] | None = None
+        self._follow_up_ns = FOLLOW_UP_START_NS
+        self._takes_seen = 0
+        self._tails_missed = 0  # in a row: frames whose commands all came at once (or one only)
 
     # ---- LinkIo and NodeLog, for the node ---------------------------------------------
     def rx_errors(self) -> tuple[int, int]:
@@ -248,7 +259,8 @@ class LlcLink:
         they came last period (the round trip since the sensor frame went out, learned: half a
         millisecond sooner each time they were already in, at the time found when they were
         not), and looks again a few times a millisecond apart before leaving them to the
-        boundary."""
+        boundary. A frame's later commands (JOINT_SETPOINTS after FOOT_FORCES) are looked for the
+        same way, the learned gap after its first was taken (`_tail_check`)."""
         if self.tap.pending:
             return
         now = self.time_ns()
@@ -262,11 +274,16 @@ class LlcLink:
         if self._in_flight and self._in_flight[0][2] <= ARRIVAL_POLLS:
             expected = self._in_flight[0][1] + self._round_trip_ns
             due = min(due, expected if now < expected else now + ARRIVAL_POLL_NS)
+        tail = self._tail
+        if tail is not None:
+            due = min(due, max(now, tail[1] + self._follow_up_ns + tail[2] * ARRIVAL_POLL_NS))
         if due > now:
             time.sleep((due - now) / 1e9)
 
     def _arrival_check(self, now: int) -> None:
-        """After a hand-off: are a sent sensor frame's commands in? Learn the round trip."""
+        """After a hand-off: are a sent sensor frame's commands in? Learn the round trip, and
+        the gap from a frame's first command to its next (`_tail`)."""
+        self._tail_check(now)
         flight = self._in_flight
         if not flight:
             return
@@ -282,6 +299,30 @@ class LlcLink:
                 self._round_trip_ns = took
         elif now >= flight[0][1] + self._round_trip_ns:
             flight[0][2] += 1
+
+    def _tail_check(self, now: int) -> None:
+        latency = self.node.latency
+        if latency.takes != self._takes_seen:  # a command was taken in this pass
+            self._takes_seen = latency.takes
+            frame, tail = latency.last_taken_frame, self._tail
+            if frame is not None and tail is not None and frame == tail[0]:
+                took = now - tail[1]  # a later command of the frame: the gap, learned as the round trip
+                if tail[2] == 0:
+                    self._follow_up_ns = max(0, min(self._follow_up_ns, took) - ROUND_TRIP_STEP_NS)
+                else:
+                    self._follow_up_ns = took
+                self._tail, self._tails_missed = None, 0
+            elif frame is not None and (tail is None or frame > tail[0]):
+                # its first: look for the next, a gap later; after two frames without a next one
+                # (an HLC that sends one sensor-dependent command, or both at once), every 8th only
+                probe = self._tails_missed < 2 or frame % TAIL_PROBE_EVERY == 0
+                self._tail = [frame, now, 0] if probe else None
+        tail = self._tail
+        if tail is not None and now >= tail[1] + self._follow_up_ns + tail[2] * ARRIVAL_POLL_NS:
+            tail[2] += 1  # looked (this pass) and nothing came
+            if tail[2] > ARRIVAL_POLLS:
+                self._tail = None
+                self._tails_missed += 1
 
     # ---- receive ----------------------------------------------------------------------
     def receive(self) -> None:

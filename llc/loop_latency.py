@@ -26,6 +26,8 @@ class LoopLatency:
         self.last_ticks: int | None = None
         self.last_age: int | None = None
         self.last_frame: int | None = None  # the sensor frame of the newest command taken
+        self.takes = 0  # samples so far (a reader notices a new take by it)
+        self.last_taken_frame: int | None = None  # the sensor frame of the latest sample
 
     def taken(self, take_tick: int, take_period: int, frame_period: int) -> None:
         """A command computed from sensor frame `frame_period` taken at `take_tick`."""
@@ -34,6 +36,8 @@ class LoopLatency:
         self.samples.append(ticks)
         self.ages[age] = self.ages.get(age, 0) + 1
         self.last_ticks, self.last_age = ticks, age
+        self.takes += 1
+        self.last_taken_frame = frame_period
         self.last_frame = frame_period if self.last_frame is None else max(self.last_frame, frame_period)
 
     def ms(self, ticks: int | None) -> float | None:
