@@ -65,9 +65,10 @@ def test_bench_soak_is_run_by_name_only() -> None:
 
 
 @REALTIME_PLANT
-def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory() -> None:
+def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory(tmp_path: Path) -> None:
+    run = tmp_path / "run"
     done = subprocess.run([sys.executable, "-m", "tools.cli", "bench", "soak", "--minutes", "0.1",
-                           "--baseline-seconds", "0.5", "--json"],
+                           "--baseline-seconds", "0.5", "--log", str(run), "--json"],
                           capture_output=True, text=True, timeout=170, cwd=REPO)
     assert done.returncode == 0, done.stderr
     s = json.loads(done.stdout.strip().splitlines()[-1])
@@ -91,11 +92,17 @@ def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory() 
     assert s["rss_mb"]["llc"] == [s["rss"]["llc"]["rss_mb_at_reference"], s["rss"]["llc"]["rss_mb_at_end"]]
     assert s["baseline_overrun_fraction"] == s["baseline"]["overrun_fraction"]
     assert s["watchdog_trips"] <= s["watchdog_trips_with_end"] and isinstance(s["link_lost"], int)
-    # the walk judged on the plant's truth; the log written (and removed with its folder)
+    # the walk judged on the plant's truth; the log written, and kept where --log said
+    assert sorted(p.name for p in run.iterdir()) == ["hlc.mcap", "llc.mcap", "sim.mcap"]
     assert isinstance(s["fell"], bool) and isinstance(s["travel_m"], float)
     assert s["path_m"] >= abs(s["travel_m"]) - 0.01 and isinstance(s["heading_change_deg"], float)
     assert s["log_mb"] > 0 and s["valves_safe_at_end"] is True
     assert s["machine"]["cpus"] >= 1
+    # a second soak into the same folder is refused before anything runs
+    again = subprocess.run([sys.executable, "-m", "tools.cli", "bench", "soak", "--minutes", "0.1",
+                            "--log", str(run), "--json"],
+                           capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert again.returncode != 0 and "exists already" in again.stderr
 
 
 @REALTIME_PLANT

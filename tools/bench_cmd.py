@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from config import Robot3Config
@@ -32,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--two-hosts", action="store_true",
                         help="bench soak: the LLC and the HLC in two network namespaces over TCP with "
                         "authentication, the two-host shape (root and iproute2)")
+    parser.add_argument("--log", metavar="DIR", default=None,
+                        help="bench soak: keep the walk's logs (llc.mcap, hlc.mcap, sim.mcap) in DIR, "
+                        "which must not exist yet (default: a temporary folder, removed)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -69,11 +73,13 @@ def _bench_soak(cfg: Robot3Config, args: argparse.Namespace) -> dict[str, Any]:
     if not (0 < args.minutes <= 24 * 60 and 0 < args.baseline_seconds <= 3600):
         raise UsageError(f"--minutes {args.minutes:g} must be > 0 and at most a day, --baseline-seconds "
                          f"{args.baseline_seconds:g} > 0 and at most an hour")
+    if args.log is not None and Path(args.log).exists():
+        raise UsageError(f"--log {args.log}: exists already (the soak writes a new run directory)")
     from tools.netns import NamespacesUnavailable
 
     try:
         return bench_soak(cfg, args.config, args.overrides, args.minutes, args.baseline_seconds,
-                          two_hosts=args.two_hosts)
+                          two_hosts=args.two_hosts, keep_log=None if args.log is None else Path(args.log))
     except NamespacesUnavailable as exc:
         raise UsageError(f"--two-hosts: {exc}") from None
 

@@ -105,15 +105,17 @@ def soak_args(config_path: str | None, overrides: list[str]) -> argparse.Namespa
 
 
 def bench_soak(cfg: Robot3Config, config_path: str | None, overrides: list[str], minutes: float,
-               baseline_seconds: float, two_hosts: bool = False) -> dict[str, Any]:
+               baseline_seconds: float, two_hosts: bool = False,
+               keep_log: Path | None = None) -> dict[str, Any]:
     """The soak (module docstring). `two_hosts`: the LLC (with the plant) and the HLC in two
     network namespaces, joined over TCP with authentication (a fresh key for the run) instead
-    of the relay's emulated serial line (`tools.netns`; root and iproute2)."""
+    of the relay's emulated serial line (`tools.netns`; root and iproute2). `keep_log`: the
+    run directory the logs go to and stay in (else a temporary one, removed)."""
     duration = minutes * 60.0
     base = baseline_run(cfg, baseline_seconds)
     sampler = RssSampler()
     with tempfile.TemporaryDirectory(prefix="robot3-soak-") as work, contextlib.ExitStack() as stack:
-        log_dir, sets, hosts = Path(work) / "run", list(overrides), None
+        log_dir, sets, hosts = keep_log or Path(work) / "run", list(overrides), None
         if two_hosts:
             hosts = stack.enter_context(netns.two_hosts())
             key = Path(work) / "link.key"

@@ -542,6 +542,7 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
         summary["two_hosts"] = {"llc_ns": hosts.llc_ns, "hlc_ns": hosts.hlc_ns, "port": port_a}
     elif "plant" in reports:
         summary["processes"] = "llc + hlc + plant + relay"
+    if "plant" in reports:
         summary["plant"] = reports["plant"]
     if "figures" in reports["HLC"]:
         summary["figures"] = reports["HLC"]["figures"]
