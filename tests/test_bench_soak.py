@@ -76,6 +76,9 @@ def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory(tm
     assert "walk" in s["workload"] and "plant" in s["workload"] and s["minutes"] == 0.1
     # the baseline ran as long as asked, under the LLC's real-time settings, in this command
     assert s["baseline"]["ticks"] == 4000 and set(s["baseline"]["rt"]) >= {"sched_fifo", "cpu_affinity"}
+    before, after = s["baseline"]["before"], s["baseline"]["after"]  # half before the walk, half after
+    assert before["ticks"] == after["ticks"] == 2000
+    assert s["baseline"]["overruns"] == before["overruns"] + after["overruns"]
     assert s["ticks"] == 48_000 and 0 <= s["overruns"] <= s["ticks"]
     assert s["overrun_fraction"] == pytest.approx(s["overruns"] / s["ticks"])
     assert s["skipped_fraction"] == pytest.approx(s["skipped_ticks"] / s["ticks"])

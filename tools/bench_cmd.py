@@ -29,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--minutes", type=float, default=10.0,
                         help="bench soak: minutes of walking on the wall clock (default 10)")
     parser.add_argument("--baseline-seconds", type=float, default=30.0, metavar="S",
-                        help="bench soak: seconds of the bare-clock baseline run first (default 30)")
+                        help="bench soak: seconds of the bare-clock baseline, half just before the walk and "
+                        "half just after (default 30)")
     parser.add_argument("--two-hosts", action="store_true",
                         help="bench soak: the LLC and the HLC in two network namespaces over TCP with "
                         "authentication, the two-host shape (root and iproute2)")

@@ -3,10 +3,12 @@
 The workload is `robot3 sim`'s real-time run of the default walk with the full log: the relay
 (the emulated serial line), the plant in its own process, the HLC and the LLC daemons, each a
 process of its own (`tools.sim_cmd.realtime_run`, the code `robot3 sim` runs). Beside it, in
-the same command and just before, the machine's own lateness: the bare real-time clock under
-the LLC's `[realtime]` settings with nothing to do per tick (`robot3 latency-test`'s
-baseline), so the tick overruns of the soak are read as a ratio to what the machine alone
-costs, measured in the same quarter hour.
+the same command, the machine's own lateness: the bare real-time clock under the LLC's
+`[realtime]` settings with nothing to do per tick (`robot3 latency-test`'s baseline), half of
+`--baseline-seconds` just before the walk and half just after, pooled, so the tick overruns of
+the soak are read as a ratio to what the machine alone costs around the same minutes (a host
+whose quiet drifts over the walk moved a baseline taken only before it fourfold: 0.0083 -
+0.032 % in 30 s on 2026-12-25).
 
 While the walk runs, each process's resident memory (VmRSS of /proc/PID/status) is read every
 `RSS_EVERY_S`; the report gives it at the reference time (one minute in, or half the run if
@@ -112,7 +114,7 @@ def bench_soak(cfg: Robot3Config, config_path: str | None, overrides: list[str],
     of the relay's emulated serial line (`tools.netns`; root and iproute2). `keep_log`: the
     run directory the logs go to and stay in (else a temporary one, removed)."""
     duration = minutes * 60.0
-    base = baseline_run(cfg, baseline_seconds)
+    before = baseline_run(cfg, baseline_seconds / 2.0)
     sampler = RssSampler()
     with tempfile.TemporaryDirectory(prefix="robot3-soak-") as work, contextlib.ExitStack() as stack:
         log_dir, sets, hosts = keep_log or Path(work) / "run", list(overrides), None
@@ -125,9 +127,10 @@ def bench_soak(cfg: Robot3Config, config_path: str | None, overrides: list[str],
         try:
             run = realtime_run(soak_args(config_path, sets), cfg, duration, log_dir, sampler, hosts=hosts)
         except DaemonFailed as exc:
-            return {"workload": workload(minutes, two_hosts), "failed": str(exc), "baseline": base}
+            return {"workload": workload(minutes, two_hosts), "failed": str(exc), "baseline": before}
         wall = time.perf_counter() - wall
         log_mb = sum(p.stat().st_size for p in log_dir.rglob("*") if p.is_file()) / 2**20
+    base = pooled_baseline(before, baseline_run(cfg, baseline_seconds / 2.0))
     figures = soak_figures(run, base, sampler.report(duration), minutes, wall, log_mb)
     figures["workload"] = workload(minutes, two_hosts)
     figures["two_hosts"] = two_hosts
@@ -135,6 +138,18 @@ def bench_soak(cfg: Robot3Config, config_path: str | None, overrides: list[str],
         figures["unauthenticated_frames"] = {name: run[name.lower()]["decoder"].get("unauthenticated")
                                              for name in ("LLC", "HLC")}
     return figures
+
+
+def pooled_baseline(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
+    """The two halves of the bare clock as one: counts summed, fractions of the sum, the worst
+    lateness of both; each half's own figures (percentiles too) under `before` and `after`."""
+    ticks = before["ticks"] + after["ticks"]
+    overruns = before["overruns"] + after["overruns"]
+    skipped = before["skipped_ticks"] + after["skipped_ticks"]
+    return {"ticks": ticks, "overruns": overruns, "skipped_ticks": skipped,
+            "overrun_fraction": overruns / ticks, "skipped_fraction": skipped / ticks,
+            "late_max_us": max(before["late_max_us"], after["late_max_us"]), "rt": before["rt"],
+            "before": before, "after": after}
 
 
 def workload(minutes: float, two_hosts: bool = False) -> str:
