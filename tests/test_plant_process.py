@@ -114,6 +114,13 @@ class TestSimulatedBackends:
         hal.close()
 
 
+def _assert_same_physics(plant: SimHal, reference: SimHal) -> None:
+    """The same tick, the same body and the same air, to the bit."""
+    assert plant.plant_tick == reference.plant_tick
+    assert np.array_equal(plant.mechanics.data.qpos, reference.mechanics.data.qpos)
+    assert np.array_equal(plant.pneumatics.p, reference.pneumatics.p)
+
+
 def test_the_same_valve_timeline_gives_the_same_physics_bit_for_bit(tmp_path: Path) -> None:
     """The plant process replays the LLC's edges into the same SimHal calls lockstep makes, so
     the body and the air after a second of valve traffic are the lockstep plant's, to the bit,
@@ -138,10 +145,7 @@ def test_the_same_valve_timeline_gives_the_same_physics_bit_for_bit(tmp_path: Pa
             if k % every == 0:
                 server.serve()
         server.serve()
-        plant = server.hal
-        assert plant.plant_tick == reference.plant_tick
-        assert np.array_equal(plant.mechanics.data.qpos, reference.mechanics.data.qpos)
-        assert np.array_equal(plant.pneumatics.p, reference.pneumatics.p)
+        _assert_same_physics(server.hal, reference)
         hal.close()
         server.close()
 
@@ -281,9 +285,6 @@ def test_a_stalled_llc_leaves_the_plant_going_on_its_held_outputs(tmp_path: Path
             server.serve(k + 1)
     server.serve()
     assert server.counters.late_edges == 1
-    plant = server.hal
-    assert plant.plant_tick == reference.plant_tick
-    assert np.array_equal(plant.mechanics.data.qpos, reference.mechanics.data.qpos)
-    assert np.array_equal(plant.pneumatics.p, reference.pneumatics.p)
+    _assert_same_physics(server.hal, reference)
     hal.close()
     server.close()
