@@ -145,7 +145,7 @@ class PlantServer:
                 and w[W_LLC_STATE] == LLC_OPEN):  # ... not stopped (its safe-state write) or closed
             target = now_tick - self.hold_ticks
             if target > served:
-                self.counters.held_ticks += target - (latest if latest > served else served)
+                self.counters.held_ticks += target - max(latest, served)
                 self.counters.holds += 1
         if target <= served:
             return False
