@@ -7,9 +7,14 @@ each a scalar, a fixed-size array (`type[N]`) or a sequence (`type[]`). From it 
 each primitive aligned to its own size (at most 8) from the end of the header, a sequence as a
 uint32 count followed by its elements, a string as a uint32 length that counts a trailing NUL.
 
-The encoder is compiled once per message: runs of scalars become one precompiled
-`struct.Struct`, arrays one `struct.pack` of the run, so encoding a 1 kB `/llc/ticks` frame is
-a handful of C calls. Nested messages are not supported (none of ours needs them).
+The encoder is compiled once per message, as Python source (as `protocol.codec` does): the
+header and every run of fixed-layout items (scalars, fixed arrays, a sequence's count) whose
+alignment is known at compile time become one precompiled `struct.Struct` with its padding as
+`x` bytes, a sequence's elements one `Struct` of that length (kept per length), and padding
+is computed at run time only where a sequence or string before it left the offset unknown.
+Encoding a 1 kB `/llc/ticks` frame is a handful of C calls and no per-field Python call.
+`CdrCodec.source` keeps the generated text. Nested messages are not supported (none of ours
+needs them).
 """
 
 from __future__ import annotations
@@ -81,19 +86,20 @@ class CdrCodec:
     def __init__(self, message: MessageDef) -> None:
         self.message = message
         self.names = tuple(f.name for f in message.fields)
-        self._ops = _compile(message.fields)
+        self._count = len(self.names)
+        self.source, self._encode = _compile(message)
 
     def encode(self, values: Mapping[str, Any] | Sequence[Any]) -> bytes:
-        vals = [values[n] for n in self.names] if isinstance(values, Mapping) else values
-        if len(vals) != len(self.names):
-            raise SchemaError(f"{self.message.name}: {len(vals)} values for {len(self.names)} fields")
-        out = bytearray(ENCAPSULATION)
+        kind = type(values)
+        if kind is not tuple and kind is not list and isinstance(values, Mapping):
+            values = [values[n] for n in self.names]
+        vals: Sequence[Any] = values  # type: ignore[assignment]  # a Mapping was made a list above
+        if len(vals) != self._count:
+            raise SchemaError(f"{self.message.name}: {len(vals)} values for {self._count} fields")
         try:
-            for op in self._ops:
-                op(out, vals)
+            return self._encode(vals)
         except (struct.error, TypeError, OverflowError, UnicodeEncodeError) as exc:
             raise SchemaError(f"{self.message.name}: cannot encode: {exc}") from None
-        return bytes(out)
 
     def decode(self, data: bytes | memoryview) -> dict[str, Any]:
         buf = memoryview(data)
@@ -114,76 +120,157 @@ class CdrCodec:
         return result
 
 
-Op = Callable[[bytearray, Sequence[Any]], None]
+_COUNT = struct.Struct("<I")
+# padding to `align` of the body offset (after the 4-byte header) at output length L: the
+# entry L & (align - 1)
+_PADS = {a: tuple(bytes((4 - k) % a) for k in range(a)) for a in (2, 4, 8)}
 
 
-def _compile(fields: Sequence[Field]) -> list[Op]:
-    """Ops that append each field to the output. A run of fixed-size scalars whose alignment
-    is known at compile time would allow a single Struct; alignment depends on the offset at
-    run time only after a sequence or string, so each op pads from the current length."""
-    ops: list[Op] = []
-    for i, f in enumerate(fields):
+class _Lengths(dict[int, struct.Struct]):
+    """`struct.Struct("<{n}{code}")` by n, made on first use (kept up to MAX_KEPT)."""
+
+    MAX_KEPT = 4096
+
+    def __init__(self, code: str) -> None:
+        super().__init__()
+        self.code = code
+
+    def __missing__(self, n: int) -> struct.Struct:
+        st = struct.Struct(f"<{n}{self.code}")
+        if n <= self.MAX_KEPT:
+            self[n] = st
+        return st
+
+
+class _Known:
+    """What the compiler knows of the body offset: offset = r (mod m), m in 1, 2, 4, 8."""
+
+    def __init__(self, m: int, r: int) -> None:
+        self.m, self.r = m, r % m
+
+    def advanced(self, k: int) -> _Known:
+        return _Known(self.m, self.r + k)
+
+    def after_elements(self, size: int) -> _Known:
+        """After any number (>= 1) of `size`-byte elements, starting aligned to `size`."""
+        m = min(self.m, size)
+        return _Known(m, self.r)
+
+    def merged(self, other: _Known) -> _Known:
+        """What holds on either path."""
+        m = min(self.m, other.m)
+        while m > 1 and self.r % m != other.r % m:
+            m //= 2
+        return _Known(m, self.r)
+
+
+def _compile(message: MessageDef) -> tuple[str, Callable[[Sequence[Any]], bytes]]:
+    """`encode(vals) -> bytes` for one message (vals in field order, their count checked by
+    the caller), as the generated source and the function. Each field is written as the old
+    op-per-field encoder wrote it (tests/test_log_core.py keeps it as the reference): a scalar
+    or fixed array aligned to its element size, a sequence as its count aligned to 4, then, if
+    it has elements, the elements aligned to their size; a string as its count aligned to 4
+    and its UTF-8 bytes and NUL. Items whose offset is known here go into one pending
+    `Struct` (padding as `x`); a sequence's elements or a string's bytes end it."""
+    ns: dict[str, Any] = {"ENC": ENCAPSULATION, "BYTES_LIKE": (bytes, bytearray, memoryview)}
+    for a, pads in _PADS.items():
+        ns[f"PAD{a}"] = pads
+    lines: list[str] = []
+    fmt: list[str] = ["4s"]  # the pending fixed run, from the header on
+    args: list[str] = ["ENC"]
+    known = _Known(8, 0)
+    runs = 0  # the Structs made: `out` exists once there is one
+
+    def run() -> str:
+        """The pending run as a call of its own Struct, and a new run."""
+        nonlocal fmt, args, runs
+        ns[f"S{runs}"] = struct.Struct("<" + "".join(fmt))
+        call = f"S{runs}.pack({', '.join(args)})"
+        runs += 1
+        fmt, args = [], []
+        return call
+
+    def flush() -> None:
+        if fmt:
+            lines.append(f"    out += {run()}" if runs else f"    out = bytearray({run()})")
+
+    def align(size: int) -> None:
+        nonlocal known
+        if size == 1:
+            return
+        if known.m >= size:
+            pad = (-known.r) % size
+            if pad:
+                fmt.append(f"{pad}x")
+                known = known.advanced(pad)
+        else:
+            flush()
+            lines.append(f"    out += PAD{size}[len(out) & {size - 1}]")
+            known = _Known(size, 0)
+
+    for i, f in enumerate(message.fields):
+        v = f"v{i}"
         if f.type == "string":
-            ops.append(_string_op(i))
+            lines.append(f"    s{i} = str({v}).encode('utf-8') + b'\\x00'")
+            align(4)
+            fmt.append("I")
+            args.append(f"len(s{i})")
+            flush()
+            lines.append(f"    out += s{i}")
+            known = _Known(1, 0)
             continue
         code, size = PRIMITIVES[f.type]
         if f.length is None:
-            ops.append(_scalar_op(i, struct.Struct("<" + code), size))
-        elif f.length == 0:
-            ops.append(_sequence_op(i, code, size))
+            align(size)
+            fmt.append(code)
+            args.append(v)
+            known = known.advanced(size)
+        elif f.length > 0:
+            msg = f"{f.name} needs {f.length} items, got "
+            lines += [f"    if len({v}) != {f.length}:",
+                      f"        raise TypeError({msg!r} + str(len({v})))"]
+            align(size)
+            fmt.append(f"{f.length}{code}")
+            args.append(f"*{v}")
+            known = known.advanced(f.length * size)
         else:
-            ops.append(_array_op(i, code, size, f.length, f.name))
-    return ops
-
-
-def _scalar_op(i: int, st: struct.Struct, size: int) -> Op:
-    pack = st.pack
-
-    def op(out: bytearray, vals: Sequence[Any]) -> None:
-        out += bytes(_pad(len(out) - 4, size))
-        out += pack(vals[i])
-    return op
-
-
-_COUNT = struct.Struct("<I")
-
-
-def _sequence_op(i: int, code: str, size: int) -> Op:
-    raw_bytes = code == "B"  # uint8[] given as bytes (a link frame): copied, not unpacked
-
-    def op(out: bytearray, vals: Sequence[Any]) -> None:
-        items = vals[i]
-        n = len(items)
-        out += bytes(_pad(len(out) - 4, 4))
-        out += _COUNT.pack(n)
-        if n:
-            out += bytes(_pad(len(out) - 4, size))
-            if raw_bytes and isinstance(items, (bytes, bytearray, memoryview)):
-                out += items
+            lines.append(f"    n{i} = len({v})")
+            align(4)
+            fmt.append("I")
+            args.append(f"n{i}")
+            known = known.advanced(4)
+            flush()
+            lines.append(f"    if n{i}:")
+            with_items = known
+            if size > 4:  # the count left the offset 4-aligned: only 8-byte elements may need more
+                if known.m >= size:
+                    pad = (-known.r) % size
+                    if pad:
+                        lines.append(f"        out += {bytes(pad)!r}")
+                        with_items = known.advanced(pad)
+                else:
+                    lines.append(f"        out += PAD{size}[len(out) & {size - 1}]")
+                    with_items = _Known(size, 0)
+            ns[f"L{i}"] = _Lengths(code)
+            packed = f"out += L{i}[n{i}].pack(*{v})"
+            if code == "B":  # uint8[] given as bytes (a link frame): copied, not unpacked
+                lines += [f"        if isinstance({v}, BYTES_LIKE):", f"            out += {v}",
+                          "        else:", f"            {packed}"]
             else:
-                out += struct.pack(f"<{n}{code}", *items)
-    return op
-
-
-def _array_op(i: int, code: str, size: int, length: int, name: str) -> Op:
-    st = struct.Struct(f"<{length}{code}")
-
-    def op(out: bytearray, vals: Sequence[Any]) -> None:
-        items = vals[i]
-        if len(items) != length:
-            raise TypeError(f"{name} needs {length} items, got {len(items)}")
-        out += bytes(_pad(len(out) - 4, size))
-        out += st.pack(*items)
-    return op
-
-
-def _string_op(i: int) -> Op:
-    def op(out: bytearray, vals: Sequence[Any]) -> None:
-        raw = str(vals[i]).encode("utf-8")
-        out += bytes(_pad(len(out) - 4, 4))
-        out += _COUNT.pack(len(raw) + 1)
-        out += raw + b"\x00"
-    return op
+                lines.append(f"        {packed}")
+            known = known.merged(with_items.after_elements(size))
+    head = ["def encode(vals):"]
+    if message.fields:
+        head.append(f"    {''.join(f'v{i}, ' for i in range(len(message.fields)))}= vals")
+    if not runs:  # one fixed run: no bytearray
+        lines.append(f"    return {run()}")
+    else:
+        flush()
+        lines.append("    return bytes(out)")
+    source = "\n".join(head + lines) + "\n"
+    exec(compile(source, f"<mcaplog.cdr {message.name}>", "exec"), ns)
+    encode: Callable[[Sequence[Any]], bytes] = ns["encode"]
+    return source, encode
 
 
 def _decode_field(f: Field, body: memoryview, pos: int, result: dict[str, Any]) -> int:
