@@ -96,18 +96,46 @@ def event_body(time_ns: int, level: str, message: str, name: str) -> dict[str, A
             "level": LOG_LEVELS[level], "message": message, "name": name, "file": "", "line": 0}
 
 
+# What `json.dumps(value, separators=(",", ":"))` builds on every call (a new JSONEncoder:
+# more than the encoding of a small value), made once: its `encode` writes the same text.
+_COMPACT = json.JSONEncoder(separators=(",", ":"))
+_encode = _COMPACT.encode
+_string = json.encoder.encode_basestring_ascii  # what the encoder writes a str with (ensure_ascii)
+
+
 def compact_json(body: dict[str, Any]) -> bytes:
     """`json.dumps(body, separators=(",", ":"))`, the same bytes, one top-level value a call.
 
     The LLC's recorders run in its link thread beside the tick, and one C call holds the GIL
     for all of its length: the whole /llc/status at once is about 30 µs here, which a tick
     waking during it waits out (docs/DEPLOY.md, the GIL rule); a value at a time, the tick can
-    take the GIL between them."""
-    if not all(type(key) is str for key in body):  # the rest as json.dumps would write it
-        return json.dumps(body, separators=(",", ":")).encode()
-    dumps = json.dumps
-    parts = [f"{dumps(key)}:{dumps(value, separators=(',', ':'))}" for key, value in body.items()]
+    take the GIL between them. A str, int, finite float, bool or None (of exactly that type)
+    is written here as the encoder writes it; anything else by the encoder."""
+    parts = []
+    for key, value in body.items():
+        if type(key) is not str:  # the rest as json.dumps would write it
+            return _encode(body).encode()
+        kind = type(value)
+        if kind is str:
+            text = _string(value)
+        elif kind is int:
+            text = int.__repr__(value)
+        elif kind is float and value - value == 0.0:  # finite (NaN and the infinities: the encoder)
+            text = float.__repr__(value)
+        elif kind is bool:
+            text = "true" if value else "false"
+        elif value is None:
+            text = "null"
+        else:
+            text = _encode(value)
+        parts.append(f"{_string(key)}:{text}")
     return ("{" + ",".join(parts) + "}").encode()
+
+
+def whole_json(body: dict[str, Any]) -> bytes:
+    """`json.dumps(body, separators=(",", ":"))`, the same bytes, in one call: for the
+    processes without a tick beside them (the HLC)."""
+    return _encode(body).encode()
 
 
 class _Recorder:
@@ -212,7 +240,13 @@ class LlcRecorder(_Recorder):
 
 
 class HlcRecorder(_Recorder):
+    """The HLC's records. The HLC runs in its own process (or the lockstep loop), with no
+    tick to hand the GIL to: its JSON is encoded whole (`whole_json`), not a value at a time."""
+
     process: Process = "hlc"
+
+    def json(self, topic: str, time_ns: int, body: dict[str, Any]) -> None:
+        self.sink.put(topic, time_ns, whole_json(body))
 
     def command(self, time_ns: int, period: int, message: object) -> None:
         # shallow: catalog messages hold scalars and tuples of scalars (json writes tuples as lists);
