@@ -38,6 +38,7 @@ from mcaplog.topics import Process, topics_of
 from mcaplog.writer import Attachment, RunLogWriter, WriterOptions
 
 RECORD_HEADER = struct.Struct("<HIQ")
+_pack_header = RECORD_HEADER.pack
 CONTROL = 0xFFFF
 BUFFER_BYTES = 4 * 1024 * 1024  # what the sink holds while the writer is behind (seconds of data)
 WRITE_AT = 16 * 1024  # buffered bytes that trigger a write to the pipe
@@ -136,7 +137,20 @@ class PipeSink:
         idx = self.index.get(topic)
         if idx is None:
             raise LogError(f"{self.process} log has no topic {topic!r}")
-        return self._frame(idx, log_time_ns, payload)
+        buf = self._buf
+        size = len(payload)
+        # the common case, as `_frame` does it, in one call: room in the buffer, no drop to report
+        if (self._closed or len(buf) + RECORD_HEADER.size + size > self.buffer_bytes
+                or self.dropped != self._reported_drops):
+            return self._frame(idx, log_time_ns, payload)
+        buf += _pack_header(idx, size, log_time_ns)
+        buf += payload
+        self.records += 1
+        if log_time_ns > self._newest_ns:
+            self._newest_ns = log_time_ns
+        if len(buf) >= WRITE_AT:
+            self._send(wait=False)
+        return True
 
     def add_metadata(self, name: str, values: dict[str, str]) -> None:
         self._control({"metadata": {name: values}})

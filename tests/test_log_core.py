@@ -264,6 +264,46 @@ def test_pipe_sink_drops_and_counts_when_the_writer_is_stopped(tmp_path: Path) -
     assert json.loads([m for m in msgs if m.topic == "/sim/log_stats"][-1].data)["dropped"] == sink.dropped
 
 
+def test_pipe_sink_frames_each_record_and_reports_drops_before_the_next(tmp_path: Path) -> None:
+    from mcaplog.handoff import RECORD_HEADER, WRITE_AT
+
+    sink = PipeSink(tmp_path, "sim", metadata={}, buffer_bytes=1000)
+    index = {t.name: i for i, t in enumerate(T.topics_of("sim"))}
+    sends: list[bool] = []
+    sink._send = lambda wait: sends.append(wait)  # type: ignore[method-assign]  # the writer takes nothing
+    base = len(sink._buf)  # the metadata record
+    a, b = pose(1), T.codec(T.BY_NAME["/sim/air"]).encode((7, [1.5, -2.0]))
+    assert sink.put("/sim/body", 10, a) and sink.put("/sim/air", 5, b)
+
+    def frame(idx: int, t: int, payload: bytes) -> bytes:
+        return RECORD_HEADER.pack(idx, len(payload), t) + payload
+    expected = frame(index["/sim/body"], 10, a) + frame(index["/sim/air"], 5, b)
+    assert bytes(sink._buf[base:]) == expected and sink.records == 2 and sink._newest_ns == 10
+    while sink.put("/sim/body", 20, a):  # fills the buffer: then one is dropped, and counted
+        expected += frame(index["/sim/body"], 20, a)
+    assert bytes(sink._buf[base:]) == expected and sink.dropped == 1 and sends[-1] is False
+    assert len(sink._buf) + RECORD_HEADER.size + len(a) > 1000
+    del sink._buf[:]  # the writer took it all: the next record comes after the count of drops
+    assert sink.put("/sim/air", 30, b)
+    report = json.dumps({"dropped": 1}).encode()
+    assert bytes(sink._buf) == frame(0xFFFF, 0, report) + frame(index["/sim/air"], 30, b)
+    assert sink.put("/sim/air", 31, b) and bytes(sink._buf).count(report) == 1  # reported once
+    sink.buffer_bytes = 10 * WRITE_AT
+    del sink._buf[:]
+    n = len(sends)
+    sink.put("/sim/joints", 40, bytes(WRITE_AT - RECORD_HEADER.size - 1))
+    assert sends[n:] == []
+    sink.put("/sim/joints", 41, b"")  # one byte short, then past WRITE_AT
+    assert sends[n:] == [False]  # sent at once, not waiting
+    del sink._buf[:]
+    sink.put("/sim/joints", 42, bytes(WRITE_AT - RECORD_HEADER.size))  # exactly WRITE_AT
+    assert sends[n:] == [False, False]
+    del sink._send
+    assert sink.close() == 0
+    with pytest.raises(LogError, match="closed"):
+        sink.put("/sim/body", 50, a)
+
+
 PRODUCER = """
 import sys, time
 from mcaplog.handoff import PipeSink
