@@ -128,8 +128,8 @@ class TickLoop:
         write = hal.write_outputs
         read = hal.read_channels
         take_hand_offs = sched.take_hand_offs
-        channels = sched.channels
-        step = sched.step
+        slot_channels = sched.slot_channels  # what `sched.channels(tick)` returns, by slot
+        step = sched.step_taken  # the hand-offs taken before the write
         frames = sched.frames
         n = sched.n
         last = n - 1
@@ -147,16 +147,16 @@ class TickLoop:
                     resume = tick + late // tick_ns
                     skips.add(tick, resume - tick, late)
             self.started_tick = tick
+            slot = tick % n
             if tick < resume:
                 skip(tick, hal.last_mask)  # what the outputs hold: the mask written last
             else:
                 take_hand_offs(tick)  # the node's commit and a stop count from this tick's own mask
                 write(tick, sched.output)
-                chans = channels(tick)
+                chans = slot_channels[slot]
                 if chans:
                     read(tick, chans, sched.raw)
                 step(tick)
-            slot = tick % n
             if slot == hook_slot and hook is not None:
                 hook(tick)
             if slot == last:

@@ -2,9 +2,10 @@
 
 No I/O happens here. The shell (`llc.runner`) does, in every tick k:
 
+    sched.take_hand_offs(k)                 # the node's commit, an e-stop
     hal.write_outputs(k, sched.output)      # the mask computed in tick k-1
     hal.read_channels(k, sched.channels(k), sched.raw)
-    sched.step(k)                           # laws, pulse engine -> sched.output for k+1
+    sched.step_taken(k)                     # laws, pulse engine -> sched.output for k+1
 
 `step` records the frame (the written mask and the samples), runs the control law of every
 joint whose PWM period begins at k, and lets the pulse engine compute the next mask. Given
@@ -97,6 +98,9 @@ class TickScheduler:
         self.output = 0  # the mask to write at the start of the next tick
         self._enabled_mask = (1 << engine.valves) - 1
         self._every_tick = engine.every_tick
+        # the engine's begin-of-tick hook, if it has one (only `pfm` does): a call a tick saved
+        has_begin = type(engine).begin_tick is not PulseEngine.begin_tick
+        self._begin_tick = engine.begin_tick if has_begin else None
         all_channels = tuple(range(channels))
         if self._every_tick:
             self._slot_channels = tuple(all_channels for _ in range(self.n))
@@ -145,11 +149,16 @@ class TickScheduler:
         """The channels to sample in `tick`. Real-time."""
         return self._slot_channels[tick % self.n]
 
+    @property
+    def slot_channels(self) -> tuple[tuple[int, ...], ...]:
+        """`channels` of every slot 0..N-1 (the tick loop indexes it: a call a tick saved)."""
+        return self._slot_channels
+
     def take_hand_offs(self, tick: int) -> None:
         """What other threads handed this tick: the node's commits (`llc.commits`), then a
         changed e-stop request. The tick loop calls it before it writes the tick's mask (so a
-        stop adopted at tick k writes 0 at k), `step` again first thing (nothing left to take
-        then; a caller driving `step` alone needs nothing else). Real-time."""
+        stop adopted at tick k writes 0 at k) and then steps with `step_taken`; `step` calls
+        it first thing, so a caller driving `step` alone needs nothing else. Real-time."""
         commits = self.commits
         if commits.committed != commits.adopted:  # the node handed something over: all of it now
             commits.adopt(tick)
@@ -157,7 +166,16 @@ class TickScheduler:
             self._apply_estop(tick)
 
     def step(self, tick: int) -> int:
-        """Everything tick `tick` computes; returns the mask for tick+1. Real-time."""
+        """Everything tick `tick` computes, its hand-offs first; returns the mask for tick+1.
+        Real-time."""
+        self.take_hand_offs(tick)
+        return self._advance(tick, self.output, True)
+
+    def step_taken(self, tick: int) -> int:
+        """`step` for the tick loop, which took the tick's hand-offs before it wrote the tick's
+        mask: taking again here would adopt a stop the link thread asked for between the write
+        and now at this tick, whose mask went out unstopped (`estop_tick` must be the first
+        tick written 0). Real-time."""
         return self._advance(tick, self.output, True)
 
     def skip(self, tick: int, held: int) -> int:
@@ -168,12 +186,12 @@ class TickScheduler:
         absolute time; the frame records the held mask and no sample. Returns the mask for
         tick+1. Real-time."""
         self.counters.skipped += 1
+        self.take_hand_offs(tick)  # a stop or a commit counts from here
         return self._advance(tick, held, False)
 
     def _advance(self, tick: int, written: int, ran: bool) -> int:
         """One tick, run (`ran`: its samples recorded, its laws run) or skipped; `written`:
-        the mask the outputs had through it. Real-time."""
-        self.take_hand_offs(tick)  # a stop or a commit counts from here (a no-op after the loop's)
+        the mask the outputs had through it; the tick's hand-offs are taken. Real-time."""
         n = self.n
         slot = tick % n
         frame = self._frame
@@ -194,7 +212,8 @@ class TickScheduler:
             frame.samples = i
 
         engine = self.engine
-        engine.begin_tick(tick)
+        if self._begin_tick is not None:
+            self._begin_tick(tick)
         if ran:
             joints = self._all_joints if self._every_tick else self._starting[slot]
             for joint in joints:

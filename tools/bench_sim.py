@@ -164,7 +164,7 @@ def breakdown_targets() -> list[tuple[str, type, str]]:
         ("plant.mujoco", Mechanics, "step"), ("plant.sensors", SimHal, "_do_read"),
         ("plant.truth", SimHal, "_record_truth"), ("plant.schedule", SimHal, "_advance"),
         ("plant.schedule", SimHal, "_do_write"),
-        ("llc.scheduler", TickScheduler, "step"), ("llc.law", CommandedLaw, "duty"),
+        ("llc.scheduler", TickScheduler, "step_taken"), ("llc.law", CommandedLaw, "duty"),
         ("llc.tick_loop", TickLoop, "run"),
         ("llc.link", LlcLink, "step_period"), ("llc.link", LlcLink, "take_arrivals"),
         ("llc.link", LlcLink, "send_sensor_frames"), ("llc.link", LlcLink, "receive"),
