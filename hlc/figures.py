@@ -203,9 +203,11 @@ class WalkJudge(Judge):
     def figures(self) -> dict[str, Any]:
         a = self.array()
         start = self.scenario.behaviour.start_s  # type: ignore[attr-defined]
+        walking = a[a[:, 0] >= start]
+        if not len(walking):
+            return self._before_walking(a, start)
         standing = a[(a[:, 0] >= start - 1.0) & (a[:, 0] < start), 3]
         h0 = float(standing.mean()) if len(standing) else float(a[0, 3])
-        walking = a[a[:, 0] >= start]
         travel = float(walking[-1, 1] - walking[0, 1]) if len(walking) else 0.0
         low = float(walking[:, 3].min()) if len(walking) else math.nan
         roll = math.degrees(float(np.max(np.abs(walking[:, 4])))) if len(walking) else math.nan
@@ -233,6 +235,18 @@ class WalkJudge(Judge):
             out["reached"] = None
             out["why"] = "not judged: the figure needs 60 s of walking (--duration 63)"
         return out
+
+    @staticmethod
+    def _before_walking(a: Array, start: float) -> dict[str, Any]:
+        """A run that ended before the walk began (standing up): nothing walked, and the robot
+        fell only if it tipped (its height says nothing while it rises from the ground)."""
+        roll = math.degrees(float(np.max(np.abs(a[:, 4])))) if len(a) else math.nan
+        pitch = math.degrees(float(np.max(np.abs(a[:, 5])))) if len(a) else math.nan
+        return {"walking_s": 0.0, "travel_m": 0.0, "speed_m_s": 0.0, "path_m": 0.0,
+                "heading_change_deg": math.nan, "standing_height_m": float(a[-1, 3]) if len(a) else math.nan,
+                "lowest_height_m": math.nan, "max_abs_roll_deg": roll, "max_abs_pitch_deg": pitch,
+                "fell": len(a) > 0 and not (roll < 20.0 and pitch < 20.0), "target_travel_m": 1.5,
+                "reached": None, "why": f"not judged: the run ended before the walk began (at {start:g} s)"}
 
 
 JUDGES = {"stand": Judge, "shove": ShoveJudge, "payload": PayloadJudge, "airwalk": AirwalkJudge,

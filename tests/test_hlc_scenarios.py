@@ -367,6 +367,25 @@ def test_walk_stands_up_and_moves_forward_without_falling() -> None:
     assert result.llc.session.counters.link_lost == 0 and result.hlc.node.llc_faults_seen == 0
 
 
+def test_a_walk_that_ends_before_walking_is_reported_not_judged_and_not_a_fall() -> None:
+    """`robot3 sim --duration 2` ends while the robot is still standing up: nothing walked, and
+    the rise (height climbing from the ground) is no fall; a body that tipped is one. With no
+    period judged at all (one period), no figure raises."""
+    cfg = load_config(None, list(scenario_overrides("walk")))
+    judge = judge_for(build_posture_scenario("walk", cfg))
+    assert judge.figures()["fell"] is False  # no rows: nothing raises
+    start = judge.scenario.behaviour.start_s  # type: ignore[attr-defined]
+    for k in range(100):  # rising from 0.14 m to 0.21 m, level
+        t = k * 0.0125
+        judge.rows.append((t, 0.0, 0.0, 0.14 + 0.0007 * k, 0.01, 0.02, 0.0, 0.0, 0.0, t))
+    assert start > 100 * 0.0125
+    f = judge.figures()
+    assert f["fell"] is False and f["reached"] is None and "before the walk began" in f["why"]
+    assert f["walking_s"] == 0.0 and f["travel_m"] == 0.0 and f["max_abs_pitch_deg"] < 2.0
+    judge.rows.array()[-1, 5] = math.radians(35.0)  # pitched over
+    assert judge.figures()["fell"] is True
+
+
 def test_a_new_session_starts_the_scenario_over() -> None:
     """A link lost and found again (or an e-stop released) means the LLC vented the valves and
     the robot sagged: the scenario must rise again from where the body is, not jump to the old
