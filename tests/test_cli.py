@@ -6,11 +6,14 @@ import json
 import shutil
 import statistics
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from tools.cli import main
+from tools.cli import COMMANDS, main
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _json(capsys: pytest.CaptureFixture[str]) -> dict[str, object]:
@@ -132,6 +135,22 @@ def test_console_script_is_installed() -> None:
                           timeout=60, check=False)
     assert done.returncode == 2
     assert done.stderr.count("\n") == 1 and "pwm_hz" in done.stderr
+
+
+def test_a_command_imports_its_own_module_only() -> None:
+    """`robot3 log ...` (or `robot3 llc`, on the robot) does not load the simulator, MuJoCo or
+    the other commands: every daemon spawned paid about a second of start-up for them."""
+    code = ("import sys; from tools import cli; cli.build_parser(only=cli._command_in(['log', 'info', 'x']));"
+            "print(sorted(m for m in sys.modules if m.startswith('tools.') and m.endswith('_cmd')));"
+            "print('mujoco' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          check=True, cwd=REPO)
+    loaded, mujoco = done.stdout.splitlines()
+    assert loaded == "['tools.bench_cmd', 'tools.log_cmd']" and mujoco == "False"  # bench: its help text
+    all_of_them = code.replace("only=cli._command_in(['log', 'info', 'x'])", "")
+    everything = subprocess.run([sys.executable, "-c", all_of_them], capture_output=True, text=True,
+                                timeout=60, check=True, cwd=REPO)
+    assert everything.stdout.count("_cmd") == len(COMMANDS)  # without `only`: every command
 
 
 def test_the_bench_commands_help_names_every_benchmark(capsys: pytest.CaptureFixture[str]) -> None:

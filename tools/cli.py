@@ -22,7 +22,7 @@ from llc.load_cell_stand import StandError
 from protocol.auth import AuthKeyError
 from tools.errors import UsageError
 
-# name -> (module, one-line help). Modules are imported only when their command runs.
+# name -> (module, one-line help). Modules are imported only when their command runs (`main`).
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("tools.sim_cmd", "run the LLC against a simulated plant"),
     "llc": ("tools.llc_cmd", "the LLC daemon on a serial port"),
@@ -61,7 +61,10 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-v", "--verbose", action="store_true", help="tracebacks on errors")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Every command with its arguments; with `only`, every command but only `only`'s
+    arguments (no module but that one's is imported: `robot3 llc` does not load the simulator,
+    and `robot3 --help`, `only=""`, none but for the help texts)."""
     parser = argparse.ArgumentParser(prog="robot3", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module_name, given_help) in COMMANDS.items():
@@ -69,8 +72,16 @@ def build_parser() -> argparse.ArgumentParser:
         cmd = sub.add_parser(name, help=help_text, description=help_text)
         _common(cmd)
         cmd.set_defaults(module=module_name)
-        _load(module_name).add_arguments(cmd, name)
+        if only is None or only == name:
+            _load(module_name).add_arguments(cmd, name)
     return parser
+
+
+def _command_in(argv: Sequence[str]) -> str:
+    """The command `argv` names ("" for none: the parser then says what is wrong). The top
+    level has no option but --help, so the command is the first word that is not one."""
+    first = next((a for a in argv if not a.startswith("-")), "")
+    return first if first in COMMANDS else ""
 
 
 def _load(module_name: str) -> CommandModule:
@@ -78,7 +89,8 @@ def _load(module_name: str) -> CommandModule:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(only=_command_in(argv))
     args = parser.parse_args(argv)
     verbose = bool(getattr(args, "verbose", False))
     try:
