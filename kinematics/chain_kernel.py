@@ -12,7 +12,10 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from config import numba_cache
 from kinematics.geometry import FEMUR_OFFSET_RAD
+
+numba_cache.install()  # before the kernels below are decorated: where their machine code is kept
 
 Array = npt.NDArray[np.float64]
 _G, _B, _A, _C, _F = 0, 1, 2, 3, 4  # the chain's slots (kinematics.legs)

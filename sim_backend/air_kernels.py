@@ -19,7 +19,10 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from config import numba_cache
 from sim_backend.valve import switch_phase
+
+numba_cache.install()  # before the kernels below are decorated: where their machine code is kept
 
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]

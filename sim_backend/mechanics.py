@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from config import numba_cache
 from config.schema import Robot3Config, RobotConfig
 from kinematics.geometry import FEMUR_OFFSET_RAD as FEMUR_OFFSET_RAD
 from kinematics.geometry import FOOT_RADIUS_M as FOOT_RADIUS_M
@@ -31,6 +32,8 @@ from kinematics.geometry import STAND_DEPTH_M as STAND_DEPTH_M
 from kinematics.geometry import LegGeometry as LegGeometry
 from kinematics.geometry import joint_axis, leg_joints
 from kinematics.geometry import standing_angle as standing_angle
+
+numba_cache.install()  # before the kernels below are decorated: where their machine code is kept
 
 FloatArray = npt.NDArray[np.float64]
 

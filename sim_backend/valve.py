@@ -63,7 +63,10 @@ from dataclasses import dataclass
 
 from numba import njit
 
+from config import numba_cache
 from config.schema import ValveModelConfig
+
+numba_cache.install()  # before the kernels below are decorated: where their machine code is kept
 
 NEVER = math.inf  # `Valve.change_time` when the current phase holds no APT change
 

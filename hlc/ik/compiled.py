@@ -25,7 +25,10 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from config import numba_cache
 from kinematics.chain_kernel import chain
+
+numba_cache.install()  # before the kernels below are decorated: where their machine code is kept
 
 Array = npt.NDArray[np.float64]
 HESSIAN_STEP = 1e-5  # rad, as LegModel.hessian

@@ -1,0 +1,123 @@
+"""Where the compiled kernels' machine code is kept: one cache per user, keyed by the sources.
+
+numba compiles an `@njit(cache=True)` kernel the first time a process calls it and keeps the
+machine code for later processes. Its default place is the `__pycache__` beside the module, so
+every fresh checkout or install compiles everything again — about 30 s of both CPUs here for
+the IK, the plant and the posture control, before a run or a test session can start. Its key is
+the SHA-256 of the kernel's own file, which misses a change in what the kernel compiled in from
+another file (a callee in another module, a constant imported from one): numba freezes both
+into the machine code.
+
+`install()` (every module that defines cached kernels calls it first) puts this project's
+kernels in a per-user cache, `$ROBOT3_KERNEL_CACHE` or `$XDG_CACHE_HOME/robot3/kernels` (else
+`~/.cache/robot3/kernels`), under each module's path inside the project, and keys each on the
+contents of its file and of every project module it imports, transitively. So any checkout or
+install of the same sources on this machine loads what another compiled, and a change in any
+file a kernel depends on recompiles it. numba's own rules stay in force: `NUMBA_CACHE_DIR`, if
+set, wins; an unwritable cache falls back to `__pycache__`; machine code is kept per CPU model
+and numba version.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import os
+from functools import cache
+from pathlib import Path
+from typing import Any, cast
+
+from numba.core import caching
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+def cache_root() -> Path:
+    given = os.environ.get("ROBOT3_KERNEL_CACHE")
+    if given:
+        return Path(given)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "robot3" / "kernels"
+
+
+def _module_file(name: str, root: Path) -> Path | None:
+    """The file of module `name` if it is one of `root`'s packages' (else None)."""
+    parts = name.split(".")
+    if not (root / parts[0] / "__init__.py").is_file():
+        return None
+    path = root.joinpath(*parts)
+    for candidate in (path.with_suffix(".py"), path / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _imports(path: Path, root: Path) -> set[Path]:
+    """The project modules whose names `path` binds: `import a.b` gives a.b, `from a.b import
+    c` gives the module a.b.c if there is one, else a.b (where c is defined). What a kernel
+    compiles in comes from these; a package's __init__ counts only when a name comes from it."""
+    found: set[Path] = set()
+    for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
+        if isinstance(node, ast.Import):
+            modules = [_module_file(alias.name, root) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            modules = [_module_file(f"{node.module}.{alias.name}", root) or _module_file(node.module, root)
+                       for alias in node.names]
+        else:
+            continue
+        found.update(m for m in modules if m is not None)
+    return found
+
+
+@cache
+def source_stamp(path: str, root: Path = PROJECT_ROOT) -> bytes:
+    """SHA-256 over the file and every module of the project (`root`) it imports, transitively
+    (by path inside the project, so two checkouts of the same sources agree). Once a process."""
+    start = Path(path).resolve()
+    seen, todo = {start}, [start]
+    while todo:
+        for dep in _imports(todo.pop(), root):
+            if dep not in seen:
+                seen.add(dep)
+                todo.append(dep)
+    digest = hashlib.sha256()
+    for dep in sorted(seen, key=lambda p: p.relative_to(root).as_posix()):
+        digest.update(dep.relative_to(root).as_posix().encode() + b"\0")
+        digest.update(hashlib.sha256(dep.read_bytes()).digest())
+    return digest.digest()
+
+
+class ProjectKernelLocator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
+    """A project module's kernels in the per-user cache (`cache_root`), keyed by `source_stamp`."""
+
+    def __init__(self, py_func: Any, py_file: str) -> None:
+        self._py_file = py_file
+        self._lineno = py_func.__code__.co_firstlineno
+        inside = Path(py_file).resolve().parent.relative_to(PROJECT_ROOT)
+        self._cache_path = str(cache_root() / "_".join(inside.parts))
+
+    def get_cache_path(self) -> str:
+        return self._cache_path
+
+    def get_source_stamp(self) -> bytes:
+        return source_stamp(self._py_file)
+
+    @classmethod
+    def from_function(cls, py_func: Any, py_file: str) -> ProjectKernelLocator | None:
+        try:
+            Path(py_file).resolve().relative_to(PROJECT_ROOT)
+        except ValueError:  # not this project's: numba's own locators
+            return None
+        found = super().from_function(py_func, py_file)  # type: ignore[no-untyped-call]
+        return cast("ProjectKernelLocator | None", found)
+
+
+def install() -> None:
+    """Put the project's cached kernels where the module docstring says, from the next
+    `@njit(cache=True)` on. Idempotent; call it before the decorators run."""
+    classes = caching.CacheImpl._locator_classes
+    if ProjectKernelLocator in classes:
+        return
+    # after numba's NUMBA_CACHE_DIR locator (a user's explicit choice), before the in-tree one
+    classes.insert(1 if classes and classes[0] is caching.UserProvidedCacheLocator else 0,
+                   ProjectKernelLocator)
