@@ -184,6 +184,8 @@ class AirwalkJudge(Judge):
         # with the gait, and the integrators wind up to what the legs' weight needs
         first_td = [int(np.argmax(sw[:-1, i] & ~sw[1:, i])) + 1 for i in range(sw.shape[1])]
         settle = max(round(1.0 / self.dt), *first_td)
+        if settle >= len(act):  # a run shorter than the first cycle: nothing to judge the paths on
+            return {"reached": False, "why": "the run ended within the gait's first cycle"}
         legs = self.kin.legs
         per_leg, cycles = {}, []
         for i, leg in enumerate(legs):

@@ -367,6 +367,21 @@ def test_walk_stands_up_and_moves_forward_without_falling() -> None:
     assert result.llc.session.counters.link_lost == 0 and result.hlc.node.llc_faults_seen == 0
 
 
+@pytest.mark.parametrize("name", ["stand", "shove", "payload", "airwalk", "walk"])
+@pytest.mark.parametrize("seconds", ["0.0125", "1"])
+def test_every_scenario_prints_its_figures_however_short_the_run(name: str, seconds: str,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """One period, or a second (the air-walk within its first gait cycle, the walk before it
+    walks): figures that say so, never a traceback."""
+    import json
+
+    from tools.cli import main
+
+    assert main(["sim", "--scenario", name, "--speed", "max", "--duration", seconds, "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)["figures"]
+    assert figures["reached"] in (True, False, None)
+
+
 def test_a_walk_that_ends_before_walking_is_reported_not_judged_and_not_a_fall() -> None:
     """`robot3 sim --duration 2` ends while the robot is still standing up: nothing walked, and
     the rise (height climbing from the ground) is no fall; a body that tipped is one. With no
