@@ -31,7 +31,7 @@ from hlc.ik.tracker import BodyIK
 from hlc.posture.estimate import BodyEstimate, reference_footholds, standing_angles
 from hlc.posture.foot_forces import PostureController, PostureOutput
 from protocol import catalog as cat
-from protocol.setpoints import counts_of
+from protocol.setpoints import FULL_SCALE
 
 Array = npt.NDArray[np.float64]
 
@@ -100,21 +100,40 @@ class HlcController:
         self.reference_xy = reference_footholds(self.kin)
         self._lo = np.array([j.min_rad for j in robot.joints])
         self._hi = np.array([j.max_rad for j in robot.joints])
+        self._range = self._hi - self._lo  # counts_of's divisor, once
+        # `RobotConfig.joint_angles` vectorised: lo + (hi - lo) * counts / full per joint, the
+        # same three operations in the same order on each element (so the same bits), with the
+        # pot spans and channels gathered once instead of per joint per period
+        adc = robot.adc
+        spans = [j.pot_span(adc.pot_margin_rad) for j in robot.joints]
+        self._pot_channel = np.array([j.pot_channel for j in robot.joints], dtype=np.intp)
+        self._pot_lo = np.array([lo for lo, _ in spans])
+        self._pot_span = np.array([hi - lo for lo, hi in spans])
+        self._pot_full = float((1 << adc.bits) - 1)
         self._zero_forces = (0.0,) * (3 * len(self.kin.legs))
         self.last: StepRecord | None = None
         self.ik_misses = IkMisses(self.kin.legs)
         self._k_swing = cfg.hlc.gait.swing_stiffness_n_m
         self._d_swing = cfg.hlc.gait.swing_damping_n_s_m
-        self._last_feet: Array | None = None
-        self._last_targets: Array | None = None
+        self._last_feet: list[list[float]] | None = None  # last period's feet and targets
+        self._last_targets: list[list[float]] | None = None
         self.steps = 0
 
     def setpoint_counts(self, q: Array) -> tuple[int, ...]:
-        return counts_of(q, self._lo, self._hi)
+        """`protocol.setpoints.counts_of(q, lo, hi)` with its range hoisted (the same
+        operations: clip, minus lo, over hi - lo, times full scale, round half even)."""
+        frac = (np.minimum(np.maximum(q, self._lo), self._hi) - self._lo) / self._range
+        return tuple(map(int, np.rint(frac * float(FULL_SCALE)).tolist()))
+
+    def joint_angles(self, counts: npt.ArrayLike) -> Array:
+        """`RobotConfig.joint_angles(counts)` as an array (see `__init__`: the same bits)."""
+        raw = np.asarray(counts, dtype=np.float64)[self._pot_channel]
+        q: Array = self._pot_lo + self._pot_span * raw / self._pot_full
+        return q
 
     def step(self, counts: npt.ArrayLike, t: float, dt: float) -> tuple[cat.FootForces, cat.JointSetpoints]:
         """One period at time `t` (s since the behaviour started), `dt` since the last step."""
-        q = np.asarray(self.robot.joint_angles(list(np.asarray(counts).tolist())), dtype=np.float64)
+        q = self.joint_angles(counts)
         est = self.posture.estimator.previous if self.steps else self._estimate(q)[0]
         plan = self.behaviour.plan(t, est)
         out: PostureOutput | None = None
@@ -139,21 +158,28 @@ class HlcController:
         too slowly (measured: 1-13 mm of a 50 mm lift). As FOOT_FORCES are ground reactions,
         the force on the foot is minus the entry. `feet`: this period's foot centres (body
         frame), from the forward kinematics the estimate ran."""
-        # the velocities are differences over one period, so both are kept every period
-        vel = (feet - self._last_feet) / dt if self._last_feet is not None and dt > 0 else np.zeros_like(feet)
-        self._last_feet = feet
-        target_vel = (plan.feet - self._last_targets) / dt if self._last_targets is not None and dt > 0 \
-            else np.zeros_like(feet)
-        self._last_targets = np.array(plan.feet, dtype=np.float64)
+        # the velocities are differences over one period, so both are kept every period; plain
+        # floats (rows of three: numpy's per-call cost is the whole cost here), each element
+        # the same operations as the arrays' were
+        feet_l: list[list[float]] = feet.tolist()
+        targets: list[list[float]] = np.asarray(plan.feet, dtype=np.float64).tolist()
+        last_feet, last_targets = self._last_feet, self._last_targets
+        self._last_feet, self._last_targets = feet_l, targets
         if plan.posture and all(plan.stance):
             return forces
-        out = np.array(forces, dtype=np.float64).reshape(-1, 3)
+        if last_feet is None or last_targets is None or not dt > 0:
+            last_feet = last_targets = None  # no velocities yet: zero, as np.zeros_like was
+        k, d = self._k_swing, self._d_swing
+        out = list(forces)
         for i, stance in enumerate(plan.stance):
             if plan.posture and stance:
                 continue
-            pull = self._k_swing * (plan.feet[i] - feet[i]) + self._d_swing * (target_vel[i] - vel[i])
-            out[i] = -pull
-        return tuple(out.reshape(-1).tolist())
+            p, f = targets[i], feet_l[i]
+            for a in range(3):
+                vel = 0.0 if last_feet is None else (f[a] - last_feet[i][a]) / dt
+                target_vel = 0.0 if last_targets is None else (p[a] - last_targets[i][a]) / dt
+                out[3 * i + a] = -(k * (p[a] - f[a]) + d * (target_vel - vel))
+        return tuple(out)
 
     def _estimate(self, q: Array) -> tuple[BodyEstimate, Array]:
         """The estimate with every foot down, and the body-frame feet it came from."""
