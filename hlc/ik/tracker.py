@@ -163,6 +163,17 @@ class BodyIK:
             self._k[i, :n], self._q_mr[i, :n] = t.leg.k, t.leg.q_mr
             self._lo[i, :n], self._hi[i, :n] = t.leg.lower, t.leg.upper
         self._width = width
+        # the legs' state between all-legs solves, padded (`_solve_all`): the trackers' state
+        # after a solve is views of copies of these rows, and a tracker whose state was replaced
+        # since (its own `solve` or `reset`) is read back into them
+        self._q_pad, self._force_pad = np.zeros((legs, width)), np.empty((legs, 3))
+        self._held_pad = np.zeros((legs, width), dtype=np.bool_)
+        self._given: list[tuple[Array, Array, npt.NDArray[np.bool_]] | None] = [None] * legs
+        self._error, self._reached = np.empty(legs), np.empty(legs, dtype=np.bool_)
+        self._pad_mask = np.zeros((legs, width), dtype=np.bool_)  # a leg's own entries
+        for i, t in enumerate(self.trackers):
+            self._pad_mask[i, : t.leg.n] = True
+        self._flat_index = np.array([j for ix in self.index for j in ix], dtype=np.intp)  # the mask's order
         # compile (or load numba's cache) here, not in the HLC's first period: a solve on copies
         compiled.track_legs(np.zeros((legs, width)), np.zeros((legs, 3)),
                             np.zeros((legs, width), dtype=np.bool_), self._joints, self._slots,
@@ -194,27 +205,32 @@ class BodyIK:
 
     def _solve_all(self, feet: Array) -> tuple[Array, list[TrackResult]]:
         """Every leg's `LegTracker.solve` in one compiled call (`compiled.track_legs`: the same
-        `track` per leg, so the same answers), the trackers' state gathered and put back."""
-        bad = ~np.isfinite(feet).all(axis=1)
-        if bad.any():
-            i = int(np.argmax(bad))
+        `track` per leg, so the same answers), in place on the padded state (see `__init__`);
+        the trackers' state put back as views of copies (one copy per array, not per leg: the
+        per-leg slicing and copying was most of this call's cost)."""
+        if not np.isfinite(feet).all():
+            i = int(np.argmax(~np.isfinite(feet).all(axis=1)))
             name = self.trackers[i].leg.name
             raise ValueError(f"{name}: foot target must be finite, got {feet[i].tolist()}")
-        legs, width = len(self.trackers), self._width
-        q, force = np.zeros((legs, width)), np.empty((legs, 3))
-        held = np.zeros((legs, width), dtype=np.bool_)
-        for i, t in enumerate(self.trackers):
-            n = t.leg.n
-            q[i, :n], force[i], held[i, :n] = t.q, t.force, t.held
-        error, reached = np.empty(legs), np.empty(legs, dtype=np.bool_)
+        q, force, held = self._q_pad, self._force_pad, self._held_pad
+        for i, (t, given) in enumerate(zip(self.trackers, self._given, strict=True)):
+            if given is None or t.q is not given[0] or t.force is not given[1] or t.held is not given[2]:
+                n = t.leg.n
+                q[i, :n], force[i], held[i, :n] = t.q, t.force, t.held
+        error, reached = self._error, self._reached
         compiled.track_legs(q, force, held, self._joints, self._slots, self._geom, self._k, self._q_mr,
                             self._lo, self._hi, np.ascontiguousarray(feet), 1e-7, NEWTON_ITERS, REACH_TOL_M,
                             error, reached)
+        # the trackers' state and the results' q: separate copies, as `_adopt`'s were
+        q_state, f_state, h_state, q_out = q.copy(), force.copy(), held.copy(), q.copy()
+        held_rows: list[list[bool]] = held.tolist()
         results = []
-        for i, t in enumerate(self.trackers):
+        for i, (t, err, ok) in enumerate(zip(self.trackers, error.tolist(), reached.tolist(), strict=True)):
             n = t.leg.n
-            res = t._adopt(q[i, :n].copy(), force[i].copy(), held[i, :n].copy(), float(error[i]),
-                           bool(reached[i]))
-            self.q[self.index[i]] = res.q
-            results.append(res)
+            if not ok:
+                t.misses += 1
+            t.q, t.force, t.held = q_state[i, :n], f_state[i], h_state[i, :n]
+            self._given[i] = (t.q, t.force, t.held)
+            results.append(TrackResult(q_out[i, :n], err, ok, tuple(held_rows[i][:n])))
+        self.q[self._flat_index] = q[self._pad_mask]
         return self.q.copy(), results
