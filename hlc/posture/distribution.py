@@ -61,7 +61,8 @@ from hlc.posture.distribution_kernels import COP_TOL_M, PHASE1_REGULARISATION
 Array = npt.NDArray[np.float64]
 
 __all__ = ["COP_TOL_M", "PHASE1_REGULARISATION", "Distribution", "LoadResult", "QpResult", "active_set_qp",
-           "center_of_pressure", "distribute", "distribute_load", "push_directions", "push_targets"]
+           "center_of_pressure", "distribute", "distribute_load", "distribute_padded", "push_directions",
+           "push_targets"]
 
 MAX_JOINTS = 5  # per leg: the width of the padded Jacobians the compiled distribution takes
 
@@ -159,9 +160,17 @@ def distribute(feet: Array, weights: Array, force: Array, moment: Array, jac_lev
     the legs' heading-frame Jacobians (for c*). F_z is clamped to min_fz..max_fz. One compiled
     call (`distribution_kernels.distribute`)."""
     jac, joints = _padded(jac_level)
+    return distribute_padded(feet, weights, force, moment, jac, joints, min_fz, max_fz, max_push_ratio)
+
+
+def distribute_padded(feet: Array, weights: Array, force: Array, moment: Array, jac: Array,
+                      joints: npt.NDArray[np.int64], min_fz: float = 1.0, max_fz: float = 1e4,
+                      max_push_ratio: float = 1.0) -> Distribution:
+    """`distribute` with the Jacobians already padded: `jac` (legs, 3, >= max joints), leg i's
+    own columns the first `joints[i]` (the rest are not read); float64 contiguous arrays."""
     forces, n, c, c_star, cop_d, cop, fz, feasible, iterations = kernels.distribute(
-        _f64(feet), _f64(weights), _f64(force), _f64(moment), jac, joints, float(min_fz), float(max_fz),
-        float(max_push_ratio))
+        _f64(feet), _f64(weights), _f64(force), _f64(moment), _f64(jac), joints, float(min_fz),
+        float(max_fz), float(max_push_ratio))
     return Distribution(forces, n, c, c_star, (float(cop_d[0]), float(cop_d[1])),
                         (float(cop[0]), float(cop[1])), float(fz), bool(feasible), int(iterations))
 

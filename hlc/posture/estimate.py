@@ -127,8 +127,16 @@ class BodyEstimator:
              ) -> tuple[BodyEstimate, Array, Array, tuple[Array, ...]]:
         """(estimate, body-frame feet (legs, 3), heading-frame feet (legs, 3), each leg's foot
         Jacobian rows from the same FK pass) at config-order joint angles."""
-        feet, jac = self.kin.feet_and_jacobians(joint_angles)
+        est, feet, level, jac = self.step_padded(joint_angles, stance)
         jacs = tuple(jac[i, :, : len(slots)] for i, slots in enumerate(self.kin.slots))
+        return est, feet, level, jacs
+
+    def step_padded(self, joint_angles: npt.ArrayLike, stance: npt.ArrayLike
+                    ) -> tuple[BodyEstimate, Array, Array, Array]:
+        """`step` with the Jacobians as the forward kinematics gives them: one (legs, 3,
+        max_leg_joints) array, a leg's columns past its joints zero (the posture step's
+        distribution takes them so)."""
+        feet, jac = self.kin.feet_and_jacobians(joint_angles)
         mask = np.asarray(stance, dtype=bool)
         fit = None
         if self.track_footholds:
@@ -146,6 +154,6 @@ class BodyEstimator:
                     self.reference_xy[landed, 1] = s * level[:, 0] + c * level[:, 1] + now.y
             self._stance = mask.copy()
             fit = mask
-        est, level = estimate_from_feet(feet, stance, self.reference_xy, self.previous, fit)
+        est, level = estimate_from_feet(feet, mask, self.reference_xy, self.previous, fit)
         self.previous = est
-        return est, feet, level, jacs
+        return est, feet, level, jac

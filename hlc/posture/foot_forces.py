@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from config.schema import PostureConfig, RobotConfig
-from hlc.posture.distribution import Distribution, distribute
+from hlc.posture.distribution import Distribution, distribute, distribute_padded
 from hlc.posture.estimate import BodyEstimate, BodyEstimator, estimate_from_feet, heading_rotation
 from hlc.posture.virtual_model import Target, VirtualModel
 from kinematics.legs import LegKinematics
@@ -64,7 +64,7 @@ class PostureController:
         self.legs = len(self.kin.legs)
         self.weights = np.zeros(self.legs)
         self._started = False
-        self._jac = [np.zeros((3, len(s))) for s in self.kin.slots]
+        self._joints = np.array([len(s) for s in self.kin.slots], dtype=np.int64)  # per leg
         # the compiled distribution and estimate compile (or load numba's cache) here, not in a period
         legs = self.legs
         distribute(np.zeros((legs, 3)), np.ones(legs), np.array((0.0, 0.0, 1.0)), np.zeros(3),
@@ -92,18 +92,19 @@ class PostureController:
              dt: float) -> PostureOutput:
         """One step: config-order joint angles (rad), per-leg stance flags, the target, the
         time since the last step (s)."""
-        stance = np.asarray(stance_flags, dtype=np.float64).reshape(self.legs)
-        stance = (stance > 0.5).astype(np.float64)
-        est, feet, level, jacs = self.estimator.step(joint_angles, stance > 0.5)
+        mask = np.asarray(stance_flags, dtype=np.float64).reshape(self.legs) > 0.5
+        stance = mask.astype(np.float64)
+        est, feet, level, jac = self.estimator.step_padded(joint_angles, mask)
         weights = self.update_weights(stance, dt).copy()
         force, moment = self.model.step(est, target, dt)
         ch = heading_rotation(est.roll, est.pitch)
-        for i, rows in enumerate(jacs):
-            self._jac[i][:] = rows
-        jac_level = [ch @ j for j in self._jac]
+        # every leg's C_h J_l in one stacked matmul on the zero-padded Jacobians: per leg the
+        # same BLAS product as `ch @ J_l` on its own columns (measured bit for bit,
+        # tests/test_posture.py), without six calls and the re-padding `distribute` does
+        jac_level = np.matmul(ch, jac)
         g = self.gains
-        dist = distribute(level, weights, force, moment, jac_level, g.min_fz_n, g.max_fz_n,
-                          g.max_push_ratio)
+        dist = distribute_padded(level, weights, force, moment, jac_level, self._joints, g.min_fz_n,
+                                 g.max_fz_n, g.max_push_ratio)
         body = dist.forces @ ch  # rows: C_h^T F_l
         return PostureOutput(tuple(body.reshape(-1).tolist()), est, force, moment, dist.n, dist.c,
                              dist.cop, dist.cop_desired, dist.feasible, weights, dist, feet)
