@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from config.schema import GaitConfig
 from hlc.gait.cruse import CruseNetwork, LegCommand
-from hlc.gait.trajectory import StepFrame, foot_target
+from hlc.gait.trajectory import StepFrame, foot_position
 from hlc.posture.estimate import BodyEstimate
 from hlc.posture.virtual_model import Target
 
@@ -149,7 +149,9 @@ class GaitBehaviour:
         self.lead_m = lead_m
 
     def feet(self) -> Array:
-        return np.array([foot_target(f, c, self.gait.swing_duration_s)[0]
+        """(legs, 3) foot set-points: `foot_target`'s positions (`foot_position`, the same bits)."""
+        duration = self.gait.swing_duration_s
+        return np.array([foot_position(f, c, duration)
                          for f, c in zip(self.frames, self.commands, strict=True)])
 
     def plan(self, t: float, est: BodyEstimate) -> Plan:

@@ -194,14 +194,21 @@ class CruseNetwork:
             (2, False): c.m2_ipsi, (2, True): c.m2_contra,
             (3, False): c.m3_ipsi, (3, True): c.m3_contra,
         }
+        # the arrows as `effective_peps` sums them, in order: (receiver, sender, mechanism, w);
+        # an arrow of strength 0 adds exactly 0.0 to a PEP, so it is left out
+        self._live = tuple((a.receiver, a.sender, a.mechanism, w) for a in self._arrows
+                           if (w := self._strength(a)) != 0.0)
         self.pep = self.effective_peps()
+
+    def _strength(self, arrow: Coupling) -> float:
+        return self.cfg.m1_caudal if arrow.caudal else self._weights[(arrow.mechanism, arrow.contralateral)]
 
     # -- the mechanisms ------------------------------------------------------------------------
 
     def shift(self, arrow: Coupling) -> float:
         """What one arrow adds to its receiver's PEP now (anterior positive)."""
         c = self.cfg
-        w = self.cfg.m1_caudal if arrow.caudal else self._weights[(arrow.mechanism, arrow.contralateral)]
+        w = self._strength(arrow)
         j = arrow.sender
         if w == 0.0:
             return 0.0
@@ -217,10 +224,29 @@ class CruseNetwork:
 
     def effective_peps(self) -> npt.NDArray[np.float64]:
         """Every leg's PEP (normalised), the nominal 0 shifted by all arrows into it."""
-        pep = np.zeros(6)
-        for arrow in self._arrows:
-            pep[arrow.receiver] += self.shift(arrow)
-        return np.minimum(pep, 1.0 - self.cfg.min_stance)
+        return np.array(self._peps(self.swing.tolist(), self.since_touchdown.tolist(),
+                                   self.position.tolist()))
+
+    def _peps(self, swing: list[bool], since: list[float], position: list[float]) -> list[float]:
+        """`effective_peps` on the state as lists: each arrow's `shift`, summed per receiver in
+        the arrows' order (the same additions; the arrows that add 0.0 are skipped, which
+        leaves every sum as it was), then the cap."""
+        c = self.cfg
+        window, theta = c.m2_window_s, c.m3_threshold
+        pep = [0.0] * 6
+        for r, j, mechanism, w in self._live:
+            if mechanism == 1:
+                if swing[j]:
+                    pep[r] += -w
+            elif not swing[j]:
+                if mechanism == 2:
+                    if since[j] < window:
+                        pep[r] += w
+                else:
+                    ramp = ((1.0 - position[j]) - theta) / (1.0 - theta)
+                    pep[r] += w * min(max(ramp, 0.0), 1.0)
+        cap = 1.0 - c.min_stance
+        return [min(p, cap) for p in pep]
 
     # -- the step ------------------------------------------------------------------------------
 
@@ -239,68 +265,93 @@ class CruseNetwork:
         c = self.cfg
         rate = stance_speed / c.stance_length_m  # normalised units per second
         self.time += dt
-        self.since_touchdown += dt
+        # the state as lists for the loops (numpy's scalar indexing costs more than the
+        # arithmetic), written back to the arrays at the end; the same float operations
+        pos, vel, swing = self.position.tolist(), self.velocity.tolist(), self.swing.tolist()
+        liftoff, swing_time = self.liftoff.tolist(), self.swing_time.tolist()
+        start = self.stance_start.tolist()
+        since = [s + dt for s in self.since_touchdown.tolist()]
+        stalled = self.stalled.tolist()
+        duration, limit = c.swing_duration_s, c.posterior_limit
         for i in range(6):
-            if self.swing[i]:
-                self.swing_time[i] += dt
-                tau = self.swing_time[i] / c.swing_duration_s
+            if swing[i]:
+                swing_time[i] += dt
+                tau = swing_time[i] / duration
                 if tau >= 1.0 or (contact[i] and tau >= EARLY_TOUCHDOWN):
                     profile, _ = min_jerk(tau)
-                    landed = self.liftoff[i] + (1.0 - self.liftoff[i]) * profile
-                    self.position[i] = 1.0 if tau >= 1.0 else landed  # on time: exactly the AEP
-                    self._touch_down(i)
+                    landed = liftoff[i] + (1.0 - liftoff[i]) * profile
+                    pos[i] = 1.0 if tau >= 1.0 else landed  # on time: exactly the AEP
+                    # the touch-down
+                    swing[i] = False
+                    swing_time[i] = 0.0
+                    since[i] = 0.0
+                    start[i] = pos[i]
+                    vel[i] = 0.0
                 else:
                     profile, dprofile = min_jerk(tau)
-                    span = 1.0 - self.liftoff[i]
-                    self.position[i] = self.liftoff[i] + span * profile
-                    self.velocity[i] = span * dprofile / c.swing_duration_s
+                    span = 1.0 - liftoff[i]
+                    pos[i] = liftoff[i] + span * profile
+                    vel[i] = span * dprofile / duration
             else:
-                moved = self.position[i] - rate * dt
-                self.stalled[i] = moved < c.posterior_limit
-                self.position[i] = max(moved, c.posterior_limit)
-                self.velocity[i] = 0.0 if self.stalled[i] else -rate
-        self._start_swings()
-        return self.commands()
+                moved = pos[i] - rate * dt
+                stalled[i] = moved < limit
+                pos[i] = max(moved, limit)
+                vel[i] = 0.0 if stalled[i] else -rate
+        pep = self._start_swings(pos, vel, swing, liftoff, swing_time, since, stalled)
+        self.position[:], self.velocity[:], self.swing[:] = pos, vel, swing
+        self.liftoff[:], self.swing_time[:], self.stance_start[:] = liftoff, swing_time, start
+        self.since_touchdown[:], self.stalled[:] = since, stalled
+        self.pep = np.array(pep)
+        return self._commands(pos, vel, swing, liftoff, swing_time, start, stalled, pep)
 
-    def _touch_down(self, i: int) -> None:
-        self.swing[i] = False
-        self.swing_time[i] = 0.0
-        self.since_touchdown[i] = 0.0
-        self.stance_start[i] = self.position[i]
-        self.velocity[i] = 0.0
+    @staticmethod
+    def _furthest_over(swing: list[bool], pos: list[float], pep: list[float]) -> int:
+        """The stance leg furthest past its PEP (ties: the lowest index), -1 if none is."""
+        best, leg = -math.inf, -1
+        for i in range(6):
+            if not swing[i] and pos[i] <= pep[i] and pep[i] - pos[i] > best:
+                best, leg = pep[i] - pos[i], i
+        return leg
 
-    def _start_swings(self) -> None:
+    def _start_swings(self, pos: list[float], vel: list[float], swing: list[bool], liftoff: list[float],
+                      swing_time: list[float], since: list[float], stalled: list[bool]) -> list[float]:
+        """Lift the legs past their PEPs one at a time (module doc), in the lists; returns the
+        PEPs after the last start."""
         while True:
-            self.pep = self.effective_peps()
-            over = np.where(~self.swing & (self.position <= self.pep), self.pep - self.position, -np.inf)
-            i = int(np.argmax(over))  # furthest past its PEP; ties: the lowest index
-            if not math.isfinite(over[i]):
-                return
-            self.swing[i] = True
-            self.swing_time[i] = 0.0
-            self.liftoff[i] = self.position[i]
-            self.stalled[i] = False
-            self.velocity[i] = 0.0
+            pep = self._peps(swing, since, pos)
+            i = self._furthest_over(swing, pos, pep)
+            if i < 0:
+                return pep
+            swing[i] = True
+            swing_time[i] = 0.0
+            liftoff[i] = pos[i]
+            stalled[i] = False
+            vel[i] = 0.0
 
     def commands(self) -> tuple[LegCommand, ...]:
+        return self._commands(self.position.tolist(), self.velocity.tolist(), self.swing.tolist(),
+                              self.liftoff.tolist(), self.swing_time.tolist(), self.stance_start.tolist(),
+                              self.stalled.tolist(), self.pep.tolist())
+
+    def _commands(self, pos: list[float], vel: list[float], swing: list[bool], liftoff: list[float],
+                  swing_time: list[float], start: list[float], stalled: list[bool],
+                  pep: list[float]) -> tuple[LegCommand, ...]:
         c = self.cfg
+        length = c.stance_length_m
         out = []
         for i, name in enumerate(LEGS):
-            if self.swing[i]:
-                tau = min(self.swing_time[i] / c.swing_duration_s, 1.0)
+            if swing[i]:
+                tau = min(swing_time[i] / c.swing_duration_s, 1.0)
                 phase = 0.5 + 0.5 * min(tau, 0.999999)
             else:
                 tau = 0.0
-                span = self.stance_start[i] - self.pep[i]
-                done = (self.stance_start[i] - self.position[i]) / span if span > 1e-9 else 1.0
+                span = start[i] - pep[i]
+                done = (start[i] - pos[i]) / span if span > 1e-9 else 1.0
                 phase = 0.5 * min(max(done, 0.0), 0.999999)
             out.append(LegCommand(
-                leg=name, swing=bool(self.swing[i]), phase=float(phase),
-                position=float(self.position[i]), velocity=float(self.velocity[i]),
-                target_m=float((self.position[i] - 0.5) * c.stance_length_m),
-                velocity_m_s=float(self.velocity[i] * c.stance_length_m),
-                pep=float(self.pep[i]), swing_progress=float(tau), liftoff=float(self.liftoff[i]),
-                stalled=bool(self.stalled[i]),
+                leg=name, swing=swing[i], phase=phase, position=pos[i], velocity=vel[i],
+                target_m=(pos[i] - 0.5) * length, velocity_m_s=vel[i] * length, pep=pep[i],
+                swing_progress=tau, liftoff=liftoff[i], stalled=stalled[i],
             ))
         return tuple(out)
 

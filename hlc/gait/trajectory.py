@@ -109,3 +109,29 @@ def foot_target(frame: StepFrame, cmd: LegCommand, swing_duration_s: float) -> t
     if cmd.swing:
         return swing_point(frame, cmd.liftoff, cmd.swing_progress, swing_duration_s)
     return stance_point(frame, cmd.position, cmd.velocity)
+
+
+def foot_position(frame: StepFrame, cmd: LegCommand, swing_duration_s: float) -> tuple[float, float, float]:
+    """`foot_target(frame, cmd, swing_duration_s)[0]` as three floats, without the velocity:
+    the walking behaviour's per-period path (`hlc.behaviours.GaitBehaviour.feet`). Per component
+    the same operations in the same order as the array code of `StepFrame.point` and
+    `swing_point`, so the same bits (tests/test_gait.py holds them to it); on 3-vectors the
+    floats skip numpy's per-call cost, which was the whole cost."""
+    length = frame.stance_length_m
+    (cx, cy, cz), (fx, fy, fz) = frame.centre, frame.forward
+    if not cmd.swing:  # StepFrame.point(s): centre + forward * (s - 0.5) * L
+        d = cmd.position - 0.5
+        return cx + fx * d * length, cy + fy * d * length, cz + fz * d * length
+    if not swing_duration_s > 0.0:
+        raise ValueError("duration_s must be > 0")
+    t = min(max(cmd.swing_progress, 0.0), 1.0)
+    m, _ = min_jerk(t)
+    bump = 64.0 * t**3 * (1.0 - t) ** 3
+    span = (1.0 - cmd.liftoff) * length
+    d = cmd.liftoff - 0.5
+    ux, uy, uz = frame.up
+    h = frame.lift_height_m
+    # point(liftoff) + forward * span * m + up * h * bump
+    return (cx + fx * d * length + fx * span * m + ux * h * bump,
+            cy + fy * d * length + fy * span * m + uy * h * bump,
+            cz + fz * d * length + fz * span * m + uz * h * bump)
