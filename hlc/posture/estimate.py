@@ -122,6 +122,7 @@ class BodyEstimator:
         self.previous = ZERO_ESTIMATE
         self.track_footholds = track_footholds
         self._stance: npt.NDArray[np.bool_] | None = None
+        self._all_feet = np.ones(len(kin.legs), dtype=np.bool_)  # the fit's feet by default
 
     def step(self, joint_angles: npt.ArrayLike, stance: npt.ArrayLike
              ) -> tuple[BodyEstimate, Array, Array, tuple[Array, ...]]:
@@ -137,7 +138,7 @@ class BodyEstimator:
         max_leg_joints) array, a leg's columns past its joints zero (the posture step's
         distribution takes them so)."""
         feet, jac = self.kin.feet_and_jacobians(joint_angles)
-        mask = np.asarray(stance, dtype=bool)
+        mask = np.ascontiguousarray(stance, dtype=np.bool_)
         fit = None
         if self.track_footholds:
             if self._stance is not None:
@@ -154,6 +155,13 @@ class BodyEstimator:
                     self.reference_xy[landed, 1] = s * level[:, 0] + c * level[:, 1] + now.y
             self._stance = mask.copy()
             fit = mask
-        est, level = estimate_from_feet(feet, mask, self.reference_xy, self.previous, fit)
+        # `estimate_from_feet` on the arrays at hand, already contiguous and typed (its
+        # conversions were a third of its cost)
+        prev = self.previous
+        x, y, height, roll, pitch, yaw, plane_ok, level = kernels.estimate(
+            feet, mask, np.ascontiguousarray(self.reference_xy, dtype=np.float64), float(prev.roll),
+            float(prev.pitch), float(prev.height), self._all_feet if fit is None else fit)
+        est = BodyEstimate(float(x), float(y), float(height), float(roll), float(pitch), float(yaw),
+                           bool(plane_ok))
         self.previous = est
         return est, feet, level, jac

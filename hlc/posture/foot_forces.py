@@ -85,7 +85,8 @@ class PostureController:
             self.weights[:] = stance
         else:
             rate = dt / self.gains.ramp_s
-            self.weights += np.clip(stance - self.weights, -rate, rate)
+            # np.clip's value, without its Python-level wrapper (a third of this call's cost)
+            self.weights += np.minimum(np.maximum(stance - self.weights, -rate), rate)
         return self.weights
 
     def step(self, joint_angles: npt.ArrayLike, stance_flags: npt.ArrayLike, target: Target,
