@@ -20,8 +20,8 @@ from hlc.gait.analysis import (
     relative_phases,
     swing_onsets,
 )
-from hlc.gait.cruse import LEGS, Coupling, CruseNetwork, leg_index, network, simulate
-from hlc.gait.trajectory import StepFrame, foot_target, stance_point, swing_point
+from hlc.gait.cruse import LEGS, Coupling, CruseNetwork, LegCommand, leg_index, min_jerk, network, simulate
+from hlc.gait.trajectory import StepFrame, foot_position, foot_target, stance_point, swing_point
 
 CFG = GaitConfig()
 DT = 0.01
@@ -329,3 +329,92 @@ def test_study_gait_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert all(fast["swing_bars"][leg] for leg in LEGS)
     assert main(["study", "gait"]) == 0
     assert "mean swinging" in capsys.readouterr().out
+
+
+# ---- the float paths held to the numpy code they replaced, bit for bit -------------------------
+
+def _reference_step(net: CruseNetwork, dt: float, speed: float, contact: list[bool]) -> None:
+    """`CruseNetwork.step` as it was on numpy arrays (before the float lists): the reference the
+    list version is held to, the same operations on the same state."""
+    c = net.cfg
+    rate = speed / c.stance_length_m
+    net.time += dt
+    net.since_touchdown += dt
+    for i in range(6):
+        if net.swing[i]:
+            net.swing_time[i] += dt
+            tau = net.swing_time[i] / c.swing_duration_s
+            if tau >= 1.0 or (contact[i] and tau >= 0.5):
+                profile, _ = min_jerk(tau)
+                landed = net.liftoff[i] + (1.0 - net.liftoff[i]) * profile
+                net.position[i] = 1.0 if tau >= 1.0 else landed
+                net.swing[i] = False
+                net.swing_time[i] = 0.0
+                net.since_touchdown[i] = 0.0
+                net.stance_start[i] = net.position[i]
+                net.velocity[i] = 0.0
+            else:
+                profile, dprofile = min_jerk(tau)
+                span = 1.0 - net.liftoff[i]
+                net.position[i] = net.liftoff[i] + span * profile
+                net.velocity[i] = span * dprofile / c.swing_duration_s
+        else:
+            moved = net.position[i] - rate * dt
+            net.stalled[i] = moved < c.posterior_limit
+            net.position[i] = max(moved, c.posterior_limit)
+            net.velocity[i] = 0.0 if net.stalled[i] else -rate
+    while True:
+        pep = np.zeros(6)
+        for arrow in net._arrows:
+            pep[arrow.receiver] += net.shift(arrow)
+        net.pep = np.minimum(pep, 1.0 - c.min_stance)
+        over = np.where(~net.swing & (net.position <= net.pep), net.pep - net.position, -np.inf)
+        i = int(np.argmax(over))
+        if not np.isfinite(over[i]):
+            return
+        net.swing[i] = True
+        net.swing_time[i] = 0.0
+        net.liftoff[i] = net.position[i]
+        net.stalled[i] = False
+        net.velocity[i] = 0.0
+
+
+STATE = ("position", "velocity", "swing", "liftoff", "swing_time", "since_touchdown", "stance_start",
+         "stalled", "pep")
+
+
+@SETTINGS
+@given(positions, st.floats(0.0, 0.5), st.floats(0.002, 0.05),
+       st.lists(st.booleans(), min_size=6, max_size=6), st.sampled_from([CFG, ZERO]))
+def test_the_list_step_is_the_array_step_to_the_bit(pos: list[float], speed: float, dt: float,
+                                                    contact: list[bool], cfg: GaitConfig) -> None:
+    """`CruseNetwork.step` (the state as float lists) against the array code it replaced: every
+    state array and every command equal, bit for bit, step after step (swings, touch-downs
+    early and on time, stalls, several lift-offs at once)."""
+    fast, slow = CruseNetwork(cfg, positions=pos), CruseNetwork(cfg, positions=pos)
+    for k in range(120):
+        touched = contact if k % 7 == 3 else None
+        cmds = fast.step(dt, speed, touched)
+        _reference_step(slow, dt, speed, touched or [False] * 6)
+        for name in STATE:
+            assert np.array_equal(getattr(fast, name), getattr(slow, name)), name
+        assert cmds == slow.commands() == fast.commands()
+        assert np.array_equal(fast.effective_peps(), slow.pep)  # the public PEPs: the same sums
+
+
+@SETTINGS
+@given(st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.3, 0.0)),
+       st.floats(0.01, 0.3), st.floats(0.0, 0.1), st.booleans(), st.floats(-0.3, 1.0),
+       st.floats(-0.1, 1.1), st.floats(0.1, 1.0), st.floats(0.0, 2 * np.pi))
+def test_foot_position_is_foot_targets_position_to_the_bit(
+        centre: tuple[float, float, float], length: float, lift: float, swing: bool, s: float,
+        tau: float, duration: float, yaw: float) -> None:
+    """`foot_position` (floats) is `foot_target(...)[0]` (arrays) bit for bit, stance and swing,
+    for any step axis."""
+    forward = (float(np.cos(yaw)), float(np.sin(yaw)), 0.0)
+    frame = StepFrame(centre, length, lift, forward=forward)
+    cmd = LegCommand(leg="L1", swing=swing, phase=0.0, position=s, velocity=-0.3, target_m=0.0,
+                     velocity_m_s=0.0, pep=0.0, swing_progress=tau, liftoff=s, stalled=False)
+    want = foot_target(frame, cmd, duration)[0]
+    got = foot_position(frame, cmd, duration)
+    assert np.array_equal(np.array(got), want) and all(type(v) is float for v in got)

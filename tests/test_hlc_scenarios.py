@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from config import load_config
-from hlc.behaviours import GaitBehaviour, PushupBehaviour, StandBehaviour
+from hlc.behaviours import GaitBehaviour, Plan, PushupBehaviour, StandBehaviour
 from hlc.controller import HlcController
 from hlc.figures import ShoveJudge, distance_to_polyline, judge_for
 from hlc.gait.cruse import neighbour_pairs
@@ -20,6 +21,7 @@ from hlc.ik.equilibrium import equilibrium_residual
 from hlc.ik.strain_energy import leg_models
 from hlc.ik.tracker import BodyIK, LegTracker
 from hlc.posture.estimate import ZERO_ESTIMATE, BodyEstimator, reference_footholds, standing_angles
+from hlc.posture.virtual_model import Target
 from hlc.posture_scenarios import (
     POSTURE_SCENARIOS,
     SHOVE_S,
@@ -423,3 +425,63 @@ def test_a_new_session_starts_the_scenario_over() -> None:
     assert sc.behaviour is not first and last is not None
     assert last.t == 0.0 and last.plan.phase == "rising"
     assert last.plan.target.height == pytest.approx(0.15, abs=0.005)  # from where the body is
+
+
+# ---- the controller's hoisted and float paths held to the code they replaced, bit for bit -------
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.integers(0, (1 << CFG.robot.adc.bits) - 1), min_size=CFG.robot.adc.channels,
+                max_size=CFG.robot.adc.channels),
+       st.lists(st.floats(-4.0, 4.0), min_size=len(CFG.robot.joints), max_size=len(CFG.robot.joints)))
+def test_controller_angles_and_counts_are_the_configs_to_the_bit(raw: list[int], q: list[float]) -> None:
+    """`HlcController.joint_angles` is `RobotConfig.joint_angles`, `setpoint_counts` is
+    `protocol.setpoints.counts_of`, bit for bit and count for count (beyond the ranges too)."""
+    from protocol.setpoints import counts_of
+
+    ctl = HlcController(CFG, StandBehaviour(REF))
+    assert np.array_equal(ctl.joint_angles(tuple(raw)), np.array(CFG.robot.joint_angles(raw)))
+    lo, hi = [j.min_rad for j in CFG.robot.joints], [j.max_rad for j in CFG.robot.joints]
+    assert ctl.setpoint_counts(np.array(q)) == counts_of(np.array(q), lo, hi)
+
+
+def _reference_swing_forces(state: dict[str, Any], k: float, d: float, feet: np.ndarray, plan: Plan,
+                            forces: tuple[float, ...], dt: float) -> tuple[float, ...]:
+    """`HlcController._swing_forces` as it was, on arrays (`state` its last feet and targets)."""
+    last_feet, last_targets = state.get("feet"), state.get("targets")
+    vel = (feet - last_feet) / dt if last_feet is not None and dt > 0 else np.zeros_like(feet)
+    state["feet"] = feet
+    target_vel = (plan.feet - last_targets) / dt if last_targets is not None and dt > 0 \
+        else np.zeros_like(feet)
+    state["targets"] = np.array(plan.feet, dtype=np.float64)
+    if plan.posture and all(plan.stance):
+        return forces
+    out = np.array(forces, dtype=np.float64).reshape(-1, 3)
+    for i, stance in enumerate(plan.stance):
+        if plan.posture and stance:
+            continue
+        out[i] = -(k * (plan.feet[i] - feet[i]) + d * (target_vel[i] - vel[i]))
+    return tuple(out.reshape(-1).tolist())
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans(), st.sampled_from([(0.0, 0.0), (150.0, 4.0)]))
+def test_swing_forces_on_floats_are_the_arrays_to_the_bit(seed: int, posture: bool,
+                                                         gains: tuple[float, float]) -> None:
+    """`HlcController._swing_forces` (floats) against the array code it replaced, over periods
+    with legs in and out of stance, air-walking (no posture, zero gains: the signs of zeros)
+    and a zero dt."""
+    rng = np.random.default_rng(seed)
+    ctl = HlcController(CFG, StandBehaviour(REF))
+    ctl._k_swing, ctl._d_swing = gains
+    state: dict[str, Any] = {}
+    for p in range(12):
+        feet = KIN.foot_positions(Q0) + rng.normal(0.0, 0.01, (6, 3))
+        targets = KIN.foot_positions(Q0) + rng.normal(0.0, 0.01, (6, 3))
+        stance = tuple(bool(b) for b in rng.random(6) < (1.0 if p % 4 == 0 else 0.6))
+        plan = Plan(Target(), stance, targets, posture, "test")
+        forces = tuple(rng.normal(0.0, 20.0, 18).tolist()) if posture else (0.0,) * 18
+        dt = 0.0 if p == 5 else 1 / 80
+        got = ctl._swing_forces(feet, plan, forces, dt)
+        want = _reference_swing_forces(state, *gains, feet, plan, forces, dt)
+        assert np.array_equal(np.array(got), np.array(want))
+        assert np.array_equal(np.signbit(got), np.signbit(want))

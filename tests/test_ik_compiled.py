@@ -115,3 +115,37 @@ def test_all_legs_in_one_call_are_each_legs_solve_to_the_bit() -> None:
     assert sum(t.misses for t in together.trackers) > 0
     with pytest.raises(ValueError, match="finite"):
         together.solve(np.full((6, 3), np.nan))
+
+
+def test_all_legs_solves_interleaved_with_per_leg_solves_and_resets_stay_each_legs_solve() -> None:
+    """`BodyIK` keeps the legs' padded state between all-legs solves; a tracker whose state was
+    replaced in between (its own solve, a reset, `BodyIK.reset`) is read back. Against a twin
+    that solves leg by leg only: the same answers, bit for bit; the results and the trackers'
+    state are not views of one another."""
+    kin = LegKinematics(CFG.robot)
+    q0 = np.array([(j.min_rad + j.max_rad) / 2 for j in CFG.robot.joints])
+    feet0 = kin.foot_positions(q0)
+    mixed = BodyIK.for_robot(CFG.robot, kin.joint_index, q0)
+    apart = BodyIK.for_robot(CFG.robot, kin.joint_index, q0)
+    for p in range(120):
+        phase = 2 * np.pi * p / 40 + np.arange(6)[:, None]
+        feet = feet0 + np.hstack([0.1 * np.sin(phase), 0.01 * np.cos(phase), 0.06 * np.cos(phase)])
+        if p % 10 == 3:  # one leg on its own
+            ra, rb = mixed.trackers[p % 6].solve(feet[p % 6]), apart.trackers[p % 6].solve(feet[p % 6])
+            assert np.array_equal(ra.q, rb.q)
+        if p % 17 == 5:
+            qr = q0 + 0.05 * np.sin(np.arange(len(q0)) + p)
+            mixed.trackers[p % 6].reset(qr[list(kin.joint_index[p % 6])])
+            apart.trackers[p % 6].reset(qr[list(kin.joint_index[p % 6])])
+        if p == 60:
+            mixed.reset(q0)
+            apart.reset(q0)
+        qa, ra_all = mixed.solve(feet)
+        qb, rb_all = apart.solve(feet, legs=range(6))
+        assert np.array_equal(qa, qb)
+        assert [(r.held, r.reached, r.error_m) for r in ra_all] == \
+            [(r.held, r.reached, r.error_m) for r in rb_all]
+        for t, u, r in zip(mixed.trackers, apart.trackers, ra_all, strict=True):
+            assert np.array_equal(t.q, u.q) and np.array_equal(t.force, u.force)
+            assert np.array_equal(t.held, u.held) and np.array_equal(r.q, t.q)
+            assert not np.shares_memory(r.q, t.q)

@@ -339,3 +339,66 @@ def test_posture_config_section() -> None:
         load_config(overrides=["hlc.posture.min_fz_n=-1.0"])
     assert load_config(overrides=["hlc.posture.ramp_s=0.3"]).hlc.posture.ramp_s == 0.3
 
+
+
+# ---- the posture step's batched paths held to the per-leg code they replaced, bit for bit -------
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_stacked_matmul_is_each_legs_matmul_to_the_bit(seed: int) -> None:
+    """`PostureController.step` turns the FK's zero-padded (legs, 3, 5) Jacobians with one
+    stacked np.matmul; per leg that is the BLAS product `ch @ J_l` of its own 3 x n_l columns,
+    bit for bit (both go through the same gemm; this holds it on this machine's BLAS)."""
+    rng = np.random.default_rng(seed)
+    ch = heading_rotation(float(rng.uniform(-0.5, 0.5)), float(rng.uniform(-0.5, 0.5)))
+    q = Q0 + rng.uniform(-0.4, 0.4, Q0.shape)
+    _, jac = KIN.feet_and_jacobians(q)
+    stacked = np.matmul(ch, jac)
+    for i, slots in enumerate(KIN.slots):
+        n = len(slots)
+        assert np.array_equal(stacked[i, :, :n], ch @ jac[i, :, :n].copy())
+
+
+def _reference_step(ctl: PostureController, q: np.ndarray, flags: tuple[bool, ...], target: Target,
+                    dt: float) -> tuple[object, ...]:
+    """`PostureController.step` as it was: the estimator's per-leg Jacobians, np.clip in the
+    weight ramp, six `ch @ J_l` and `distribute` on the list."""
+    stance = (np.asarray(flags, dtype=np.float64) > 0.5).astype(np.float64)
+    est, feet, level, jacs = ctl.estimator.step(q, stance > 0.5)
+    if not ctl._started:
+        ctl.weights[:] = stance
+        ctl._started = True
+    else:
+        rate = dt / ctl.gains.ramp_s
+        ctl.weights += np.clip(stance - ctl.weights, -rate, rate)
+    weights = ctl.weights.copy()
+    force, moment = ctl.model.step(est, target, dt)
+    ch = heading_rotation(est.roll, est.pitch)
+    g = ctl.gains
+    dist = distribute(level, weights, force, moment, [ch @ np.array(j) for j in jacs], g.min_fz_n,
+                      g.max_fz_n, g.max_push_ratio)
+    body = dist.forces @ ch
+    return (tuple(body.reshape(-1).tolist()), est, force, moment, dist.n, dist.c, dist.cop, weights, feet)
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.booleans())
+def test_controller_step_is_the_per_leg_step_to_the_bit(seed: int, track: bool) -> None:
+    """A run of `PostureController.step` (legs lifting and landing, weights ramping, the
+    footholds tracked or not) against the per-leg code it replaced: the same foot forces,
+    estimate, virtual force, distribution and weights, bit for bit."""
+    rng = np.random.default_rng(seed)
+    fast = PostureController(CFG.robot, CFG.hlc.posture, track_footholds=track)
+    slow = PostureController(CFG.robot, CFG.hlc.posture, track_footholds=track)
+    flags = (True,) * 6
+    for k in range(60):
+        if k % 9 == 4:
+            flags = tuple(bool(b) for b in rng.random(6) < 0.7)
+        q = Q0 + 0.03 * np.sin(0.2 * k + np.arange(len(Q0))) + rng.normal(0.0, 0.003, Q0.shape)
+        target = Target(x=0.001 * k, height=0.19, vx=0.08)
+        out = fast.step(q, flags, target, 1 / 80)
+        want = _reference_step(slow, q, flags, target, 1 / 80)
+        got = (out.foot_forces, out.estimate, out.force, out.moment, out.n, out.c, out.cop, out.weights,
+               out.feet)
+        for a, b in zip(got, want, strict=True):
+            assert np.array_equal(np.asarray(a), np.asarray(b)) if isinstance(a, np.ndarray) else a == b
