@@ -25,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from config.schema import Robot3Config
+from hlc import scale_kernels
 from hlc.behaviours import Plan
 from hlc.ik.network_ik import NetworkBodyIK
 from hlc.ik.tracker import BodyIK
@@ -101,15 +102,17 @@ class HlcController:
         self._lo = np.array([j.min_rad for j in robot.joints])
         self._hi = np.array([j.max_rad for j in robot.joints])
         self._range = self._hi - self._lo  # counts_of's divisor, once
-        # `RobotConfig.joint_angles` vectorised: lo + (hi - lo) * counts / full per joint, the
-        # same three operations in the same order on each element (so the same bits), with the
-        # pot spans and channels gathered once instead of per joint per period
+        self._counts = np.empty(len(robot.joints), dtype=np.int64)
+        # `RobotConfig.joint_angles` compiled (`hlc.scale_kernels`): lo + (hi - lo) * counts / full
+        # per joint, the same operations in the same order (so the same bits), with the pot
+        # spans and channels gathered once instead of per joint per period
         adc = robot.adc
         spans = [j.pot_span(adc.pot_margin_rad) for j in robot.joints]
         self._pot_channel = np.array([j.pot_channel for j in robot.joints], dtype=np.intp)
         self._pot_lo = np.array([lo for lo, _ in spans])
         self._pot_span = np.array([hi - lo for lo, hi in spans])
         self._pot_full = float((1 << adc.bits) - 1)
+        scale_kernels.compile_now()  # here, not in a period
         self._zero_forces = (0.0,) * (3 * len(self.kin.legs))
         self.last: StepRecord | None = None
         self.ik_misses = IkMisses(self.kin.legs)
@@ -120,15 +123,18 @@ class HlcController:
         self.steps = 0
 
     def setpoint_counts(self, q: Array) -> tuple[int, ...]:
-        """`protocol.setpoints.counts_of(q, lo, hi)` with its range hoisted (the same
+        """`protocol.setpoints.counts_of(q, lo, hi)`, compiled with its range hoisted (the same
         operations: clip, minus lo, over hi - lo, times full scale, round half even)."""
-        frac = (np.minimum(np.maximum(q, self._lo), self._hi) - self._lo) / self._range
-        return tuple(map(int, np.rint(frac * float(FULL_SCALE)).tolist()))
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        if not scale_kernels.setpoint_counts(q, self._lo, self._hi, self._range, float(FULL_SCALE),
+                                             self._counts):
+            raise ValueError(f"set-points must be finite, got {q.tolist()}")
+        return tuple(self._counts.tolist())
 
     def joint_angles(self, counts: npt.ArrayLike) -> Array:
         """`RobotConfig.joint_angles(counts)` as an array (see `__init__`: the same bits)."""
-        raw = np.asarray(counts, dtype=np.float64)[self._pot_channel]
-        q: Array = self._pot_lo + self._pot_span * raw / self._pot_full
+        q: Array = scale_kernels.joint_angles(np.asarray(counts, dtype=np.float64), self._pot_channel,
+                                              self._pot_lo, self._pot_span, self._pot_full)
         return q
 
     def step(self, counts: npt.ArrayLike, t: float, dt: float) -> tuple[cat.FootForces, cat.JointSetpoints]:

@@ -36,6 +36,7 @@ def _ik() -> None:
 
 def _plant_and_posture() -> None:
     from config import load_config
+    from hlc import scale_kernels
     from hlc.posture.foot_forces import PostureController
     from sim_backend.mechanics import Mechanics
     from sim_backend.pneumatics import Pneumatics
@@ -44,6 +45,7 @@ def _plant_and_posture() -> None:
     Pneumatics.from_config(cfg)  # the air, the valve edge and the linkage
     Mechanics.from_config(cfg)  # the strain gages' leg frames
     PostureController(cfg.robot)  # the force distribution, the estimate and the legs' chain
+    scale_kernels.compile_now()  # the HLC controller's pot counts and set-point counts
 
 
 PARTS: dict[str, Callable[[], None]] = {"ik": _ik, "plant": _plant_and_posture}
