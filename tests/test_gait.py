@@ -400,6 +400,14 @@ def test_the_list_step_is_the_array_step_to_the_bit(pos: list[float], speed: flo
             assert np.array_equal(getattr(fast, name), getattr(slow, name)), name
         assert cmds == slow.commands() == fast.commands()
         assert np.array_equal(fast.effective_peps(), slow.pep)  # the public PEPs: the same sums
+    for cmd in cmds:  # built without __init__ (`cruse._leg_command`): the dataclass's instance all the same
+        made = LegCommand(**vars(cmd))
+        assert cmd == made and hash(cmd) == hash(made) and repr(cmd) == repr(made)
+        fields = dataclasses.fields(LegCommand)
+        assert list(vars(cmd)) == [f.name for f in fields]
+        assert [type(v).__name__ for v in vars(cmd).values()] == [f.type for f in fields]
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            cmd.phase = 0.0  # type: ignore[misc]
 
 
 @SETTINGS

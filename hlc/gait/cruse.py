@@ -348,12 +348,22 @@ class CruseNetwork:
                 span = start[i] - pep[i]
                 done = (start[i] - pos[i]) / span if span > 1e-9 else 1.0
                 phase = 0.5 * min(max(done, 0.0), 0.999999)
-            out.append(LegCommand(
-                leg=name, swing=swing[i], phase=phase, position=pos[i], velocity=vel[i],
-                target_m=(pos[i] - 0.5) * length, velocity_m_s=vel[i] * length, pep=pep[i],
-                swing_progress=tau, liftoff=liftoff[i], stalled=stalled[i],
-            ))
+            out.append(_leg_command({
+                "leg": name, "swing": swing[i], "phase": phase, "position": pos[i], "velocity": vel[i],
+                "target_m": (pos[i] - 0.5) * length, "velocity_m_s": vel[i] * length, "pep": pep[i],
+                "swing_progress": tau, "liftoff": liftoff[i], "stalled": stalled[i],
+            }))
         return tuple(out)
+
+
+def _leg_command(fields: dict[str, object]) -> LegCommand:
+    """`LegCommand(**fields)` (every field, already of its type) without the frozen dataclass's
+    __init__, which sets each of the eleven fields through object.__setattr__: six commands a
+    period cost more than the step's arithmetic. The instance is the dataclass's all the same
+    (its equality, hash, repr and frozenness)."""
+    command = object.__new__(LegCommand)
+    command.__dict__.update(fields)
+    return command
 
 
 def simulate(net: CruseNetwork, duration_s: float, dt: float, stance_speed: float
