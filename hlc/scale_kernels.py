@@ -13,6 +13,10 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from config import numba_cache
+
+numba_cache.install()  # before the kernels below are decorated: where their machine code is kept
+
 Array = npt.NDArray[np.float64]
 
 
