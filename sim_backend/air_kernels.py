@@ -20,6 +20,7 @@ import numpy.typing as npt
 from numba import njit
 
 from config import numba_cache
+from kinematics.linkage import _geometry
 from sim_backend.valve import switch_phase
 
 numba_cache.install()  # before the kernels below are decorated: where their machine code is kept
@@ -31,6 +32,19 @@ IntArray = npt.NDArray[np.intp]
 EDGE_TIME, EDGE_CURRENT, ENERGIZED, OPEN_AT_EDGE, CHANGE_TIME = range(5)
 # rows of the valve constants array
 TAU, RATE, THRESHOLD, LOG_SHUT, TIE = range(5)
+# rows of the chambers' state array (`Pneumatics._chamber`; its named attributes are views of
+# the rows): absolute pressure, volume, the valve's tick-quantised APT and the open ticks so far
+# (see `valve_edges`), the open fraction of the last step
+C_P, C_VOLUME, C_OPEN_AT_EDGE, C_CHANGE_TICK, C_ACC_OPEN, C_ACC_FROM, C_OPEN_FRACTION = range(7)
+CHAMBER_ROWS = 7
+# rows of the chambers' constants: V = vol_x x + vol_0 (x: its joint's piston), the flow
+# coefficients of the inlet (times supply) and of the exhaust
+K_VOL_X, K_VOL_0, K_IN, K_OUT = range(4)
+CHAMBER_CONSTANT_ROWS = 4
+# rows of the joints' constants: the linkage (`kinematics.linkage._geometry`'s arrays) and the
+# cylinder (`cylinder_torques`)
+J_MIN, J_MAX, J_OFFSET, J_CRANK, J_X0, J_CRANK_K, J_A_EXT, J_A_FLEX, J_FORCE_ATM = range(9)
+JOINT_CONSTANT_ROWS = 9
 
 
 @njit(cache=True)
@@ -55,12 +69,15 @@ def psi_lookup(pr: Array, out: Array, rows: Array, scale: float) -> None:
 
 @njit(cache=True)
 def valve_edges(tick: int, mask: int, changed: int, chamber_of: IntArray, state: Array,
-                constants: Array, open_at_edge: Array, change_tick: Array, acc_open: Array,
-                acc_from: Array) -> None:
+                constants: Array, chamber: Array) -> None:
     """The CPT edges of `changed` (bit k: valve k) at `tick` to `mask`: each valve's model
     (`switch_phase`) and, for a valve feeding a chamber, its chamber's open ticks so far
     (`acc_open` up to `acc_from`) and its tick-quantised APT from here (`open_at_edge`,
-    flipping at `change_tick`: the effective tick of the model's change)."""
+    flipping at `change_tick`: the effective tick of the model's change); those are rows of
+    `chamber` (C_*), one argument for four: each array argument costs the call ~0.07 us to
+    dispatch, and this runs at every edge."""
+    open_at_edge, change_tick = chamber[C_OPEN_AT_EDGE], chamber[C_CHANGE_TICK]
+    acc_open, acc_from = chamber[C_ACC_OPEN], chamber[C_ACC_FROM]
     t = float(tick)
     for k in range(chamber_of.shape[0]):
         if not (changed >> k) & 1:
@@ -106,18 +123,10 @@ def chamber_volumes(x: Array, vol_x: Array, vol_0: Array, volume: Array) -> None
 
 @njit(cache=True)
 def compress(p: Array, old_volume: Array, volume: Array, p_lo: float, p_hi: float) -> None:
-    """The volume change at fixed mass (isothermal), clamped to [p_lo, p_hi]."""
+    """The volume change at fixed mass (isothermal), clamped to [p_lo, p_hi] (`advance_air`
+    does it per chamber, `move_pistons_in_place`; this is its reference in the tests)."""
     for i in range(p.shape[0]):
         p[i] = min(max(p[i] * (old_volume[i] / volume[i]), p_lo), p_hi)
-
-
-@njit(cache=True)
-def move_pistons(x: Array, vol_x: Array, vol_0: Array, old_volume: Array, volume: Array,
-                 p: Array, p_lo: float, p_hi: float) -> None:
-    """The chambers' new volumes at the pistons' positions and the air compressed into them:
-    `chamber_volumes` then `compress`, one call (the plant's millisecond)."""
-    chamber_volumes(x, vol_x, vol_0, volume)
-    compress(p, old_volume, volume, p_lo, p_hi)
 
 
 @njit(cache=True)
@@ -177,3 +186,51 @@ def damped_joint_torques(p: Array, a_ext: Array, a_flex: Array, force_atm: Array
     if damping:
         for j in range(torque.shape[0]):
             torque[j] = torque[j] - damping * qd[j]
+
+
+@njit(cache=True)
+def move_pistons_in_place(x: Array, vol_x: Array, vol_0: Array, volume: Array, p: Array,
+                          p_lo: float, p_hi: float) -> None:
+    """`chamber_volumes` then `compress` per chamber, into `volume` itself (vol_x, vol_0: one
+    per chamber, extensors first): each chamber's new volume needs only its old one, so no
+    second volume array; the same operations, so the same bits."""
+    n = x.shape[0]
+    for side in range(2):
+        for j in range(n):
+            c = side * n + j
+            new = vol_x[c] * x[j] + vol_0[c]
+            p[c] = min(max(p[c] * (volume[c] / new), p_lo), p_hi)
+            volume[c] = new
+
+
+@njit(cache=True)
+def advance_air(q: Array, qd: Array, span: int, end: float, direct: bool, joint: Array,
+                k2_plus_1: float, two_k: float, consts: Array, chamber: Array, g_scale: float,
+                substeps: int, p_lo: float, p_hi: float, rows: Array, scale: float,
+                damping: float, geometry: Array, out: Array) -> None:
+    """One `Pneumatics.advance` in one call: the linkage (`_geometry` into `geometry` rows x,
+    arm), the pistons moved (`move_pistons_in_place`), and if `span` > 0 the open fractions
+    (`open_fractions`); then, if `direct` (no supply network), the chambers' integration
+    (`integrate_direct`) and the cylinder torques (`damped_joint_torques` into `out` rows
+    force, torque). Without `direct` the caller integrates the network and the torques itself.
+
+    Why one call: dispatching an njit call costs ~0.15 us plus ~0.07 us per array argument,
+    and the five kernels of an `advance` took some 45 arguments and as many attribute loads;
+    packed into tables (`joint`: J_* rows, `consts`: K_* rows, `chamber`: C_* rows) they are
+    a handful. Each stage is the kernel it replaces, called on the rows, in the same order:
+    the same bits (`tests/test_pneumatics.py` checks it against the kernels one by one)."""
+    x, arm = geometry[0], geometry[1]
+    _geometry(q, joint[J_MIN], joint[J_MAX], joint[J_OFFSET], k2_plus_1, two_k, joint[J_CRANK],
+              joint[J_X0], joint[J_CRANK_K], x, arm)
+    p, volume, f = chamber[C_P], chamber[C_VOLUME], chamber[C_OPEN_FRACTION]
+    move_pistons_in_place(x, consts[K_VOL_X], consts[K_VOL_0], volume, p, p_lo, p_hi)
+    if span > 0:
+        open_fractions(span, end, chamber[C_OPEN_AT_EDGE], chamber[C_CHANGE_TICK],
+                       chamber[C_ACC_OPEN], chamber[C_ACC_FROM], f)
+    if not direct:
+        return
+    if span > 0:
+        integrate_direct(p, f, volume, g_scale, substeps, consts[K_IN], consts[K_OUT], p_lo, p_hi,
+                         rows, scale)
+    damped_joint_torques(p, joint[J_A_EXT], joint[J_A_FLEX], joint[J_FORCE_ATM], arm, damping, qd,
+                         out[0], out[1])

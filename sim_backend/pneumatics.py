@@ -229,6 +229,7 @@ class Pneumatics:
         self._valve_state: Array = np.zeros((5, self.n_valves))
         self._valve_constants: Array = np.array([p.switch_constants() for p in self.valve_params]).T.copy()
         self._last_edge = 0  # the tick of the latest valve edge: edges come in time order
+        self._valve_bits = (1 << self.n_valves) - 1
 
         gain = np.array([self.gain_factor[v] for v in chamber_valve])
         self.inlet_cda: Array = pc.inlet_cda_m2 * gain
@@ -245,7 +246,7 @@ class Pneumatics:
         self._vol_x: Array = np.stack([self.a_ext, -self.a_flex])
         self._vol_0: Array = np.stack([self.dead, self.a_flex * stroke + self.dead])
         self._force_atm: Array = self.p_atm * (self.a_ext - self.a_flex)
-        self.damping = pc.damping_n_m_s
+        self.damping = float(pc.damping_n_m_s)  # a float always: the kernels compile for one type
         self.friction_n: Array = pc.friction_n * count
         self.friction_v = pc.friction_velocity_rad_s
         self.substeps = pc.substeps
@@ -262,6 +263,16 @@ class Pneumatics:
         slope[:-1] = (self._psi_y[1:] - self._psi_y[:-1]) / (self._psi_x[1:] - self._psi_x[:-1])
         self._psi_rows: Array = np.ascontiguousarray(np.stack([self._psi_x, slope, self._psi_y], axis=1))
         self._n = n
+        # the constants of `advance`'s one compiled call (`air_kernels.advance_air`) as tables,
+        # one argument each instead of one per array: per joint (J_* rows: the linkage's arrays,
+        # copied from `transmissions`, and the cylinder's) and per chamber (K_* rows)
+        tr = self.transmissions
+        self._joint: Array = np.ascontiguousarray(np.stack(
+            [tr.min_rad, tr.max_rad, tr._offset, tr.crank_m, tr._x0, tr._crank_k, self.a_ext,
+             self.a_flex, self._force_atm]))
+        self._k2_plus_1, self._two_k = tr._k2_plus_1, tr._two_k
+        self._consts: Array = np.ascontiguousarray(np.stack(
+            [self._vol_x.ravel(), self._vol_0.ravel(), self._c_in, self._c_out]))
 
         # the supply network (seed 7.1.1): main manifold node, one node per leg
         leg_names = [leg.name for leg in cfg.robot.legs]
@@ -302,16 +313,20 @@ class Pneumatics:
         self._psi: Array = np.empty(m)
         self._psi_scale = float(PSI_TABLE_POINTS - 1)
         self._buf: Array = np.empty((8, n))
-        self._vol_spare: Array = np.empty(n)
-        self.volume: Array = np.zeros(n)
-        self._x: Array = np.zeros(self.n_joints)  # piston positions, m (of the last advance)
-        self._arm: Array = np.zeros(self.n_joints)  # moment arms, m
-        self.p: Array = np.empty(n)  # absolute
-        self.open_at_edge: Array = np.zeros(n)  # 1.0 / 0.0 per chamber's valve
-        self.change_tick: Array = np.full(n, math.inf)  # effective tick of the pending APT change
-        self.acc_open: Array = np.zeros(n)  # open ticks since the last advance
-        self.acc_from: Array = np.zeros(n)  # the tick acc_open is counted up to
-        self.open_fraction: Array = np.zeros(n)  # of the last advance
+        # the chambers' state: one table (`air_kernels` C_* rows, what the compiled calls take),
+        # the named arrays are views of its rows (updated in place, never rebound)
+        self._chamber: Array = np.zeros((kernels.CHAMBER_ROWS, n))
+        self.p: Array = self._chamber[kernels.C_P]  # absolute
+        self.volume: Array = self._chamber[kernels.C_VOLUME]
+        self.open_at_edge: Array = self._chamber[kernels.C_OPEN_AT_EDGE]  # 1.0 / 0.0 per valve
+        self.change_tick: Array = self._chamber[kernels.C_CHANGE_TICK]  # of the pending APT change
+        self.change_tick.fill(math.inf)  # (the effective tick)
+        self.acc_open: Array = self._chamber[kernels.C_ACC_OPEN]  # open ticks since the last advance
+        self.acc_from: Array = self._chamber[kernels.C_ACC_FROM]  # the tick acc_open is counted to
+        self.open_fraction: Array = self._chamber[kernels.C_OPEN_FRACTION]  # of the last advance
+        self._geometry: Array = np.zeros((2, self.n_joints))  # of the last advance:
+        self._x: Array = self._geometry[0]  # piston positions, m
+        self._arm: Array = self._geometry[1]  # moment arms, m
         self.force: Array = np.zeros(self.n_joints)
         self.torque: Array = np.zeros(self.n_joints)
         self._compile_kernels()
@@ -322,19 +337,21 @@ class Pneumatics:
         types the tick path passes), so that numba compiles (or loads from its cache) here and
         not at the first tick: a compile takes seconds, and a real-time LLC whose plant
         compiled inside its first tick would fall that far behind."""
-        n, f = self._n, np.zeros(self._n)
-        p, acc, frm, oa = np.full(n, self.p_atm), np.zeros(n), np.zeros(n), np.zeros(n)
-        ct = np.full(n, math.inf)
+        p = np.full(self._n, self.p_atm)
         state = np.zeros_like(self._valve_state)
         state[kernels.CHANGE_TIME] = math.inf
-        kernels.valve_edges(0, 1, 1, self._chamber_of, state, self._valve_constants, oa, ct, acc, frm)
-        volume = np.ones(n)
-        kernels.move_pistons(self._x, self._vol_x, self._vol_0, volume, volume, p, self.p_atm,
-                             self.p_supply)
-        kernels.open_fractions(8, 8.0, oa, ct, acc, frm, f)
-        kernels.integrate_direct(p, f, volume, 1e-3, self.substeps, self._c_in, self._c_out,
-                                 self.p_atm, self.p_supply, self._psi_rows, self._psi_scale)
+        chamber = np.zeros_like(self._chamber)
+        chamber[kernels.C_P] = self.p_atm
+        chamber[kernels.C_VOLUME] = 1.0
+        chamber[kernels.C_CHANGE_TICK] = math.inf
+        kernels.valve_edges(0, 1, 1, self._chamber_of, state, self._valve_constants, chamber)
         joints = np.zeros(self.n_joints)
+        q = self.transmissions.mid_rad.copy()
+        for direct in (True, False):  # the network's path too (geometry, pistons, fractions)
+            kernels.advance_air(q, joints.copy(), 8, 8.0, direct, self._joint, self._k2_plus_1,
+                                self._two_k, self._consts, chamber, 1e-3, self.substeps, self.p_atm,
+                                self.p_supply, self._psi_rows, self._psi_scale, self.damping,
+                                np.zeros_like(self._geometry), np.empty((2, self.n_joints)))
         kernels.damped_joint_torques(p, self.a_ext, self.a_flex, self._force_atm, joints, 1.0,
                                      joints.copy(), joints.copy(), joints.copy())
         kernels.psi_lookup(self._pr, self._psi, self._psi_rows, self._psi_scale)
@@ -375,7 +392,7 @@ class Pneumatics:
     # ---- the tick path ----------------------------------------------------------------------
     def set_valves(self, tick: int, mask: int) -> None:
         """The commanded mask (bit k = valve k energized) from the start of `tick` on."""
-        changed = (mask ^ self.mask) & ((1 << self.n_valves) - 1)
+        changed = (mask ^ self.mask) & self._valve_bits
         if not changed:
             return
         if tick < self.tick or tick < self._last_edge:
@@ -383,8 +400,7 @@ class Pneumatics:
         self.mask = mask
         self._last_edge = tick
         kernels.valve_edges(tick, mask, changed, self._chamber_of, self._valve_state,
-                            self._valve_constants, self.open_at_edge, self.change_tick,
-                            self.acc_open, self.acc_from)
+                            self._valve_constants, self._chamber)
 
     def advance(self, to_tick: int, joint_angles: Array, joint_velocities: Array) -> Array:
         """Advance the air from the last call to `to_tick` with the joints at `joint_angles`
@@ -394,29 +410,27 @@ class Pneumatics:
         span = to_tick - t0
         if span < 0:
             raise ValueError(f"advance to tick {to_tick} is before tick {t0}")
-        qd = np.asarray(joint_velocities, dtype=np.float64)
-        x, arm = self.transmissions.geometry(joint_angles, self._x, self._arm)
-        volume, p = self._vol_spare, self.p
-        kernels.move_pistons(x, self._vol_x, self._vol_0, self.volume, volume, p, self.p_atm,
-                             self.p_supply)
-        if span > 0:
-            f = self.open_fraction
-            kernels.open_fractions(span, float(to_tick), self.open_at_edge, self.change_tick,
-                                   self.acc_open, self.acc_from, f)
-            if self.network:
-                self._integrate_network(span, f, volume)
-            else:
-                kernels.integrate_direct(p, f, volume, span * self.tick_s / self.substeps * self.rt,
-                                         self.substeps, self._c_in, self._c_out, self.p_atm,
-                                         self.p_supply, self._psi_rows, self._psi_scale)
-        self._vol_spare = self.volume
-        self.volume = volume
+        q = np.ascontiguousarray(joint_angles, dtype=np.float64)
+        qd = np.ascontiguousarray(joint_velocities, dtype=np.float64)
+        out = np.empty((2, self.n_joints))  # force, torque: new each call, the caller keeps them
+        direct = not self.network
+        # the linkage, the pistons, the open fractions and (no network) the integration and
+        # the torques: one compiled call (`air_kernels.advance_air` says why)
+        kernels.advance_air(q, qd, span, float(to_tick), direct, self._joint, self._k2_plus_1,
+                            self._two_k, self._consts, self._chamber,
+                            span * self.tick_s / self.substeps * self.rt, self.substeps, self.p_atm,
+                            self.p_supply, self._psi_rows, self._psi_scale, self.damping,
+                            self._geometry, out)
+        force: Array = out[0]
+        torque: Array = out[1]
+        if not direct:
+            if span > 0:
+                self._integrate_network(span, self.open_fraction, self.volume)
+            kernels.damped_joint_torques(self.p, self.a_ext, self.a_flex, self._force_atm, self._arm,
+                                         self.damping, qd, force, torque)
         self.tick = to_tick
-        force, torque = np.empty(self.n_joints), np.empty(self.n_joints)  # the caller keeps them
-        kernels.damped_joint_torques(p, self.a_ext, self.a_flex, self._force_atm, arm, self.damping,
-                                     qd, force, torque)
         if self.config.friction_n:
-            torque -= self.friction_n * arm * np.tanh(qd / self.friction_v)
+            torque -= self.friction_n * self._arm * np.tanh(qd / self.friction_v)
         self.force = force
         self.torque = torque
         return torque

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from config import load_config
 from config.errors import ConfigError
+from sim_backend import air_kernels as kernels
 from sim_backend.pneumatics import CRITICAL_RATIO, Pneumatics, branch_factors, orifice_flow, valve_factors
 
 CFG = load_config()
@@ -415,6 +416,65 @@ def test_the_reference_tolerance_sees_a_small_change_of_the_physics() -> None:
     trace past the tolerance: the comparison can fail."""
     got = golden_trace(["sim.valve_variability=0.001", "sim.pneumatics.seed=4"])[REFERENCE_ROWS]
     assert not np.allclose(got, reference_trace(0), rtol=REFERENCE_RTOL, atol=REFERENCE_ATOL)
+
+
+FUSED_CASES = [[], ["sim.pneumatics.substeps=1", "sim.pneumatics.damping_n_m_s=0"],
+               ["sim.valve_variability=0.3", "sim.pneumatics.substeps=3"]]
+FUSED_PLANTS = [Pneumatics.from_config(load_config(None, ov)) for ov in FUSED_CASES]
+
+
+def advance_by_kernels(pn: Pneumatics, to_tick: int, q: np.ndarray, qd: np.ndarray
+                       ) -> dict[str, np.ndarray]:
+    """What `Pneumatics.advance` computed before its one compiled call (`advance_air`): the
+    kernels one by one on copies of its state, as the code did then (a second volume array, the
+    linkage through `Transmissions.geometry`)."""
+    span = to_tick - pn.tick
+    x, arm = pn.transmissions.geometry(q)
+    p, old = pn.p.copy(), pn.volume.copy()
+    volume = np.empty_like(old)
+    kernels.chamber_volumes(x, pn._vol_x, pn._vol_0, volume)
+    kernels.compress(p, old, volume, pn.p_atm, pn.p_supply)
+    oa, ct, acc, frm = (a.copy() for a in (pn.open_at_edge, pn.change_tick, pn.acc_open, pn.acc_from))
+    f = pn.open_fraction.copy()
+    if span > 0:
+        kernels.open_fractions(span, float(to_tick), oa, ct, acc, frm, f)
+        kernels.integrate_direct(p, f, volume, span * pn.tick_s / pn.substeps * pn.rt, pn.substeps,
+                                 pn._c_in, pn._c_out, pn.p_atm, pn.p_supply, pn._psi_rows,
+                                 pn._psi_scale)
+    force, torque = np.empty(J), np.empty(J)
+    kernels.damped_joint_torques(p, pn.a_ext, pn.a_flex, pn._force_atm, arm, pn.damping, qd, force,
+                                 torque)
+    return {"p": p, "volume": volume, "f": f, "acc_open": acc, "acc_from": frm, "x": x, "arm": arm,
+            "force": force, "torque": torque}
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, len(FUSED_CASES) - 1), st.integers(0, 2**32 - 1),
+       st.lists(st.tuples(st.integers(0, 12), st.integers(0, 12), st.booleans()), min_size=1,
+                max_size=12))
+def test_one_compiled_advance_is_the_kernels_one_by_one(case: int, seed: int,
+                                                        steps: list[tuple[int, int, bool]]) -> None:
+    """`advance_air` (one call) against the kernels it fuses, to the bit, from random states:
+    random masks at random ticks, steps of 0..12 ticks, joints anywhere (beyond their range
+    too) at any speed."""
+    pn = FUSED_PLANTS[case]
+    tr = pn.transmissions
+    rng = np.random.default_rng(seed)
+    pn.reset(tr.min_rad + rng.uniform(-0.2, 1.2, J) * (tr.max_rad - tr.min_rad))
+    pn.p[:] = pn.p_atm + rng.uniform(0.0, 1.0, pn.p.shape) * (pn.p_supply - pn.p_atm)
+    for edge_in, span, moved in steps:
+        tick = pn.tick + edge_in
+        pn.set_valves(tick, int(rng.integers(0, 1 << 48, dtype=np.uint64)))
+        to_tick = max(pn.tick + span, tick)
+        q = tr.min_rad + rng.uniform(-0.2, 1.2, J) * (tr.max_rad - tr.min_rad) if moved else tr.mid_rad
+        qd = rng.normal(0.0, 10.0, J)
+        want = advance_by_kernels(pn, to_tick, q, qd)
+        torque = pn.advance(to_tick, q, qd)
+        got = {"p": pn.p, "volume": pn.volume, "f": pn.open_fraction, "acc_open": pn.acc_open,
+               "acc_from": pn.acc_from, "x": pn._x, "arm": pn._arm, "force": pn.force,
+               "torque": torque}
+        for name, value in want.items():
+            assert np.array_equal(got[name], value), name
 
 
 def test_psi_lookup_is_np_interp_to_the_bit() -> None:
