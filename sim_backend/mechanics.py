@@ -264,7 +264,7 @@ def build_mjcf(robot: RobotConfig, options: MechanicsOptions) -> str:
 
 def _rpy(quat_wxyz: FloatArray) -> tuple[float, float, float]:
     """Roll, pitch, yaw (Z-Y-X Tait-Bryan, world axes) of a unit quaternion."""
-    w, x, y, z = (float(v) for v in quat_wxyz)
+    w, x, y, z = quat_wxyz.tolist()
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -272,6 +272,19 @@ def _rpy(quat_wxyz: FloatArray) -> tuple[float, float, float]:
 
 
 _LEG_AXES = np.array([1, 0, 2])  # leg (outward, forward, up) from the coxa's (y, x, z)
+_OBJ_BODY = mujoco.mjtObj.mjOBJ_BODY  # (an enum attribute read costs more than the call's rest)
+
+
+def _as_slice(index: npt.NDArray[np.intp]) -> slice | npt.NDArray[np.intp]:
+    """`index` as the slice that selects the same elements in the same order, if it is an
+    evenly spaced increasing run (a view instead of a fancy index's gather); else itself."""
+    if len(index) > 1:
+        step = int(index[1] - index[0])
+        if step > 0 and np.array_equal(np.diff(index), np.full(len(index) - 1, step)):
+            return slice(int(index[0]), int(index[-1]) + 1, step)
+    elif len(index) == 1:
+        return slice(int(index[0]), int(index[0]) + 1)
+    return index
 _INTEGRATION_STATE = mujoco.mjtState.mjSTATE_INTEGRATION  # what `mj_setState` needs to go on to the bit
 # The settled state of `rest_s` per (MJCF, start pose, steps), for the whole process: a settle
 # is a few thousand MuJoCo steps (~0.12 s) that every new plant of the same robot repeats to
@@ -300,6 +313,7 @@ class Mechanics:
         self._foot_geoms = [mujoco.mj_name2id(m, obj.mjOBJ_GEOM, f"{n}_foot") for n in self.leg_names]
         self._foot_of_geom = np.full(m.ngeom, -1, dtype=np.intp)
         self._foot_of_geom[self._foot_geoms] = np.arange(len(self._foot_geoms))
+        self._foot_of_geom_list: list[int] = self._foot_of_geom.tolist()
         self._foot_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{n}_foot") for n in self.leg_names]
         self._tibia_bodies = np.array(
             [mujoco.mj_name2id(m, obj.mjOBJ_BODY, f"{n}_tibia") for n in self.leg_names], dtype=np.intp)
@@ -313,6 +327,18 @@ class Mechanics:
         self._shove_force = np.array([s.force_n for s in shoves], dtype=np.float64).reshape(-1, 3)
         self._ray_groups = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
         self._force6 = np.zeros(6, dtype=np.float64)
+        # The tick path's views of MjData's arrays, taken once: each attribute read of MjData
+        # makes a new numpy wrapper (~0.1 us), and the buffers live as long as `data` (reset
+        # and mj_setState write into them, never reallocate). The gathers use a slice when the
+        # addresses are evenly spaced (they are: the joints in MJCF order, the tibiae every
+        # third body), a view and one copy instead of a fancy index.
+        d = self.data
+        self._ctrl, self._qpos, self._qvel = d.ctrl, d.qpos, d.qvel
+        self._cfrc_ext, self._xmat, self._xpos, self._xquat = d.cfrc_ext, d.xmat, d.xpos, d.xquat
+        self._qsel, self._vsel = _as_slice(self._qadr), _as_slice(self._vadr)
+        self._tibia_sel = _as_slice(self._tibia_bodies)
+        self._n_joints = len(self.joint_names)
+        self._shoved = bool(self._shove_force.shape[0])
         self.seed = 0
         self.reset(0)
         self.leg_frame_forces()  # compile (or load numba's cache) here, not in a tick
@@ -388,34 +414,39 @@ class Mechanics:
             if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
                 raise ValueError(f"dt {dt} is not a whole number of {self.timestep_s} s steps")
         tau = np.asarray(joint_torques, dtype=np.float64)
-        if tau.shape != (len(self.joint_names),):
-            raise ValueError(f"joint_torques must have shape ({len(self.joint_names)},), got {tau.shape}")
-        self.data.ctrl[:] = tau
+        if tau.shape != (self._n_joints,):
+            raise ValueError(f"joint_torques must have shape ({self._n_joints},), got {tau.shape}")
+        self._ctrl[:] = tau
+        model, data = self.model, self.data
         for _ in range(n):
-            if self._shove_force.shape[0]:
-                t = self.data.time + 1e-9
+            if self._shoved:
+                t = data.time + 1e-9
                 active = (self._shove_start <= t) & (t < self._shove_end)
-                self.data.xfrc_applied[self._torso, :3] = self._shove_force[active].sum(axis=0)
-            mujoco.mj_step(self.model, self.data)
+                data.xfrc_applied[self._torso, :3] = self._shove_force[active].sum(axis=0)
+            mujoco.mj_step(model, data)
             self._steps += 1
 
     # -- outputs -----------------------------------------------------------------------------------
 
     def joint_angles(self) -> FloatArray:
-        return np.array(self.data.qpos[self._qadr], dtype=np.float64)
+        """A new array (the caller keeps it), config order."""
+        result: FloatArray = self._qpos[self._qsel].copy()
+        return result
 
     def joint_velocities(self) -> FloatArray:
-        return np.array(self.data.qvel[self._vadr], dtype=np.float64)
+        """A new array (the caller keeps it), config order."""
+        result: FloatArray = self._qvel[self._vsel].copy()
+        return result
 
     def body_pose(self) -> tuple[float, float, float, float, float, float]:
         """(x, y, z, roll, pitch, yaw) of the body centre in the world (+x forward, +y left, +z up)."""
-        x, y, z = (float(v) for v in self.data.xpos[self._torso])
-        return (x, y, z, *_rpy(self.data.xquat[self._torso]))
+        x, y, z = self._xpos[self._torso].tolist()
+        return (x, y, z, *_rpy(self._xquat[self._torso]))
 
     def body_velocity(self) -> FloatArray:
         """(vx, vy, vz, wx, wy, wz) of the body centre, world frame."""
         res = np.zeros(6, dtype=np.float64)
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, self._torso, res, 0)
+        mujoco.mj_objectVelocity(self.model, self.data, _OBJ_BODY, self._torso, res, 0)
         return np.concatenate((res[3:], res[:3]))
 
     def foot_positions(self) -> FloatArray:
@@ -432,7 +463,7 @@ class Mechanics:
         (`tests/test_mechanics.py` checks it against `mj_contactForce`). Not in `step`:
         MuJoCo computes it only when asked, and the trajectory does not depend on it."""
         mujoco.mj_rnePostConstraint(self.model, self.data)
-        result: FloatArray = self.data.cfrc_ext[self._tibia_bodies, 3:].copy()
+        result: FloatArray = self._cfrc_ext[self._tibia_sel, 3:].copy()
         return result
 
     def leg_frame_forces(self, world: FloatArray | None = None) -> FloatArray:
@@ -448,7 +479,7 @@ class Mechanics:
         result: FloatArray = np.empty((len(self._coxa_bodies), 3))
         # R^T f per leg (no np.matmul: BLAS's worker thread would spin on the other core, which
         # cost the writer processes a fifth of their CPU), compiled: 14 -> 2 us
-        _leg_frame(np.ascontiguousarray(f, dtype=np.float64), self.data.xmat, self._coxa_bodies,
+        _leg_frame(np.ascontiguousarray(f, dtype=np.float64), self._xmat, self._coxa_bodies,
                    _LEG_AXES, self._leg_sign, result)
         return result
 
@@ -456,12 +487,14 @@ class Mechanics:
         """(6,) whether each foot touches the ground or a terrain step."""
         touch = np.zeros(len(self._foot_geoms), dtype=np.bool_)
         d = self.data
-        if d.ncon:
-            con = d.contact
-            near = np.asarray(con.dist) <= 1e-4
-            for legs in (self._foot_of_geom[con.geom1], self._foot_of_geom[con.geom2]):
-                hit = legs[near & (legs >= 0)]
-                touch[hit] = True
+        if d.ncon:  # a few contacts: a loop over Python lists beats a dozen numpy calls (10 -> 3 us)
+            con, foot = d.contact, self._foot_of_geom_list
+            for dist, g1, g2 in zip(con.dist.tolist(), con.geom1.tolist(), con.geom2.tolist(),
+                                    strict=True):
+                if dist <= 1e-4:
+                    for leg in (foot[g1], foot[g2]):
+                        if leg >= 0:
+                            touch[leg] = True
         return touch
 
     def ground_height(self, x: float, y: float = 0.0) -> float:
