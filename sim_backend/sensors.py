@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -59,6 +60,7 @@ import numpy.typing as npt
 from config.schema import Robot3Config, SensorFaultConfig
 
 Array = npt.NDArray[np.float64]
+Forces = Array | Sequence[Sequence[float]]  # (6, 3): an array, or its rows as lists (`SimHal`)
 
 _UNWIRED, _POT, _STRAIN = 0, 1, 2
 
@@ -101,6 +103,14 @@ class Sensors:
 
         tau = sc.lpf_time_constant_s * self.tick_hz  # in ticks
         self._lpf_tau = tau
+        # `sample`'s fast path (the HAL samples a channel every tick): each channel's constants
+        # of `analog` in one tuple, and whether the chain after it is only the rounding (no
+        # filter, no noise, no fault; the defaults)
+        self._pot_consts: list[tuple[int, float, float, float]] = [
+            (self.index[ch], self.offset[ch], self.gain[ch], self.lo[ch]) for ch in range(n)]
+        self._strain_consts: list[tuple[int, float, float, float, float]] = [
+            (self.index[ch], self.offset[ch], *self.row[ch]) for ch in range(n)]
+        self._plain = [tau <= 0.0 and not sc.noise_counts] * n
         self._faults: list[list[tuple[int, str, float, int]] | None] = [None] * n
         for fault in sc.faults:
             self.add_fault(fault)
@@ -130,10 +140,12 @@ class Sensors:
             faults = self._faults[fault.channel] = []
         faults.append(entry)
         faults.sort(key=lambda e: e[0])
+        self._plain[fault.channel] = False
 
     # ---- the tick path ------------------------------------------------------------------------
-    def analog(self, channel: int, joint_angles: Array, foot_forces: Array) -> float:
-        """The noiseless, unfiltered, unclipped reading of `channel` in counts."""
+    def analog(self, channel: int, joint_angles: Array, foot_forces: Forces) -> float:
+        """The noiseless, unfiltered, unclipped reading of `channel` in counts (`sample` has
+        it inline: the same expressions)."""
         kind = self.kind[channel]
         if kind == _POT:
             q = float(joint_angles[self.index[channel]])
@@ -144,10 +156,31 @@ class Sensors:
             return self.offset[channel] + c0 * float(fx) + c1 * float(fy) + c2 * float(fz)
         return self.mid
 
-    def sample(self, tick: int, channel: int, joint_angles: Array, foot_forces: Array) -> int:
+    def sample(self, tick: int, channel: int, joint_angles: Array, foot_forces: Forces) -> int:
         """The ADC counts of `channel` sampled at `tick`. joint_angles: (24,) rad;
-        foot_forces: (6, 3) N, one row per leg in config order, leg frame."""
-        value = self.analog(channel, joint_angles, foot_forces)
+        foot_forces: (6, 3) N, one row per leg in config order, leg frame (an array, or its
+        rows as lists)."""
+        # `analog` inline, then for a plain channel `_quantise` inline: one call a sample,
+        # not three (tests/test_sensors.py checks it against the chain written out)
+        kind = self.kind[channel]
+        if kind == _POT:
+            j, offset, gain, lo = self._pot_consts[channel]
+            value = offset + gain * (float(joint_angles[j]) - lo)
+        elif kind == _STRAIN:
+            leg, offset, c0, c1, c2 = self._strain_consts[channel]
+            fx, fy, fz = foot_forces[leg]
+            value = offset + c0 * float(fx) + c1 * float(fy) + c2 * float(fz)
+        else:
+            value = self.mid
+        if self._plain[channel]:
+            c = math.floor(value + 0.5)
+            if c > self.max_count:
+                return self.max_count
+            return c if c > 0 else 0
+        return self._filtered(tick, channel, value)
+
+    def _filtered(self, tick: int, channel: int, value: float) -> int:
+        """The chain after the analog value (filter, noise, faults, rounding) for `sample`."""
         tau = self._lpf_tau
         if tau > 0.0:
             y = self._lpf_state[channel]

@@ -76,6 +76,7 @@ class SimHal(PlantHal):
         self.applied_torques = self.torques  # over the rigid-body step last taken
         self._feet: np.ndarray | None = None  # foot forces of the current step, read lazily
         self._leg_feet: np.ndarray | None = None  # the same in the leg frames
+        self._leg_feet_rows: list[list[float]] | None = None  # the same as lists, for the sensors
         self.plant_tick = 0  # the air is at this tick; the rigid body too unless a step is pending
         self._pending: np.ndarray | None = None  # torques of a rigid-body step not yet taken
         self._pending_due = 0
@@ -116,7 +117,7 @@ class SimHal(PlantHal):
                 self._pending = None
                 self.q = self.mechanics.joint_angles()
                 self.qd = self.mechanics.joint_velocities()
-                self._feet = self._leg_feet = None
+                self._feet = self._leg_feet = self._leg_feet_rows = None
                 if self._truth_every and self.mechanics.steps % self._truth_every == 0:
                     self._truth_at = min(tick + TRUTH_LAG_TICKS, self.plant_tick + step - 1)
                 continue
@@ -158,16 +159,27 @@ class SimHal(PlantHal):
     def _do_write(self, tick: int, mask: int) -> None:
         if tick == -1:  # the safe state: at the latest tick seen
             tick = self._tick
-        self._advance(tick)
+        if self._tick <= tick < self._due:  # `_advance` with nothing due, inline (every tick)
+            self._tick = tick
+        else:
+            self._advance(tick)
         if mask != self._mask:
             self._mask = mask
             self.pneumatics.set_valves(tick, mask)
 
     def _do_read(self, tick: int, channels: Sequence[int], out: list[int]) -> None:
-        self._advance(tick)
+        if self._tick <= tick < self._due:  # as in `_do_write`
+            self._tick = tick
+        else:
+            self._advance(tick)
         sample, q = self.sensors.sample, self.q
-        # only the strain channels need the foot forces, which cost MuJoCo tens of µs to read
-        feet = self.leg_forces() if not self._strain.isdisjoint(channels) else _NO_FEET
+        # only the strain channels need the foot forces, which cost MuJoCo tens of µs to read;
+        # as lists (one conversion a step): a sample unpacks its leg's row 40 times faster
+        feet = _NO_FEET
+        if not self._strain.isdisjoint(channels):
+            if self._leg_feet_rows is None:
+                self._leg_feet_rows = self.leg_forces().tolist()
+            feet = self._leg_feet_rows
         for ch in channels:
             out[ch] = sample(tick, ch, q, feet)
 
@@ -220,4 +232,4 @@ class SimHal(PlantHal):
                 "suspended": self.cfg.sim.suspended, "payload_kg": self.cfg.sim.payload_kg}
 
 
-_NO_FEET = np.zeros((6, 3))
+_NO_FEET: list[list[float]] = [[0.0] * 3 for _ in range(6)]

@@ -5,6 +5,7 @@ round trip and the config checks."""
 from __future__ import annotations
 
 import math
+import random
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from hypothesis import strategies as st
 from config import load_config
 from config.errors import ConfigError
 from config.schema import SensorFaultConfig
-from sim_backend.sensors import Sensors
+from sim_backend.sensors import _POT, _STRAIN, Sensors
 
 # The mappings below are written for pots spanning exactly the joint range (0 and full scale at
 # its stops); tests/test_pot_margin.py covers the packaged robot's margin beyond them.
@@ -169,6 +170,104 @@ def test_foot_force_from_strain_checks_the_leg() -> None:
 def test_config_validation(override: str, reason: str) -> None:
     with pytest.raises(ConfigError, match=reason):
         load_config(None, [override])
+
+
+class ChainWrittenOut:
+    """The ADC chain of the module docstring written out step by step on `Sensors.analog` (the
+    code `Sensors.sample` had before its fast path): the reference it must equal to the bit."""
+
+    def __init__(self, s: Sensors) -> None:
+        self.s = s
+        self.gauss = [random.Random(s.config.seed * 4096 + ch).gauss for ch in range(s.n_channels)]
+        self.lpf = [math.nan] * s.n_channels
+        self.lpf_tick = [0] * s.n_channels
+        self.stuck: dict[int, int] = {}
+
+    def quantise(self, value: float) -> int:
+        return min(max(math.floor(value + 0.5), 0), self.s.max_count)
+
+    def sample(self, tick: int, ch: int, q: np.ndarray, forces: np.ndarray) -> int:
+        s = self.s
+        value = s.analog(ch, q, forces)
+        tau = s.config.lpf_time_constant_s * s.tick_hz
+        if tau > 0.0:
+            y = value if math.isnan(self.lpf[ch]) else (
+                self.lpf[ch] + (1.0 - math.exp(-(tick - self.lpf_tick[ch]) / tau)) * (value - self.lpf[ch]))
+            self.lpf[ch], self.lpf_tick[ch], value = y, tick, y
+        if s.config.noise_counts:
+            value += self.gauss[ch](0.0, s.config.noise_counts)
+        for start, kind, offset, end in s._faults[ch] or []:
+            if tick < start:
+                break
+            if kind == "slip" or (kind == "glitch" and tick < end):
+                value += offset
+            elif kind == "saturate_high":
+                return s.max_count
+            elif kind == "saturate_low":
+                return 0
+            elif kind == "stuck":
+                return self.stuck.setdefault(ch, self.quantise(value))
+        return self.quantise(value)
+
+
+CHAIN_CONFIGS = [[], ["sim.sensors.noise_counts=2.5"], ["sim.sensors.lpf_time_constant_s=0.003"],
+                 ["sim.sensors.noise_counts=40", "sim.sensors.lpf_time_constant_s=0.001",
+                  "sim.sensors.pot_offset_counts=3.25", "sim.sensors.strain_offset_counts=-9",
+                  "sim.sensors.seed=7"]]
+CHAIN_CFGS = [load_config(None, [PLAIN_POTS, *ov]) for ov in CHAIN_CONFIGS]
+FAULT_KINDS = ["slip", "stuck", "saturate_high", "saturate_low", "glitch"]
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, len(CHAIN_CONFIGS) - 1), st.integers(0, 2**32 - 1),
+       st.lists(st.tuples(st.integers(0, 41), st.sampled_from(FAULT_KINDS), st.floats(0.0, 0.02),
+                          st.floats(-300.0, 300.0), st.floats(0.0, 0.005)), max_size=4),
+       st.booleans())
+def test_sample_is_the_chain_written_out(case: int, seed: int,
+                                         faults: list[tuple[int, str, float, float, float]],
+                                         rows_as_lists: bool) -> None:
+    """`Sensors.sample` (analog and rounding inline, per-channel constants) equals the chain
+    step by step on `analog`, to the count, for random channels, ticks, angles (beyond the
+    range too) and foot forces (an array, or its rows as lists as `SimHal` passes them), with
+    noise, the filter, offsets and faults."""
+    s = Sensors.from_config(CHAIN_CFGS[case])
+    for ch, kind, time_s, offset, duration in faults:
+        s.add_fault(SensorFaultConfig(channel=ch, kind=kind, time_s=time_s, offset_counts=offset,  # type: ignore[arg-type]
+                                      duration_s=duration if kind == "glitch" else 0.0))
+    ref = ChainWrittenOut(s)
+    rng = np.random.default_rng(seed)
+    tick = 0
+    for i in range(300):
+        tick += int(rng.integers(0, 12))
+        q = LO + rng.uniform(-0.3, 1.3, LO.shape) * (HI - LO)
+        forces = rng.normal(0.0, 150.0, (6, 3))
+        for ch in rng.integers(0, s.n_channels, int(rng.integers(1, 4))).tolist():
+            if i % 2:  # the input a few ulp from a rounding edge: an ulp off in the value shows
+                near_rounding_edge(s, ch, q, forces, rng)
+            feet = forces.tolist() if rows_as_lists else forces
+            assert s.sample(tick, ch, q, feet) == ref.sample(tick, ch, q, forces), (tick, ch)
+
+
+def near_rounding_edge(s: Sensors, ch: int, q: np.ndarray, forces: np.ndarray,
+                       rng: np.random.Generator) -> None:
+    """Set channel `ch`'s input (its joint's angle, or its leg's fz) so that its analog value
+    lies a few ulp from a count's rounding edge k + 1/2 (unfiltered, noiseless)."""
+    edge = float(rng.integers(0, FULL)) + 0.5
+    if s.kind[ch] == _POT:
+        j = s.index[ch]
+        x = s.lo[ch] + (edge - s.offset[ch]) / s.gain[ch]
+        q[j] = nudged(x, int(rng.integers(-4, 5)))
+    elif s.kind[ch] == _STRAIN:
+        leg = s.index[ch]
+        c0, c1, c2 = s.row[ch]
+        fx, fy = float(forces[leg, 0]), float(forces[leg, 1])
+        forces[leg, 2] = nudged((edge - s.offset[ch] - c0 * fx - c1 * fy) / c2, int(rng.integers(-4, 5)))
+
+
+def nudged(x: float, ulps: int) -> float:
+    for _ in range(abs(ulps)):
+        x = float(np.nextafter(x, math.copysign(math.inf, ulps)))
+    return x
 
 
 def test_fault_channel_outside_the_adc_is_refused() -> None:
