@@ -337,11 +337,13 @@ class Mechanics:
         self._cfrc_ext, self._xmat, self._xpos, self._xquat = d.cfrc_ext, d.xmat, d.xpos, d.xquat
         self._qsel, self._vsel = _as_slice(self._qadr), _as_slice(self._vadr)
         self._tibia_sel = _as_slice(self._tibia_bodies)
+        self._leg_rows = np.arange(len(self.leg_names), dtype=np.intp)  # of world forces, per leg
         self._n_joints = len(self.joint_names)
         self._shoved = bool(self._shove_force.shape[0])
         self.seed = 0
         self.reset(0)
         self.leg_frame_forces()  # compile (or load numba's cache) here, not in a tick
+        self.leg_frame_forces(self.foot_forces())  # (both argument types)
 
     @classmethod
     def from_config(
@@ -475,12 +477,16 @@ class Mechanics:
         coxa. At zero body-coxa angles on a level body it is the body frame with x and y
         swapped (and y mirrored on the right); as the coxa and the body turn it turns with
         them, as gages on the leg would. `world`: the world-frame forces if already read."""
-        f = self.foot_forces() if world is None else world
         result: FloatArray = np.empty((len(self._coxa_bodies), 3))
         # R^T f per leg (no np.matmul: BLAS's worker thread would spin on the other core, which
-        # cost the writer processes a fifth of their CPU), compiled: 14 -> 2 us
-        _leg_frame(np.ascontiguousarray(f, dtype=np.float64), self._xmat, self._coxa_bodies,
-                   _LEG_AXES, self._leg_sign, result)
+        # cost the writer processes a fifth of their CPU), compiled: 14 -> 2 us. Without
+        # `world`, straight from MuJoCo's cfrc_ext rows (`foot_forces` without its copy)
+        if world is None:
+            mujoco.mj_rnePostConstraint(self.model, self.data)
+            f, rows, column = self._cfrc_ext, self._tibia_bodies, 3
+        else:
+            f, rows, column = np.ascontiguousarray(world, dtype=np.float64), self._leg_rows, 0
+        _leg_frame(f, rows, column, self._xmat, self._coxa_bodies, _LEG_AXES, self._leg_sign, result)
         return result
 
     def contacts(self) -> npt.NDArray[np.bool_]:
@@ -516,13 +522,15 @@ class Mechanics:
 
 
 @njit(cache=True)
-def _leg_frame(f, xmat, bodies, axes, sign, out):  # type: ignore[no-untyped-def]
+def _leg_frame(f, rows, column, xmat, bodies, axes, sign, out):  # type: ignore[no-untyped-def]
     """out[l, i] = (R_l^T f_l)[axes[i]] * sign[l, i], R_l the coxa body's rotation (`xmat`
-    rows, the axes as columns): the sum over the three world components in order, as numpy's
+    rows, the axes as columns), f_l = f[rows[l], column:column + 3] (the world forces, or
+    cfrc_ext's force part): the sum over the three world components in order, as numpy's
     reduction over that axis adds them, so the same bits as the broadcast form it replaces."""
     for leg in range(bodies.shape[0]):
-        b = bodies[leg]
+        b, r = bodies[leg], rows[leg]
+        fx, fy, fz = f[r, column], f[r, column + 1], f[r, column + 2]
         for i in range(3):
             k = axes[i]
-            c = f[leg, 0] * xmat[b, k] + f[leg, 1] * xmat[b, 3 + k] + f[leg, 2] * xmat[b, 6 + k]
+            c = fx * xmat[b, k] + fy * xmat[b, 3 + k] + fz * xmat[b, 6 + k]
             out[leg, i] = c * sign[leg, i]

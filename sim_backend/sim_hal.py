@@ -143,8 +143,8 @@ class SimHal(PlantHal):
     def leg_forces(self) -> np.ndarray:
         """(6, 3) N per foot in each leg's frame (`Mechanics.leg_frame_forces`): what the strain
         gages on the leg feel, turning with the coxa and the body."""
-        if self._leg_feet is None:
-            self._leg_feet = self.mechanics.leg_frame_forces(self.foot_forces())
+        if self._leg_feet is None:  # from the world forces if read, else from MuJoCo's directly
+            self._leg_feet = self.mechanics.leg_frame_forces(self._feet)
         return self._leg_feet
 
     # ---- the HAL hooks ----------------------------------------------------------------------

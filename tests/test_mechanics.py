@@ -250,6 +250,18 @@ def test_leg_frame_forces_standing_level_are_the_world_forces_with_axes_swapped(
         assert legs[i, 1] == pytest.approx(world[i, 0], abs=0.02 * WEIGHT_N)
 
 
+def test_leg_frame_forces_from_mujoco_directly_are_those_of_the_world_forces() -> None:
+    """Without `world`, `leg_frame_forces` reads cfrc_ext's rows itself (no copy): the same
+    bits as from `foot_forces`, walking-like (feet loaded unevenly, the body tilted)."""
+    mech = Mechanics.from_config(CFG)
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        mech.step(rng.normal(0.0, 3.0, len(mech.joint_names)))
+        direct = mech.leg_frame_forces()
+        assert np.array_equal(direct, mech.leg_frame_forces(mech.foot_forces()))
+        assert np.array_equal(direct, mech.leg_frame_forces(mech.foot_forces().tolist()))
+
+
 @pytest.mark.parametrize("gamma", [-0.6, 0.35])
 def test_leg_frame_turns_with_the_coxa(gamma: float) -> None:
     mech = Mechanics.from_config(CFG, MechanicsOptions(suspended=True))
