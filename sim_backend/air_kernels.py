@@ -157,10 +157,16 @@ def integrate_direct(p: Array, f: Array, volume: Array, g_scale: float, substeps
         g = g_scale / volume[i]
         a_in = f[i] * g * c_in[i]  # dp per unit psi, filling (p_up = supply)
         a_out = (f[i] - 1.0) * g * c_out[i]  # minus dp per unit psi and Pa of p_up, venting
+        # A valve open (f = 1) or shut (f = 0) the whole step, as most are in most steps, has
+        # a coefficient of exactly +0.0 on one side, and +0.0 times psi (finite, >= 0) times
+        # p is +0.0: that side's table lookup is skipped, not its value. The table is 480 kB
+        # and the lookups land all over it, so in the plant (caches full of the rest of the
+        # run) half of them missed the cache for nothing.
+        fills, vents = a_in != 0.0, a_out != 0.0
         pi = p[i]
         for _ in range(substeps):
-            dp_in = a_in * psi_at(pi * inv_ps, rows, scale)
-            dp_out = a_out * psi_at(p_lo / pi, rows, scale) * pi
+            dp_in = a_in * psi_at(pi * inv_ps, rows, scale) if fills else 0.0
+            dp_out = a_out * psi_at(p_lo / pi, rows, scale) * pi if vents else 0.0
             pi = min(max(pi + (dp_in + dp_out), p_lo), p_hi)
         p[i] = pi
 

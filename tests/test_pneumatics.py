@@ -493,6 +493,40 @@ def test_psi_lookup_is_np_interp_to_the_bit() -> None:
     assert np.array_equal(got, np.interp(pn._pr, grid, pn._psi_y))
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.sampled_from([0.0, 0.3]))
+def test_integration_is_the_substep_formula_written_out(seed: int, substeps: int,
+                                                        variability: float) -> None:
+    """`integrate_direct` (compiled, the lookups of a valve open or shut the whole step skipped)
+    against each chamber's substeps written out in Python floats with np.interp's psi, to the
+    bit: open fractions of exactly 0 and 1 (most steps) and in between, any pressure."""
+    pn = FUSED_PLANTS[2] if variability else FUSED_PLANTS[0]
+    rng = np.random.default_rng(seed)
+    n = pn.p.size
+    p0 = pn.p_atm + rng.uniform(0.0, 1.0, n) * (pn.p_supply - pn.p_atm)
+    p0[:4] = (pn.p_atm, pn.p_supply, pn.p_atm, pn.p_supply)  # at the bounds
+    f = rng.choice([0.0, 1.0, 0.125, 0.5, 0.875, 1 / 3], n)
+    volume = rng.uniform(2e-6, 5e-5, n)
+    g_scale = rng.uniform(1, 16) * pn.tick_s / substeps * pn.rt
+    got = p0.copy()
+    kernels.integrate_direct(got, f, volume, g_scale, substeps, pn._c_in, pn._c_out, pn.p_atm,
+                             pn.p_supply, pn._psi_rows, pn._psi_scale)
+
+    def psi(pr: float) -> float:
+        return float(np.interp(pr, pn._psi_x, pn._psi_y))
+
+    for i in range(n):
+        g = g_scale / float(volume[i])
+        a_in = float(f[i]) * g * float(pn._c_in[i])
+        a_out = (float(f[i]) - 1.0) * g * float(pn._c_out[i])
+        pi = float(p0[i])
+        for _ in range(substeps):
+            dp_in = a_in * psi(pi * (1.0 / pn.p_supply))
+            dp_out = a_out * psi(pn.p_atm / pi) * pi
+            pi = min(max(pi + (dp_in + dp_out), pn.p_atm), pn.p_supply)
+        assert got[i] == pi, (i, f[i])
+
+
 def network(*overrides: str) -> Pneumatics:
     return Pneumatics.from_config(load_config(None, list(overrides)))
 
