@@ -112,6 +112,15 @@ def valve_edges(tick: int, mask: int, changed: int, chamber_of: IntArray, state:
 
 
 @njit(cache=True)
+def pending_valve_edges(edges: IntArray, count: int, chamber_of: IntArray, state: Array,
+                        constants: Array, chamber: Array) -> None:
+    """`valve_edges` for the first `count` rows (tick, mask, changed) of `edges`, in order:
+    `Pneumatics.set_valves` queues the edges and the next `advance` takes them in its call."""
+    for e in range(count):
+        valve_edges(edges[e, 0], edges[e, 1], edges[e, 2], chamber_of, state, constants, chamber)
+
+
+@njit(cache=True)
 def chamber_volumes(x: Array, vol_x: Array, vol_0: Array, volume: Array) -> None:
     """Each chamber's volume at the pistons' positions `x` (one per joint): extensors first,
     then flexors, volume = vol_x x + vol_0 (vol_x, vol_0: (2, joints))."""
@@ -210,21 +219,26 @@ def move_pistons_in_place(x: Array, vol_x: Array, vol_0: Array, volume: Array, p
 
 
 @njit(cache=True)
-def advance_air(q: Array, qd: Array, span: int, end: float, direct: bool, joint: Array,
-                k2_plus_1: float, two_k: float, consts: Array, chamber: Array, g_scale: float,
-                substeps: int, p_lo: float, p_hi: float, rows: Array, scale: float,
-                damping: float, geometry: Array, out: Array) -> None:
-    """One `Pneumatics.advance` in one call: the linkage (`_geometry` into `geometry` rows x,
-    arm), the pistons moved (`move_pistons_in_place`), and if `span` > 0 the open fractions
-    (`open_fractions`); then, if `direct` (no supply network), the chambers' integration
-    (`integrate_direct`) and the cylinder torques (`damped_joint_torques` into `out` rows
-    force, torque). Without `direct` the caller integrates the network and the torques itself.
+def advance_air(edges: IntArray, n_edges: int, chamber_of: IntArray, valve_state: Array,
+                valve_constants: Array, q: Array, qd: Array, span: int, end: float, direct: bool,
+                joint: Array, k2_plus_1: float, two_k: float, consts: Array, chamber: Array,
+                g_scale: float, substeps: int, p_lo: float, p_hi: float, rows: Array,
+                scale: float, damping: float, geometry: Array, out: Array) -> None:
+    """One `Pneumatics.advance` in one call: the valve edges queued since the last call
+    (`pending_valve_edges`), the linkage (`_geometry` into `geometry` rows x, arm), the pistons
+    moved (`move_pistons_in_place`), and if `span` > 0 the open fractions (`open_fractions`);
+    then, if `direct` (no supply network), the chambers' integration (`integrate_direct`) and
+    the cylinder torques (`damped_joint_torques` into `out` rows force, torque). Without
+    `direct` the caller integrates the network and the torques itself.
 
-    Why one call: dispatching an njit call costs ~0.15 us plus ~0.07 us per array argument,
-    and the five kernels of an `advance` took some 45 arguments and as many attribute loads;
-    packed into tables (`joint`: J_* rows, `consts`: K_* rows, `chamber`: C_* rows) they are
-    a handful. Each stage is the kernel it replaces, called on the rows, in the same order:
-    the same bits (`tests/test_pneumatics.py` checks it against the kernels one by one)."""
+    Why one call: dispatching an njit call costs ~0.15 us plus ~0.07 us per array argument
+    (in the plant, among the rest of the run, two to three times that), and the five kernels
+    of an `advance` took some 45 arguments and as many attribute loads, and every valve edge
+    (about four calls a millisecond) one call more; packed into tables (`joint`: J_* rows,
+    `consts`: K_* rows, `chamber`: C_* rows) they are a handful, once a millisecond. Each
+    stage is the kernel it replaces, called on the rows, in the same order: the same bits
+    (`tests/test_pneumatics.py` checks it against the kernels one by one)."""
+    pending_valve_edges(edges, n_edges, chamber_of, valve_state, valve_constants, chamber)
     x, arm = geometry[0], geometry[1]
     _geometry(q, joint[J_MIN], joint[J_MAX], joint[J_OFFSET], k2_plus_1, two_k, joint[J_CRANK],
               joint[J_X0], joint[J_CRANK_K], x, arm)

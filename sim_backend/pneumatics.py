@@ -191,6 +191,7 @@ def branch_factors(n: int, spread: float, seed: int) -> list[float]:
 
 
 NODE_STEP_MAX = 0.1  # largest choked-flow pressure change per substep of a network node, / p
+EDGE_QUEUE = 64  # valve edges `set_valves` queues for `advance` at most (then applies them)
 
 
 class Pneumatics:
@@ -230,6 +231,11 @@ class Pneumatics:
         self._valve_constants: Array = np.array([p.switch_constants() for p in self.valve_params]).T.copy()
         self._last_edge = 0  # the tick of the latest valve edge: edges come in time order
         self._valve_bits = (1 << self.n_valves) - 1
+        # valve edges (tick, mask, changed) not yet applied to the valve and chamber state:
+        # `set_valves` queues them, `advance` applies them in its one compiled call (a call of
+        # their own cost more than the edges' arithmetic), `_apply_edges` before a read
+        self._edges: IntArray = np.zeros((EDGE_QUEUE, 3), dtype=np.int64)
+        self._n_edges = 0
 
         gain = np.array([self.gain_factor[v] for v in chamber_valve])
         self.inlet_cda: Array = pc.inlet_cda_m2 * gain
@@ -344,11 +350,13 @@ class Pneumatics:
         chamber[kernels.C_P] = self.p_atm
         chamber[kernels.C_VOLUME] = 1.0
         chamber[kernels.C_CHANGE_TICK] = math.inf
-        kernels.valve_edges(0, 1, 1, self._chamber_of, state, self._valve_constants, chamber)
+        edges = np.array([[0, 1, 1]], dtype=np.int64)
+        kernels.pending_valve_edges(edges, 1, self._chamber_of, state, self._valve_constants, chamber)
         joints = np.zeros(self.n_joints)
         q = self.transmissions.mid_rad.copy()
         for direct in (True, False):  # the network's path too (geometry, pistons, fractions)
-            kernels.advance_air(q, joints.copy(), 8, 8.0, direct, self._joint, self._k2_plus_1,
+            kernels.advance_air(edges, 0, self._chamber_of, state, self._valve_constants, q,
+                                joints.copy(), 8, 8.0, direct, self._joint, self._k2_plus_1,
                                 self._two_k, self._consts, chamber, 1e-3, self.substeps, self.p_atm,
                                 self.p_supply, self._psi_rows, self._psi_scale, self.damping,
                                 np.zeros_like(self._geometry), np.empty((2, self.n_joints)))
@@ -365,6 +373,7 @@ class Pneumatics:
         if not given), the supply network charged to supply."""
         self.tick = 0
         self.mask = 0
+        self._n_edges = 0
         self._valve_state.fill(0.0)  # cold, de-energized and shut at tick 0
         self._valve_state[kernels.CHANGE_TIME] = math.inf
         self._last_edge = 0
@@ -399,8 +408,19 @@ class Pneumatics:
             raise ValueError(f"valve mask at tick {tick} is before tick {max(self.tick, self._last_edge)}")
         self.mask = mask
         self._last_edge = tick
-        kernels.valve_edges(tick, mask, changed, self._chamber_of, self._valve_state,
-                            self._valve_constants, self._chamber)
+        n = self._n_edges
+        if n == EDGE_QUEUE:
+            self._apply_edges()
+            n = 0
+        self._edges[n] = (tick, mask, changed)  # for `advance` (or `_apply_edges`)
+        self._n_edges = n + 1
+
+    def _apply_edges(self) -> None:
+        """The queued valve edges into the valve and chamber state (`advance` does it itself)."""
+        if self._n_edges:
+            kernels.pending_valve_edges(self._edges, self._n_edges, self._chamber_of,
+                                        self._valve_state, self._valve_constants, self._chamber)
+            self._n_edges = 0
 
     def advance(self, to_tick: int, joint_angles: Array, joint_velocities: Array) -> Array:
         """Advance the air from the last call to `to_tick` with the joints at `joint_angles`
@@ -414,13 +434,15 @@ class Pneumatics:
         qd = np.ascontiguousarray(joint_velocities, dtype=np.float64)
         out = np.empty((2, self.n_joints))  # force, torque: new each call, the caller keeps them
         direct = not self.network
-        # the linkage, the pistons, the open fractions and (no network) the integration and
-        # the torques: one compiled call (`air_kernels.advance_air` says why)
-        kernels.advance_air(q, qd, span, float(to_tick), direct, self._joint, self._k2_plus_1,
-                            self._two_k, self._consts, self._chamber,
+        # the queued valve edges, the linkage, the pistons, the open fractions and (no network)
+        # the integration and the torques: one compiled call (`air_kernels.advance_air` says why)
+        kernels.advance_air(self._edges, self._n_edges, self._chamber_of, self._valve_state,
+                            self._valve_constants, q, qd, span, float(to_tick), direct,
+                            self._joint, self._k2_plus_1, self._two_k, self._consts, self._chamber,
                             span * self.tick_s / self.substeps * self.rt, self.substeps, self.p_atm,
                             self.p_supply, self._psi_rows, self._psi_scale, self.damping,
                             self._geometry, out)
+        self._n_edges = 0
         force: Array = out[0]
         torque: Array = out[1]
         if not direct:
@@ -527,10 +549,12 @@ class Pneumatics:
 
     def valve_energized(self) -> list[bool]:
         """The CPT per valve number."""
+        self._apply_edges()
         return [bool(e) for e in self._valve_state[kernels.ENERGIZED]]
 
     def valve_open(self, tick: int) -> list[bool]:
         """The (tick-quantised) APT over `tick` per valve number (tick >= the last edge)."""
+        self._apply_edges()
         state, out = self._valve_state, []
         for k, c in enumerate(self._chamber_of.tolist()):
             if c < 0:  # the model's APT at the tick's midpoint
@@ -542,6 +566,7 @@ class Pneumatics:
 
     def valve_currents(self, tick: int) -> list[float]:
         """The valve model's 'current' (0..1) per valve number at `tick`."""
+        self._apply_edges()
         s, c = self._valve_state, self._valve_constants
         return [phase_current(float(tick), bool(s[kernels.ENERGIZED, k]), s[kernels.EDGE_TIME, k],
                               s[kernels.EDGE_CURRENT, k], c[kernels.TAU, k], c[kernels.RATE, k])

@@ -423,29 +423,46 @@ FUSED_CASES = [[], ["sim.pneumatics.substeps=1", "sim.pneumatics.damping_n_m_s=0
 FUSED_PLANTS = [Pneumatics.from_config(load_config(None, ov)) for ov in FUSED_CASES]
 
 
-def advance_by_kernels(pn: Pneumatics, to_tick: int, q: np.ndarray, qd: np.ndarray
-                       ) -> dict[str, np.ndarray]:
-    """What `Pneumatics.advance` computed before its one compiled call (`advance_air`): the
-    kernels one by one on copies of its state, as the code did then (a second volume array, the
-    linkage through `Transmissions.geometry`)."""
-    span = to_tick - pn.tick
-    x, arm = pn.transmissions.geometry(q)
-    p, old = pn.p.copy(), pn.volume.copy()
-    volume = np.empty_like(old)
-    kernels.chamber_volumes(x, pn._vol_x, pn._vol_0, volume)
-    kernels.compress(p, old, volume, pn.p_atm, pn.p_supply)
-    oa, ct, acc, frm = (a.copy() for a in (pn.open_at_edge, pn.change_tick, pn.acc_open, pn.acc_from))
-    f = pn.open_fraction.copy()
-    if span > 0:
-        kernels.open_fractions(span, float(to_tick), oa, ct, acc, frm, f)
-        kernels.integrate_direct(p, f, volume, span * pn.tick_s / pn.substeps * pn.rt, pn.substeps,
-                                 pn._c_in, pn._c_out, pn.p_atm, pn.p_supply, pn._psi_rows,
-                                 pn._psi_scale)
-    force, torque = np.empty(J), np.empty(J)
-    kernels.damped_joint_torques(p, pn.a_ext, pn.a_flex, pn._force_atm, arm, pn.damping, qd, force,
-                                 torque)
-    return {"p": p, "volume": volume, "f": f, "acc_open": acc, "acc_from": frm, "x": x, "arm": arm,
-            "force": force, "torque": torque}
+class KernelsOneByOne:
+    """`Pneumatics` as the code was before the one compiled call of `advance` (`advance_air`)
+    and the queue of valve edges: its own copy of the valve and chamber state, each valve edge
+    applied by a call of its own when set, and each `advance` the kernels one by one (a second
+    volume array, the linkage through `Transmissions.geometry`). The reference of the test
+    below, sharing only the per-stage kernels."""
+
+    def __init__(self, pn: Pneumatics) -> None:
+        self.pn = pn
+        self.tick, self.mask = pn.tick, pn.mask
+        self.valves, self.chamber = pn._valve_state.copy(), pn._chamber.copy()
+
+    def set_valves(self, tick: int, mask: int) -> None:
+        changed = (mask ^ self.mask) & ((1 << self.pn.n_valves) - 1)
+        if changed:
+            self.mask = mask
+            kernels.valve_edges(tick, mask, changed, self.pn._chamber_of, self.valves,
+                                self.pn._valve_constants, self.chamber)
+
+    def advance(self, to_tick: int, q: np.ndarray, qd: np.ndarray) -> dict[str, np.ndarray]:
+        pn, ch = self.pn, self.chamber
+        span = to_tick - self.tick
+        x, arm = pn.transmissions.geometry(q)
+        p, f = ch[kernels.C_P], ch[kernels.C_OPEN_FRACTION]
+        old, volume = ch[kernels.C_VOLUME].copy(), np.empty(ch.shape[1])
+        kernels.chamber_volumes(x, pn._vol_x, pn._vol_0, volume)
+        kernels.compress(p, old, volume, pn.p_atm, pn.p_supply)
+        ch[kernels.C_VOLUME] = volume
+        if span > 0:
+            kernels.open_fractions(span, float(to_tick), ch[kernels.C_OPEN_AT_EDGE],
+                                   ch[kernels.C_CHANGE_TICK], ch[kernels.C_ACC_OPEN],
+                                   ch[kernels.C_ACC_FROM], f)
+            kernels.integrate_direct(p, f, volume, span * pn.tick_s / pn.substeps * pn.rt,
+                                     pn.substeps, pn._c_in, pn._c_out, pn.p_atm, pn.p_supply,
+                                     pn._psi_rows, pn._psi_scale)
+        force, torque = np.empty(J), np.empty(J)
+        kernels.damped_joint_torques(p, pn.a_ext, pn.a_flex, pn._force_atm, arm, pn.damping, qd,
+                                     force, torque)
+        self.tick = to_tick
+        return {"x": x, "arm": arm, "force": force, "torque": torque}
 
 
 @settings(max_examples=60, deadline=None)
@@ -454,43 +471,36 @@ def advance_by_kernels(pn: Pneumatics, to_tick: int, q: np.ndarray, qd: np.ndarr
                 max_size=12))
 def test_one_compiled_advance_is_the_kernels_one_by_one(case: int, seed: int,
                                                         steps: list[tuple[int, int, bool]]) -> None:
-    """`advance_air` (one call) against the kernels it fuses, to the bit, from random states:
-    random masks at random ticks, steps of 0..12 ticks, joints anywhere (beyond their range
-    too) at any speed."""
+    """`set_valves` (queued) and `advance_air` (one call) against the kernels they replace
+    (`KernelsOneByOne`), to the bit, from random states: random masks at random ticks, none to
+    more edges than the queue holds between advances, steps of 0..12 ticks, joints anywhere
+    (beyond their range too) at any speed. Every row of the valve and chamber state compared
+    after each advance, and the valves' truth accessors (which apply the queue) on the way."""
     pn = FUSED_PLANTS[case]
     tr = pn.transmissions
     rng = np.random.default_rng(seed)
     pn.reset(tr.min_rad + rng.uniform(-0.2, 1.2, J) * (tr.max_rad - tr.min_rad))
     pn.p[:] = pn.p_atm + rng.uniform(0.0, 1.0, pn.p.shape) * (pn.p_supply - pn.p_atm)
+    ref = KernelsOneByOne(pn)
     for edge_in, span, moved in steps:
-        tick = pn.tick + edge_in
-        pn.set_valves(tick, int(rng.integers(0, 1 << 48, dtype=np.uint64)))
+        tick = pn.tick
+        for _ in range(int(rng.choice([0, 1, 2, 3, 70]))):  # edges queued (70: past the queue)
+            tick += int(rng.integers(0, edge_in + 1))
+            mask = int(rng.integers(0, 1 << 48, dtype=np.uint64))
+            pn.set_valves(tick, mask)
+            ref.set_valves(tick, mask)
+        if moved and rng.random() < 0.2:  # a read applies the queue before the advance
+            assert pn.valve_energized() == [bool(e) for e in ref.valves[kernels.ENERGIZED]]
         to_tick = max(pn.tick + span, tick)
         q = tr.min_rad + rng.uniform(-0.2, 1.2, J) * (tr.max_rad - tr.min_rad) if moved else tr.mid_rad
         qd = rng.normal(0.0, 10.0, J)
-        want = advance_by_kernels(pn, to_tick, q, qd)
+        want = ref.advance(to_tick, q, qd)
         torque = pn.advance(to_tick, q, qd)
-        got = {"p": pn.p, "volume": pn.volume, "f": pn.open_fraction, "acc_open": pn.acc_open,
-               "acc_from": pn.acc_from, "x": pn._x, "arm": pn._arm, "force": pn.force,
-               "torque": torque}
+        got = {"x": pn._x, "arm": pn._arm, "force": pn.force, "torque": torque}
         for name, value in want.items():
             assert np.array_equal(got[name], value), name
-
-
-def test_psi_lookup_is_np_interp_to_the_bit() -> None:
-    """The direct-index table lookup of `advance` equals np.interp on psi's table, also on
-    and one ulp either side of grid points, at 0, 1 and above 1."""
-    pn = Pneumatics.from_config(CFG)
-    grid = pn._psi_x
-    rng = np.random.default_rng(3)
-    on = grid[rng.integers(0, grid.size, 15)]
-    pr = np.concatenate([rng.random(40), on, np.nextafter(on, 0.0), np.nextafter(on, 2.0),
-                         [0.0, 1.0, np.nextafter(1.0, 2.0), 1.5, CRITICAL_RATIO]])
-    k = pn._pr.size
-    assert pr.size <= k
-    pn._pr[:] = np.resize(pr, k)
-    got = pn._psi_lookup(k).copy()
-    assert np.array_equal(got, np.interp(pn._pr, grid, pn._psi_y))
+        assert np.array_equal(pn._chamber, ref.chamber)
+        assert np.array_equal(pn._valve_state, ref.valves)
 
 
 @settings(max_examples=40, deadline=None)
