@@ -161,23 +161,28 @@ def integrate_direct(p: Array, f: Array, volume: Array, g_scale: float, substeps
     """`substeps` explicit steps on each chamber's p at fixed volume, every valve fed at supply
     (`Pneumatics._integrate`'s model): dp = f g c_in psi(p / p_s) + (f - 1) g c_out psi(p_atm / p) p,
     g = g_scale / V, clamped to [p_lo, p_hi] after each step."""
+    n = p.shape[0]
     inv_ps = 1.0 / p_hi
-    for i in range(p.shape[0]):
+    a_in, a_out = np.empty(n), np.empty(n)
+    for i in range(n):
         g = g_scale / volume[i]
-        a_in = f[i] * g * c_in[i]  # dp per unit psi, filling (p_up = supply)
-        a_out = (f[i] - 1.0) * g * c_out[i]  # minus dp per unit psi and Pa of p_up, venting
-        # A valve open (f = 1) or shut (f = 0) the whole step, as most are in most steps, has
-        # a coefficient of exactly +0.0 on one side, and +0.0 times psi (finite, >= 0) times
-        # p is +0.0: that side's table lookup is skipped, not its value. The table is 480 kB
-        # and the lookups land all over it, so in the plant (caches full of the rest of the
-        # run) half of them missed the cache for nothing.
-        fills, vents = a_in != 0.0, a_out != 0.0
-        pi = p[i]
-        for _ in range(substeps):
-            dp_in = a_in * psi_at(pi * inv_ps, rows, scale) if fills else 0.0
-            dp_out = a_out * psi_at(p_lo / pi, rows, scale) * pi if vents else 0.0
-            pi = min(max(pi + (dp_in + dp_out), p_lo), p_hi)
-        p[i] = pi
+        a_in[i] = f[i] * g * c_in[i]  # dp per unit psi, filling (p_up = supply)
+        a_out[i] = (f[i] - 1.0) * g * c_out[i]  # minus dp per unit psi and Pa of p_up, venting
+    # Substep by substep over all the chambers (each chamber's operations in its own order, so
+    # the same bits as chamber by chamber): a chamber's lookups depend on its previous
+    # substep, the chambers' do not on each other, so their cache misses overlap. The table is
+    # 480 kB and the lookups land all over it: in the plant, among the rest of the run, they
+    # miss and were most of the cost of `advance`.
+    # A valve open (f = 1) or shut (f = 0) the whole step, as most are in most steps, has a
+    # coefficient of exactly +0.0 on one side, and +0.0 times psi (finite, >= 0) times p is
+    # +0.0: that side's lookup is skipped, not its value.
+    for _ in range(substeps):
+        for i in range(n):
+            pi = p[i]
+            ai, ao = a_in[i], a_out[i]
+            dp_in = ai * psi_at(pi * inv_ps, rows, scale) if ai != 0.0 else 0.0
+            dp_out = ao * psi_at(p_lo / pi, rows, scale) * pi if ao != 0.0 else 0.0
+            p[i] = min(max(pi + (dp_in + dp_out), p_lo), p_hi)
 
 
 @njit(cache=True)
