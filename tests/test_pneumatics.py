@@ -503,6 +503,22 @@ def test_one_compiled_advance_is_the_kernels_one_by_one(case: int, seed: int,
         assert np.array_equal(pn._valve_state, ref.valves)
 
 
+def test_psi_lookup_is_np_interp_to_the_bit() -> None:
+    """The direct-index table lookup of `advance` equals np.interp on psi's table, also on
+    and one ulp either side of grid points, at 0, 1 and above 1."""
+    pn = Pneumatics.from_config(CFG)
+    grid = pn._psi_x
+    rng = np.random.default_rng(3)
+    on = grid[rng.integers(0, grid.size, 15)]
+    pr = np.concatenate([rng.random(40), on, np.nextafter(on, 0.0), np.nextafter(on, 2.0),
+                         [0.0, 1.0, np.nextafter(1.0, 2.0), 1.5, CRITICAL_RATIO]])
+    k = pn._pr.size
+    assert pr.size <= k
+    pn._pr[:] = np.resize(pr, k)
+    got = pn._psi_lookup(k).copy()
+    assert np.array_equal(got, np.interp(pn._pr, grid, pn._psi_y))
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.sampled_from([0.0, 0.3]))
 def test_integration_is_the_substep_formula_written_out(seed: int, substeps: int,
