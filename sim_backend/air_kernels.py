@@ -48,12 +48,18 @@ JOINT_CONSTANT_ROWS = 9
 
 
 @njit(cache=True)
-def psi_at(pr: float, rows: Array, scale: float) -> float:
+def psi_at(pr: float, rows: Array, scale: float, flat: int) -> float:
     """psi(pr) from its table of rows (x_j, slope_j, y_j) on a uniform grid: np.interp to the
-    bit (the same segment, the same arithmetic), pr >= 0; above 1 the last row (psi(1) = 0)."""
+    bit (the same segment, the same arithmetic), pr >= 0; above 1 the last row (psi(1) = 0).
+    Rows below `flat` are the choked plateau, slope 0.0 and y = psi(0) (`Pneumatics` counts
+    them): there (pr - x) * 0.0 + y is y to the bit, so the row is not read. Half the table
+    and most venting lookups: in the plant the table's rows miss the cache."""
     last = rows.shape[0] - 1
     fj = pr * scale
     j = min(int(fj), last)  # truncates: the segment, or the next one if pr (N-1) rounded up onto it
+    if j < flat:  # (the segment before, as below, is on the plateau too)
+        plateau: float = rows[0, 2]
+        return plateau
     if rows[j, 0] > pr:
         j = min(max(int(fj - 1.0), 0), last)
     value: float = (pr - rows[j, 0]) * rows[j, 1] + rows[j, 2]
@@ -61,10 +67,10 @@ def psi_at(pr: float, rows: Array, scale: float) -> float:
 
 
 @njit(cache=True)
-def psi_lookup(pr: Array, out: Array, rows: Array, scale: float) -> None:
+def psi_lookup(pr: Array, out: Array, rows: Array, scale: float, flat: int) -> None:
     """`psi_at` over an array, into `out` (the supply network's numpy integration)."""
     for i in range(pr.shape[0]):
-        out[i] = psi_at(pr[i], rows, scale)
+        out[i] = psi_at(pr[i], rows, scale, flat)
 
 
 @njit(cache=True)
@@ -157,7 +163,7 @@ def open_fractions(span: int, end: float, open_at_edge: Array, change_tick: Arra
 @njit(cache=True)
 def integrate_direct(p: Array, f: Array, volume: Array, g_scale: float, substeps: int,
                      c_in: Array, c_out: Array, p_lo: float, p_hi: float, rows: Array,
-                     scale: float) -> None:
+                     scale: float, flat: int) -> None:
     """`substeps` explicit steps on each chamber's p at fixed volume, every valve fed at supply
     (`Pneumatics._integrate`'s model): dp = f g c_in psi(p / p_s) + (f - 1) g c_out psi(p_atm / p) p,
     g = g_scale / V, clamped to [p_lo, p_hi] after each step."""
@@ -180,8 +186,8 @@ def integrate_direct(p: Array, f: Array, volume: Array, g_scale: float, substeps
         for i in range(n):
             pi = p[i]
             ai, ao = a_in[i], a_out[i]
-            dp_in = ai * psi_at(pi * inv_ps, rows, scale) if ai != 0.0 else 0.0
-            dp_out = ao * psi_at(p_lo / pi, rows, scale) * pi if ao != 0.0 else 0.0
+            dp_in = ai * psi_at(pi * inv_ps, rows, scale, flat) if ai != 0.0 else 0.0
+            dp_out = ao * psi_at(p_lo / pi, rows, scale, flat) * pi if ao != 0.0 else 0.0
             p[i] = min(max(pi + (dp_in + dp_out), p_lo), p_hi)
 
 
@@ -228,7 +234,7 @@ def advance_air(edges: IntArray, n_edges: int, chamber_of: IntArray, valve_state
                 valve_constants: Array, q: Array, qd: Array, span: int, end: float, direct: bool,
                 joint: Array, k2_plus_1: float, two_k: float, consts: Array, chamber: Array,
                 g_scale: float, substeps: int, p_lo: float, p_hi: float, rows: Array,
-                scale: float, damping: float, geometry: Array, out: Array) -> None:
+                scale: float, flat: int, damping: float, geometry: Array, out: Array) -> None:
     """One `Pneumatics.advance` in one call: the valve edges queued since the last call
     (`pending_valve_edges`), the linkage (`_geometry` into `geometry` rows x, arm), the pistons
     moved (`move_pistons_in_place`), and if `span` > 0 the open fractions (`open_fractions`);
@@ -256,6 +262,6 @@ def advance_air(edges: IntArray, n_edges: int, chamber_of: IntArray, valve_state
         return
     if span > 0:
         integrate_direct(p, f, volume, g_scale, substeps, consts[K_IN], consts[K_OUT], p_lo, p_hi,
-                         rows, scale)
+                         rows, scale, flat)
     damped_joint_torques(p, joint[J_A_EXT], joint[J_A_FLEX], joint[J_FORCE_ATM], arm, damping, qd,
                          out[0], out[1])

@@ -235,6 +235,8 @@ class Pneumatics:
         # `set_valves` queues them, `advance` applies them in its one compiled call (a call of
         # their own cost more than the edges' arithmetic), `_apply_edges` before a read
         self._edges: IntArray = np.zeros((EDGE_QUEUE, 3), dtype=np.int64)
+        # a flat view of it for `set_valves`: three scalar stores cost half of a row's from a tuple
+        self._edge_words: IntArray = self._edges.reshape(-1)
         self._n_edges = 0
 
         gain = np.array([self.gain_factor[v] for v in chamber_valve])
@@ -268,6 +270,10 @@ class Pneumatics:
         slope = np.zeros(PSI_TABLE_POINTS)
         slope[:-1] = (self._psi_y[1:] - self._psi_y[:-1]) / (self._psi_x[1:] - self._psi_x[:-1])
         self._psi_rows: Array = np.ascontiguousarray(np.stack([self._psi_x, slope, self._psi_y], axis=1))
+        # the choked plateau: the leading segments of slope 0.0 at psi(0) (`air_kernels.psi_at`
+        # does not read their rows)
+        plateau = (slope == 0.0) & (self._psi_y == self._psi_y[0])
+        self._psi_flat = int(np.argmin(plateau)) if not plateau.all() else PSI_TABLE_POINTS
         self._n = n
         # the constants of `advance`'s one compiled call (`air_kernels.advance_air`) as tables,
         # one argument each instead of one per array: per joint (J_* rows: the linkage's arrays,
@@ -358,11 +364,12 @@ class Pneumatics:
             kernels.advance_air(edges, 0, self._chamber_of, state, self._valve_constants, q,
                                 joints.copy(), 8, 8.0, direct, self._joint, self._k2_plus_1,
                                 self._two_k, self._consts, chamber, 1e-3, self.substeps, self.p_atm,
-                                self.p_supply, self._psi_rows, self._psi_scale, self.damping,
-                                np.zeros_like(self._geometry), np.empty((2, self.n_joints)))
+                                self.p_supply, self._psi_rows, self._psi_scale, self._psi_flat,
+                                self.damping, np.zeros_like(self._geometry),
+                                np.empty((2, self.n_joints)))
         kernels.damped_joint_torques(p, self.a_ext, self.a_flex, self._force_atm, joints, 1.0,
                                      joints.copy(), joints.copy(), joints.copy())
-        kernels.psi_lookup(self._pr, self._psi, self._psi_rows, self._psi_scale)
+        kernels.psi_lookup(self._pr, self._psi, self._psi_rows, self._psi_scale, self._psi_flat)
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> Pneumatics:
@@ -395,7 +402,7 @@ class Pneumatics:
         """psi of self._pr[:k] into self._psi[:k] (`air_kernels.psi_at`: np.interp on the
         table to the bit, pr >= 0; above 1 psi(1) = 0, np.interp's right value)."""
         out = self._psi[:k]
-        kernels.psi_lookup(self._pr[:k], out, self._psi_rows, self._psi_scale)
+        kernels.psi_lookup(self._pr[:k], out, self._psi_rows, self._psi_scale, self._psi_flat)
         return out
 
     # ---- the tick path ----------------------------------------------------------------------
@@ -412,7 +419,10 @@ class Pneumatics:
         if n == EDGE_QUEUE:
             self._apply_edges()
             n = 0
-        self._edges[n] = (tick, mask, changed)  # for `advance` (or `_apply_edges`)
+        words, k = self._edge_words, 3 * n  # row n of the queue, for `advance` (or `_apply_edges`)
+        words[k] = tick
+        words[k + 1] = mask
+        words[k + 2] = changed
         self._n_edges = n + 1
 
     def _apply_edges(self) -> None:
@@ -440,8 +450,8 @@ class Pneumatics:
                             self._valve_constants, q, qd, span, float(to_tick), direct,
                             self._joint, self._k2_plus_1, self._two_k, self._consts, self._chamber,
                             span * self.tick_s / self.substeps * self.rt, self.substeps, self.p_atm,
-                            self.p_supply, self._psi_rows, self._psi_scale, self.damping,
-                            self._geometry, out)
+                            self.p_supply, self._psi_rows, self._psi_scale, self._psi_flat,
+                            self.damping, self._geometry, out)
         self._n_edges = 0
         force: Array = out[0]
         torque: Array = out[1]

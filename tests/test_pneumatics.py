@@ -457,7 +457,7 @@ class KernelsOneByOne:
                                    ch[kernels.C_ACC_FROM], f)
             kernels.integrate_direct(p, f, volume, span * pn.tick_s / pn.substeps * pn.rt,
                                      pn.substeps, pn._c_in, pn._c_out, pn.p_atm, pn.p_supply,
-                                     pn._psi_rows, pn._psi_scale)
+                                     pn._psi_rows, pn._psi_scale, pn._psi_flat)
         force, torque = np.empty(J), np.empty(J)
         kernels.damped_joint_torques(p, pn.a_ext, pn.a_flex, pn._force_atm, arm, pn.damping, qd,
                                      force, torque)
@@ -505,18 +505,22 @@ def test_one_compiled_advance_is_the_kernels_one_by_one(case: int, seed: int,
 
 def test_psi_lookup_is_np_interp_to_the_bit() -> None:
     """The direct-index table lookup of `advance` equals np.interp on psi's table, also on
-    and one ulp either side of grid points, at 0, 1 and above 1."""
+    and one ulp either side of grid points (random ones and those around the end of the
+    choked plateau, whose rows the lookup does not read), at 0, 1 and above 1."""
     pn = Pneumatics.from_config(CFG)
     grid = pn._psi_x
     rng = np.random.default_rng(3)
-    on = grid[rng.integers(0, grid.size, 15)]
+    assert 0.5 < grid[pn._psi_flat] <= CRITICAL_RATIO + 1.0 / (grid.size - 1)
+    on = np.concatenate([grid[rng.integers(0, grid.size, 15)], grid[pn._psi_flat - 2:pn._psi_flat + 3]])
     pr = np.concatenate([rng.random(40), on, np.nextafter(on, 0.0), np.nextafter(on, 2.0),
                          [0.0, 1.0, np.nextafter(1.0, 2.0), 1.5, CRITICAL_RATIO]])
     k = pn._pr.size
-    assert pr.size <= k
     pn._pr[:] = np.resize(pr, k)
     got = pn._psi_lookup(k).copy()
     assert np.array_equal(got, np.interp(pn._pr, grid, pn._psi_y))
+    got = np.empty_like(pr)
+    kernels.psi_lookup(pr, got, pn._psi_rows, pn._psi_scale, pn._psi_flat)
+    assert np.array_equal(got, np.interp(pr, grid, pn._psi_y))
 
 
 @settings(max_examples=40, deadline=None)
@@ -536,7 +540,7 @@ def test_integration_is_the_substep_formula_written_out(seed: int, substeps: int
     g_scale = rng.uniform(1, 16) * pn.tick_s / substeps * pn.rt
     got = p0.copy()
     kernels.integrate_direct(got, f, volume, g_scale, substeps, pn._c_in, pn._c_out, pn.p_atm,
-                             pn.p_supply, pn._psi_rows, pn._psi_scale)
+                             pn.p_supply, pn._psi_rows, pn._psi_scale, pn._psi_flat)
 
     def psi(pr: float) -> float:
         return float(np.interp(pr, pn._psi_x, pn._psi_y))
