@@ -32,19 +32,23 @@ IntArray = npt.NDArray[np.intp]
 EDGE_TIME, EDGE_CURRENT, ENERGIZED, OPEN_AT_EDGE, CHANGE_TIME = range(5)
 # rows of the valve constants array
 TAU, RATE, THRESHOLD, LOG_SHUT, TIE = range(5)
-# rows of the chambers' state array (`Pneumatics._chamber`; its named attributes are views of
-# the rows): absolute pressure, volume, the valve's tick-quantised APT and the open ticks so far
-# (see `valve_edges`), the open fraction of the last step
+VALVE_STATE_ROWS = 5  # the valves' table (`Pneumatics._valves`): the state rows, then the constants
+
+# The tables `advance_air` takes (one argument each: see there), `Pneumatics`'s named arrays
+# are views of their rows, updated in place, never rebound:
+# the chambers' (`Pneumatics._chamber`): absolute pressure, volume, the valve's tick-quantised
+# APT and the open ticks so far (see `valve_edges`), the open fraction of the last step; then
+# constants: V = vol_x x + vol_0 (x: its joint's piston), the flow coefficients of the inlet
+# (times supply) and of the exhaust
 C_P, C_VOLUME, C_OPEN_AT_EDGE, C_CHANGE_TICK, C_ACC_OPEN, C_ACC_FROM, C_OPEN_FRACTION = range(7)
-CHAMBER_ROWS = 7
-# rows of the chambers' constants: V = vol_x x + vol_0 (x: its joint's piston), the flow
-# coefficients of the inlet (times supply) and of the exhaust
-K_VOL_X, K_VOL_0, K_IN, K_OUT = range(4)
-CHAMBER_CONSTANT_ROWS = 4
-# rows of the joints' constants: the linkage (`kinematics.linkage._geometry`'s arrays) and the
-# cylinder (`cylinder_torques`)
+K_VOL_X, K_VOL_0, K_IN, K_OUT = range(7, 11)
+CHAMBER_ROWS = 11
+# the joints' (`Pneumatics._joint`): constants, the linkage (`kinematics.linkage._geometry`'s
+# arrays) and the cylinder (`cylinder_torques`); then the piston position and moment arm of
+# the last advance
 J_MIN, J_MAX, J_OFFSET, J_CRANK, J_X0, J_CRANK_K, J_A_EXT, J_A_FLEX, J_FORCE_ATM = range(9)
-JOINT_CONSTANT_ROWS = 9
+J_X, J_ARM = 9, 10
+JOINT_ROWS = 11
 
 
 @njit(cache=True)
@@ -118,10 +122,12 @@ def valve_edges(tick: int, mask: int, changed: int, chamber_of: IntArray, state:
 
 
 @njit(cache=True)
-def pending_valve_edges(edges: IntArray, count: int, chamber_of: IntArray, state: Array,
-                        constants: Array, chamber: Array) -> None:
+def pending_valve_edges(edges: IntArray, count: int, chamber_of: IntArray, valves: Array,
+                        chamber: Array) -> None:
     """`valve_edges` for the first `count` rows (tick, mask, changed) of `edges`, in order:
-    `Pneumatics.set_valves` queues the edges and the next `advance` takes them in its call."""
+    `Pneumatics.set_valves` queues the edges and the next `advance` takes them in its call.
+    `valves`: the state rows, then the constants (VALVE_STATE_ROWS)."""
+    state, constants = valves[:VALVE_STATE_ROWS], valves[VALVE_STATE_ROWS:]
     for e in range(count):
         valve_edges(edges[e, 0], edges[e, 1], edges[e, 2], chamber_of, state, constants, chamber)
 
@@ -230,38 +236,39 @@ def move_pistons_in_place(x: Array, vol_x: Array, vol_0: Array, volume: Array, p
 
 
 @njit(cache=True)
-def advance_air(edges: IntArray, n_edges: int, chamber_of: IntArray, valve_state: Array,
-                valve_constants: Array, q: Array, qd: Array, span: int, end: float, direct: bool,
-                joint: Array, k2_plus_1: float, two_k: float, consts: Array, chamber: Array,
-                g_scale: float, substeps: int, p_lo: float, p_hi: float, rows: Array,
-                scale: float, flat: int, damping: float, geometry: Array, out: Array) -> None:
+def advance_air(edges: IntArray, n_edges: int, chamber_of: IntArray, valves: Array, q: Array,
+                qd: Array, span: int, end: float, direct: bool, joint: Array, k2_plus_1: float,
+                two_k: float, chamber: Array, g_scale: float, substeps: int, p_lo: float,
+                p_hi: float, rows: Array, scale: float, flat: int, damping: float,
+                out: Array) -> None:
     """One `Pneumatics.advance` in one call: the valve edges queued since the last call
-    (`pending_valve_edges`), the linkage (`_geometry` into `geometry` rows x, arm), the pistons
+    (`pending_valve_edges`), the linkage (`_geometry` into `joint` rows J_X, J_ARM), the pistons
     moved (`move_pistons_in_place`), and if `span` > 0 the open fractions (`open_fractions`);
     then, if `direct` (no supply network), the chambers' integration (`integrate_direct`) and
     the cylinder torques (`damped_joint_torques` into `out` rows force, torque). Without
     `direct` the caller integrates the network and the torques itself.
 
     Why one call: dispatching an njit call costs ~0.15 us plus ~0.07 us per array argument
-    (in the plant, among the rest of the run, two to three times that), and the five kernels
-    of an `advance` took some 45 arguments and as many attribute loads, and every valve edge
-    (about four calls a millisecond) one call more; packed into tables (`joint`: J_* rows,
-    `consts`: K_* rows, `chamber`: C_* rows) they are a handful, once a millisecond. Each
-    stage is the kernel it replaces, called on the rows, in the same order: the same bits
-    (`tests/test_pneumatics.py` checks it against the kernels one by one)."""
-    pending_valve_edges(edges, n_edges, chamber_of, valve_state, valve_constants, chamber)
-    x, arm = geometry[0], geometry[1]
+    (in the plant, among the rest of the run, two to three times that: 3.3 us for a call of
+    25 arguments that does nothing), and the five kernels of an `advance` took some 45
+    arguments and as many attribute loads, and every valve edge (about four calls a
+    millisecond) one call more; packed into tables (`valves`, `joint`: J_* rows, `chamber`:
+    C_* and K_* rows) they are a handful, once a millisecond. Each stage is the kernel it
+    replaces, called on the rows, in the same order: the same bits (`tests/test_pneumatics.py`
+    checks it against the kernels one by one)."""
+    pending_valve_edges(edges, n_edges, chamber_of, valves, chamber)
+    x, arm = joint[J_X], joint[J_ARM]
     _geometry(q, joint[J_MIN], joint[J_MAX], joint[J_OFFSET], k2_plus_1, two_k, joint[J_CRANK],
               joint[J_X0], joint[J_CRANK_K], x, arm)
     p, volume, f = chamber[C_P], chamber[C_VOLUME], chamber[C_OPEN_FRACTION]
-    move_pistons_in_place(x, consts[K_VOL_X], consts[K_VOL_0], volume, p, p_lo, p_hi)
+    move_pistons_in_place(x, chamber[K_VOL_X], chamber[K_VOL_0], volume, p, p_lo, p_hi)
     if span > 0:
         open_fractions(span, end, chamber[C_OPEN_AT_EDGE], chamber[C_CHANGE_TICK],
                        chamber[C_ACC_OPEN], chamber[C_ACC_FROM], f)
     if not direct:
         return
     if span > 0:
-        integrate_direct(p, f, volume, g_scale, substeps, consts[K_IN], consts[K_OUT], p_lo, p_hi,
-                         rows, scale, flat)
+        integrate_direct(p, f, volume, g_scale, substeps, chamber[K_IN], chamber[K_OUT], p_lo,
+                         p_hi, rows, scale, flat)
     damped_joint_torques(p, joint[J_A_EXT], joint[J_A_FLEX], joint[J_FORCE_ATM], arm, damping, qd,
                          out[0], out[1])

@@ -226,9 +226,13 @@ class Pneumatics:
             d = self.delay_factor[k]
             scaled = ValveModelConfig(vm.open_delay_cold_s * d, vm.close_delay_full_s * d, vm.threshold)
             self.valve_params.append(ValveParams.from_config(scaled).in_ticks(self.tick_hz))
-        # each valve's model at its last edge (`air_kernels` rows), and its constants
-        self._valve_state: Array = np.zeros((5, self.n_valves))
-        self._valve_constants: Array = np.array([p.switch_constants() for p in self.valve_params]).T.copy()
+        # each valve's model at its last edge (`air_kernels` rows), and its constants: views of
+        # one table, what the compiled calls take
+        constants = np.array([p.switch_constants() for p in self.valve_params]).T
+        self._valves: Array = np.zeros((kernels.VALVE_STATE_ROWS + len(constants), self.n_valves))
+        self._valve_state: Array = self._valves[:kernels.VALVE_STATE_ROWS]
+        self._valve_constants: Array = self._valves[kernels.VALVE_STATE_ROWS:]
+        self._valve_constants[:] = constants
         self._last_edge = 0  # the tick of the latest valve edge: edges come in time order
         self._valve_bits = (1 << self.n_valves) - 1
         # valve edges (tick, mask, changed) not yet applied to the valve and chamber state:
@@ -275,16 +279,16 @@ class Pneumatics:
         plateau = (slope == 0.0) & (self._psi_y == self._psi_y[0])
         self._psi_flat = int(np.argmin(plateau)) if not plateau.all() else PSI_TABLE_POINTS
         self._n = n
-        # the constants of `advance`'s one compiled call (`air_kernels.advance_air`) as tables,
-        # one argument each instead of one per array: per joint (J_* rows: the linkage's arrays,
-        # copied from `transmissions`, and the cylinder's) and per chamber (K_* rows)
+        # `advance`'s one compiled call (`air_kernels.advance_air`) takes tables, one argument
+        # each instead of one per array: per joint (J_* rows: the linkage's arrays, copied from
+        # `transmissions`, the cylinder's, then the piston and moment arm of the last advance)
         tr = self.transmissions
-        self._joint: Array = np.ascontiguousarray(np.stack(
-            [tr.min_rad, tr.max_rad, tr._offset, tr.crank_m, tr._x0, tr._crank_k, self.a_ext,
-             self.a_flex, self._force_atm]))
+        self._joint: Array = np.zeros((kernels.JOINT_ROWS, self.n_joints))
+        self._joint[:kernels.J_X] = [tr.min_rad, tr.max_rad, tr._offset, tr.crank_m, tr._x0,
+                                     tr._crank_k, self.a_ext, self.a_flex, self._force_atm]
+        self._x: Array = self._joint[kernels.J_X]  # piston positions, m
+        self._arm: Array = self._joint[kernels.J_ARM]  # moment arms, m
         self._k2_plus_1, self._two_k = tr._k2_plus_1, tr._two_k
-        self._consts: Array = np.ascontiguousarray(np.stack(
-            [self._vol_x.ravel(), self._vol_0.ravel(), self._c_in, self._c_out]))
 
         # the supply network (seed 7.1.1): main manifold node, one node per leg
         leg_names = [leg.name for leg in cfg.robot.legs]
@@ -325,9 +329,11 @@ class Pneumatics:
         self._psi: Array = np.empty(m)
         self._psi_scale = float(PSI_TABLE_POINTS - 1)
         self._buf: Array = np.empty((8, n))
-        # the chambers' state: one table (`air_kernels` C_* rows, what the compiled calls take),
-        # the named arrays are views of its rows (updated in place, never rebound)
+        # per chamber: the state (C_* rows; the named arrays are views of them, updated in
+        # place, never rebound), then the constants (K_* rows)
         self._chamber: Array = np.zeros((kernels.CHAMBER_ROWS, n))
+        self._chamber[kernels.K_VOL_X:] = [self._vol_x.ravel(), self._vol_0.ravel(), self._c_in,
+                                           self._c_out]
         self.p: Array = self._chamber[kernels.C_P]  # absolute
         self.volume: Array = self._chamber[kernels.C_VOLUME]
         self.open_at_edge: Array = self._chamber[kernels.C_OPEN_AT_EDGE]  # 1.0 / 0.0 per valve
@@ -336,9 +342,6 @@ class Pneumatics:
         self.acc_open: Array = self._chamber[kernels.C_ACC_OPEN]  # open ticks since the last advance
         self.acc_from: Array = self._chamber[kernels.C_ACC_FROM]  # the tick acc_open is counted to
         self.open_fraction: Array = self._chamber[kernels.C_OPEN_FRACTION]  # of the last advance
-        self._geometry: Array = np.zeros((2, self.n_joints))  # of the last advance:
-        self._x: Array = self._geometry[0]  # piston positions, m
-        self._arm: Array = self._geometry[1]  # moment arms, m
         self.force: Array = np.zeros(self.n_joints)
         self.torque: Array = np.zeros(self.n_joints)
         self._compile_kernels()
@@ -350,22 +353,22 @@ class Pneumatics:
         not at the first tick: a compile takes seconds, and a real-time LLC whose plant
         compiled inside its first tick would fall that far behind."""
         p = np.full(self._n, self.p_atm)
-        state = np.zeros_like(self._valve_state)
-        state[kernels.CHANGE_TIME] = math.inf
-        chamber = np.zeros_like(self._chamber)
+        valves = self._valves.copy()
+        valves[:kernels.VALVE_STATE_ROWS] = 0.0
+        valves[kernels.CHANGE_TIME] = math.inf
+        chamber = self._chamber.copy()
         chamber[kernels.C_P] = self.p_atm
         chamber[kernels.C_VOLUME] = 1.0
         chamber[kernels.C_CHANGE_TICK] = math.inf
         edges = np.array([[0, 1, 1]], dtype=np.int64)
-        kernels.pending_valve_edges(edges, 1, self._chamber_of, state, self._valve_constants, chamber)
+        kernels.pending_valve_edges(edges, 1, self._chamber_of, valves, chamber)
         joints = np.zeros(self.n_joints)
         q = self.transmissions.mid_rad.copy()
         for direct in (True, False):  # the network's path too (geometry, pistons, fractions)
-            kernels.advance_air(edges, 0, self._chamber_of, state, self._valve_constants, q,
-                                joints.copy(), 8, 8.0, direct, self._joint, self._k2_plus_1,
-                                self._two_k, self._consts, chamber, 1e-3, self.substeps, self.p_atm,
-                                self.p_supply, self._psi_rows, self._psi_scale, self._psi_flat,
-                                self.damping, np.zeros_like(self._geometry),
+            kernels.advance_air(edges, 0, self._chamber_of, valves, q, joints.copy(), 8, 8.0,
+                                direct, self._joint.copy(), self._k2_plus_1, self._two_k, chamber,
+                                1e-3, self.substeps, self.p_atm, self.p_supply, self._psi_rows,
+                                self._psi_scale, self._psi_flat, self.damping,
                                 np.empty((2, self.n_joints)))
         kernels.damped_joint_torques(p, self.a_ext, self.a_flex, self._force_atm, joints, 1.0,
                                      joints.copy(), joints.copy(), joints.copy())
@@ -428,8 +431,8 @@ class Pneumatics:
     def _apply_edges(self) -> None:
         """The queued valve edges into the valve and chamber state (`advance` does it itself)."""
         if self._n_edges:
-            kernels.pending_valve_edges(self._edges, self._n_edges, self._chamber_of,
-                                        self._valve_state, self._valve_constants, self._chamber)
+            kernels.pending_valve_edges(self._edges, self._n_edges, self._chamber_of, self._valves,
+                                        self._chamber)
             self._n_edges = 0
 
     def advance(self, to_tick: int, joint_angles: Array, joint_velocities: Array) -> Array:
@@ -446,12 +449,11 @@ class Pneumatics:
         direct = not self.network
         # the queued valve edges, the linkage, the pistons, the open fractions and (no network)
         # the integration and the torques: one compiled call (`air_kernels.advance_air` says why)
-        kernels.advance_air(self._edges, self._n_edges, self._chamber_of, self._valve_state,
-                            self._valve_constants, q, qd, span, float(to_tick), direct,
-                            self._joint, self._k2_plus_1, self._two_k, self._consts, self._chamber,
-                            span * self.tick_s / self.substeps * self.rt, self.substeps, self.p_atm,
-                            self.p_supply, self._psi_rows, self._psi_scale, self._psi_flat,
-                            self.damping, self._geometry, out)
+        kernels.advance_air(self._edges, self._n_edges, self._chamber_of, self._valves, q, qd,
+                            span, float(to_tick), direct, self._joint, self._k2_plus_1, self._two_k,
+                            self._chamber, span * self.tick_s / self.substeps * self.rt,
+                            self.substeps, self.p_atm, self.p_supply, self._psi_rows,
+                            self._psi_scale, self._psi_flat, self.damping, out)
         self._n_edges = 0
         force: Array = out[0]
         torque: Array = out[1]
