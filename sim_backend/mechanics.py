@@ -327,6 +327,7 @@ class Mechanics:
         self._shove_force = np.array([s.force_n for s in shoves], dtype=np.float64).reshape(-1, 3)
         self._ray_groups = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
         self._force6 = np.zeros(6, dtype=np.float64)
+        self._velocity6 = np.zeros(6, dtype=np.float64)
         # The tick path's views of MjData's arrays, taken once: each attribute read of MjData
         # makes a new numpy wrapper (~0.1 us), and the buffers live as long as `data` (reset
         # and mj_setState write into them, never reallocate). The gathers use a slice when the
@@ -447,7 +448,7 @@ class Mechanics:
 
     def body_velocity(self) -> FloatArray:
         """(vx, vy, vz, wx, wy, wz) of the body centre, world frame."""
-        res = np.zeros(6, dtype=np.float64)
+        res = self._velocity6  # MuJoCo's (angular, linear) order, scratch
         mujoco.mj_objectVelocity(self.model, self.data, _OBJ_BODY, self._torso, res, 0)
         return np.concatenate((res[3:], res[:3]))
 
@@ -486,7 +487,7 @@ class Mechanics:
             f, rows, column = self._cfrc_ext, self._tibia_bodies, 3
         else:
             f, rows, column = np.ascontiguousarray(world, dtype=np.float64), self._leg_rows, 0
-        _leg_frame(f, rows, column, self._xmat, self._coxa_bodies, _LEG_AXES, self._leg_sign, result)
+        _leg_frame(f, rows, column, self._xmat, self._coxa_bodies, self._leg_sign, result)
         return result
 
     def contacts(self) -> npt.NDArray[np.bool_]:
@@ -522,11 +523,13 @@ class Mechanics:
 
 
 @njit(cache=True)
-def _leg_frame(f, rows, column, xmat, bodies, axes, sign, out):  # type: ignore[no-untyped-def]
+def _leg_frame(f, rows, column, xmat, bodies, sign, out):  # type: ignore[no-untyped-def]
     """out[l, i] = (R_l^T f_l)[axes[i]] * sign[l, i], R_l the coxa body's rotation (`xmat`
-    rows, the axes as columns), f_l = f[rows[l], column:column + 3] (the world forces, or
-    cfrc_ext's force part): the sum over the three world components in order, as numpy's
-    reduction over that axis adds them, so the same bits as the broadcast form it replaces."""
+    rows, the axes as columns), axes = _LEG_AXES (a constant of the compiled code), f_l =
+    f[rows[l], column:column + 3] (the world forces, or cfrc_ext's force part): the sum over
+    the three world components in order, as numpy's reduction over that axis adds them, so
+    the same bits as the broadcast form it replaces."""
+    axes = _LEG_AXES
     for leg in range(bodies.shape[0]):
         b, r = bodies[leg], rows[leg]
         fx, fy, fz = f[r, column], f[r, column + 1], f[r, column + 2]

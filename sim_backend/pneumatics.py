@@ -548,9 +548,13 @@ class Pneumatics:
         result: Array = self.p * self.volume / self.rt
         return result
 
-    def joint_pressures_pa(self) -> Array:
-        """(24, 2) gauge pressures, columns extensor and flexor."""
-        return self.chamber_pressures_pa().reshape(2, -1).T.copy()
+    def joint_pressures_pa(self, out: Array | None = None) -> Array:
+        """(24, 2) gauge pressures, columns extensor and flexor; into `out` if given (a (24, 2)
+        float64 array or view: the truth row, without the temporaries)."""
+        if out is None:
+            return self.chamber_pressures_pa().reshape(2, -1).T.copy()
+        np.subtract(self.p.reshape(2, -1).T, self.p_atm, out=out)  # chamber_pressures_pa's
+        return out
 
     def forces_n(self) -> Array:
         """Net cylinder force per joint (N, positive extends) at the last `advance`."""

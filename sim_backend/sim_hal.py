@@ -203,16 +203,16 @@ class SimHal(PlantHal):
     def _record_truth(self) -> None:
         """One truth row of the state at `plant_tick` (the air and the body both are there now)."""
         rec = self.truth_recorder
-        row, col = rec.row(), rec.columns
+        row, col, m = rec.row(), rec.columns, self.mechanics
         row[0] = self.plant_tick
-        row[col["body_pose"]] = self.mechanics.body_pose()
-        row[col["body_velocity"]] = self.mechanics.body_velocity()
+        row[col["body_pose"]] = m.body_pose()
+        row[col["body_velocity"]] = m.body_velocity()
         row[col["joint_angles"]] = self.q
         row[col["joint_velocities"]] = self.qd
         row[col["joint_torques"]] = self.applied_torques
-        row[col["chamber_pressures"]] = self.pneumatics.joint_pressures_pa().ravel()
+        self.pneumatics.joint_pressures_pa(row[col["chamber_pressures"]].reshape(-1, 2))  # in place
         row[col["foot_forces"]] = self.foot_forces().ravel()
-        row[col["contacts"]] = self.mechanics.contacts()
+        row[col["contacts"]] = m.contacts()
         rec.commit()
 
     def attachments(self) -> list[Attachment]:

@@ -287,6 +287,10 @@ def test_truth_accessors() -> None:
     assert not pn.valve_open(31)[5] and pn.valve_open(32)[5]
     assert pn.valve_currents(32)[5] == pytest.approx(0.7)
     assert pn.joint_pressures_pa().shape == (J, 2)
+    pn.advance(40, mid(pn), ZERO)
+    row = np.zeros(2 * J + 3)  # into a view, as the truth row takes it
+    pn.joint_pressures_pa(row[1:-2].reshape(-1, 2))
+    assert np.array_equal(row[1:-2], pn.joint_pressures_pa().ravel()) and row[1:-2].any()
 
 
 @pytest.mark.parametrize(
