@@ -122,6 +122,12 @@ rewrite took 55 (50) and 40 (38); so about 57 us (2 substeps) or 50 us (1) per 1
 simulated time, plus about 6 us for the sensors sampled at 4 kHz: under the ~100 us budget.
 The supply network costs more: 71 us (60) per `advance` with both lines on, 60 (51) with the
 supply line only, 63 (58) with the branch lines only (2 steps each at the suggested values).
+Since then the tick path is compiled (`air_kernels`): `set_valves` only checks and queues an
+edge, and each `advance` is one compiled call (`air_kernels.advance_air`: the queued edges,
+the linkage, the pistons, the open fractions, the integration, the torques) on tables of
+rows, since in the walk, among the rest of the run, a call's dispatch (~0.18 us an array
+argument) cost more than most of its arithmetic: `advance` ~3.5 us warm, ~12 us in the walk
+(`bench sim`'s plant.air), `set_valves` ~0.4 us warm, ~1.2 us in the walk.
 
 Call order within the simulation: `set_valves(t, mask)` for every tick t at which the mask
 may change, then `advance(to_tick, ...)` once all masks of ticks before to_tick are in (a
