@@ -441,6 +441,12 @@ class Mechanics:
         result: FloatArray = self._qvel[self._vsel].copy()
         return result
 
+    def joint_state(self) -> tuple[FloatArray, FloatArray]:
+        """(joint_angles(), joint_velocities()) in one call (the plant's, once a step)."""
+        q: FloatArray = self._qpos[self._qsel].copy()
+        qd: FloatArray = self._qvel[self._vsel].copy()
+        return q, qd
+
     def body_pose(self) -> tuple[float, float, float, float, float, float]:
         """(x, y, z, roll, pitch, yaw) of the body centre in the world (+x forward, +y left, +z up)."""
         x, y, z = self._xpos[self._torso].tolist()

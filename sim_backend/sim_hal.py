@@ -68,8 +68,7 @@ class SimHal(PlantHal):
 
     def _reset(self) -> None:
         self.mechanics.reset(self.cfg.sim.seed)
-        self.q = self.mechanics.joint_angles()
-        self.qd = self.mechanics.joint_velocities()
+        self.q, self.qd = self.mechanics.joint_state()
         self.pneumatics.reset(self.q)
         self.sensors.reset()
         self.torques = np.zeros(len(self.q))  # from the air, for the next rigid-body step
@@ -115,8 +114,7 @@ class SimHal(PlantHal):
                 self.mechanics.step(pending)  # [plant_tick - step, plant_tick) with its torque
                 self.applied_torques = pending
                 self._pending = None
-                self.q = self.mechanics.joint_angles()
-                self.qd = self.mechanics.joint_velocities()
+                self.q, self.qd = self.mechanics.joint_state()
                 self._feet = self._leg_feet = self._leg_feet_rows = None
                 if self._truth_every and self.mechanics.steps % self._truth_every == 0:
                     self._truth_at = min(tick + TRUTH_LAG_TICKS, self.plant_tick + step - 1)

@@ -250,6 +250,17 @@ def test_leg_frame_forces_standing_level_are_the_world_forces_with_axes_swapped(
         assert legs[i, 1] == pytest.approx(world[i, 0], abs=0.02 * WEIGHT_N)
 
 
+def test_joint_state_is_new_arrays_of_the_angles_and_velocities() -> None:
+    mech = Mechanics.from_config(CFG)
+    run_held(mech, 50)
+    q, qd = mech.joint_state()
+    assert np.array_equal(q, mech.joint_angles()) and np.array_equal(qd, mech.joint_velocities())
+    assert np.array_equal(q, mech.data.qpos[mech._qadr]) and np.array_equal(qd, mech.data.qvel[mech._vadr])
+    before = q.copy()
+    mech.step(np.zeros(len(mech.joint_names)))
+    assert np.array_equal(q, before)  # the caller's, not a view of MjData
+
+
 def test_leg_frame_forces_from_mujoco_directly_are_those_of_the_world_forces() -> None:
     """Without `world`, `leg_frame_forces` reads cfrc_ext's rows itself (no copy): the same
     bits as from `foot_forces`, walking-like (feet loaded unevenly, the body tilted)."""
