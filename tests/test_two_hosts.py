@@ -77,8 +77,8 @@ def test_the_llc_and_the_hlc_on_two_hosts_authenticated(hosts: tuple[str, str, s
                                   cwd=REPO, capture_output=True, text=True, timeout=90)
         assert stranger.returncode == 0, stranger.stderr
         assert json.loads(stranger.stdout)["handshakes"] == 0
-        # the HLC with the key stands the robot up, as the fault staging runs it (network IK:
-        # tools.bench_faults.HLC_SETS says why); it runs until it has held the stand for a
+        # the HLC with the key stands the robot up, as the fault staging runs it
+        # (tools.bench_faults.hlc_argv); it runs until it has held the stand for a
         # second (on a loaded machine the watchdog may trip on a late period, and each new
         # session starts the scenario over: that only takes longer)
         argv = hlc_argv(f"socket://{llc_addr}:{PORT}", "--set", auth, "--log", str(run), "--json")

@@ -47,12 +47,11 @@ SAFE_TARGET_MS = 50.0
 # The staging: the fault comes once the HLC has commanded the robot for FAULT_AFTER_S (standing
 # up); a cut lasts CUT_S, a killed HLC is absent HLC_ABSENT_S; after it, the run ends once the
 # LLC's log shows a valve driven again (`wait_driven_after`).
-# Every HLC the staging starts runs the network IK (the seed's run-time IK, shipped beside the
-# config): the exact tracker's controller step is 7.0 ms of each 12.5 ms period on this machine
-# (`robot3 bench hlc`), more than an HLC gets beside a CPU hog, so on a loaded machine its
-# periods run late, the LLC's watchdog trips over and over and no session holds; the network's
-# is 1.6 ms. The faults are the link's and the LLC's: the IK is not what is judged.
-HLC_SETS = ("hlc.ik.runtime=network",)
+# Every HLC the staging starts runs the packaged config, the exact tracker IK included: its
+# controller step is about 0.3 ms of each 12.5 ms period here (`robot3 bench hlc`), below the
+# IK network's 0.56 ms. (The staging ran the network while the tracker cost 7 ms a period, more
+# than an HLC gets beside a CPU hog on a loaded machine.) HLC_SETS: what the staging would set.
+HLC_SETS: tuple[str, ...] = ()
 FAULT_AFTER_S = 2.0
 SESSION_TIMEOUT_S = 90.0  # a generous deadline: on a loaded machine a start-up alone took > 4 s
 CUT_S = 1.5
@@ -412,4 +411,4 @@ def bench_faults(seconds: float = 12.0, byte_error_rate: float = 1e-3) -> dict[s
         return {"kill9_hlc": kill9_hlc(work), "link_cut": link_cut(work), "serial_cut": serial_cut(work),
                 "noisy_line": noisy_line(work, seconds, byte_error_rate), "target_safe_ms": SAFE_TARGET_MS,
                 "workload": "stand on the sim HAL, the daemons on the wall clock (noisy line: lockstep); "
-                            f"HLC with {', '.join(HLC_SETS)}"}
+                            f"HLC with {', '.join(HLC_SETS) or 'the packaged config'}"}
