@@ -30,6 +30,10 @@ from typing import Any, cast
 from numba.core import caching
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
+# robot3's top-level packages (pyproject's [tool.setuptools] packages): installed, the root is
+# site-packages, where numpy and the rest sit beside them and are not the project's
+PACKAGES = frozenset({"config", "deploy", "hal", "hlc", "kinematics", "llc", "mcaplog", "protocol",
+                      "replay", "sim_backend", "timeline", "tools"})
 
 
 def cache_root() -> Path:
@@ -40,10 +44,10 @@ def cache_root() -> Path:
     return Path(base) / "robot3" / "kernels"
 
 
-def _module_file(name: str, root: Path) -> Path | None:
-    """The file of module `name` if it is one of `root`'s packages' (else None)."""
+def _module_file(name: str, root: Path, packages: frozenset[str] = PACKAGES) -> Path | None:
+    """The file of module `name` if it is in one of the project's `packages` under `root`."""
     parts = name.split(".")
-    if not (root / parts[0] / "__init__.py").is_file():
+    if parts[0] not in packages or not (root / parts[0] / "__init__.py").is_file():
         return None
     path = root.joinpath(*parts)
     for candidate in (path.with_suffix(".py"), path / "__init__.py"):
@@ -52,17 +56,17 @@ def _module_file(name: str, root: Path) -> Path | None:
     return None
 
 
-def _imports(path: Path, root: Path) -> set[Path]:
+def _imports(path: Path, root: Path, packages: frozenset[str]) -> set[Path]:
     """The project modules whose names `path` binds: `import a.b` gives a.b, `from a.b import
     c` gives the module a.b.c if there is one, else a.b (where c is defined). What a kernel
     compiles in comes from these; a package's __init__ counts only when a name comes from it."""
     found: set[Path] = set()
     for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
         if isinstance(node, ast.Import):
-            modules = [_module_file(alias.name, root) for alias in node.names]
+            modules = [_module_file(alias.name, root, packages) for alias in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            modules = [_module_file(f"{node.module}.{alias.name}", root) or _module_file(node.module, root)
-                       for alias in node.names]
+            modules = [_module_file(f"{node.module}.{alias.name}", root, packages)
+                       or _module_file(node.module, root, packages) for alias in node.names]
         else:
             continue
         found.update(m for m in modules if m is not None)
@@ -70,13 +74,13 @@ def _imports(path: Path, root: Path) -> set[Path]:
 
 
 @cache
-def source_stamp(path: str, root: Path = PROJECT_ROOT) -> bytes:
+def source_stamp(path: str, root: Path = PROJECT_ROOT, packages: frozenset[str] = PACKAGES) -> bytes:
     """SHA-256 over the file and every module of the project (`root`) it imports, transitively
     (by path inside the project, so two checkouts of the same sources agree). Once a process."""
     start = Path(path).resolve()
     seen, todo = {start}, [start]
     while todo:
-        for dep in _imports(todo.pop(), root):
+        for dep in _imports(todo.pop(), root, packages):
             if dep not in seen:
                 seen.add(dep)
                 todo.append(dep)

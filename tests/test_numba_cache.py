@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from numba.core.registry import CPUDispatcher
 
-from config.numba_cache import PROJECT_ROOT, ProjectKernelLocator, cache_root, source_stamp
+from config.numba_cache import PACKAGES, PROJECT_ROOT, ProjectKernelLocator, cache_root, source_stamp
 
 
 def _kernel_modules() -> list[str]:
@@ -66,7 +66,7 @@ def test_the_key_follows_the_kernels_imports_transitively_and_not_the_checkouts_
 
     def stamp(root: Path) -> bytes:
         source_stamp.cache_clear()  # read once a process: here the files change between reads
-        return source_stamp(str(root / "alpha" / "kernels.py"), root)
+        return source_stamp(str(root / "alpha" / "kernels.py"), root, frozenset({"alpha", "beta"}))
 
     first = stamp(one)
     assert stamp(two) == first  # the same sources elsewhere: the same key
@@ -87,3 +87,10 @@ def test_the_cache_is_where_the_user_says(monkeypatch: pytest.MonkeyPatch, tmp_p
     monkeypatch.delenv("ROBOT3_KERNEL_CACHE")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert cache_root() == tmp_path / "xdg" / "robot3" / "kernels"
+
+
+def test_the_project_packages_are_the_ones_pyproject_ships() -> None:
+    import tomllib
+
+    shipped = tomllib.loads((PROJECT_ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    assert {name.split(".")[0] for name in shipped} == PACKAGES
