@@ -151,6 +151,11 @@ class _Known:
     def advanced(self, k: int) -> _Known:
         return _Known(self.m, self.r + k)
 
+    def padding(self, size: int) -> int | None:
+        """The pad bytes before a `size`-aligned item, if this much is known (else None: the
+        generated code pads at run time, after which the offset is `_Known(size, 0)`)."""
+        return (-self.r) % size if self.m >= size else None
+
     def after_elements(self, size: int) -> _Known:
         """After any number (>= 1) of `size`-byte elements, starting aligned to `size`."""
         m = min(self.m, size)
@@ -198,8 +203,8 @@ def _compile(message: MessageDef) -> tuple[str, Callable[[Sequence[Any]], bytes]
         nonlocal known
         if size == 1:
             return
-        if known.m >= size:
-            pad = (-known.r) % size
+        pad = known.padding(size)
+        if pad is not None:
             if pad:
                 fmt.append(f"{pad}x")
                 known = known.advanced(pad)
@@ -243,8 +248,8 @@ def _compile(message: MessageDef) -> tuple[str, Callable[[Sequence[Any]], bytes]
             lines.append(f"    if n{i}:")
             with_items = known
             if size > 4:  # the count left the offset 4-aligned: only 8-byte elements may need more
-                if known.m >= size:
-                    pad = (-known.r) % size
+                pad = known.padding(size)
+                if pad is not None:
                     if pad:
                         lines.append(f"        out += {bytes(pad)!r}")
                         with_items = known.advanced(pad)
