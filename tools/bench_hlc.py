@@ -23,8 +23,8 @@ import time
 from typing import Any
 
 from config import Robot3Config
+from tools.bench_sim import WORKLOAD  # the main job's scenario, the one `bench sim` runs
 
-WORKLOAD = "walk"
 WORKLOAD_TEXT = ("controller_step_us: the HLC controller's step on the inputs of a lockstep walk as "
                  "`robot3 sim --speed max` runs it (stand up from rest, then the Cruse gait under posture "
                  "control and the IK), recorded once and replayed; the median over the walking periods")
