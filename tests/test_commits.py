@@ -161,10 +161,13 @@ def test_a_two_process_real_time_walk_replays_into_the_llc_without_a_difference(
     repeats each hand-off at the tick the tick thread adopted it, on the pots of the sensor
     frame it read: every valve mask and every commanded duty the same."""
     run = tmp_path / "rt"
-    assert main(["sim", "--duration", "3", "--log", str(run), "--json", "--scenario", "walk"]) == 0
+    code = main(["sim", "--duration", "3", "--log", str(run), "--json", "--scenario", "walk", "-v"])
+    assert code == 0, f"sim exited {code}: {capsys.readouterr().err}"
     capsys.readouterr()
-    assert main(["replay", str(run), "--into", "llc", "--json"]) in (0, 1)
-    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    code = main(["replay", str(run), "--into", "llc", "--json", "-v"])
+    out, err = capsys.readouterr()
+    assert code in (0, 1) and out.strip(), f"replay exited {code} without a report: {err}"
+    report = json.loads(out.strip().splitlines()[-1])
     link = report["link"]
     assert report["command_frames_fed"] > 20 and link["ticks_compared"] >= 20_000
     assert link["ticks_differing"] == 0 and link["duty_frames_differing"] == 0, link["first_differences"]

@@ -44,7 +44,10 @@ def run(pos: list[float], speed: float, duration: float, cfg: GaitConfig = CFG
 
 def phases(pos: list[float], speed: float, duration: float, after: float,
            cfg: GaitConfig = CFG, reference: str = "L1") -> dict[str, float]:
-    t, s = run(pos, speed, duration, cfg)
+    return phases_of(*run(pos, speed, duration, cfg), after, reference)
+
+
+def phases_of(t: np.ndarray, s: np.ndarray, after: float, reference: str = "L1") -> dict[str, float]:
     ph = relative_phases(swing_onsets(t, s), leg_index(reference), after=after)
     return dict(zip(LEGS, ph.tolist(), strict=True))
 
@@ -54,12 +57,12 @@ def phases(pos: list[float], speed: float, duration: float, after: float,
 @SETTINGS
 @given(positions)
 def test_tripod_emerges_at_high_speed(pos: list[float]) -> None:
-    ph = phases(pos, FAST, 20.0, after=10.0)
+    t, s = run(pos, FAST, 20.0)
+    ph = phases_of(t, s, after=10.0)  # one run for both checks
     for leg in TRIPOD_A:
         assert phase_distance(ph[leg], 0.0) < 0.05, (leg, ph)
     for leg in TRIPOD_B:
         assert phase_distance(ph[leg], 0.5) < 0.05, (leg, ph)
-    t, s = run(pos, FAST, 20.0)
     assert mean_swinging(s[t > 10.0]) == pytest.approx(3.0, abs=0.1)
 
 

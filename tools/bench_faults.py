@@ -148,9 +148,14 @@ def wait_driven_after(run: Path, t_ns: int, procs: list[subprocess.Popen[str]],
     raise RuntimeError(f"no valve driven within {timeout:g} s after the fault")
 
 
-def _fault_figures(run: Path, llc_summary: dict[str, Any]) -> dict[str, Any]:
-    gaps = safe_after_last_command(run)
-    fault = max(gaps, key=lambda g: g["gap_s"]) if gaps else None  # the staged fault: the longest
+def _fault_figures(run: Path, llc_summary: dict[str, Any], fault_ns: int) -> dict[str, Any]:
+    """The figures of the silence the staged fault made: the first to end after `fault_ns`
+    (Unix ns, the moment it was staged; a command already on the line may still arrive just
+    after it, so the silence need not span it). Not the longest: on a loaded machine a stall
+    elsewhere in the run can be as long, and the figures would be those of a silence nothing
+    staged."""
+    gaps = [g for g in safe_after_last_command(run) if g["resumed_ns"] > fault_ns]
+    fault = min(gaps, key=lambda g: g["resumed_ns"]) if gaps else None
     return {
         "safe_ms": None if fault is None else fault["delay_ms"],
         "silence_s": None if fault is None else fault["gap_s"],
@@ -250,6 +255,7 @@ def kill9_hlc(workdir: Path) -> dict[str, Any]:
         first, first_status = _hlc(f"socket://127.0.0.1:{port}")
         procs.append(first)
         first_status.wait_for_session(hold_s=FAULT_AFTER_S)  # standing up
+        fault_ns = time.time_ns()
         first.send_signal(signal.SIGKILL)
         first.wait(10)
         time.sleep(HLC_ABSENT_S)  # the fault: no HLC at all
@@ -263,7 +269,7 @@ def kill9_hlc(workdir: Path) -> dict[str, Any]:
         for p in procs:
             if p.poll() is None:
                 p.kill()
-    return {**_fault_figures(run, json.loads(out)),
+    return {**_fault_figures(run, json.loads(out), fault_ns),
             "new_hlc_handshakes": json.loads(second_out)["handshakes"]}
 
 
@@ -331,6 +337,7 @@ def link_cut(workdir: Path) -> dict[str, Any]:
     try:
         hlc, status = _hlc(f"tcp://127.0.0.1:{proxy.port}")
         status.wait_for_session(hold_s=FAULT_AFTER_S)
+        fault_ns = time.time_ns()
         proxy.up.clear()  # the cut
         time.sleep(CUT_S)
         proxy.up.set()  # restored: neither daemon restarted
@@ -344,7 +351,7 @@ def link_cut(workdir: Path) -> dict[str, Any]:
                 p.kill()
         proxy.close()
     hs = json.loads(hout)
-    return {**_fault_figures(run, json.loads(out)), "both_running_after": both_running,
+    return {**_fault_figures(run, json.loads(out), fault_ns), "both_running_after": both_running,
             "relay_connections": proxy.pairs, "hlc_connects": hs["transport"].get("connects"),
             "hlc_handshakes": hs["handshakes"]}
 
@@ -367,6 +374,7 @@ def serial_cut(workdir: Path, cut_s: float = CUT_S) -> dict[str, Any]:
                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         hlc, status = _hlc(ends["b"])
         status.wait_for_session(hold_s=FAULT_AFTER_S)
+        fault_ns = time.time_ns()
         relay.send_signal(signal.SIGUSR1)  # the cut, from now for cut_s
         time.sleep(cut_s)
         wait_driven_after(run, time.time_ns(), [llc, hlc, relay])
@@ -380,7 +388,7 @@ def serial_cut(workdir: Path, cut_s: float = CUT_S) -> dict[str, Any]:
             if p is not None and p.poll() is None:
                 p.kill()
     hs = json.loads(hout)
-    return {**_fault_figures(run, json.loads(out)), "both_running_after": both_running,
+    return {**_fault_figures(run, json.loads(out), fault_ns), "both_running_after": both_running,
             "hlc_handshakes": hs["handshakes"], "cut_s": cut_s}
 
 

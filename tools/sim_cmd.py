@@ -49,7 +49,7 @@ from tools.netns import TwoHosts
 DEFAULT_DURATION_S = 20.0  # the default scenario: 3 s to stand up, then 17 s of walking
 RELAY_START_S = 10.0  # for the relay's first line (the pty paths)
 TWO_HOSTS_PORT = 5556  # the LLC's TCP port in the two-host shape (its namespace is the run's own)
-MARGIN_S = 30.0  # beyond --duration, for the daemons' start-up and summaries
+MARGIN_S = 30.0  # for the LLC's start-up and summary beyond --duration; for the others to end after it
 PORT_OPEN_S = 10.0  # for the HLC to have its port open before the LLC starts
 PLANT_START_S = 60.0  # for `robot3 plant` to serve: a fresh checkout compiles its kernels (~12 s)
 PR_SET_PDEATHSIG = 1
@@ -474,8 +474,9 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
             assert hosts is not None
             port_a = f"tcp-listen://{hosts.llc_addr}:{TWO_HOSTS_PORT}"
             port_b = f"tcp://{hosts.llc_addr}:{TWO_HOSTS_PORT}"
-        deadline = time.monotonic() + duration + MARGIN_S
-        backstop = repr(duration + MARGIN_S)
+        # the others' own end, a backstop only: the longest this parent waits for them, every wait
+        # in turn (a loaded machine spends tens of seconds starting four Python processes)
+        backstop = repr(PLANT_START_S + PORT_OPEN_S + duration + 2 * MARGIN_S)
         # what the scenario needs of the plant and of the HLC, before the user's --set, for both
         scenario_sets = [x for o in scenario_overrides(args.scenario) for x in ("--set", o)]
         llc_hal, judge = ["--hal", cfg.llc.hal], []
@@ -499,22 +500,29 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
                                            *llc_live, *llc_args, "--duration", repr(duration), "--json",
                                            *scenario_sets,
                                            *common])
+            # counted from the LLC's start: the run's length does not include the others' start-up
+            deadline = time.monotonic() + duration + MARGIN_S
             while llc.poll() is None and time.monotonic() < deadline:
                 hlc_err.poll(0.02)
                 if watch is not None:
                     watch({**daemons, **({"relay": relay} if relay is not None else {})})
         if hlc.poll() is None:
             hlc.send_signal(signal.SIGTERM)  # the run is over: a clean stop, it still reports
-        while hlc.poll() is None and time.monotonic() < deadline:
+        ending = time.monotonic() + MARGIN_S  # for the HLC and the plant to write their logs and end
+        while hlc.poll() is None and time.monotonic() < ending:
             hlc_err.poll(0.02)
         hlc_err.done()
         plant = daemons.get("plant")  # ends by itself once the LLC has closed its HAL
-        while plant is not None and plant.poll() is None and time.monotonic() < deadline:
+        while plant is not None and plant.poll() is None and time.monotonic() < ending:
             time.sleep(0.02)
-        for name, proc in daemons.items():
+        # the LLC first: a plant waits for the LLC to close its HAL, so a hung LLC holds it up too
+        for name, proc in sorted(daemons.items(), key=lambda item: item[0] != "LLC"):
             if proc.poll() is None:
                 outputs[name] = _stop(proc)
-                raise DaemonFailed(f"the {name} daemon did not end within {duration + MARGIN_S:g} s")
+                last = (outputs[name][1].strip().splitlines() or ["no output"])[-1]
+                when = f"{duration + MARGIN_S:g} s of its start" if name == "LLC" else \
+                    f"{MARGIN_S:g} s of the run's end"
+                raise DaemonFailed(f"the {name} daemon did not end within {when} (its last words: {last})")
             out, err = proc.communicate()
             outputs[name] = (out, hlc_err.rest(err)) if name == "HLC" else (out, err)
         reports = {name: _report(name, daemons[name], *outputs[name]) for name in daemons}
