@@ -87,6 +87,11 @@ class LegKinematics:
             self._pad_geom[i] = geom
         self.max_leg_joints = width
 
+    def padded_chains(self) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], Array]:
+        """(joints, slots, geometry) of every leg as `chain_kernel.all_legs` takes them, for a
+        compiled caller of its own (`llc.control.background_kernels`)."""
+        return self._pad_joints, self._pad_slots, self._pad_geom
+
     @classmethod
     def from_config(cls, cfg: Robot3Config | RobotConfig) -> LegKinematics:
         from config.schema import Robot3Config

@@ -119,6 +119,12 @@ class Transmissions:
         q[joint] = angle
         return float(self.geometry(q)[1][joint])
 
+    def slope_constants(self) -> tuple[Array, Array, Array, float, float, Array, float]:
+        """(min, max, offset, 1 + k^2, 2 k, a k, k): what `moment_arm_and_slope` computes from,
+        for its compiled copy (`llc.control.background_kernels.arm_and_slope`)."""
+        return (self.min_rad, self.max_rad, self._offset, self._k2_plus_1, self._two_k, self._crank_k,
+                BASE_TO_CRANK)
+
     def moment_arm_and_slope(self, q: Array) -> tuple[Array, Array]:
         """(r, dr/dq) per joint, one pass of the trigonometry; r is `geometry`'s, bit for bit.
 

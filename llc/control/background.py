@@ -63,6 +63,7 @@ import numpy.typing as npt
 
 from kinematics.legs import LegKinematics, Rows, Vec3
 from kinematics.linkage import Transmissions
+from llc.control import background_kernels
 
 if TYPE_CHECKING:
     from config.schema import Robot3Config, RobotConfig
@@ -71,6 +72,7 @@ Array = npt.NDArray[np.float64]
 
 MAX_FOOT_FORCE_N = 400.0  # default bound on each foot's |F|: 3 x the robot's weight (133 N)
 AXES = ("x", "y", "z")
+_FLOATS = {float}
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +105,8 @@ class FootForceFeedforward:
     def validate(self, forces: Sequence[float] | Sequence[Sequence[float]] | Array) -> tuple[float, ...]:
         """The forces as a flat tuple (3 per leg), or ValueError naming the leg and component.
         Accepts FOOT_FORCES' flat 18 values or (legs, 3)."""
+        if type(forces) is tuple and self._usable(forces):  # FOOT_FORCES' own: as it is
+            return forces
         values = list(forces.reshape(-1)) if isinstance(forces, np.ndarray) else _flatten(forces)
         need = 3 * len(self.legs)
         if len(values) != need:
@@ -131,6 +135,21 @@ class FootForceFeedforward:
                                  f"fz {f[2]:g}) is beyond {lim:g} N")
             out += f
         return tuple(out)
+
+    def _usable(self, forces: tuple[object, ...]) -> bool:
+        """A flat tuple of floats that `validate`'s checks below all pass (the usual message,
+        some 18 type checks and ABC look-ups cheaper); False sends it through them."""
+        if len(forces) != len(self.zero) or set(map(type, forces)) != _FLOATS:
+            return False
+        lim = self.max_force_n
+        values: tuple[float, ...] = forces  # type: ignore[assignment]  # floats, checked above
+        for i in range(0, len(values), 3):
+            fx, fy, fz = values[i], values[i + 1], values[i + 2]
+            if not (-lim <= fx <= lim and -lim <= fy <= lim and -lim <= fz <= lim):  # NaN fails
+                return False
+            if math.sqrt(fx * fx + fy * fy + fz * fz) > lim:
+                return False
+        return True
 
     def torques(self, jacobians: Sequence[Rows], forces: Sequence[float]) -> tuple[float, ...]:
         """tau = -J^T F per joint (config order, N m) from `LegKinematics.solve`'s per-leg
@@ -175,7 +194,23 @@ class BackgroundKinematics:
         self._rad_per_count = np.array([(hi - lo) / full for lo, hi in spans])
         self._forces: tuple[float, ...] = self.feedforward.zero  # replaced whole (link thread)
         self._seq = 0
-        self.published: KinematicsTable = self._compute(np.array(self.transmissions.mid_rad))
+        # the compiled step's constants, packed, and its one output buffer with a view of
+        # each output (`background_kernels.step`): the table copies the views out as tuples
+        kin = self.kinematics
+        joints, slots, self._geom = kin.padded_chains()
+        self._chain, self._linkage, self._scalars = background_kernels.pack(
+            joints, slots, self.transmissions.slope_constants(), self._channels, self._min_rad,
+            self._rad_per_count)
+        legs, width, n = len(self.legs), kin.max_leg_joints, kin.n_joints
+        where = background_kernels.layout(legs, width, n)
+        self._out = np.zeros(where[-1].stop)
+        self._views = (self._out[where[0]].reshape(legs, 3), self._out[where[2]], self._out[where[3]],
+                       self._out[where[4]])
+        jac = self._out[where[1]].reshape(legs, 3, width)
+        self._leg_jacobians = tuple(jac[i, :, :len(s)] for i, s in enumerate(kin.slots))  # 3 x n_l each
+        self._no_counts = np.empty(0)
+        self._max_channel = int(self._channels.max())
+        self.published: KinematicsTable = self._compute(self.transmissions.mid_rad.copy())
 
     @classmethod
     def from_config(cls, cfg: Robot3Config, *, max_force_n: float = MAX_FOOT_FORCE_N) -> BackgroundKinematics:
@@ -207,7 +242,9 @@ class BackgroundKinematics:
     def step(self, raw_counts: Sequence[int] | npt.NDArray[np.integer]) -> KinematicsTable:
         """Recompute everything at the pots' angles and publish it (one store). Not real-time
         in the strict sense, but bounded: no I/O, no lock, a fixed amount of numpy work."""
-        return self.step_angles(self.angles(raw_counts))
+        table = self.table_for(raw_counts)
+        self.install(table)
+        return table
 
     def step_angles(self, q: npt.ArrayLike) -> KinematicsTable:
         """`step` from config-order joint angles (rad) instead of pot counts."""
@@ -216,31 +253,46 @@ class BackgroundKinematics:
         return table
 
     def table_for(self, raw_counts: Sequence[int] | npt.NDArray[np.integer]) -> KinematicsTable:
-        """The next table at the pots' angles, not yet published (`install`)."""
-        return self.table_at(self.angles(raw_counts))
+        """The next table at the pots' angles, not yet published (`install`); `angles` is
+        computed inside the compiled step."""
+        counts = np.asarray(raw_counts, dtype=np.float64)
+        if counts.ndim != 1 or counts.shape[0] <= self._max_channel:
+            return self.table_at(self.angles(raw_counts))  # numpy's own error, as before
+        self._seq += 1
+        return self._compute(np.empty(self.kinematics.n_joints), counts)
 
     def table_at(self, q: npt.ArrayLike) -> KinematicsTable:
+        angles = np.array(q, dtype=np.float64)  # a copy: the step must not write the caller's
+        if angles.shape != (self.kinematics.n_joints,):
+            raise ValueError(f"q must have {self.kinematics.n_joints} angles, got shape {angles.shape}")
         self._seq += 1
-        return self._compute(np.asarray(q, dtype=np.float64))
+        return self._compute(angles)
 
     def install(self, table: KinematicsTable) -> None:
         """The one store the tick sees. Real-time."""
         self.published = table
 
-    def _compute(self, q: Array) -> KinematicsTable:
+    def _compute(self, q: Array, counts: Array | None = None) -> KinematicsTable:
+        """The table at `q` (with `counts`, the raw ADC frame as float64: at the angles its pots
+        read, written into `q`): one compiled call (`background_kernels.step`, the bits of
+        `angles`, `LegKinematics.solve`, `Transmissions.moment_arm_and_slope` and
+        `FootForceFeedforward.torques`), its outputs copied out as tuples."""
         forces = self._forces  # one read: a whole tuple, whatever the link thread does meanwhile
-        angles = tuple(q.tolist())
-        feet, jacobians = self.kinematics.solve(angles)
-        arm, slope = self.transmissions.moment_arm_and_slope(q)
+        background_kernels.step(self._no_counts if counts is None else counts, q, self._chain,
+                                self._geom, self._linkage, self._scalars,
+                                np.array(forces, dtype=np.float64), self._out)
+        feet, arm, slope, tau = self._views
+        jacobians: tuple[Rows, ...] = tuple([tuple(map(tuple, rows.tolist()))  # type: ignore[misc]
+                                             for rows in self._leg_jacobians])
         return KinematicsTable(
             seq=self._seq,
-            q=angles,
-            feet=feet,
+            q=tuple(q.tolist()),
+            feet=tuple(map(tuple, feet.tolist())),  # 3 per leg
             jacobians=jacobians,
             moment_arm=tuple(arm.tolist()),
             moment_arm_slope=tuple(slope.tolist()),
             forces=forces,
-            tau_ff=self.feedforward.torques(jacobians, forces),
+            tau_ff=tuple(tau.tolist()),
         )
 
     # ---- the tick (real-time: one attribute read, tuple indexing, float arithmetic) -------------
