@@ -40,9 +40,12 @@ class LatencyHistogram:
 
     def record(self, late_ns: int) -> None:
         """Count one tick that started `late_ns` after its deadline. Real-time."""
+        self.count += 1
+        if not late_ns:  # on time: bin 0; the total, max and overruns stay as they are
+            self._bins[0] += 1
+            return
         index = late_ns // 100
         self._bins[index if index < self._last else self._last] += 1
-        self.count += 1
         self.total_ns += late_ns
         if late_ns > self.max_ns:
             self.max_ns = late_ns

@@ -72,17 +72,19 @@ class WindowPWM(PulseEngine):
         n = self.n
         on = self.on_ticks[duty]
         bit = 1 << valve
-        self._on[(tick + 1 - self.lead) % n] |= bit
-        old = self._off_slot[valve]
+        lead = self.lead
+        self._on[(tick + 1 - lead) % n] |= bit
+        off, off_slot = self._off, self._off_slot
+        old = off_slot[valve]
         if old >= 0:
-            self._off[old] &= ~bit
+            off[old] &= ~bit
         if on < n:
-            excess = on - self.lead
+            excess = on - lead
             slot = (tick + 1 + (excess if excess > 0 else 0)) % n
-            self._off[slot] |= bit
-            self._off_slot[valve] = slot
+            off[slot] |= bit
+            off_slot[valve] = slot
         else:
-            self._off_slot[valve] = -1
+            off_slot[valve] = -1
 
     def disable(self, tick: int, valve: int) -> None:
         n = self.n
@@ -97,8 +99,8 @@ class WindowPWM(PulseEngine):
 
     def end_tick(self, tick: int) -> int:
         slot = (tick + 1) % self.n
-        self.mask = (self.mask | self._on[slot]) & ~self._off[slot]
-        return self.mask
+        self.mask = mask = (self.mask | self._on[slot]) & ~self._off[slot]
+        return mask
 
     def clear(self) -> None:
         super().clear()

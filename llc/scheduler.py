@@ -109,6 +109,12 @@ class TickScheduler:
         self._starting = plan.joints_starting_at()
         self._first = plan.joint_first_period
         self._all_joints = tuple(range(len(self.valve_of_joint)))
+        # what a run tick does at each slot, looked up once: (channels to record, joints whose
+        # law may run: every joint every tick with `continuous`, else those starting there,
+        # each with its first tick)
+        laws_at = tuple(self._all_joints for _ in range(self.n)) if self._every_tick else self._starting
+        self._work = tuple((self._slot_channels[slot], tuple((j, self._first[j]) for j in laws_at[slot]))
+                           for slot in range(self.n))
         capacity = sum(len(chs) for chs in self._slot_channels)
         self.frames = FrameQueue(frame_queue, self.n, capacity, engine.valves, len(self.valve_of_joint))
         # the law's optional per-joint record hook (`llc.frames.LawRecord`), looked up once: a
@@ -191,7 +197,10 @@ class TickScheduler:
 
     def _advance(self, tick: int, written: int, ran: bool) -> int:
         """One tick, run (`ran`: its samples recorded, its laws run) or skipped; `written`:
-        the mask the outputs had through it; the tick's hand-offs are taken. Real-time."""
+        the mask the outputs had through it; the tick's hand-offs are taken. Real-time.
+
+        The engine's begin-of-tick hook runs after the samples are recorded and before any
+        law (neither touches what the other does)."""
         n = self.n
         slot = tick % n
         frame = self._frame
@@ -200,34 +209,35 @@ class TickScheduler:
             frame.samples = 0
             frame.duty[:] = self._all_disabled
         frame.valve_mask[slot] = written
-        chans = self._slot_channels[slot] if ran else ()
-        if chans:
-            raw = self.raw
-            i = frame.samples
-            for ch in chans:
-                frame.adc_channel[i] = ch
-                frame.adc_raw[i] = raw[ch]
-                frame.adc_tick[i] = slot
-                i += 1
-            frame.samples = i
-
-        engine = self.engine
-        if self._begin_tick is not None:
-            self._begin_tick(tick)
+        begin = self._begin_tick
         if ran:
-            joints = self._all_joints if self._every_tick else self._starting[slot]
-            for joint in joints:
-                first = self._first[joint]
+            chans, joints = self._work[slot]
+            if chans:
+                raw = self.raw
+                i = frame.samples
+                channel, counts, at = frame.adc_channel, frame.adc_raw, frame.adc_tick
+                for ch in chans:
+                    channel[i] = ch
+                    counts[i] = raw[ch]
+                    at[i] = slot
+                    i += 1
+                frame.samples = i
+            if begin is not None:
+                begin(tick)
+            for joint, first in joints:
                 if tick >= first:
                     self._run_law(joint, tick, (tick - first) // n)
-        self.output = engine.end_tick(tick) & self._enabled_mask
+        elif begin is not None:
+            begin(tick)
+        self.output = output = self.engine.end_tick(tick) & self._enabled_mask
 
-        self.counters.ticks += 1
+        counters = self.counters
+        counters.ticks += 1
         if slot == n - 1:
-            self.counters.frames += 1
-            self._frame = self.frames.push()
-            self._frame.tick_hz = self.tick_hz
-        return self.output
+            counters.frames += 1
+            self._frame = frame = self.frames.push()
+            frame.tick_hz = self.tick_hz
+        return output
 
     # The e-stop hand-off. estop() and release() may be called from another thread (the LLC's
     # link thread) while the tick thread is inside step(), so they only write a request, and
@@ -313,12 +323,23 @@ class TickScheduler:
             if self._dither:  # a disabled joint starts again without history
                 self._residual[ext] = self._residual[flex] = 0.0
             return
+        d_ext, d_flex = duty[0], duty[1]
         if self._dither:
-            record[ext] = q_ext = self._quantise(duty[0], ext)
-            record[flex] = q_flex = self._quantise(duty[1], flex)
+            record[ext] = q_ext = self._quantise(d_ext, ext)
+            record[flex] = q_flex = self._quantise(d_flex, flex)
         else:
-            record[ext] = q_ext = self._quantise(duty[0])
-            record[flex] = q_flex = self._quantise(duty[1])
+            # `_quantise` inline for a float in 0..100 (halves up; exactly 0 and 100 give 0 and
+            # 100 either way): a law's usual duty costs no call; anything else goes through it
+            if type(d_ext) is float and 0.0 <= d_ext <= 100.0:
+                q_ext = int(d_ext + 0.5)
+            else:
+                q_ext = self._quantise(d_ext)
+            if type(d_flex) is float and 0.0 <= d_flex <= 100.0:
+                q_flex = int(d_flex + 0.5)
+            else:
+                q_flex = self._quantise(d_flex)
+            record[ext] = q_ext
+            record[flex] = q_flex
         engine.set_duty(tick, ext, q_ext)
         engine.set_duty(tick, flex, q_flex)
 

@@ -237,6 +237,17 @@ class SpringLaw:
         lo, hi = self._setpoint_range[joint]
         if q_set is None:
             q_set = (lo + hi) / 2.0
+        # the usual command, every field a float in range: what `_field` passes as it is, with
+        # its checks made here in one expression (the link thread makes 24 of these a period)
+        if (type(q_set) is float and lo <= q_set <= hi
+                and type(stiffness) is float and 0.0 <= stiffness <= self.max_stiffness
+                and type(damping) is float and 0.0 <= damping <= self.max_damping
+                and type(tau_ff) is float and -self.max_torque <= tau_ff <= self.max_torque
+                and type(coactivation) is float and 0.0 <= coactivation <= 100.0
+                and type(extensor_duty) is float and 0.0 <= extensor_duty <= 100.0
+                and type(flexor_duty) is float and 0.0 <= flexor_duty <= 100.0):
+            return JointCommand(mode, q_set, stiffness, damping, tau_ff, coactivation, extensor_duty,
+                                flexor_duty)
         cmd = JointCommand(
             mode,
             _field(name, "q_set", q_set, lo, hi),
