@@ -340,7 +340,11 @@ class Mechanics:
         self._tibia_sel = _as_slice(self._tibia_bodies)
         self._leg_rows = np.arange(len(self.leg_names), dtype=np.intp)  # of world forces, per leg
         self._n_joints = len(self.joint_names)
+        self._tau_shape = (self._n_joints,)
         self._shoved = bool(self._shove_force.shape[0])
+        # the legs as the compiled sensors take them (`sensor_kernels` LEG_* rows, a column per leg)
+        self.leg_table: FloatArray = np.vstack((self._tibia_bodies, self._coxa_bodies,
+                                                self._leg_sign.T)).astype(np.float64)
         self.seed = 0
         self.reset(0)
         self.leg_frame_forces()  # compile (or load numba's cache) here, not in a tick
@@ -417,10 +421,14 @@ class Mechanics:
             if n < 1 or abs(ratio - n) > 1e-6 * max(1.0, ratio):
                 raise ValueError(f"dt {dt} is not a whole number of {self.timestep_s} s steps")
         tau = np.asarray(joint_torques, dtype=np.float64)
-        if tau.shape != (self._n_joints,):
+        if tau.shape != self._tau_shape:
             raise ValueError(f"joint_torques must have shape ({self._n_joints},), got {tau.shape}")
         self._ctrl[:] = tau
         model, data = self.model, self.data
+        if not self._shoved and n == 1:  # the plant's step: no loop, no shove to look up
+            mujoco.mj_step(model, data)
+            self._steps += 1
+            return
         for _ in range(n):
             if self._shoved:
                 t = data.time + 1e-9
@@ -446,6 +454,18 @@ class Mechanics:
         q: FloatArray = self._qpos[self._qsel].copy()
         qd: FloatArray = self._qvel[self._vsel].copy()
         return q, qd
+
+    def joint_state_into(self, q: FloatArray, qd: FloatArray) -> None:
+        """`joint_state` into the caller's arrays (the plant's, once a step: no allocation)."""
+        q[:] = self._qpos[self._qsel]
+        qd[:] = self._qvel[self._vsel]
+
+    def contact_forces(self) -> FloatArray:
+        """MuJoCo's `cfrc_ext` (every body's external force, (nbody, 6): torque, then force),
+        brought up to date (`mj_rnePostConstraint`, see `foot_forces`): the array itself, valid
+        until the next step; the compiled sensors read the tibiae's rows of it."""
+        mujoco.mj_rnePostConstraint(self.model, self.data)
+        return self._cfrc_ext
 
     def body_pose(self) -> tuple[float, float, float, float, float, float]:
         """(x, y, z, roll, pitch, yaw) of the body centre in the world (+x forward, +y left, +z up)."""

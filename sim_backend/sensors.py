@@ -58,11 +58,12 @@ import numpy as np
 import numpy.typing as npt
 
 from config.schema import Robot3Config, SensorFaultConfig
+from sim_backend import sensor_kernels as kernels
 
 Array = npt.NDArray[np.float64]
 Forces = Array | Sequence[Sequence[float]]  # (6, 3): an array, or its rows as lists (`SimHal`)
 
-_UNWIRED, _POT, _STRAIN = 0, 1, 2
+_UNWIRED, _POT, _STRAIN = kernels.UNWIRED, kernels.POT, kernels.STRAIN  # the channel kinds
 
 
 class Sensors:
@@ -111,10 +112,15 @@ class Sensors:
         self._strain_consts: list[tuple[int, float, float, float, float]] = [
             (self.index[ch], self.offset[ch], *self.row[ch]) for ch in range(n)]
         self._plain = [tau <= 0.0 and not sc.noise_counts] * n
+        self.all_plain = all(self._plain)  # every channel a function of the state alone
         self._faults: list[list[tuple[int, str, float, int]] | None] = [None] * n
         for fault in sc.faults:
             self.add_fault(fault)
         self.reset()
+        # compile (or load numba's cache) here, not in a tick: the types `SimHal` passes
+        kernels.plain_counts(np.zeros(1), np.zeros((1, 6)), np.zeros((1, 9)),
+                             np.zeros((kernels.LEG_ROWS, 0)), np.zeros((kernels.CHANNEL_ROWS, 0)),
+                             self.max_count, True, np.zeros(0, dtype=np.int64))
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> Sensors:
@@ -141,6 +147,23 @@ class Sensors:
         faults.append(entry)
         faults.sort(key=lambda e: e[0])
         self._plain[fault.channel] = False
+        self.all_plain = False
+
+    def channel_table(self) -> Array:
+        """Every channel's constants as `sensor_kernels.plain_counts` takes them (CH_* rows, a
+        column per channel): kind, joint or leg index, offset, pot gain and min_rad, strain row;
+        an unwired channel's offset is mid-scale (what `sample` reads for it)."""
+        k = kernels
+        table: Array = np.zeros((k.CHANNEL_ROWS, self.n_channels))
+        for ch in range(self.n_channels):
+            kind = self.kind[ch]
+            table[k.CH_KIND, ch] = kind
+            table[k.CH_INDEX, ch] = self.index[ch]
+            table[k.CH_OFFSET, ch] = self.offset[ch] if kind in (_POT, _STRAIN) else self.mid
+            table[k.CH_GAIN, ch] = self.gain[ch]
+            table[k.CH_LO, ch] = self.lo[ch]
+            table[k.CH_C0:k.CH_C2 + 1, ch] = self.row[ch]
+        return table
 
     # ---- the tick path ------------------------------------------------------------------------
     def analog(self, channel: int, joint_angles: Array, foot_forces: Forces) -> float:

@@ -23,6 +23,7 @@ from config.schema import Robot3Config
 from hal.errors import HalError
 from hal.simulated import PlantHal
 from sim_backend.mechanics import Mechanics, MechanicsOptions
+from sim_backend import sensor_kernels
 from sim_backend.pneumatics import Pneumatics
 from sim_backend.sensors import Sensors
 from sim_backend.truth import TruthLayout, TruthRecorder
@@ -57,6 +58,11 @@ class SimHal(PlantHal):
         self.pneumatics = Pneumatics.from_config(cfg)
         self.sensors = Sensors.from_config(cfg)
         self._strain = frozenset(ch for leg in cfg.robot.legs for ch in leg.strain_channels)
+        # the plain channels' counts at the current mechanics state (`sensor_kernels`), taken
+        # at the first read after each step: the channel table, the counts, their list
+        self._channel_table = self.sensors.channel_table()
+        self._count_array = np.zeros(self.sensors.n_channels, dtype=np.int64)
+        self._counts: list[int] = self._count_array.tolist()
         hz = cfg.sim.truth_hz
         if 0 < hz < cfg.llc.pwm_hz:
             raise HalError(f"sim: sim.truth_hz {hz} is below llc.pwm_hz {cfg.llc.pwm_hz}; "
@@ -68,6 +74,7 @@ class SimHal(PlantHal):
 
     def _reset(self) -> None:
         self.mechanics.reset(self.cfg.sim.seed)
+        # the joint state of the newest step: updated in place at each step (copy to keep it)
         self.q, self.qd = self.mechanics.joint_state()
         self.pneumatics.reset(self.q)
         self.sensors.reset()
@@ -76,6 +83,7 @@ class SimHal(PlantHal):
         self._feet: np.ndarray | None = None  # foot forces of the current step, read lazily
         self._leg_feet: np.ndarray | None = None  # the same in the leg frames
         self._leg_feet_rows: list[list[float]] | None = None  # the same as lists, for the sensors
+        self._sensed = 0  # `_counts` holds: 0 nothing of this step, 1 its pots, 2 every channel
         self.plant_tick = 0  # the air is at this tick; the rigid body too unless a step is pending
         self._pending: np.ndarray | None = None  # torques of a rigid-body step not yet taken
         self._pending_due = 0
@@ -114,8 +122,9 @@ class SimHal(PlantHal):
                 self.mechanics.step(pending)  # [plant_tick - step, plant_tick) with its torque
                 self.applied_torques = pending
                 self._pending = None
-                self.q, self.qd = self.mechanics.joint_state()
+                self.mechanics.joint_state_into(self.q, self.qd)
                 self._feet = self._leg_feet = self._leg_feet_rows = None
+                self._sensed = 0
                 if self._truth_every and self.mechanics.steps % self._truth_every == 0:
                     self._truth_at = min(tick + TRUTH_LAG_TICKS, self.plant_tick + step - 1)
                 continue
@@ -170,6 +179,35 @@ class SimHal(PlantHal):
             self._tick = tick
         else:
             self._advance(tick)
+        # plain channels (the default) read the state alone: taken at the first read of a
+        # step, all at once (`_sense`); a read is then a list lookup per channel
+        if (self._sensed != 2 or not self.sensors.all_plain) and not self._sense(channels):
+            self._sample_each(tick, channels, out)
+            return
+        counts = self._counts
+        for ch in channels:
+            out[ch] = counts[ch]
+
+    def _sense(self, channels: Sequence[int]) -> bool:
+        """`_counts` brought up to `channels` at the current mechanics state, if every channel
+        is plain (else False: `_sample_each`). The strain gages need MuJoCo's contact forces
+        (`Mechanics.contact_forces`, tens of us): only at a read of a strain channel."""
+        if not self.sensors.all_plain:
+            return False
+        need = 1 if self._strain.isdisjoint(channels) else 2
+        if need <= self._sensed:
+            return True
+        m = self.mechanics
+        cfrc = m.contact_forces() if need == 2 else m._cfrc_ext
+        if not sensor_kernels.plain_counts(self.q, cfrc, m._xmat, m.leg_table, self._channel_table,
+                                           self.sensors.max_count, need == 2, self._count_array):
+            return False  # a value that is not finite: `Sensors.sample` says so
+        self._counts = self._count_array.tolist()
+        self._sensed = need
+        return True
+
+    def _sample_each(self, tick: int, channels: Sequence[int], out: list[int]) -> None:
+        """Channel by channel (`Sensors.sample`): a filter, noise or a fault on some channel."""
         sample, q = self.sensors.sample, self.q
         # only the strain channels need the foot forces, which cost MuJoCo tens of µs to read;
         # as lists (one conversion a step): a sample unpacks its leg's row 40 times faster
