@@ -87,4 +87,4 @@ def quantise(value: float, max_count: int) -> int:
         return max_count
     if v < 1.0:  # floor(v) <= 0
         return 0
-    return int(math.floor(v))
+    return math.floor(v)

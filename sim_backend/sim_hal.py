@@ -22,8 +22,8 @@ import numpy as np
 from config.schema import Robot3Config
 from hal.errors import HalError
 from hal.simulated import PlantHal
-from sim_backend.mechanics import Mechanics, MechanicsOptions
 from sim_backend import sensor_kernels
+from sim_backend.mechanics import Mechanics, MechanicsOptions
 from sim_backend.pneumatics import Pneumatics
 from sim_backend.sensors import Sensors
 from sim_backend.truth import TruthLayout, TruthRecorder
