@@ -49,6 +49,13 @@ CHAMBER_ROWS = 11
 J_MIN, J_MAX, J_OFFSET, J_CRANK, J_X0, J_CRANK_K, J_A_EXT, J_A_FLEX, J_FORCE_ATM = range(9)
 J_X, J_ARM = 9, 10
 JOINT_ROWS = 11
+# `advance_air`'s scalars (`Pneumatics._scalars`), constants of the model, in one float array:
+# the linkage's (`kinematics.linkage._geometry`), the tick (s), R T, the substeps, the
+# pressure bounds (atmosphere, supply; absolute), the psi table's scale and plateau rows
+# (`psi_at`), the joints' viscous damping, 1.0 if no supply network (the integration here)
+S_K2_PLUS_1, S_TWO_K, S_TICK_S, S_RT, S_SUBSTEPS, S_P_LO, S_P_HI, S_PSI_SCALE, S_PSI_FLAT, \
+    S_DAMPING, S_DIRECT = range(11)
+SCALARS = 11
 
 
 @njit(cache=True)
@@ -237,38 +244,40 @@ def move_pistons_in_place(x: Array, vol_x: Array, vol_0: Array, volume: Array, p
 
 @njit(cache=True)
 def advance_air(edges: IntArray, n_edges: int, chamber_of: IntArray, valves: Array, q: Array,
-                qd: Array, span: int, end: float, direct: bool, joint: Array, k2_plus_1: float,
-                two_k: float, chamber: Array, g_scale: float, substeps: int, p_lo: float,
-                p_hi: float, rows: Array, scale: float, flat: int, damping: float,
-                out: Array) -> None:
+                qd: Array, span: int, to_tick: int, joint: Array, chamber: Array, rows: Array,
+                scalars: Array, out: Array) -> None:
     """One `Pneumatics.advance` in one call: the valve edges queued since the last call
     (`pending_valve_edges`), the linkage (`_geometry` into `joint` rows J_X, J_ARM), the pistons
-    moved (`move_pistons_in_place`), and if `span` > 0 the open fractions (`open_fractions`);
-    then, if `direct` (no supply network), the chambers' integration (`integrate_direct`) and
-    the cylinder torques (`damped_joint_torques` into `out` rows force, torque). Without
-    `direct` the caller integrates the network and the torques itself.
+    moved (`move_pistons_in_place`), and if `span` > 0 the open fractions (`open_fractions`) of
+    the step ending at `to_tick`; then, without a supply network (`scalars[S_DIRECT]`), the
+    chambers' integration (`integrate_direct`) and the cylinder torques (`damped_joint_torques`
+    into `out` rows force, torque). With one the caller integrates the network and the torques.
 
-    Why one call: dispatching an njit call costs ~0.15 us plus ~0.07 us per array argument
-    (in the plant, among the rest of the run, two to three times that: 3.3 us for a call of
-    25 arguments that does nothing), and the five kernels of an `advance` took some 45
-    arguments and as many attribute loads, and every valve edge (about four calls a
-    millisecond) one call more; packed into tables (`valves`, `joint`: J_* rows, `chamber`:
-    C_* and K_* rows) they are a handful, once a millisecond. Each stage is the kernel it
-    replaces, called on the rows, in the same order: the same bits (`tests/test_pneumatics.py`
-    checks it against the kernels one by one)."""
+    Why one call: dispatching an njit call costs ~0.15 us plus ~0.07 us per argument (in the
+    plant, among the rest of the run, two to three times that: 3.3 us for a call of 25
+    arguments that does nothing), and the five kernels of an `advance` took some 45 arguments
+    and as many attribute loads, and every valve edge (about four calls a millisecond) one
+    call more; packed into tables (`valves`, `joint`: J_* rows, `chamber`: C_* and K_* rows,
+    the model's scalars: S_*) they are a dozen, once a millisecond. Each stage is the kernel it
+    replaces, called on the rows, with the scalars the Python code computed, computed the same
+    way (`g_scale`: span tick_s / substeps R T, left to right), in the same order: the same bits
+    (`tests/test_pneumatics.py` checks it against the kernels one by one)."""
+    p_lo, p_hi = scalars[S_P_LO], scalars[S_P_HI]
     pending_valve_edges(edges, n_edges, chamber_of, valves, chamber)
     x, arm = joint[J_X], joint[J_ARM]
-    _geometry(q, joint[J_MIN], joint[J_MAX], joint[J_OFFSET], k2_plus_1, two_k, joint[J_CRANK],
-              joint[J_X0], joint[J_CRANK_K], x, arm)
+    _geometry(q, joint[J_MIN], joint[J_MAX], joint[J_OFFSET], scalars[S_K2_PLUS_1],
+              scalars[S_TWO_K], joint[J_CRANK], joint[J_X0], joint[J_CRANK_K], x, arm)
     p, volume, f = chamber[C_P], chamber[C_VOLUME], chamber[C_OPEN_FRACTION]
     move_pistons_in_place(x, chamber[K_VOL_X], chamber[K_VOL_0], volume, p, p_lo, p_hi)
     if span > 0:
-        open_fractions(span, end, chamber[C_OPEN_AT_EDGE], chamber[C_CHANGE_TICK],
+        open_fractions(span, float(to_tick), chamber[C_OPEN_AT_EDGE], chamber[C_CHANGE_TICK],
                        chamber[C_ACC_OPEN], chamber[C_ACC_FROM], f)
-    if not direct:
+    if scalars[S_DIRECT] == 0.0:
         return
+    substeps = int(scalars[S_SUBSTEPS])
     if span > 0:
+        g_scale = span * scalars[S_TICK_S] / scalars[S_SUBSTEPS] * scalars[S_RT]
         integrate_direct(p, f, volume, g_scale, substeps, chamber[K_IN], chamber[K_OUT], p_lo,
-                         p_hi, rows, scale, flat)
-    damped_joint_torques(p, joint[J_A_EXT], joint[J_A_FLEX], joint[J_FORCE_ATM], arm, damping, qd,
-                         out[0], out[1])
+                         p_hi, rows, scalars[S_PSI_SCALE], int(scalars[S_PSI_FLAT]))
+    damped_joint_torques(p, joint[J_A_EXT], joint[J_A_FLEX], joint[J_FORCE_ATM], arm,
+                         scalars[S_DAMPING], qd, out[0], out[1])

@@ -465,7 +465,8 @@ class Mechanics:
         brought up to date (`mj_rnePostConstraint`, see `foot_forces`): the array itself, valid
         until the next step; the compiled sensors read the tibiae's rows of it."""
         mujoco.mj_rnePostConstraint(self.model, self.data)
-        return self._cfrc_ext
+        cfrc: FloatArray = self._cfrc_ext
+        return cfrc
 
     def body_pose(self) -> tuple[float, float, float, float, float, float]:
         """(x, y, z, roll, pitch, yaw) of the body centre in the world (+x forward, +y left, +z up)."""
@@ -477,6 +478,13 @@ class Mechanics:
         res = self._velocity6  # MuJoCo's (angular, linear) order, scratch
         mujoco.mj_objectVelocity(self.model, self.data, _OBJ_BODY, self._torso, res, 0)
         return np.concatenate((res[3:], res[:3]))
+
+    def body_velocity_mujoco(self) -> FloatArray:
+        """`body_velocity` in MuJoCo's order (wx, wy, wz, vx, vy, vz), in a scratch array of this
+        object's, valid until the next call (the truth row reorders it: no allocation)."""
+        res = self._velocity6
+        mujoco.mj_objectVelocity(self.model, self.data, _OBJ_BODY, self._torso, res, 0)
+        return res
 
     def foot_positions(self) -> FloatArray:
         """(6, 3) foot centres in the world, leg order of the config (L1, R1, L2, R2, L3, R3)."""

@@ -350,6 +350,12 @@ class Pneumatics:
         self.open_fraction: Array = self._chamber[kernels.C_OPEN_FRACTION]  # of the last advance
         self.force: Array = np.zeros(self.n_joints)
         self.torque: Array = np.zeros(self.n_joints)
+        self._scalars: Array = np.zeros(kernels.SCALARS)  # `advance_air`'s constants (S_*)
+        self._scalars[[kernels.S_K2_PLUS_1, kernels.S_TWO_K, kernels.S_TICK_S, kernels.S_RT,
+                       kernels.S_SUBSTEPS, kernels.S_P_LO, kernels.S_P_HI, kernels.S_PSI_SCALE,
+                       kernels.S_PSI_FLAT, kernels.S_DAMPING, kernels.S_DIRECT]] = [
+            self._k2_plus_1, self._two_k, self.tick_s, self.rt, self.substeps, self.p_atm,
+            self.p_supply, self._psi_scale, self._psi_flat, self.damping, not self.network]
         self._compile_kernels()
         self.reset()
 
@@ -370,11 +376,11 @@ class Pneumatics:
         kernels.pending_valve_edges(edges, 1, self._chamber_of, valves, chamber)
         joints = np.zeros(self.n_joints)
         q = self.transmissions.mid_rad.copy()
-        for direct in (True, False):  # the network's path too (geometry, pistons, fractions)
-            kernels.advance_air(edges, 0, self._chamber_of, valves, q, joints.copy(), 8, 8.0,
-                                direct, self._joint.copy(), self._k2_plus_1, self._two_k, chamber,
-                                1e-3, self.substeps, self.p_atm, self.p_supply, self._psi_rows,
-                                self._psi_scale, self._psi_flat, self.damping,
+        scalars = self._scalars.copy()
+        for direct in (1.0, 0.0):  # the network's path too (geometry, pistons, fractions)
+            scalars[kernels.S_DIRECT] = direct
+            kernels.advance_air(edges, 0, self._chamber_of, valves, q, joints.copy(), 8, 8,
+                                self._joint.copy(), chamber, self._psi_rows, scalars,
                                 np.empty((2, self.n_joints)))
         kernels.damped_joint_torques(p, self.a_ext, self.a_flex, self._force_atm, joints, 1.0,
                                      joints.copy(), joints.copy(), joints.copy())
@@ -441,29 +447,30 @@ class Pneumatics:
                                         self._chamber)
             self._n_edges = 0
 
-    def advance(self, to_tick: int, joint_angles: Array, joint_velocities: Array) -> Array:
+    def advance(self, to_tick: int, joint_angles: Array, joint_velocities: Array,
+                out: Array | None = None) -> Array:
         """Advance the air from the last call to `to_tick` with the joints at `joint_angles`
         (rad) moving at `joint_velocities` (rad/s); returns the joint torques (N m, 24) at
-        `to_tick`, to be applied over the next mechanics step."""
+        `to_tick`, to be applied over the next mechanics step: a new array, or row 1 of `out`
+        if given (a C-contiguous (2, 24) float64 array, the caller's, which row 0 gets the
+        forces in: the plant's tick path, no allocation)."""
         t0 = self.tick
         span = to_tick - t0
         if span < 0:
             raise ValueError(f"advance to tick {to_tick} is before tick {t0}")
         q = np.ascontiguousarray(joint_angles, dtype=np.float64)
         qd = np.ascontiguousarray(joint_velocities, dtype=np.float64)
-        out = np.empty((2, self.n_joints))  # force, torque: new each call, the caller keeps them
-        direct = not self.network
+        if out is None:
+            out = np.empty((2, self.n_joints))  # force, torque: the caller keeps them
         # the queued valve edges, the linkage, the pistons, the open fractions and (no network)
         # the integration and the torques: one compiled call (`air_kernels.advance_air` says why)
         kernels.advance_air(self._edges, self._n_edges, self._chamber_of, self._valves, q, qd,
-                            span, float(to_tick), direct, self._joint, self._k2_plus_1, self._two_k,
-                            self._chamber, span * self.tick_s / self.substeps * self.rt,
-                            self.substeps, self.p_atm, self.p_supply, self._psi_rows,
-                            self._psi_scale, self._psi_flat, self.damping, out)
+                            span, to_tick, self._joint, self._chamber, self._psi_rows,
+                            self._scalars, out)
         self._n_edges = 0
         force: Array = out[0]
         torque: Array = out[1]
-        if not direct:
+        if self.network:
             if span > 0:
                 self._integrate_network(span, self.open_fraction, self.volume)
             kernels.damped_joint_torques(self.p, self.a_ext, self.a_flex, self._force_atm, self._arm,

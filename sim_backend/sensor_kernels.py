@@ -44,8 +44,8 @@ _AXES = (1, 0, 2)
 
 @njit(cache=True)
 def plain_counts(q: Array, cfrc_ext: Array, xmat: Array, legs: Array, channels: Array,
-                 max_count: int, strain: bool, out: npt.NDArray[np.int64]) -> bool:
-    """The counts of every pot (from the joint angles `q`) and, if `strain`, every strain gage
+                 max_count: int, out: npt.NDArray[np.int64]) -> bool:
+    """The counts of every pot (from the joint angles `q`) and every strain gage
     (from the feet's contact forces in MuJoCo's `cfrc_ext`, turned into each leg's frame by
     its coxa's `xmat` row, as `Mechanics.leg_frame_forces`) into `out`, per channel; an
     unwired channel reads mid-scale (its offset). False if a value is not finite (`out` then
@@ -56,8 +56,6 @@ def plain_counts(q: Array, cfrc_ext: Array, xmat: Array, legs: Array, channels: 
             j = int(channels[CH_INDEX, ch])
             value = channels[CH_OFFSET, ch] + channels[CH_GAIN, ch] * (q[j] - channels[CH_LO, ch])
         elif kind == STRAIN:
-            if not strain:
-                continue
             leg = int(channels[CH_INDEX, ch])
             b, r = int(legs[LEG_COXA, leg]), int(legs[LEG_TIBIA, leg])
             fx, fy, fz = cfrc_ext[r, 3], cfrc_ext[r, 4], cfrc_ext[r, 5]

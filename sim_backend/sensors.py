@@ -120,7 +120,7 @@ class Sensors:
         # compile (or load numba's cache) here, not in a tick: the types `SimHal` passes
         kernels.plain_counts(np.zeros(1), np.zeros((1, 6)), np.zeros((1, 9)),
                              np.zeros((kernels.LEG_ROWS, 0)), np.zeros((kernels.CHANNEL_ROWS, 0)),
-                             self.max_count, True, np.zeros(0, dtype=np.int64))
+                             self.max_count, np.zeros(0, dtype=np.int64))
 
     @classmethod
     def from_config(cls, cfg: Robot3Config) -> Sensors:

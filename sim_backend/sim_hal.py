@@ -22,7 +22,7 @@ import numpy as np
 from config.schema import Robot3Config
 from hal.errors import HalError
 from hal.simulated import PlantHal
-from sim_backend import sensor_kernels
+from sim_backend import sensor_kernels, truth_kernels
 from sim_backend.mechanics import Mechanics, MechanicsOptions
 from sim_backend.pneumatics import Pneumatics
 from sim_backend.sensors import Sensors
@@ -70,7 +70,15 @@ class SimHal(PlantHal):
         layout = TruthLayout.for_robot(len(cfg.robot.joints), cfg.robot.valves, len(cfg.robot.legs))
         self.truth_recorder = TruthRecorder(layout, max(64, round(hz * TRUTH_SECONDS)))
         self._truth_every = cfg.sim.mechanics_hz // hz if hz else 0
+        columns = self.truth_recorder.columns  # where `truth_kernels.truth_row` puts each field
+        self._truth_starts = np.array([columns[f].start for f in truth_kernels.FIELDS], dtype=np.intp)
+        self._contacts_column = columns["contacts"]
         self._reset()
+        m = self.mechanics  # compile (or load numba's cache) here, not in a tick: a scratch row
+        truth_kernels.truth_row(np.zeros(self.truth_recorder.layout.width), self._truth_starts, 0.0,
+                                m._xpos, m._xquat, m._torso, m._velocity6, self.q, self.qd,
+                                self.torques, self.pneumatics.p, self.pneumatics.p_atm, m._cfrc_ext,
+                                m._tibia_bodies)
 
     def _reset(self) -> None:
         self.mechanics.reset(self.cfg.sim.seed)
@@ -79,11 +87,17 @@ class SimHal(PlantHal):
         self.pneumatics.reset(self.q)
         self.sensors.reset()
         self.torques = np.zeros(len(self.q))  # from the air, for the next rigid-body step
+        # the air's (force, torque) outputs, in turn: the newest torques, those of the step
+        # pending and those applied over the step last taken (the truth row's) are alive at
+        # once, and the oldest of the three is never needed again when the air advances (the
+        # pending step and the truth row are always taken before it)
+        self._air_out = tuple(np.zeros((2, len(self.q))) for _ in range(3))
+        self._air_next = 0
         self.applied_torques = self.torques  # over the rigid-body step last taken
         self._feet: np.ndarray | None = None  # foot forces of the current step, read lazily
         self._leg_feet: np.ndarray | None = None  # the same in the leg frames
         self._leg_feet_rows: list[list[float]] | None = None  # the same as lists, for the sensors
-        self._sensed = 0  # `_counts` holds: 0 nothing of this step, 1 its pots, 2 every channel
+        self._sensed = False  # `_counts` holds every channel at the current mechanics state
         self.plant_tick = 0  # the air is at this tick; the rigid body too unless a step is pending
         self._pending: np.ndarray | None = None  # torques of a rigid-body step not yet taken
         self._pending_due = 0
@@ -124,7 +138,7 @@ class SimHal(PlantHal):
                 self._pending = None
                 self.mechanics.joint_state_into(self.q, self.qd)
                 self._feet = self._leg_feet = self._leg_feet_rows = None
-                self._sensed = 0
+                self._sensed = False
                 if self._truth_every and self.mechanics.steps % self._truth_every == 0:
                     self._truth_at = min(tick + TRUTH_LAG_TICKS, self.plant_tick + step - 1)
                 continue
@@ -135,7 +149,9 @@ class SimHal(PlantHal):
                 self._due = nxt if self._truth_at is None else min(nxt, self._truth_at)
                 return
             end = self.plant_tick + step
-            torques = self.pneumatics.advance(end, self.q, self.qd)
+            turn = self._air_next
+            self._air_next = turn + 1 if turn < 2 else 0
+            torques = self.pneumatics.advance(end, self.q, self.qd, self._air_out[turn])
             self._pending = self.torques  # the torque of the step before: explicit coupling
             self._pending_due = end + self.spread
             self.torques = torques
@@ -179,31 +195,30 @@ class SimHal(PlantHal):
             self._tick = tick
         else:
             self._advance(tick)
-        # plain channels (the default) read the state alone: taken at the first read of a
-        # step, all at once (`_sense`); a read is then a list lookup per channel
-        if (self._sensed != 2 or not self.sensors.all_plain) and not self._sense(channels):
+        # plain channels (the default) read the state alone: all taken at the first read of a
+        # step (`_sense`); a read is then a list lookup per channel
+        if not (self._sensed and self.sensors.all_plain) and not self._sense():
             self._sample_each(tick, channels, out)
             return
         counts = self._counts
         for ch in channels:
             out[ch] = counts[ch]
 
-    def _sense(self, channels: Sequence[int]) -> bool:
-        """`_counts` brought up to `channels` at the current mechanics state, if every channel
-        is plain (else False: `_sample_each`). The strain gages need MuJoCo's contact forces
-        (`Mechanics.contact_forces`, tens of us): only at a read of a strain channel."""
+    def _sense(self) -> bool:
+        """`_counts` of every channel at the current mechanics state, if every channel is plain
+        (else False: `_sample_each`). One call a step whatever is read: the strain gages need
+        MuJoCo's contact forces (`Mechanics.contact_forces`, ~1.5 us), which a step without a
+        strain read (a fifth of them in the walk) would not, but taking the pots alone first
+        and the gages at a later read cost a second call in two steps of five, more."""
         if not self.sensors.all_plain:
             return False
-        need = 1 if self._strain.isdisjoint(channels) else 2
-        if need <= self._sensed:
-            return True
         m = self.mechanics
-        cfrc = m.contact_forces() if need == 2 else m._cfrc_ext
-        if not sensor_kernels.plain_counts(self.q, cfrc, m._xmat, m.leg_table, self._channel_table,
-                                           self.sensors.max_count, need == 2, self._count_array):
+        if not sensor_kernels.plain_counts(self.q, m.contact_forces(), m._xmat, m.leg_table,
+                                           self._channel_table, self.sensors.max_count,
+                                           self._count_array):
             return False  # a value that is not finite: `Sensors.sample` says so
         self._counts = self._count_array.tolist()
-        self._sensed = need
+        self._sensed = True
         return True
 
     def _sample_each(self, tick: int, channels: Sequence[int], out: list[int]) -> None:
@@ -237,18 +252,16 @@ class SimHal(PlantHal):
         }
 
     def _record_truth(self) -> None:
-        """One truth row of the state at `plant_tick` (the air and the body both are there now)."""
-        rec = self.truth_recorder
-        row, col, m = rec.row(), rec.columns, self.mechanics
-        row[0] = self.plant_tick
-        row[col["body_pose"]] = m.body_pose()
-        row[col["body_velocity"]] = m.body_velocity()
-        row[col["joint_angles"]] = self.q
-        row[col["joint_velocities"]] = self.qd
-        row[col["joint_torques"]] = self.applied_torques
-        self.pneumatics.joint_pressures_pa(row[col["chamber_pressures"]].reshape(-1, 2))  # in place
-        row[col["foot_forces"]] = self.foot_forces().ravel()
-        row[col["contacts"]] = m.contacts()
+        """One truth row of the state at `plant_tick` (the air and the body both are there now):
+        MuJoCo's body velocity and contact forces, then the row in one compiled call
+        (`truth_kernels.truth_row`), then the contacts."""
+        rec, m, air = self.truth_recorder, self.mechanics, self.pneumatics
+        row = rec.row()
+        truth_kernels.truth_row(row, self._truth_starts, float(self.plant_tick), m._xpos, m._xquat,
+                                m._torso, m.body_velocity_mujoco(), self.q, self.qd,
+                                self.applied_torques, air.p, air.p_atm, m.contact_forces(),
+                                m._tibia_bodies)
+        row[self._contacts_column] = m.contacts()
         rec.commit()
 
     def attachments(self) -> list[Attachment]:

@@ -32,7 +32,7 @@ def compiled(sensors: Sensors, q: np.ndarray, cfrc: np.ndarray, xmat: np.ndarray
              legs: np.ndarray) -> list[int]:
     out = np.zeros(sensors.n_channels, dtype=np.int64)
     assert kernels.plain_counts(q, cfrc, xmat, legs, sensors.channel_table(), sensors.max_count,
-                                True, out)
+                                out)
     return list(out.tolist())
 
 
@@ -59,7 +59,7 @@ def test_plain_counts_refuse_a_value_that_is_not_finite() -> None:
     out = np.zeros(sensors.n_channels, dtype=np.int64)
     m = hal.mechanics
     assert not kernels.plain_counts(q, m._cfrc_ext, m._xmat, m.leg_table, sensors.channel_table(),
-                                    sensors.max_count, False, out)
+                                    sensors.max_count, out)
 
 
 def run(hal: SimHal, ticks: int) -> list[list[int]]:
@@ -83,5 +83,5 @@ def test_sim_hal_reads_what_it_read_channel_by_channel() -> None:
     `_sample_each` (the code before), bit for bit."""
     fast = SimHal(CFG)
     slow = SimHal(CFG)
-    slow._sense = lambda channels: False  # type: ignore[method-assign]
+    slow._sense = lambda: False  # type: ignore[method-assign]
     assert run(fast, 4000) == run(slow, 4000)

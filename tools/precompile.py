@@ -41,11 +41,13 @@ def _plant_and_posture() -> None:
     from sim_backend.mechanics import Mechanics
     from sim_backend.pneumatics import Pneumatics
     from sim_backend.sensors import Sensors
+    from sim_backend.sim_hal import SimHal
 
     cfg = load_config()
     Pneumatics.from_config(cfg)  # the air, the valve edge and the linkage
     Mechanics.from_config(cfg)  # the strain gages' leg frames
     Sensors.from_config(cfg)  # every plain channel's counts at once
+    SimHal(cfg)  # the truth row
     PostureController(cfg.robot)  # the force distribution, the estimate and the legs' chain
     scale_kernels.compile_now()  # the HLC controller's pot counts and set-point counts
 
