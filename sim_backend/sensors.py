@@ -1,7 +1,10 @@
 """The robot's analog sensors through the 12-bit ADC: 24 joint pots and 18 strain channels.
 
-A deterministic step function with no I/O; the HAL samples one channel per call
-(`Sensors.sample`), so each call is a handful of float operations on Python scalars.
+A deterministic step function with no I/O: `Sensors.sample` reads one channel per call, a
+handful of float operations on Python scalars. When every channel is plain (no filter, no
+noise, no fault: the defaults) a reading depends on the mechanics state alone, and `SimHal`
+takes every channel at once per mechanics step instead (`sensor_kernels.plain_counts`, compiled,
+the same arithmetic from `channel_table`: the same counts).
 
 Pots (one per joint, channel `JointConfig.pot_channel`): the joint's range maps linearly
 onto the full scale, min_rad -> 0 and max_rad -> 2^bits - 1 (lesson 7.3.2: sensor travel

@@ -180,11 +180,11 @@ class SimHal(PlantHal):
         pass
 
     def _do_write(self, tick: int, mask: int) -> None:
-        if tick == -1:  # the safe state: at the latest tick seen
-            tick = self._tick
         if self._tick <= tick < self._due:  # `_advance` with nothing due, inline (every tick)
             self._tick = tick
         else:
+            if tick == -1:  # the safe state: at the latest tick seen (never on the fast path)
+                tick = self._tick
             self._advance(tick)
         if mask != self._mask:
             self._mask = mask
