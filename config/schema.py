@@ -164,6 +164,34 @@ class StrainConfig:
 
 
 @dataclass(frozen=True)
+class GyroConfig:
+    """A rate gyro about the body's z axis on an ADC input of its own (`robot.gyro`): an
+    addition beyond the seed's Robot 3, which had no yaw reference (issue 23; docs/ROBOT.md).
+
+    Its output is analog, so it enters as every sensor does: channel `channel` of the ADC
+    (which then needs `robot.adc.channels` > `channel`), sampled in the slot table, carried in
+    the sensor frame, logged in /llc/ticks. counts = mid + (mid / full_scale_rad_s) rate, mid =
+    (2^bits - 1) / 2, rate (rad/s) positive turning left (about +z, the yaw's sense); a reading
+    at either rail is a saturated or broken gyro, which the HLC does not integrate."""
+
+    enabled: bool = False
+    channel: int = 42
+    full_scale_rad_s: float = 2.618  # 150 deg/s reads the top of the range (an ADXRS-class part)
+
+    def __post_init__(self) -> None:
+        _require(isinstance(self.enabled, bool), f"gyro.enabled must be true or false, got {self.enabled!r}")
+        _require(_is_index(self.channel) and 0 <= self.channel < 64,
+                 f"gyro.channel must be 0..63, got {self.channel}")
+        _require(math.isfinite(self.full_scale_rad_s) and 0.1 <= self.full_scale_rad_s <= 50.0,
+                 f"gyro.full_scale_rad_s must be 0.1..50 rad/s, got {self.full_scale_rad_s}")
+
+    def rate_of_counts(self, counts: float, bits: int) -> float:
+        """The rate (rad/s) a reading of `counts` means (no check of the rails: the caller's)."""
+        mid = ((1 << bits) - 1) / 2.0
+        return (counts - mid) * self.full_scale_rad_s / mid
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     name: str = "Robot 3"
     valves: int = 48
@@ -171,6 +199,7 @@ class RobotConfig:
     legs: tuple[LegConfig, ...] = ()
     joints: tuple[JointConfig, ...] = ()
     strain: StrainConfig = field(default_factory=StrainConfig)  # the gages' calibration
+    gyro: GyroConfig = field(default_factory=GyroConfig)  # off by default: Robot 3 had none
 
     def __post_init__(self) -> None:
         _require(1 <= self.valves <= 64, f"valves must be 1..64 (one output mask), got {self.valves}")
@@ -189,6 +218,8 @@ class RobotConfig:
             _claim(used_channels, joint.pot_channel, f"joint {joint.name} pot", self.adc.channels, "channel")
             for valve in (joint.extensor_valve, joint.flexor_valve):
                 _claim(used_valves, valve, f"joint {joint.name}", self.valves, "valve")
+        if self.gyro.enabled:  # its own input: robot.adc.channels must count it
+            _claim(used_channels, self.gyro.channel, "gyro", self.adc.channels, "channel")
 
     def leg(self, name: str) -> LegConfig:
         for leg in self.legs:
@@ -488,6 +519,27 @@ class SensorsConfig:
 
 
 @dataclass(frozen=True)
+class SimGyroConfig:
+    """The simulated rate gyro (`sim_backend.gyro`), when `robot.gyro.enabled`: the body's true
+    angular velocity about its own z axis through a first-order low-pass (the part's bandwidth),
+    plus a constant bias and seeded white noise, into the ADC at `robot.gyro`'s scale."""
+
+    bandwidth_hz: float = 40.0  # the output's low-pass (an ADXRS-class part's filter); 0 = none
+    bias_rad_s: float = 0.005  # constant zero-rate offset (0.3 deg/s: an uncalibrated part's)
+    noise_rad_s: float = 0.005  # white noise per sample, standard deviation (0.3 deg/s rms)
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        _require(math.isfinite(self.bandwidth_hz) and 0.0 <= self.bandwidth_hz <= 2000.0,
+                 f"gyro.bandwidth_hz must be 0..2000 Hz, got {self.bandwidth_hz}")
+        _require(math.isfinite(self.bias_rad_s) and abs(self.bias_rad_s) <= 1.0,
+                 f"gyro.bias_rad_s must be within +-1 rad/s, got {self.bias_rad_s}")
+        _require(math.isfinite(self.noise_rad_s) and 0.0 <= self.noise_rad_s <= 1.0,
+                 f"gyro.noise_rad_s must be 0..1 rad/s, got {self.noise_rad_s}")
+        _require(_is_index(self.seed) and 0 <= self.seed < 2**63, "gyro.seed must be 0..2**63-1")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     valve_variability: float = 0.0  # pinned: spread of valve gain and delay, 0..1
     mechanics_hz: int = 1000  # rigid-body step rate; the valves and air run at the tick rate
@@ -503,6 +555,7 @@ class SimConfig:
     seed: int = 1
     pneumatics: PneumaticsConfig = field(default_factory=PneumaticsConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    gyro: SimGyroConfig = field(default_factory=SimGyroConfig)
 
     def __post_init__(self) -> None:
         _require(0.0 <= self.valve_variability <= 1.0, "valve_variability must be 0..1")

@@ -38,7 +38,8 @@ class SlotPlan:
 
 
 def default_channel_order(cfg: Robot3Config) -> list[int]:
-    """Leg by leg: the leg's strain gages, then the pots of its joints in order."""
+    """Leg by leg: the leg's strain gages, then the pots of its joints in order; the rate gyro
+    (`robot.gyro`, when enabled) last, so the joints' slots are where they are without it."""
     order: list[int] = []
     for leg in cfg.robot.legs:
         order.extend(leg.strain_channels)
@@ -46,6 +47,8 @@ def default_channel_order(cfg: Robot3Config) -> list[int]:
     order.extend(
         j.pot_channel for j in cfg.robot.joints if j.pot_channel not in order
     )
+    if cfg.robot.gyro.enabled:
+        order.append(cfg.robot.gyro.channel)
     return order
 
 
@@ -83,6 +86,9 @@ def build_slot_plan(cfg: Robot3Config, source: str = "config") -> SlotPlan:
                 raise ConfigError(source, "llc.slots.table", f"channel {ch} is sampled twice per frame")
             sample_slot[ch] = tick
 
+    gyro = cfg.robot.gyro
+    if gyro.enabled and gyro.channel not in sample_slot:
+        raise ConfigError(source, "llc.slots.table", f"the gyro's channel {gyro.channel} is never sampled")
     phases: list[int] = []
     firsts: list[int] = []
     lasts: list[int] = []

@@ -127,8 +127,12 @@ class GaitBehaviour:
 
     def __init__(self, reference_xy: Array, gait: GaitConfig, speed_m_s: float, *, height: float = 0.20,
                  posture: bool, start_s: float = 0.0, rise_s: float = 0.0, name: str = "walk",
-                 positions: tuple[float, ...] | None = None, lead_m: float = 0.02) -> None:
+                 positions: tuple[float, ...] | None = None, lead_m: float = 0.02,
+                 heading_rad: float = 0.0) -> None:
         self.name = name
+        # the heading the posture target holds (reference foothold frame; 0: the one the robot
+        # started with); a value, so a commanded heading or yaw rate can move it
+        self.heading_rad = heading_rad
         self.reference_xy = np.asarray(reference_xy, dtype=np.float64)
         self.gait = gait
         self.speed = speed_m_s
@@ -168,5 +172,6 @@ class GaitBehaviour:
         # the bunny runs at most `lead_m` ahead of the body: a body held back (a slipping foot,
         # a stall) must not wind up the fore-aft spring into forces the feet cannot hold
         ahead = min(max(self._x0[0] + self.distance_m - est.x, -self.lead_m), self.lead_m)
-        target = Target(x=est.x + ahead, y=self._x0[1], height=self.height, vx=self.speed)
+        target = Target(x=est.x + ahead, y=self._x0[1], height=self.height, yaw=self.heading_rad,
+                        vx=self.speed)
         return Plan(target, stance, self.feet(), self.posture, "walking" if self.posture else "air-walking")

@@ -31,6 +31,7 @@ from hlc.ik.network_ik import NetworkBodyIK
 from hlc.ik.tracker import BodyIK
 from hlc.posture.estimate import BodyEstimate, reference_footholds, standing_angles
 from hlc.posture.foot_forces import PostureController, PostureOutput
+from hlc.posture.heading import GyroHeading
 from protocol import catalog as cat
 from protocol.setpoints import FULL_SCALE
 
@@ -121,6 +122,9 @@ class HlcController:
         self._last_feet: list[list[float]] | None = None  # last period's feet and targets
         self._last_targets: list[list[float]] | None = None
         self.steps = 0
+        # the rate gyro's heading (`hlc.posture.heading`), when the robot has one
+        self.heading = GyroHeading(robot.gyro, adc.bits) if robot.gyro.enabled else None
+        self._gyro_channel = robot.gyro.channel
 
     def setpoint_counts(self, q: Array) -> tuple[int, ...]:
         """`protocol.setpoints.counts_of(q, lo, hi)`, compiled with its range hoisted (the same
@@ -144,7 +148,15 @@ class HlcController:
         plan = self.behaviour.plan(t, est)
         out: PostureOutput | None = None
         if plan.posture:
-            out = self.posture.step(q, plan.stance, plan.target, dt)
+            heading = self.heading
+            if heading is None:
+                out = self.posture.step(q, plan.stance, plan.target, dt)
+            else:  # the feet's yaw while they are planted, the gyro's while walking
+                planted = all(plan.stance) and not plan.phase.endswith("walking")
+                source = heading.advance(float(counts[self._gyro_channel]), dt, planted)  # type: ignore[index]
+                out = self.posture.step(q, plan.stance, plan.target, dt, source)
+                heading.observe(self.posture.estimator.feet_yaw, out.estimate.yaw,
+                                planted and plan.phase == "standing", dt)
             est, feet = out.estimate, out.feet
             forces = out.foot_forces
         else:

@@ -226,11 +226,12 @@ class WalkJudge(Judge):
         path = float(np.sum(np.hypot(*np.diff(track, axis=0).T))) if len(track) > 1 else 0.0
         yaw = np.unwrap(walking[:, 6]) if len(walking) else walking[:, 6]  # turns of more than 180 deg
         heading = math.degrees(float(yaw[-1] - yaw[0])) if len(walking) else math.nan
+        out_heading = _heading_figures(walking, yaw, travel)
         out: dict[str, Any] = {
             "walking_s": seconds, "travel_m": travel, "speed_m_s": travel / seconds if seconds else 0.0,
             "path_m": path, "heading_change_deg": heading,
             "standing_height_m": h0, "lowest_height_m": low, "max_abs_roll_deg": roll,
-            "max_abs_pitch_deg": pitch, "fell": fell, "target_travel_m": 1.5}
+            "max_abs_pitch_deg": pitch, "fell": fell, "target_travel_m": 1.5, **out_heading}
         if fell or seconds >= 59.0:
             out["reached"] = not fell and travel >= 1.5
         else:  # the figure is over 60 s of walking: a shorter run is reported, not judged
@@ -249,6 +250,21 @@ class WalkJudge(Judge):
                 "lowest_height_m": math.nan, "max_abs_roll_deg": roll, "max_abs_pitch_deg": pitch,
                 "fell": len(a) > 0 and not (roll < 20.0 and pitch < 20.0), "target_travel_m": 1.5,
                 "reached": None, "why": f"not judged: the run ended before the walk began (at {start:g} s)"}
+
+
+def _heading_figures(walking: Array, yaw: Array, travel: float) -> dict[str, float]:
+    """Issue 23's heading figures (target |heading change| <= 3 deg): the largest |change| of
+    the heading from the walk's start at any time (the end's alone can hide a wander), and the
+    lateral drift per metre walked: the end's displacement across the heading the walk started
+    on, over the displacement along it (+ = to the left)."""
+    if not len(walking):
+        return {"heading_max_abs_change_deg": math.nan, "lateral_drift_m_per_m": math.nan}
+    c, s = math.cos(float(yaw[0])), math.sin(float(yaw[0]))
+    dx, dy = float(walking[-1, 1] - walking[0, 1]), float(walking[-1, 2] - walking[0, 2])
+    along, across = c * dx + s * dy, c * dy - s * dx
+    return {"heading_max_abs_change_deg": math.degrees(float(np.max(np.abs(yaw - yaw[0])))),
+            "lateral_drift_m_per_m": across / along if along > 0.0 else math.nan,
+            "target_heading_change_deg": 3.0}
 
 
 JUDGES = {"stand": Judge, "shove": ShoveJudge, "payload": PayloadJudge, "airwalk": AirwalkJudge,

@@ -196,6 +196,8 @@ class LlcNode:
             del sent[min(sent)]
         if not self.session.safe:
             self.sensor_frames_in_session += 1
+        if len(counts) < cat.CHANNELS:  # the frame's channels past the ADC's read zero
+            counts = counts + (0,) * (cat.CHANNELS - len(counts))
         return Outgoing(cat.SensorFrame(tick=first_tick & 0xFFFFFFFF, counts=counts), seq, credit, ack)
 
     # ---- what the transactions set ----------------------------------------------------

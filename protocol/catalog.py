@@ -26,7 +26,9 @@ from typing import ClassVar, TypeVar
 from protocol.errors import CatalogError
 from protocol.fields import F16, F32, PCT, TEXT, U8, U12, U16, U32, U64, WIRE_KEY, FieldSpec, named, wire
 
-PROTOCOL_VERSION = 2  # the header's 2-bit version field, in the schema hash; 2: the sensor reference
+# the header's 2-bit version field, in the schema hash; 2: the sensor reference; 3: the sensor
+# frame's two channels beyond Robot 3's 42 (the rate gyro's, issue 23)
+PROTOCOL_VERSION = 3
 MAX_PAYLOAD = 200  # bytes; keeps a frame body <= 205 so COBS adds exactly one byte
 HEADER_SIZE = 3
 CRC_SIZE = 2
@@ -34,7 +36,11 @@ MAX_TYPE_ID = 63  # 6 bits in the header
 
 # The default robot (config/robot3.toml); a robot with other counts needs another catalog,
 # and HELLO carries the counts so two sides that disagree refuse each other.
-CHANNELS = 42  # analog channels: 24 joint pots + 18 strain gages
+# Analog channels in a sensor frame: 24 joint pots + 18 strain gages, then room for two more
+# inputs of the ADC (channel 42: the rate gyro, `robot.gyro`; 43 spare). A u12 array is even in
+# length, so two; a robot with fewer channels (robot.adc.channels) sends zeros past its last.
+ROBOT3_CHANNELS = 42
+CHANNELS = 44
 VALVES = 48  # two per joint (extensor, flexor)
 JOINTS = 24
 FEET = 6
@@ -249,7 +255,8 @@ class SensorFrame(Message):
     the period's last channel is sampled. The header's credit field carries the LLC's credit."""
 
     tick: int = field(metadata=wire(U32, doc="first scheduler tick of the frame, mod 2^32"))
-    counts: tuple[int, ...] = field(metadata=wire(U12, CHANNELS, unit="count", doc="ADC counts by channel"))
+    counts: tuple[int, ...] = field(metadata=wire(U12, CHANNELS, unit="count",
+                                                  doc="ADC counts by channel; 0 past robot.adc.channels"))
 
 
 @message(9, "LLC_STATUS", Kind.STREAM, Direction.UP)

@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -67,6 +67,7 @@ Array = npt.NDArray[np.float64]
 Forces = Array | Sequence[Sequence[float]]  # (6, 3): an array, or its rows as lists (`SimHal`)
 
 _UNWIRED, _POT, _STRAIN = kernels.UNWIRED, kernels.POT, kernels.STRAIN  # the channel kinds
+_ATTACHED = 3  # wired to another sensor's output (`attach`): not a kind the kernel knows
 
 
 class Sensors:
@@ -117,6 +118,7 @@ class Sensors:
         self._plain = [tau <= 0.0 and not sc.noise_counts] * n
         self.all_plain = all(self._plain)  # every channel a function of the state alone
         self._faults: list[list[tuple[int, str, float, int]] | None] = [None] * n
+        self._attached: list[Callable[[int], float] | None] = [None] * n  # `attach`
         for fault in sc.faults:
             self.add_fault(fault)
         self.reset()
@@ -168,6 +170,16 @@ class Sensors:
             table[k.CH_C0:k.CH_C2 + 1, ch] = self.row[ch]
         return table
 
+    def attach(self, channel: int, analog: Callable[[int], float]) -> None:
+        """Wire an unwired channel to another sensor's analog output, counts (float) at a tick
+        (the rate gyro, `sim_backend.gyro`); the ADC chain after it is every channel's."""
+        if not 0 <= channel < self.n_channels or self.kind[channel] != _UNWIRED:
+            raise ValueError(f"channel {channel} is not an unwired channel of 0..{self.n_channels - 1}")
+        self.kind[channel], self._attached[channel] = _ATTACHED, analog
+        # its value is the other sensor's at the tick read, not the plant state's: every read
+        # goes channel by channel (`SimHal._sample_each`), never the compiled table
+        self.all_plain = False
+
     # ---- the tick path ------------------------------------------------------------------------
     def analog(self, channel: int, joint_angles: Array, foot_forces: Forces) -> float:
         """The noiseless, unfiltered, unclipped reading of `channel` in counts (`sample` has
@@ -180,7 +192,8 @@ class Sensors:
             fx, fy, fz = foot_forces[self.index[channel]]
             c0, c1, c2 = self.row[channel]
             return self.offset[channel] + c0 * float(fx) + c1 * float(fy) + c2 * float(fz)
-        return self.mid
+        attached = self._attached[channel]
+        return self.mid if attached is None else attached(0)
 
     def sample(self, tick: int, channel: int, joint_angles: Array, foot_forces: Forces) -> int:
         """The ADC counts of `channel` sampled at `tick`. joint_angles: (24,) rad;
@@ -197,7 +210,8 @@ class Sensors:
             fx, fy, fz = foot_forces[leg]
             value = offset + c0 * float(fx) + c1 * float(fy) + c2 * float(fz)
         else:
-            value = self.mid
+            attached = self._attached[channel]
+            value = self.mid if attached is None else attached(tick)
         if self._plain[channel]:
             c = math.floor(value + 0.5)
             if c > self.max_count:

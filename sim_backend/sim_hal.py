@@ -23,6 +23,7 @@ from config.schema import Robot3Config
 from hal.errors import HalError
 from hal.simulated import PlantHal
 from sim_backend import sensor_kernels, truth_kernels
+from sim_backend.gyro import GyroModel
 from sim_backend.mechanics import Mechanics, MechanicsOptions
 from sim_backend.pneumatics import Pneumatics
 from sim_backend.sensors import Sensors
@@ -57,6 +58,9 @@ class SimHal(PlantHal):
         self.mechanics = Mechanics.from_config(cfg, mechanics_options(cfg))
         self.pneumatics = Pneumatics.from_config(cfg)
         self.sensors = Sensors.from_config(cfg)
+        self.gyro = GyroModel.for_config(cfg)  # None: no gyro (Robot 3 had none)
+        if self.gyro is not None:
+            self.sensors.attach(self.gyro.channel, self.gyro.value)
         self._strain = frozenset(ch for leg in cfg.robot.legs for ch in leg.strain_channels)
         # the plain channels' counts at the current mechanics state (`sensor_kernels`), taken
         # at the first read after each step: the channel table, the counts, their list
@@ -86,6 +90,8 @@ class SimHal(PlantHal):
         self.q, self.qd = self.mechanics.joint_state()
         self.pneumatics.reset(self.q)
         self.sensors.reset()
+        if self.gyro is not None:
+            self.gyro.reset()
         self.torques = np.zeros(len(self.q))  # from the air, for the next rigid-body step
         # the air's (force, torque) outputs, in turn: the newest torques, those of the step
         # pending and those applied over the step last taken (the truth row's) are alive at
@@ -139,6 +145,8 @@ class SimHal(PlantHal):
                 self.mechanics.joint_state_into(self.q, self.qd)
                 self._feet = self._leg_feet = self._leg_feet_rows = None
                 self._sensed = False
+                if self.gyro is not None:
+                    self.gyro.follow(self.mechanics)
                 if self._truth_every and self.mechanics.steps % self._truth_every == 0:
                     self._truth_at = min(tick + TRUTH_LAG_TICKS, self.plant_tick + step - 1)
                 continue

@@ -37,7 +37,8 @@ from `previous` (zero for the first call) and `plane_ok` is False.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -110,6 +111,21 @@ def estimate_from_feet(feet: Array, stance: npt.ArrayLike, reference_xy: Array,
                         bool(plane_ok)), level
 
 
+YawSource = Callable[[float], float]  # the feet's fitted yaw -> the yaw to use (a gyro's heading)
+
+
+def under_yaw(est: BodyEstimate, level: Array, reference_xy: Array, fit: npt.NDArray[np.bool_],
+              yaw: YawSource) -> BodyEstimate:
+    """`est` with its yaw from `yaw` (given the feet's own) and its x, y the least-squares
+    translation of the fit's feet under that yaw: t = mean(r) - Rz(psi) mean(p), the rigid fit's
+    own formula with psi held instead of fitted (`hlc.posture.heading`: a gyro's heading)."""
+    psi = float(yaw(est.yaw))
+    c, s = math.cos(psi), math.sin(psi)
+    p = level[fit, :2].mean(axis=0)
+    r = reference_xy[fit].mean(axis=0)
+    return replace(est, x=float(r[0] - (c * p[0] - s * p[1])), y=float(r[1] - (s * p[0] + c * p[1])), yaw=psi)
+
+
 class BodyEstimator:
     """`estimate_from_feet` fed by forward kinematics, remembering the previous estimate."""
 
@@ -123,6 +139,7 @@ class BodyEstimator:
         self.track_footholds = track_footholds
         self._stance: npt.NDArray[np.bool_] | None = None
         self._all_feet = np.ones(len(kin.legs), dtype=np.bool_)  # the fit's feet by default
+        self.feet_yaw = 0.0  # the last fit's own yaw, before a `yaw` source replaced it
 
     def step(self, joint_angles: npt.ArrayLike, stance: npt.ArrayLike
              ) -> tuple[BodyEstimate, Array, Array, tuple[Array, ...]]:
@@ -132,11 +149,13 @@ class BodyEstimator:
         jacs = tuple(jac[i, :, : len(slots)] for i, slots in enumerate(self.kin.slots))
         return est, feet, level, jacs
 
-    def step_padded(self, joint_angles: npt.ArrayLike, stance: npt.ArrayLike
-                    ) -> tuple[BodyEstimate, Array, Array, Array]:
+    def step_padded(self, joint_angles: npt.ArrayLike, stance: npt.ArrayLike,
+                    yaw: YawSource | None = None) -> tuple[BodyEstimate, Array, Array, Array]:
         """`step` with the Jacobians as the forward kinematics gives them: one (legs, 3,
         max_leg_joints) array, a leg's columns past its joints zero (the posture step's
-        distribution takes them so)."""
+        distribution takes them so). `yaw`: where the yaw comes from instead of the feet (the
+        gyro's heading, `hlc.posture.heading`), for the estimate and for the footholds that
+        touch down (so the reference frame is the gyro's, and odometry's x, y follow it)."""
         feet, jac = self.kin.feet_and_jacobians(joint_angles)
         mask = np.ascontiguousarray(stance, dtype=np.bool_)
         fit = None
@@ -147,8 +166,12 @@ class BodyEstimator:
                     # where those feet are in the world: by this period's estimate from the feet
                     # that were already down (the last period's would be one period behind)
                     held = mask & self._stance
-                    now = (estimate_from_feet(feet, mask, self.reference_xy, self.previous, held)[0]
-                           if held.sum() >= 2 else self.previous)
+                    if held.sum() >= 2:
+                        now, held_level = estimate_from_feet(feet, mask, self.reference_xy, self.previous, held)
+                        if yaw is not None:
+                            now = under_yaw(now, held_level, self.reference_xy, held, yaw)
+                    else:
+                        now = self.previous
                     level = feet[landed] @ heading_rotation(now.roll, now.pitch).T
                     c, s = math.cos(now.yaw), math.sin(now.yaw)
                     self.reference_xy[landed, 0] = c * level[:, 0] - s * level[:, 1] + now.x
@@ -158,10 +181,13 @@ class BodyEstimator:
         # `estimate_from_feet` on the arrays at hand, already contiguous and typed (its
         # conversions were a third of its cost)
         prev = self.previous
-        x, y, height, roll, pitch, yaw, plane_ok, level = kernels.estimate(
+        x, y, height, roll, pitch, psi, plane_ok, level = kernels.estimate(
             feet, mask, np.ascontiguousarray(self.reference_xy, dtype=np.float64), float(prev.roll),
             float(prev.pitch), float(prev.height), self._all_feet if fit is None else fit)
-        est = BodyEstimate(float(x), float(y), float(height), float(roll), float(pitch), float(yaw),
+        est = BodyEstimate(float(x), float(y), float(height), float(roll), float(pitch), float(psi),
                            bool(plane_ok))
+        self.feet_yaw = est.yaw
+        if yaw is not None:
+            est = under_yaw(est, level, self.reference_xy, self._all_feet if fit is None else fit, yaw)
         self.previous = est
         return est, feet, level, jac

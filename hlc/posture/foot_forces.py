@@ -26,7 +26,7 @@ import numpy.typing as npt
 
 from config.schema import PostureConfig, RobotConfig
 from hlc.posture.distribution import Distribution, distribute, distribute_padded
-from hlc.posture.estimate import BodyEstimate, BodyEstimator, estimate_from_feet, heading_rotation
+from hlc.posture.estimate import BodyEstimate, BodyEstimator, YawSource, estimate_from_feet, heading_rotation
 from hlc.posture.virtual_model import Target, VirtualModel
 from kinematics.legs import LegKinematics
 
@@ -90,12 +90,13 @@ class PostureController:
         return self.weights
 
     def step(self, joint_angles: npt.ArrayLike, stance_flags: npt.ArrayLike, target: Target,
-             dt: float) -> PostureOutput:
+             dt: float, yaw: YawSource | None = None) -> PostureOutput:
         """One step: config-order joint angles (rad), per-leg stance flags, the target, the
-        time since the last step (s)."""
+        time since the last step (s); `yaw`: the estimate's yaw source other than the feet
+        (`BodyEstimator.step_padded`)."""
         mask = np.asarray(stance_flags, dtype=np.float64).reshape(self.legs) > 0.5
         stance = mask.astype(np.float64)
-        est, feet, level, jac = self.estimator.step_padded(joint_angles, mask)
+        est, feet, level, jac = self.estimator.step_padded(joint_angles, mask, yaw)
         weights = self.update_weights(stance, dt).copy()
         force, moment = self.model.step(est, target, dt)
         ch = heading_rotation(est.roll, est.pitch)
