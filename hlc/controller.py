@@ -153,7 +153,7 @@ class HlcController:
                 out = self.posture.step(q, plan.stance, plan.target, dt)
             else:  # the feet's yaw while they are planted, the gyro's while walking
                 planted = all(plan.stance) and not plan.phase.endswith("walking")
-                source = heading.advance(float(counts[self._gyro_channel]), dt, planted)  # type: ignore[index]
+                source = heading.advance(float(counts[self._gyro_channel]), dt, planted)  # type: ignore[index,arg-type]
                 out = self.posture.step(q, plan.stance, plan.target, dt, source)
                 heading.observe(self.posture.estimator.feet_yaw, out.estimate.yaw,
                                 planted and plan.phase == "standing", dt)

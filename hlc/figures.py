@@ -226,7 +226,7 @@ class WalkJudge(Judge):
         path = float(np.sum(np.hypot(*np.diff(track, axis=0).T))) if len(track) > 1 else 0.0
         yaw = np.unwrap(walking[:, 6]) if len(walking) else walking[:, 6]  # turns of more than 180 deg
         heading = math.degrees(float(yaw[-1] - yaw[0])) if len(walking) else math.nan
-        out_heading = _heading_figures(walking, yaw, travel)
+        out_heading = _heading_figures(walking, yaw, a[(a[:, 0] >= start - 1.0) & (a[:, 0] < start), 6])
         out: dict[str, Any] = {
             "walking_s": seconds, "travel_m": travel, "speed_m_s": travel / seconds if seconds else 0.0,
             "path_m": path, "heading_change_deg": heading,
@@ -252,18 +252,25 @@ class WalkJudge(Judge):
                 "reached": None, "why": f"not judged: the run ended before the walk began (at {start:g} s)"}
 
 
-def _heading_figures(walking: Array, yaw: Array, travel: float) -> dict[str, float]:
-    """Issue 23's heading figures (target |heading change| <= 3 deg): the largest |change| of
-    the heading from the walk's start at any time (the end's alone can hide a wander), and the
-    lateral drift per metre walked: the end's displacement across the heading the walk started
-    on, over the displacement along it (+ = to the left)."""
+def _heading_figures(walking: Array, yaw: Array, standing_yaw: Array) -> dict[str, float]:
+    """Issue 23's heading figures (target |heading change| <= 3 deg). The body yaws +-4 deg
+    within every step (the stance tripod's push), so one sample at each end is as much the
+    step's phase as the heading: `heading_drift_deg` is the mean heading over the walk's last
+    2 s (about two steps) against the mean over the second of standing before it;
+    `heading_max_abs_change_deg` the largest |change| from the walk's first sample, wobble
+    and all. The lateral drift per metre walked: the end's displacement across the heading
+    the robot stood at before the walk, over the displacement along it (+ = to the left)."""
     if not len(walking):
-        return {"heading_max_abs_change_deg": math.nan, "lateral_drift_m_per_m": math.nan}
-    c, s = math.cos(float(yaw[0])), math.sin(float(yaw[0]))
+        return {"heading_max_abs_change_deg": math.nan, "lateral_drift_m_per_m": math.nan,
+                "heading_drift_deg": math.nan}
+    psi0 = float(np.mean(standing_yaw)) if len(standing_yaw) else float(yaw[0])
+    last = yaw[walking[:, 0] >= walking[-1, 0] - 2.0]
+    c, s = math.cos(psi0), math.sin(psi0)
     dx, dy = float(walking[-1, 1] - walking[0, 1]), float(walking[-1, 2] - walking[0, 2])
     along, across = c * dx + s * dy, c * dy - s * dx
     return {"heading_max_abs_change_deg": math.degrees(float(np.max(np.abs(yaw - yaw[0])))),
             "lateral_drift_m_per_m": across / along if along > 0.0 else math.nan,
+            "heading_drift_deg": math.degrees(float(np.mean(last)) - psi0),
             "target_heading_change_deg": 3.0}
 
 

@@ -77,6 +77,9 @@ class NodeLog(Protocol):
 class LlcNode:
     def __init__(self, cfg: Robot3Config, law: OpenLoopDuty | CommandedLaw, loop: TickLoop, tap: SensorTap,
                  io: LinkIo, *, session_id: int = 0, log: NodeLog | None = None) -> None:
+        if cfg.robot.adc.channels > cat.CHANNELS:  # the sensor frame has room for so many
+            raise ValueError(f"robot.adc.channels {cfg.robot.adc.channels} is more than the sensor "
+                             f"frame's {cat.CHANNELS} (protocol.catalog.CHANNELS)")
         self.cfg = cfg
         self.law = law
         self.loop = loop

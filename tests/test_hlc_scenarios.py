@@ -119,7 +119,7 @@ def test_gait_never_swings_two_neighbours_and_its_feet_move_continuously() -> No
 
 # ---- the controller ----------------------------------------------------------------------------
 def counts_at(q: np.ndarray) -> list[int]:
-    raw = [2048] * CFG.robot.adc.channels
+    raw = [2048] * CFG.robot.adc.channels + [0] * (cat.CHANNELS - CFG.robot.adc.channels)  # the frame's spare
     adc = CFG.robot.adc
     for j, jc in enumerate(CFG.robot.joints):
         raw[jc.pot_channel] = jc.counts_of_angle(q[j], adc.bits, adc.pot_margin_rad)

@@ -12,7 +12,7 @@ from protocol.codec import encode
 from protocol.tap import TappedReceiver, wire_header
 from protocol.wire import PlainReceiver
 
-SENSOR = encode(cat.SensorFrame(tick=7, counts=tuple(range(42))), 5, 3, 1)
+SENSOR = encode(cat.SensorFrame(tick=7, counts=tuple(range(cat.CHANNELS))), 5, 3, 1)
 DUTY = encode(cat.DutyCycles(duty=tuple(range(48))), 9, 0, 0)
 
 

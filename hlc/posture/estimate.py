@@ -167,7 +167,8 @@ class BodyEstimator:
                     # that were already down (the last period's would be one period behind)
                     held = mask & self._stance
                     if held.sum() >= 2:
-                        now, held_level = estimate_from_feet(feet, mask, self.reference_xy, self.previous, held)
+                        now, held_level = estimate_from_feet(feet, mask, self.reference_xy, self.previous,
+                                                             held)
                         if yaw is not None:
                             now = under_yaw(now, held_level, self.reference_xy, held, yaw)
                     else:
