@@ -35,10 +35,10 @@ ALL = [cat.MESSAGES[t] for t in sorted(cat.MESSAGES)]
 IDS = {"HELLO": 1, "HEARTBEAT": 2, "TEXT": 3, "SENSOR_FRAME": 8, "LLC_STATUS": 9, "FOOT_FORCES": 16,
        "JOINT_SETPOINTS": 17, "DUTY_CYCLES": 18, "ENABLE": 24, "GAINS": 25, "PARAM_SET": 26, "PARAM_GET": 27,
        "ESTOP": 28, "TXN_RESULT": 32, "PARAM_VALUE": 33}
-PAYLOADS = {"HELLO": 24, "HEARTBEAT": 5, "TEXT": 1, "SENSOR_FRAME": 67, "LLC_STATUS": 45,
+PAYLOADS = {"HELLO": 24, "HEARTBEAT": 5, "TEXT": 1, "SENSOR_FRAME": 70, "LLC_STATUS": 45,
             "FOOT_FORCES": 36, "JOINT_SETPOINTS": 36, "DUTY_CYCLES": 48, "ENABLE": 6, "GAINS": 12,
             "PARAM_SET": 7, "PARAM_GET": 3, "ESTOP": 2, "TXN_RESULT": 2, "PARAM_VALUE": 8}
-PINNED_SCHEMA_HASH = 0xCB627190  # protocol version 2: the downlink sensor reference
+PINNED_SCHEMA_HASH = 0x67a1b684  # protocol version 3: the sensor frame at 44 channels (the gyro)
 
 
 # --- strategies from the field specs ------------------------------------------------------------
@@ -119,7 +119,9 @@ def test_transactions_and_replies_carry_a_txn_first() -> None:
 
 def test_catalog_counts_are_the_default_robots() -> None:
     cfg = load_config()
-    assert cfg.robot.adc.channels == cat.CHANNELS and cfg.robot.adc.bits == 12
+    assert cfg.robot.adc.channels == cat.ROBOT3_CHANNELS and cfg.robot.adc.bits == 12
+    # the frame's room past Robot 3's: the gyro's input and a spare (robot.gyro, issue 23)
+    assert cat.CHANNELS == cat.ROBOT3_CHANNELS + 2 and load_config().robot.gyro.channel < cat.CHANNELS
     assert cfg.robot.valves == cat.VALVES
     assert len(cfg.robot.joints) == cat.JOINTS
     assert len(cfg.robot.legs) == cat.FEET

@@ -148,35 +148,35 @@ def test_fast_cobs_decoder_agrees_with_the_general_one(encoded: bytes) -> None:
 # --- golden frames ----------------------------------------------------------------------------
 
 def test_golden_heartbeat() -> None:
-    # header: version 2, type 2 -> 0b10_000010 = 0x82; seq 5; credit 3, ack 9 -> 0x39
+    # header: version 3, type 2 -> 0b11_000010 = 0xc2; seq 5; credit 3, ack 9 -> 0x39
     payload = bytes.fromhex("01020304") + b"\x02"  # period 0x01020304, state 2 (running)
     expected = ref_frame(2, payload, seq=5, credit=3, ack=9)
     msg = cat.Heartbeat(period=0x01020304, state=cat.STATE_RUNNING)
     assert encode(msg, seq=5, credit=3, ack=9) == expected
-    assert expected[1:4] == b"\x82\x05\x39"  # no zero in the header: COBS leaves it in place
+    assert expected[1:4] == b"\xc2\x05\x39"  # no zero in the header: COBS leaves it in place
     frame = decode_frame(expected)
     assert frame == Frame(type_id=2, seq=5, credit=3, ack=9, payload=payload)
     assert decode_message(frame) == msg
 
 
 def test_golden_txn_result_with_zeros_everywhere() -> None:
-    # body a0 00 00 00 00 + CRC (version 2, type 32): the COBS codes point from zero to zero
-    body = b"\xa0\x00\x00\x00\x00"
+    # body e0 00 00 00 00 + CRC (version 3, type 32): the COBS codes point from zero to zero
+    body = b"\xe0\x00\x00\x00\x00"
     crc = crc16_ccitt_false(cat.SCHEMA_HASH.to_bytes(4, "big"), crc16_ccitt_false(body))
     c1, c2 = crc >> 8, crc & 0xFF
     assert c1 and c2  # (true for this catalog's hash: the hand-stuffed bytes below rely on it)
-    # blocks [a0] [] [] [] [c1 c2]: each code is the block length + 1
-    expected = bytes([0x02, 0xA0, 0x01, 0x01, 0x01, 0x03, c1, c2, 0x00])
+    # blocks [e0] [] [] [] [c1 c2]: each code is the block length + 1
+    expected = bytes([0x02, 0xE0, 0x01, 0x01, 0x01, 0x03, c1, c2, 0x00])
     assert encode(cat.TxnResult(txn=0, status=cat.STATUS_OK), seq=0) == expected
 
 
 def test_golden_sensor_frame() -> None:
     counts = [(0x123 * (i + 1)) & 0xFFF for i in range(cat.CHANNELS)]
     payload = bytes.fromhex("0a0b0c0d") + ref_u12(counts)
-    assert len(payload) == 4 + 63
+    assert len(payload) == 4 + 66  # 44 channels (protocol 3: Robot 3's 42 and two spare)
     wire = encode(cat.SensorFrame(tick=0x0A0B0C0D, counts=tuple(counts)), seq=200, credit=8, ack=1)
     assert wire == ref_frame(8, payload, seq=200, credit=8, ack=1)
-    assert len(wire) == 74
+    assert len(wire) == 77
 
 
 def test_golden_u12_layout_by_hand() -> None:
@@ -216,7 +216,7 @@ def test_wire_sizes_reach_the_issue_figures() -> None:
     sensor = cat.SensorFrame(tick=0, counts=(0,) * cat.CHANNELS)
     forces = cat.FootForces(force=(0.0,) * (3 * cat.FEET))
     setpoints = cat.JointSetpoints(position=(0,) * cat.JOINTS)
-    assert wire_size(sensor) == len(encode(sensor, 0)) == 74 <= 80
+    assert wire_size(sensor) == len(encode(sensor, 0)) == 77 <= 80
     assert wire_size(forces) == len(encode(forces, 0)) == 43 <= 45
     assert wire_size(setpoints) == len(encode(setpoints, 0)) == 43
     per_period = 115200 / 10 / 80  # bytes one direction carries in a 12.5 ms period
@@ -290,13 +290,13 @@ def test_decode_frame_names_what_is_wrong() -> None:
         decode_frame(b"\x09\x11\x22\x33\x44\x55\x66")
     with pytest.raises(VersionMismatch) as version:
         decode_frame(ref_frame(2, bytes(5), version=1))  # a build from before the sensor reference
-    assert (version.value.expected, version.value.actual) == (2, 1)
+    assert (version.value.expected, version.value.actual) == (3, 1)
     with pytest.raises(UnknownMessageType) as unknown:
         decode_message(decode_frame(ref_frame(63, b"")))
     assert unknown.value.type_id == 63
     with pytest.raises(PayloadLengthError) as length:
-        decode_message(Frame(8, 0, 0, 0, bytes(66)))
-    assert (length.value.message_name, length.value.expected, length.value.actual) == ("SENSOR_FRAME", 67, 66)
+        decode_message(Frame(8, 0, 0, 0, bytes(69)))
+    assert (length.value.message_name, length.value.expected, length.value.actual) == ("SENSOR_FRAME", 70, 69)
 
 
 def test_encode_frame_writes_any_type_id() -> None:
