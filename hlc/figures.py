@@ -21,6 +21,25 @@ them and writes them to the HLC's log (/hlc/events, "figures: {...}").
   judged), the path walked (body x, y once a second) and the heading's change, lowest height
   against half the standing height, largest |roll| and |pitch| (target < 20 deg).
 
+Every scenario's figures include `fell` and `success` (bools), at any duration (the contract;
+`robot3 sweep` counts them). `fell`: the body tilted past 20 deg (|roll| or |pitch|) at any
+time, or, once risen (the rise's end plus 0.5 s), its height dropped below half the standing
+height (walk: the height in the second before walking; stand, shove, payload: `hlc.stand`'s
+target; airwalk: tilt only, the body is held in the air). `success` is the scenario's
+target held over the part of it the run reached, and no fall:
+- stand: `reached` (height at the end above 0.18 m, spread of the last 2 s under 6 mm); a run
+  that ends before the robot has risen is no success;
+- shove: every shove whose 2.5 s window ended within the run was recovered within 1.5 s with
+  the centre of pressure moving toward it (no such shove yet: not falling is the success);
+- payload: every push-up completed within the run was at least 25 mm deep;
+- airwalk: the worst foot path error, from the end of the first gait cycle, within 5 mm (a run
+  that ends within the first cycle has nothing judged: no success);
+- walk: the forward travel keeps the target's pace (1.5 m per 60 s of walking, pro rata; before
+  walking begins, not falling is the success).
+`reached` stays each figure's own verdict at full length (None where a shorter run is not
+judged). Each judge lists its figures in `FIGURES` with which end of each is the worse one
+(`robot3 sweep`'s columns and summary), and names in `PRIMARY` the one a sweep plots.
+
 Two clocks: shoves happen in the plant's time (from its t = 0); the behaviours' windows (the
 rise, the push-ups, the start of walking) in the behaviour's, which starts at the first period
 the HLC commands. Each row carries both.
@@ -29,7 +48,7 @@ the HLC commands. Each row carries both.
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -52,6 +71,24 @@ class PlantTruth(Protocol):
 RETURN_MM = 6.0
 WINDOW_S = 2.5  # after a shove: the return is looked for this long
 COLUMNS = 10  # t (behaviour), x, y, z, roll, pitch, yaw, cop_x, cop_y, t (plant)
+TILT_DEG = 20.0  # |roll| or |pitch| beyond this: the robot fell (every scenario's rule)
+SAG = 0.5  # once risen, the body below this fraction of the standing height: it fell
+# which end of a figure is the worse one: "max" (an error, a tilt), "min" (distance walked);
+# "" for what is not summarised (a verdict, a target, a list, a reason)
+MAX, MIN, NONE = "max", "min", ""
+VERDICTS = {"fell": NONE, "success": NONE, "reached": NONE, "why": NONE}
+
+
+def fell_from(a: Array, risen_t: float, standing_m: float | None) -> bool:
+    """The contract's `fell` on the judge's rows `a`: tilted past TILT_DEG at any time, or
+    (with `standing_m`) lower than SAG of it from behaviour time `risen_t` on."""
+    if not len(a):
+        return False
+    tilt = math.degrees(float(np.max(np.abs(a[:, 4:6]))))
+    if not tilt < TILT_DEG:  # nan (a plant that blew up) is a fall too
+        return True
+    up = a[a[:, 0] >= risen_t, 3]
+    return standing_m is not None and len(up) > 0 and not float(up.min()) > SAG * standing_m
 
 
 class TruthRows:
@@ -78,7 +115,12 @@ class TruthRows:
 
 
 class Judge:
-    """Collects truth rows; subclasses compute the figures."""
+    """Collects truth rows; subclasses compute the figures. This class judges `stand`."""
+
+    FIGURES: ClassVar[dict[str, str]] = {
+        "height_end_m": NONE, "height_spread_last_2s_mm": MAX, "max_abs_roll_deg": MAX,
+        "max_abs_pitch_deg": MAX, **VERDICTS}
+    PRIMARY: ClassVar[str] = "height_spread_last_2s_mm"
 
     def __init__(self, scenario: PostureScenario, periods: int = 0) -> None:
         self.scenario = scenario
@@ -99,20 +141,38 @@ class Judge:
         a = self.rows.array()
         return a[np.isfinite(a[:, 0])]  # from the HLC's first command on
 
+    def risen_s(self) -> float:
+        """Behaviour time from which the robot should be up (the rise's end, and half a second)."""
+        return float(getattr(self.scenario.behaviour, "rise_s", 0.0)) + 0.5
+
+    def standing_m(self) -> float | None:
+        """The height a fall is measured against (None: height says nothing, tilt only)."""
+        return self.scenario.cfg.hlc.stand.height_m
+
+    def fell(self) -> bool:
+        return fell_from(self.array(), self.risen_s(), self.standing_m())
+
     def figures(self) -> dict[str, Any]:
         a = self.array()
         if not len(a):
-            return {"reached": False, "why": "no periods ran"}
-        risen = getattr(self.scenario.behaviour, "rise_s", 0.0) + 0.5
+            return {"reached": False, "why": "no periods ran", "fell": False, "success": False}
+        risen = self.risen_s()
         hold = a[a[:, 0] >= max(a[-1, 0] - 2.0, min(risen, a[-1, 0]))]  # the last 2 s once up
         out = {"height_end_m": float(a[-1, 3]), "height_spread_last_2s_mm": 1e3 * float(np.ptp(hold[:, 3])),
                "max_abs_roll_deg": math.degrees(float(np.max(np.abs(a[:, 4])))),
                "max_abs_pitch_deg": math.degrees(float(np.max(np.abs(a[:, 5]))))}
         out["reached"] = out["height_end_m"] > 0.18 and out["height_spread_last_2s_mm"] < 6.0
+        out["fell"] = self.fell()
+        out["success"] = bool(out["reached"]) and not out["fell"]
         return out
 
 
 class ShoveJudge(Judge):
+    FIGURES: ClassVar[dict[str, str]] = {
+        "shoves": NONE, "shoves_judged": NONE, "return_s_max": MAX, "target_return_s": NONE,
+        "cop_toward_every_shove": NONE, **VERDICTS}
+    PRIMARY: ClassVar[str] = "return_s_max"
+
     def figures(self) -> dict[str, Any]:
         a = self.array()
         tp = a[:, 9] if len(a) else a
@@ -136,12 +196,19 @@ class ShoveJudge(Judge):
                         "cop_toward_shove": bool(math.copysign(1.0, cop_extreme) == math.copysign(1.0, fy))
                         if math.isfinite(cop_extreme) else False})
         worst = max((p["return_s"] for p in per), default=math.inf)
-        return {"shoves": per, "return_s_max": worst, "target_return_s": 1.5,
+        held = all(p["return_s"] <= 1.5 and p["cop_toward_shove"] for p in per)
+        fell = self.fell()
+        return {"shoves": per, "shoves_judged": len(per), "return_s_max": worst, "target_return_s": 1.5,
                 "cop_toward_every_shove": bool(per) and all(p["cop_toward_shove"] for p in per),
-                "reached": bool(per) and worst <= 1.5 and all(p["cop_toward_shove"] for p in per)}
+                "reached": bool(per) and held, "fell": fell, "success": held and not fell}
 
 
 class PayloadJudge(Judge):
+    FIGURES: ClassVar[dict[str, str]] = {
+        "payload_kg": NONE, "standing_height_m": NONE, "pushup_depths_mm": NONE,
+        "pushup_depth_min_mm": MIN, "target_depth_mm": NONE, "pushups": NONE, **VERDICTS}
+    PRIMARY: ClassVar[str] = "pushup_depth_min_mm"
+
     def figures(self) -> dict[str, Any]:
         a = self.array()
         b = self.scenario.behaviour
@@ -152,13 +219,24 @@ class PayloadJudge(Judge):
             if len(seg) > period / self.dt * 0.9:
                 depths.append(1e3 * float(np.ptp(seg[:, 3])))
         stood = a[(a[:, 0] >= start - 1.0) & (a[:, 0] < start), 3]
+        fell = self.fell()
         return {"payload_kg": self.scenario.cfg.sim.payload_kg,
                 "standing_height_m": float(stood.mean()) if len(stood) else None,
-                "pushup_depths_mm": depths, "target_depth_mm": 25.0, "pushups": len(depths),
-                "reached": len(depths) >= count and bool(depths) and min(depths) >= 25.0}
+                "pushup_depths_mm": depths, "pushup_depth_min_mm": min(depths) if depths else None,
+                "target_depth_mm": 25.0, "pushups": len(depths),
+                "reached": len(depths) >= count and bool(depths) and min(depths) >= 25.0,
+                "fell": fell, "success": all(d >= 25.0 for d in depths) and not fell}
 
 
 class AirwalkJudge(Judge):
+    FIGURES: ClassVar[dict[str, str]] = {
+        "legs": NONE, "gait_cycles": MIN, "path_error_max_mm": MAX, "target_path_error_mm": NONE,
+        "target_cycles": NONE, **VERDICTS}
+    PRIMARY: ClassVar[str] = "path_error_max_mm"
+
+    def standing_m(self) -> float | None:
+        return None  # the body is held in the air: only a tilt is a fall
+
     def __init__(self, scenario: PostureScenario, periods: int = 0) -> None:
         super().__init__(scenario, periods)
         self.kin = LegKinematics(scenario.cfg.robot)
@@ -176,8 +254,9 @@ class AirwalkJudge(Judge):
         self.swing.append(tuple(not s for s in last.plan.stance))
 
     def figures(self) -> dict[str, Any]:
+        fell = self.fell()
         if len(self.actual) < 10:
-            return {"reached": False, "why": "the gait did not run"}
+            return {"reached": False, "why": "the gait did not run", "fell": fell, "success": False}
         act, cmd = np.array(self.actual), np.array(self.commanded)
         sw = np.array(self.swing)
         # the first gait cycle (each leg's first touch-down, at least 1 s): the legs catch up
@@ -185,7 +264,8 @@ class AirwalkJudge(Judge):
         first_td = [int(np.argmax(sw[:-1, i] & ~sw[1:, i])) + 1 for i in range(sw.shape[1])]
         settle = max(round(1.0 / self.dt), *first_td)
         if settle >= len(act):  # a run shorter than the first cycle: nothing to judge the paths on
-            return {"reached": False, "why": "the run ended within the gait's first cycle"}
+            return {"reached": False, "why": "the run ended within the gait's first cycle", "fell": fell,
+                    "success": False}
         legs = self.kin.legs
         per_leg, cycles = {}, []
         for i, leg in enumerate(legs):
@@ -198,10 +278,18 @@ class AirwalkJudge(Judge):
         worst = max(v["path_error_max_mm"] for v in per_leg.values())
         return {"legs": per_leg, "gait_cycles": min(cycles), "path_error_max_mm": worst,
                 "target_path_error_mm": 5.0, "target_cycles": 20,
-                "reached": min(cycles) >= 20 and worst <= 5.0}
+                "reached": min(cycles) >= 20 and worst <= 5.0, "fell": fell, "success": worst <= 5.0 and not fell}
 
 
 class WalkJudge(Judge):
+    FIGURES: ClassVar[dict[str, str]] = {
+        "walking_s": NONE, "travel_m": MIN, "speed_m_s": MIN, "path_m": NONE, "heading_change_deg": NONE,
+        "standing_height_m": NONE, "lowest_height_m": MIN, "max_abs_roll_deg": MAX, "max_abs_pitch_deg": MAX,
+        "target_travel_m": NONE, "heading_max_abs_change_deg": MAX, "lateral_drift_m_per_m": NONE,
+        "heading_drift_deg": NONE, "target_heading_change_deg": NONE, **VERDICTS}
+    PRIMARY: ClassVar[str] = "travel_m"
+    TARGET_M, TARGET_S = 1.5, 60.0  # forward travel in 60 s of walking
+
     def figures(self) -> dict[str, Any]:
         a = self.array()
         start = self.scenario.behaviour.start_s  # type: ignore[attr-defined]
@@ -231,7 +319,8 @@ class WalkJudge(Judge):
             "walking_s": seconds, "travel_m": travel, "speed_m_s": travel / seconds if seconds else 0.0,
             "path_m": path, "heading_change_deg": heading,
             "standing_height_m": h0, "lowest_height_m": low, "max_abs_roll_deg": roll,
-            "max_abs_pitch_deg": pitch, "fell": fell, "target_travel_m": 1.5, **out_heading}
+            "max_abs_pitch_deg": pitch, "fell": fell, "target_travel_m": self.TARGET_M,
+            "success": not fell and travel >= self.TARGET_M * seconds / self.TARGET_S, **out_heading}
         if fell or seconds >= 59.0:
             out["reached"] = not fell and travel >= 1.5
         else:  # the figure is over 60 s of walking: a shorter run is reported, not judged
@@ -245,10 +334,11 @@ class WalkJudge(Judge):
         fell only if it tipped (its height says nothing while it rises from the ground)."""
         roll = math.degrees(float(np.max(np.abs(a[:, 4])))) if len(a) else math.nan
         pitch = math.degrees(float(np.max(np.abs(a[:, 5])))) if len(a) else math.nan
+        fell = len(a) > 0 and not (roll < 20.0 and pitch < 20.0)
         return {"walking_s": 0.0, "travel_m": 0.0, "speed_m_s": 0.0, "path_m": 0.0,
                 "heading_change_deg": math.nan, "standing_height_m": float(a[-1, 3]) if len(a) else math.nan,
                 "lowest_height_m": math.nan, "max_abs_roll_deg": roll, "max_abs_pitch_deg": pitch,
-                "fell": len(a) > 0 and not (roll < 20.0 and pitch < 20.0), "target_travel_m": 1.5,
+                "fell": fell, "success": not fell, "target_travel_m": 1.5,
                 "reached": None, "why": f"not judged: the run ended before the walk began (at {start:g} s)"}
 
 

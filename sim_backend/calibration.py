@@ -94,6 +94,15 @@ def _errors(stand: ValveStand, duty_of: Callable[[int, float], float],
     return worst
 
 
+def valve_tables(cfg: Robot3Config, grid: Sequence[int] = DUTY_GRID,
+                 progress: Callable[[int, int], None] | None = None) -> tuple[list[list[float]], ValveCurves]:
+    """Every valve measured on the stand over `grid`, and the LLC's tables from them: the
+    curves `robot3 calibrate valves` writes (and `robot3 sweep`'s calibrated runs walk on),
+    without the check of what they buy."""
+    measured = measure_curves(cfg, grid, progress)
+    return measured, tables_from(grid, measured)
+
+
 def calibrate(cfg: Robot3Config, grid: Sequence[int] = DUTY_GRID,
               progress: Callable[[int, int], None] | None = None) -> CalibrationResult:
     steps = len(grid) + 3 * len(TARGETS)
@@ -102,8 +111,7 @@ def calibrate(cfg: Robot3Config, grid: Sequence[int] = DUTY_GRID,
         if progress is not None:
             progress(done, steps)
 
-    measured = measure_curves(cfg, grid, measured_progress)
-    curves = tables_from(grid, measured)
+    measured, curves = valve_tables(cfg, grid, measured_progress)
     distance = [max(abs(f - eq20(d)) for d, f in zip(grid, forces, strict=True)) for forces in measured]
     result = CalibrationResult(curves, tuple(grid), measured, distance)
     stand = ValveStand(cfg)

@@ -64,7 +64,7 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
                  closing_note: Callable[[], str] | None = None,
                  byte_error_rate: float = 0.0,
                  line_cuts: tuple[tuple[float, float], ...] = (),
-                 stalls: dict[int, int] | None = None) -> LockstepResult:
+                 stalls: dict[int, int] | None = None, pin_cpu: bool = True) -> LockstepResult:
     """Run `duration_s` of simulated time. `consume` gets every frame record (the tally);
     `pace(periods_done)` may sleep to hold a speed factor; `should_stop` ends the run at a
     period boundary (Ctrl-C). With `log_dir`, the run directory gets llc.mcap, hlc.mcap and
@@ -79,7 +79,10 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     windows of simulated seconds in which both lines are dead (a pulled cable: the watchdog
     trips, the HLC loses the session and must recover when the line is back). `stalls`: {tick:
     ticks} at which the LLC's tick starts that many ticks late (a stall of its CPU, injected:
-    the loop skips them as on the wall clock, `llc.runner`)."""
+    the loop skips them as on the wall clock, `llc.runner`). `pin_cpu` (with a log or a live
+    view): pin this loop to one CPU and its writers to the others, for the speed of one run on
+    a machine of its own; False leaves the process where it is (`robot3 sweep`: its workers
+    share the machine, and pinned ones would all pile onto the lowest CPU)."""
     if not 0.0 <= byte_error_rate < 1.0:
         raise ValueError(f"byte_error_rate must be 0..<1, got {byte_error_rate}")
     ber = 1.0 - (1.0 - byte_error_rate) ** (1.0 / 8.0)  # 8 data bits a byte
@@ -100,7 +103,7 @@ def run_lockstep(cfg: Robot3Config, scenario: Scenario, duration_s: float,
     if log_dir is not None or live_port is not None:
         # this loop on one CPU, the three writers on the others: the kernel would otherwise wake
         # them on this loop's CPU and make it wait (a tenth of its time, measured)
-        pinned = _pin_to_one_cpu()  # (what it had, what it has now)
+        pinned = _pin_to_one_cpu() if pin_cpu else None  # (what it had, what it has now)
         writers = frozenset(pinned[0] - pinned[1]) if pinned is not None else None
         llc_log = open_llc_log(log_dir, cfg, hal, None, "simulated", time0, blocking=log_blocking,
                                writer_cpus=writers, live_port=live_port, curves=law.spring.curves)
