@@ -278,7 +278,8 @@ class AirwalkJudge(Judge):
         worst = max(v["path_error_max_mm"] for v in per_leg.values())
         return {"legs": per_leg, "gait_cycles": min(cycles), "path_error_max_mm": worst,
                 "target_path_error_mm": 5.0, "target_cycles": 20,
-                "reached": min(cycles) >= 20 and worst <= 5.0, "fell": fell, "success": worst <= 5.0 and not fell}
+                "reached": min(cycles) >= 20 and worst <= 5.0, "fell": fell,
+                "success": worst <= 5.0 and not fell}
 
 
 class WalkJudge(Judge):

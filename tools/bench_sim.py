@@ -181,10 +181,10 @@ def breakdown_targets() -> list[tuple[str, type, str]]:
     return targets
 
 
-def walk_run(cfg: Robot3Config, seconds: float, log_dir: Path | None, scenario_name: str = WORKLOAD
-             ) -> tuple[float, dict[str, Any]]:
+def walk_run(cfg: Robot3Config, seconds: float, log_dir: Path | None, scenario_name: str = WORKLOAD,
+             pin_cpu: bool = True) -> tuple[float, dict[str, Any]]:
     """One lockstep run of `scenario_name` as `robot3 sim --speed max` runs it: (realtime factor,
-    its figures)."""
+    its figures). `pin_cpu`: as `run_lockstep`'s (False for `robot3 sweep`'s workers)."""
     from hlc.figures import judge_for
     from hlc.posture_scenarios import PostureScenario
     from timeline.lockstep import run_lockstep
@@ -193,7 +193,7 @@ def walk_run(cfg: Robot3Config, seconds: float, log_dir: Path | None, scenario_n
     scenario: Scenario = build_scenario(scenario_name, None, cfg)
     judge = judge_for(scenario) if isinstance(scenario, PostureScenario) and cfg.llc.hal == "sim" else None
     result = run_lockstep(cfg, scenario, seconds, consume=_discard, log_dir=log_dir,
-                          observe=None if judge is None else judge.observe)
+                          observe=None if judge is None else judge.observe, pin_cpu=pin_cpu)
     return result.ticks / cfg.llc.tick_hz / result.wall_s, ({} if judge is None else judge.figures())
 
 

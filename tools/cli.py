@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "calibrate": ("tools.calibrate_cmd", "calibrate per-valve curves (on the simulator's valve stand)"),
     "ik": ("tools.ik_cmd", "inverse kinematics tables and network (train, eval)"),
     "hal": ("tools.hal_cmd", "probe a HAL backend, or toggle its outputs one at a time"),
+    "sweep": ("tools.sweep_cmd", "many lockstep runs over a grid of overrides and seeds, on Dask"),
 }
 
 
