@@ -142,15 +142,17 @@ def test_a_command_imports_its_own_module_only() -> None:
     the other commands: every daemon spawned paid about a second of start-up for them."""
     code = ("import sys; from tools import cli; cli.build_parser(only=cli._command_in(['log', 'info', 'x']));"
             "print(sorted(m for m in sys.modules if m.startswith('tools.') and m.endswith('_cmd')));"
-            "print('mujoco' in sys.modules)")
+            "print('mujoco' in sys.modules); print('dask' in sys.modules or 'distributed' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
                           check=True, cwd=REPO)
-    loaded, mujoco = done.stdout.splitlines()
+    loaded, mujoco, dask = done.stdout.splitlines()
     assert loaded == "['tools.bench_cmd', 'tools.log_cmd']" and mujoco == "False"  # bench: its help text
+    assert dask == "False"
     all_of_them = code.replace("only=cli._command_in(['log', 'info', 'x'])", "")
     everything = subprocess.run([sys.executable, "-c", all_of_them], capture_output=True, text=True,
                                 timeout=60, check=True, cwd=REPO)
     assert everything.stdout.count("_cmd") == len(COMMANDS)  # without `only`: every command
+    assert everything.stdout.splitlines()[-1] == "False"  # Dask only when `robot3 sweep` runs
 
 
 def test_the_bench_commands_help_names_every_benchmark(capsys: pytest.CaptureFixture[str]) -> None:

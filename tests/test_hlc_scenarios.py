@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from config import load_config
 from hlc.behaviours import GaitBehaviour, Plan, PushupBehaviour, StandBehaviour
 from hlc.controller import HlcController
-from hlc.figures import ShoveJudge, distance_to_polyline, judge_for
+from hlc.figures import JUDGES, ShoveJudge, distance_to_polyline, judge_for
 from hlc.gait.cruse import neighbour_pairs
 from hlc.ik.equilibrium import equilibrium_residual
 from hlc.ik.strain_energy import leg_models
@@ -244,6 +244,31 @@ def test_shove_judge_measures_the_return_and_the_cop() -> None:
     assert not judge.figures()["reached"]
 
 
+def test_fell_and_success_on_the_stand_and_the_walk_by_hand() -> None:
+    """A stand held at 0.21 m succeeds; sagging below half the standing height once risen is a
+    fall (rising from the ground is not); a walk succeeds when it keeps the target's pace."""
+    stand = judge_for(build_posture_scenario("stand", load_config(None, list(scenario_overrides("stand")))))
+    for k in range(320):  # 4 s: rising from 0.08 m over the first 1.5 s, then level at 0.21
+        t = k * 0.0125
+        stand.rows.append((t, 0.0, 0.0, 0.08 + 0.13 * min(t / 1.5, 1.0), 0.0, 0.0, 0.0, 0.0, 0.0, t))
+    f = stand.figures()
+    assert f["fell"] is False and f["success"] is True and f["reached"] is True
+    stand.rows.array()[-10:, 3] = 0.09  # dropped at the end
+    f = stand.figures()
+    assert f["fell"] is True and f["success"] is False
+
+    walk = judge_for(build_posture_scenario("walk", load_config(None, list(scenario_overrides("walk")))))
+    start = walk.scenario.behaviour.start_s  # type: ignore[attr-defined]
+    for k in range(round((start + 10.0) * 80)):  # 10 s of walking at 0.03 m/s: above 1.5 m per 60 s
+        t = k * 0.0125
+        x = 0.03 * max(0.0, t - start)
+        walk.rows.append((t, x, 0.0, 0.21, 0.0, 0.0, 0.0, 0.0, 0.0, t))
+    f = walk.figures()
+    assert f["reached"] is None and f["fell"] is False and f["success"] is True
+    walk.rows.array()[:, 1] *= 0.5  # 0.015 m/s: below the pace
+    assert walk.figures()["success"] is False
+
+
 # ---- end to end --------------------------------------------------------------------------------
 def test_stand_from_rest_on_the_simulated_robot() -> None:
     """The robot lies on the ground with its valves vented (sim.rest_s), then the HLC stands it
@@ -382,6 +407,9 @@ def test_every_scenario_prints_its_figures_however_short_the_run(name: str, seco
     assert main(["sim", "--scenario", name, "--speed", "max", "--duration", seconds, "--json"]) == 0
     figures = json.loads(capsys.readouterr().out)["figures"]
     assert figures["reached"] in (True, False, None)
+    # the contract's two verdicts, at any duration (`robot3 sweep` counts them)
+    assert isinstance(figures["fell"], bool) and isinstance(figures["success"], bool)
+    assert set(figures) <= set(JUDGES[name].FIGURES)  # every figure declared: a column of runs.csv
 
 
 def test_a_walk_that_ends_before_walking_is_reported_not_judged_and_not_a_fall() -> None:
