@@ -39,13 +39,14 @@ class RunResult:
     error: str = ""
     wall_s: float = 0.0  # the whole run on its worker: calibration, build, lockstep, judge
     calibrate_s: float = 0.0
+    cpu_s: float = 0.0  # this process's CPU time for the run: its cost on a machine of its own
     worker: str = ""
     started: float = 0.0  # time.time() on the worker: the engine's overhead figures
     ended: float = 0.0
 
 
 def run_one(task: RunTask) -> RunResult:
-    started, t0 = time.time(), time.perf_counter()
+    started, t0, cpu0 = time.time(), time.perf_counter(), time.process_time()
     figures: dict[str, Any] = {}
     error, calibrate_s = "", 0.0
     try:
@@ -66,8 +67,8 @@ def run_one(task: RunTask) -> RunResult:
             _, figures = walk_run(cfg, task.duration_s, log_dir, task.scenario, pin_cpu=False)
     except Exception as exc:  # the run's failure is its row, whatever it was
         error = f"{type(exc).__name__}: {exc}".replace("\n", " ")
-    return RunResult(task.key, figures, error, time.perf_counter() - t0, calibrate_s, worker_name(),
-                     started, time.time())
+    return RunResult(task.key, figures, error, time.perf_counter() - t0, calibrate_s,
+                     time.process_time() - cpu0, worker_name(), started, time.time())
 
 
 def _fresh_dir(path: str | None) -> Path | None:

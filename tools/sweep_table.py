@@ -6,9 +6,9 @@ runs.csv: `run` (its identity: the grid values and the seed), one column per swe
 value as TOML text), `seed`, one per figure the scenario's judge declares (`hlc.figures`:
 numbers in full precision, true/false, lists and tables as JSON, empty when the run did not
 give it), `other_figures` (JSON: any the judge gave without declaring), then `wall_s`,
-`calibrate_s`, `worker` (what differs between two engines' runs of one spec, TIMING) and
-`error` (empty for a run that ran). Rows are appended as runs finish and the file is put in
-the spec's order when the sweep ends or stops.
+`calibrate_s`, `cpu_s` (the run's CPU time on its worker), `worker` (what differs between two
+engines' runs of one spec, TIMING) and `error` (empty for a run that ran). Rows are appended
+as runs finish and the file is put in the spec's order when the sweep ends or stops.
 
 summary.csv, per grid point: `runs` (finished, error-free), `failed`, `falls`, `success_rate`
 (of the finished runs), then `NAME_median` and `NAME_worst` of each figure the judge marks with
@@ -33,7 +33,7 @@ from tools.sweep_run import RunResult
 from tools.sweep_spec import SweepSpec, toml_value
 
 RUNS, SUMMARY, PLOT = "runs.csv", "summary.csv", "summary.png"
-TIMING = ("wall_s", "calibrate_s", "worker")
+TIMING = ("wall_s", "calibrate_s", "cpu_s", "worker")
 OTHER = "other_figures"
 
 
@@ -60,7 +60,8 @@ def row_of(spec: SweepSpec, values: Sequence[tuple[str, Any]], seed: int,
     row = {"run": result.key, **{k: toml_value(v) for k, v in values}, "seed": str(seed)}
     row.update({k: cell(result.figures.get(k)) for k in declared})
     row.update({OTHER: cell(other) if other else "", "wall_s": f"{result.wall_s:.3f}",
-                "calibrate_s": f"{result.calibrate_s:.3f}", "worker": result.worker, "error": result.error})
+                "calibrate_s": f"{result.calibrate_s:.3f}", "cpu_s": f"{result.cpu_s:.3f}",
+                "worker": result.worker, "error": result.error})
     return row
 
 
