@@ -17,9 +17,12 @@ shuts the local cluster's workers down; the caller keeps the rows it has.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
+import signal
 import statistics
+import threading
 import time
 from collections.abc import Iterator, Sequence
 from typing import Any
@@ -54,9 +57,13 @@ class DaskEngine:
         self._futures: list[Any] = []
         if scheduler == "local":
             n = workers or machine_cpus()
-            # processes, one thread each; no dashboard (it wants bokeh, and a port); quiet logs
-            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                         dashboard_address=None, silence_logs=logging.ERROR)
+            # processes, one thread each; no dashboard (it wants bokeh, and a port); quiet logs.
+            # The workers are started with SIGINT ignored (inherited through their exec): a
+            # terminal's Ctrl-C reaches the whole process group, and workers that raised
+            # KeyboardInterrupt each printed a traceback; this process stops them (`close`).
+            with _sigint_ignored():
+                self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                             dashboard_address=None, silence_logs=logging.ERROR)
             self.client = Client(self._cluster)
         else:
             if workers is not None:
@@ -91,6 +98,18 @@ class DaskEngine:
         finally:
             if self._cluster is not None:
                 self._cluster.close()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread may set a handler (and a thread's caller has its own Ctrl-C)
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def machine_cpus() -> int:
