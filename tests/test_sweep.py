@@ -161,3 +161,13 @@ def test_the_same_runs_in_this_process_and_on_a_two_worker_local_cluster(
             del row[key]
     assert here == there
     assert here[0]["max_abs_roll_deg"] != here[1]["max_abs_roll_deg"]  # the valve spread did something
+
+
+def test_a_sweep_refused_before_its_first_row_leaves_its_dir_reusable(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    spec = spec_file(tmp_path, TINY + '[set]\n"llc.valve_curves" = "/nonexistent/curves.json"\n')
+    assert main(["sweep", spec, "--out", str(out), "--scheduler", "no-such-engine"]) == 2
+    assert "--scheduler 'no-such-engine'" in capsys.readouterr().err
+    assert main(["sweep", spec, "--out", str(out), "--scheduler", "sync"]) == 1  # no --resume needed
+    assert [r["error"][:15] for r in rows(out / "runs.csv")] == ["ValveCurveError"]

@@ -116,8 +116,12 @@ def check_fingerprint(out: Path, now: dict[str, Any], resume: bool) -> None:
         if differ:
             raise UsageError(f"--resume: {out} was swept with another {', '.join(differ)} ({path}): "
                              "use a new --out DIR")
-    if not (out / RUNS).exists() or resume:
+    if not (out / RUNS).exists() or resume or not _rows_in(out / RUNS):
         path.write_text(json.dumps(now, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+
+
+def _rows_in(path: Path) -> bool:
+    return len(path.read_text(encoding="utf-8").splitlines()) > 1
 
 
 class Progress:

@@ -73,11 +73,12 @@ class RunsFile:
     def __init__(self, out: Path, columns: list[str], resume: bool) -> None:
         self.path, self.columns = out / RUNS, columns
         self.rows: dict[str, dict[str, str]] = {}  # run -> row, every row the file holds
-        if self.path.exists():
-            if not resume:
-                raise UsageError(f"--out {out}: already holds {RUNS} (give --resume to go on with it, "
-                                 "or a new DIR)")
+        if self.path.exists() and resume:
             self.rows = {r["run"]: r for r in read_rows(self.path, columns) if not r["error"]}
+        elif self.path.exists() and _holds_rows(self.path):
+            # (a file of no rows, a sweep stopped before its first run finished, has nothing to lose)
+            raise UsageError(f"--out {out}: already holds {RUNS} (give --resume to go on with it, "
+                             "or a new DIR)")
         self.kept = set(self.rows)
         self._write_all(list(self.rows.values()))
         self._file = self.path.open("a", newline="", encoding="utf-8")
@@ -99,6 +100,11 @@ class RunsFile:
 
     def _write_all(self, rows: Iterable[dict[str, str]]) -> None:
         write_atomic(self.path, csv_text(self.columns, rows))
+
+
+def _holds_rows(path: Path) -> bool:
+    with path.open(encoding="utf-8") as f:
+        return sum(1 for line in f if line.strip()) > 1
 
 
 def read_rows(path: Path, columns: list[str]) -> list[dict[str, str]]:
