@@ -19,6 +19,8 @@ from timeline.posture_loop import bit_error_rate, run_posture_loop
 from tools.cli import main
 
 BYTE_NS = 10 * 1_000_000_000 / 115_200  # 8N1
+# a sensor frame on the wire: header 3 + tick 4 + 44 u12 counts 66 + CRC 2, one COBS byte, the delimiter
+SENSOR_WIRE = 3 + 4 + 66 + 2 + 1 + 1
 
 
 def sensor(i: int, rng: random.Random) -> bytes:
@@ -87,25 +89,26 @@ def test_the_posture_loop_fits_the_line_with_the_figures_the_format_implies() ->
     assert result.sensor_frames_delivered == result.sensor_frames_sent == 400
     capacity = 5.0 * 115_200 / 10
     assert result.capacity_bytes == int(capacity)
-    # uplink: a 74-byte sensor frame every period; a 52-byte LLC_STATUS every 8th once in a
+    # uplink: a SENSOR_WIRE-byte sensor frame every period; a 52-byte LLC_STATUS every 8th once in a
     # session (49 of 50); the LLC's 12-byte "no session" HEARTBEAT at period 0; its 31-byte HELLO
-    assert result.uplink_bytes == 400 * 74 + 49 * 52 + 12 + 31
+    assert result.uplink_bytes == 400 * SENSOR_WIRE + 49 * 52 + 12 + 31
     # downlink: the HLC's HELLO (its step for frame 0; it lands in period 1, where the LLC takes
     # it as it arrives and answers at once); its step for frame 1 reads that answer and opens
     # the session with a 12-byte HEARTBEAT at once (nothing computed in that step); from frame
     # 2 on FOOT_FORCES + JOINT_SETPOINTS (43 + 43) every period
     assert result.downlink_bytes == 31 + 12 + 398 * 86
     assert result.uplink_utilisation <= 0.60 and result.downlink_utilisation <= 0.60
-    # latency on the wire: the tick after the last sample, then 74 bytes at 86.8 us
+    # latency on the wire: the tick after the last sample, then SENSOR_WIRE bytes at 86.8 us
     wire = sorted(result.wire_latencies_ns)
-    assert wire[0] >= 74 * BYTE_NS
-    assert wire[int(0.99 * len(wire))] <= 125_000 + 74 * BYTE_NS + 1
+    assert wire[0] >= SENSOR_WIRE * BYTE_NS
+    assert wire[int(0.99 * len(wire))] <= 125_000 + SENSOR_WIRE * BYTE_NS + 1
     assert result.llc.link_lost == result.hlc.link_lost == 0
     assert result.llc.handshakes == result.hlc.handshakes == 1
-    # each command computed from the frame of the period before the LLC took it: sample, 74
+    # each command computed from the frame of the period before the LLC took it: sample, 77
     # bytes up, the HLC's 0.3 ms, 86 bytes down, then the next tick
     assert result.loop_latency["command_ages"] == {"1": 397}
-    assert result.loop_latency["loop_latency_p99_ms"] <= (160 * BYTE_NS + 300_000 + 2 * 125_000) / 1e6
+    up_and_down = (SENSOR_WIRE + 86) * BYTE_NS
+    assert result.loop_latency["loop_latency_p99_ms"] <= (up_and_down + 300_000 + 2 * 125_000) / 1e6
 
 
 def test_at_a_byte_error_rate_of_1e3_the_loop_keeps_running() -> None:
@@ -127,11 +130,11 @@ def test_the_same_seed_gives_the_same_run() -> None:
 def test_bench_protocol_prints_the_contract_keys(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "protocol", "--json", "--repeats", "1"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["sensor_frame_wire_bytes"] == 74 and report["force_frame_wire_bytes"] == 43
+    assert report["sensor_frame_wire_bytes"] == SENSOR_WIRE and report["force_frame_wire_bytes"] == 43
     for key in ("uplink_utilisation", "downlink_utilisation"):  # share of the 115200 bps line
         assert isinstance(report[key], float) and 0.0 < report[key] <= 1.0, key
-    # a sensor frame takes its own wire time (74 bytes of 86.8 us) to arrive, at the least
-    sensor_wire_ms = 74 * 10 / 115200 * 1e3
+    # a sensor frame takes its own wire time (SENSOR_WIRE bytes of 86.8 us) to arrive, at the least
+    sensor_wire_ms = SENSOR_WIRE * 10 / 115200 * 1e3
     assert sensor_wire_ms <= report["latency_p50_ms"] <= report["latency_p99_ms"]
     assert report["fuzz_untouched_frames_lost"] <= report["fuzz_corruptions"]
 
