@@ -11,11 +11,12 @@ into the machine code.
 `install()` (every module that defines cached kernels calls it first) puts this project's
 kernels in a per-user cache, `$ROBOT3_KERNEL_CACHE` or `$XDG_CACHE_HOME/robot3/kernels` (else
 `~/.cache/robot3/kernels`), under each module's path inside the project, and keys each on the
-contents of its file and of every project module it imports, transitively. So any checkout or
-install of the same sources on this machine loads what another compiled, and a change in any
-file a kernel depends on recompiles it. numba's own rules stay in force: `NUMBA_CACHE_DIR`, if
-set, wins; an unwritable cache falls back to `__pycache__`; machine code is kept per CPU model
-and numba version.
+contents of its file and of every project module it imports, transitively, in a directory of
+that key's own (the newest few versions of a module are kept side by side). So any checkout or
+install of the same sources on this machine loads what another compiled, a change in any file
+a kernel depends on recompiles it, and switching back to sources compiled before does not.
+numba's own rules stay in force: `NUMBA_CACHE_DIR`, if set, wins; an unwritable cache falls
+back to `__pycache__`; machine code is kept per CPU model and numba version.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import ast
 import hashlib
 import os
+import shutil
 from functools import cache
 from pathlib import Path
 from typing import Any, cast
@@ -91,17 +93,36 @@ def source_stamp(path: str, root: Path = PROJECT_ROOT, packages: frozenset[str] 
     return digest.digest()
 
 
+KEEP_VERSIONS = 4  # of a module's kernels: the newest, the older ones pruned when one more is made
+
+
 class ProjectKernelLocator(caching._SourceFileBackedLocatorMixin, caching._CacheLocator):
-    """A project module's kernels in the per-user cache (`cache_root`), keyed by `source_stamp`."""
+    """A project module's kernels in the per-user cache (`cache_root`), keyed by `source_stamp`.
+
+    Each version of the sources gets its own directory (the module's, then the stamp's first
+    16 hex digits): two checkouts of different sources on one machine (a branch switched, a
+    worktree beside main) each load their own machine code instead of overwriting the other's,
+    which made every process compile again (seen: daemons compiling 20 s after their start
+    while four trees shared the machine). The newest `KEEP_VERSIONS` of a module are kept."""
 
     def __init__(self, py_func: Any, py_file: str) -> None:
         self._py_file = py_file
         self._lineno = py_func.__code__.co_firstlineno
-        inside = Path(py_file).resolve().parent.relative_to(PROJECT_ROOT)
-        self._cache_path = str(cache_root() / "_".join(inside.parts))
+        path = Path(py_file).resolve().relative_to(PROJECT_ROOT)
+        self._module_dir = cache_root() / "_".join(path.parent.parts) / path.stem
+        self._cache_path = str(self._module_dir / source_stamp(py_file).hex()[:16])
 
     def get_cache_path(self) -> str:
         return self._cache_path
+
+    def ensure_cache_path(self) -> None:
+        """numba's (make the directory, check it is writable), and a new version prunes the
+        module's oldest beyond `KEEP_VERSIONS`. numba calls it before every save, so a process
+        whose version was pruned meanwhile makes its directory again."""
+        new = not os.path.isdir(self._cache_path)
+        super().ensure_cache_path()  # type: ignore[no-untyped-call]
+        if new:
+            prune_versions(self._module_dir, KEEP_VERSIONS)
 
     def get_source_stamp(self) -> bytes:
         return source_stamp(self._py_file)
@@ -114,6 +135,26 @@ class ProjectKernelLocator(caching._SourceFileBackedLocatorMixin, caching._Cache
             return None
         found = super().from_function(py_func, py_file)  # type: ignore[no-untyped-call]
         return cast("ProjectKernelLocator | None", found)
+
+
+def prune_versions(module_dir: Path, keep: int) -> list[Path]:
+    """Remove all but the `keep` most recently written version directories of `module_dir`;
+    returns what it removed. Another process may be pruning too: what is gone is gone."""
+    try:
+        versions = [p for p in module_dir.iterdir() if p.is_dir()]
+    except OSError:
+        return []
+    old = sorted(versions, key=_written, reverse=True)[keep:]
+    for path in old:
+        shutil.rmtree(path, ignore_errors=True)
+    return old
+
+
+def _written(path: Path) -> float:
+    try:
+        return path.stat().st_mtime
+    except OSError:  # pruned by another process meanwhile: the oldest
+        return 0.0
 
 
 def install() -> None:

@@ -94,3 +94,48 @@ def test_the_project_packages_are_the_ones_pyproject_ships() -> None:
 
     shipped = tomllib.loads((PROJECT_ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
     assert {name.split(".")[0] for name in shipped} == PACKAGES
+
+
+def test_two_versions_of_the_sources_keep_their_kernels_side_by_side(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A branch switched and switched back loads what it compiled before: each version of a
+    module's sources has its own directory, and only the oldest beyond KEEP_VERSIONS go."""
+    import os
+
+    from config import numba_cache
+
+    monkeypatch.setenv("ROBOT3_KERNEL_CACHE", str(tmp_path / "cache"))
+    module = PROJECT_ROOT / "hlc" / "scale_kernels.py"
+
+    def locator_for(stamp: bytes) -> ProjectKernelLocator:
+        monkeypatch.setattr(numba_cache, "source_stamp", lambda path: stamp)
+        found = ProjectKernelLocator.from_function(lambda: None, str(module))
+        assert found is not None
+        return found
+
+    one, two = locator_for(b"\x01" * 32), locator_for(b"\x02" * 32)
+    assert one.get_cache_path() != two.get_cache_path()
+    assert Path(one.get_cache_path()).parent == Path(two.get_cache_path()).parent
+    assert Path(one.get_cache_path()).is_dir() and Path(two.get_cache_path()).is_dir()
+    (Path(one.get_cache_path()) / "kernel.nbi").write_bytes(b"one's")
+    os.utime(one.get_cache_path(), (1.0, 1.0))  # the oldest written
+    for n in range(3, 3 + numba_cache.KEEP_VERSIONS - 1):  # as many newer versions as are kept
+        locator_for(bytes([n]) * 32)
+    kept = sorted(p.name for p in Path(two.get_cache_path()).parent.iterdir())
+    assert len(kept) == numba_cache.KEEP_VERSIONS and Path(one.get_cache_path()).name not in kept
+    again = locator_for(b"\x01" * 32)  # back to the first sources: its directory again
+    assert again.get_cache_path() == one.get_cache_path() and Path(again.get_cache_path()).is_dir()
+
+
+def test_pruning_keeps_the_newest_and_ignores_what_another_process_removed(tmp_path: Path) -> None:
+    import os
+
+    from config.numba_cache import prune_versions
+
+    for i in range(6):
+        (tmp_path / f"v{i}").mkdir()
+        os.utime(tmp_path / f"v{i}", (float(i), float(i)))
+    removed = prune_versions(tmp_path, 4)
+    assert sorted(p.name for p in removed) == ["v0", "v1"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v2", "v3", "v4", "v5"]
+    assert prune_versions(tmp_path / "gone", 4) == []
