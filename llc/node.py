@@ -81,6 +81,8 @@ class LlcNode:
             raise ValueError(f"robot.adc.channels {cfg.robot.adc.channels} is more than the sensor "
                              f"frame's {cat.CHANNELS} (protocol.catalog.CHANNELS)")
         self.cfg = cfg
+        # the zeros of the frame's channels past the ADC's (robot.adc.channels), made once
+        self._frame_pad = (0,) * (cat.CHANNELS - cfg.robot.adc.channels)
         self.law = law
         self.loop = loop
         self.scheduler = loop.scheduler
@@ -200,7 +202,7 @@ class LlcNode:
         if not self.session.safe:
             self.sensor_frames_in_session += 1
         if len(counts) < cat.CHANNELS:  # the frame's channels past the ADC's read zero
-            counts = counts + (0,) * (cat.CHANNELS - len(counts))
+            counts = counts + self._frame_pad
         return Outgoing(cat.SensorFrame(tick=first_tick & 0xFFFFFFFF, counts=counts), seq, credit, ack)
 
     # ---- what the transactions set ----------------------------------------------------

@@ -183,7 +183,8 @@ class Sensors:
     # ---- the tick path ------------------------------------------------------------------------
     def analog(self, channel: int, joint_angles: Array, foot_forces: Forces) -> float:
         """The noiseless, unfiltered, unclipped reading of `channel` in counts (`sample` has
-        it inline: the same expressions)."""
+        it inline: the same expressions); an attached channel's is its sensor's output at tick
+        0, which is that sensor's own noise and all (`attach`)."""
         kind = self.kind[channel]
         if kind == _POT:
             q = float(joint_angles[self.index[channel]])
