@@ -21,9 +21,9 @@ back to `__pycache__`; machine code is kept per CPU model and numba version.
 
 from __future__ import annotations
 
-import ast
 import hashlib
 import os
+import re
 import shutil
 from functools import cache
 from pathlib import Path
@@ -58,20 +58,39 @@ def _module_file(name: str, root: Path, packages: frozenset[str] = PACKAGES) -> 
     return None
 
 
+# An import statement at any indentation: `import a.b as c, d` or `from a.b import (c, d)`,
+# a parenthesised list over several lines or a backslash continuation included. A scan of the
+# text, not an AST: parsing every file a kernel depends on cost 4 ms a file, 0.4 s of every
+# process's start-up here. A docstring line that reads like an import can only add a file to
+# the key (a needless recompile, never a stale kernel); `tests/test_numba_cache.py` holds the
+# scan to the AST on every module of the project.
+_IMPORT = re.compile(r"^[ \t]*import[ \t]+((?:[^\n#\\]|\\\n)+)", re.MULTILINE)
+_FROM_IMPORT = re.compile(
+    r"^[ \t]*from[ \t]+([\w.]+)[ \t]+import[ \t]*(\([^)]*\)|(?:[^\n#\\]|\\\n)+)", re.MULTILINE)
+
+
+def _names(listed: str) -> list[str]:
+    """The imported names of `a as b, c` (parentheses, continuations and comments gone)."""
+    listed = re.sub(r"#[^\n]*", "", listed).replace("\\\n", " ").strip("() \t\n")
+    return [item.split()[0] for item in listed.split(",") if item.split()]
+
+
 def _imports(path: Path, root: Path, packages: frozenset[str]) -> set[Path]:
     """The project modules whose names `path` binds: `import a.b` gives a.b, `from a.b import
     c` gives the module a.b.c if there is one, else a.b (where c is defined). What a kernel
     compiles in comes from these; a package's __init__ counts only when a name comes from it."""
+    text = path.read_bytes().decode("utf-8")
     found: set[Path] = set()
-    for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
-        if isinstance(node, ast.Import):
-            modules = [_module_file(alias.name, root, packages) for alias in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            modules = [_module_file(f"{node.module}.{alias.name}", root, packages)
-                       or _module_file(node.module, root, packages) for alias in node.names]
-        else:
+    for m in _IMPORT.finditer(text):
+        found.update(f for name in _names(m.group(1)) if (f := _module_file(name, root, packages)))
+    for m in _FROM_IMPORT.finditer(text):
+        module = m.group(1)
+        if module.startswith("."):
             continue
-        found.update(m for m in modules if m is not None)
+        for name in _names(m.group(2)):
+            f = _module_file(f"{module}.{name}", root, packages) or _module_file(module, root, packages)
+            if f is not None:
+                found.add(f)
     return found
 
 

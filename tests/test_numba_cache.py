@@ -3,6 +3,7 @@ is kept there, under a key that follows what the kernel was compiled from."""
 
 from __future__ import annotations
 
+import ast
 import importlib
 import re
 import shutil
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 from numba.core.registry import CPUDispatcher
 
+from config import numba_cache
 from config.numba_cache import PACKAGES, PROJECT_ROOT, ProjectKernelLocator, cache_root, source_stamp
 
 
@@ -43,6 +45,56 @@ def test_every_cached_kernel_of_the_project_is_kept_in_the_per_user_cache() -> N
                 assert Path(locator.get_cache_path()).is_relative_to(cache_root())
                 kernels += 1
     assert kernels >= 20
+
+
+def _imports_by_ast(path: Path) -> set[Path]:
+    """What `_imports` finds, from the parsed module: the reference its text scan is held to."""
+    found: set[Path] = set()
+    for node in ast.walk(ast.parse(path.read_bytes(), str(path))):
+        if isinstance(node, ast.Import):
+            modules = [numba_cache._module_file(alias.name, PROJECT_ROOT) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            modules = [numba_cache._module_file(f"{node.module}.{alias.name}", PROJECT_ROOT)
+                       or numba_cache._module_file(node.module, PROJECT_ROOT) for alias in node.names]
+        else:
+            continue
+        found.update(m for m in modules if m is not None)
+    return found
+
+
+def test_the_text_scan_of_imports_finds_what_the_parsed_module_imports_in_every_project_file() -> None:
+    """The key's dependencies come from a scan of the text (start-up cost); on every module of
+    the project it finds every import the AST has, and extra ones only from docstring lines
+    that read like imports (which can only make a needless recompile)."""
+    files = [p for p in sorted(PROJECT_ROOT.glob("*/**/*.py"))
+             if p.relative_to(PROJECT_ROOT).parts[0] in PACKAGES]
+    assert len(files) > 100
+    extra = {}
+    for path in files:
+        scanned, parsed = numba_cache._imports(path, PROJECT_ROOT, PACKAGES), _imports_by_ast(path)
+        assert parsed <= scanned, (path, parsed - scanned)
+        if scanned != parsed:
+            extra[path] = scanned - parsed
+    assert len(extra) <= len(files) // 20, extra  # the rare docstring line, not a misreading
+
+
+def test_the_text_scan_reads_every_form_of_an_import(tmp_path: Path) -> None:
+    root = tmp_path
+    for mod in ("a/__init__.py", "a/b.py", "a/c.py", "a/d.py", "a/e.py", "a/f.py", "a/g.py", "a/h.py"):
+        (root / mod).parent.mkdir(exist_ok=True)
+        (root / mod).write_text("")
+    source = root / "a" / "src.py"
+    source.write_text(
+        "import a.b as bee, a.c  # two\n"
+        "def f():\n"
+        "    from a import (d,  # a comment\n"
+        "                   e as ee)\n"
+        "from a.f import \\\n    thing\n"
+        "from a import g\n"
+        "from . import h\n"  # relative: not the project's style, not followed
+    )
+    names = {p.name for p in numba_cache._imports(source, root, frozenset({"a"}))}
+    assert names == {"b.py", "c.py", "d.py", "e.py", "f.py", "g.py"}
 
 
 KERNELS = "import numpy\nfrom beta.consts import X\nfrom beta import helper\n"
@@ -101,8 +153,6 @@ def test_two_versions_of_the_sources_keep_their_kernels_side_by_side(
     """A branch switched and switched back loads what it compiled before: each version of a
     module's sources has its own directory, and only the oldest beyond KEEP_VERSIONS go."""
     import os
-
-    from config import numba_cache
 
     monkeypatch.setenv("ROBOT3_KERNEL_CACHE", str(tmp_path / "cache"))
     module = PROJECT_ROOT / "hlc" / "scale_kernels.py"
