@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import cache
 from pathlib import Path
 
 from config.errors import ConfigError
@@ -18,6 +19,19 @@ __all__ = ["ConfigError", "Robot3Config", "SlotPlan", "build_slot_plan", "load_c
 
 def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -> Robot3Config:
     """Load, override and fully validate a config (the slot table included)."""
+    if path is None and not overrides:
+        return _packaged()
+    return _load(path, overrides)
+
+
+@cache
+def _packaged() -> Robot3Config:
+    """The packaged config as it is: built once a process (the objects are frozen, so one can
+    be shared), where a test module or a study asks for it many times (15 ms each here)."""
+    return _load(None, ())
+
+
+def _load(path: str | Path | None, overrides: Sequence[str]) -> Robot3Config:
     tree, source = load_tree(path, overrides)
     cfg = build(Robot3Config, tree, source)
     build_slot_plan(cfg, source)  # rejects a slot table that cannot work, naming the key

@@ -13,6 +13,14 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
+# Bytecode, kept. An environment may set PYTHONDONTWRITEBYTECODE (this machine's CI shell does):
+# then every daemon a test starts compiles the project's modules from source again (0.15-0.3 s
+# of each start-up, measured on `robot3 llc`), and each pytest-xdist worker re-runs the
+# assertion rewriting of every test file (about 5 s of collection). The .pyc files go to the
+# checkout's __pycache__ directories (ignored by git), as they do in a user's own runs.
+sys.dont_write_bytecode = False
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+
 settings.register_profile("default", derandomize=True, deadline=None)
 settings.register_profile("explore", derandomize=False, deadline=None)
 settings.load_profile("default")
