@@ -18,7 +18,7 @@ from tools.bench_faults import kill9_hlc, link_cut, noisy_line, serial_cut
 # ticks run late (seen here: 2-14 ms, 3-38 % of ticks late with both CPUs busy) and the log's
 # tick times with them. Five times the target is what such a machine meets with room; a
 # watchdog that did not fire at all would leave the valves driven for the whole silence
-# (1.5 s or more) and fail it.
+# (CUT_S or HLC_ABSENT_S, 0.5 s, or more) and fail it.
 SAFE_BOUND_MS = 250.0
 
 

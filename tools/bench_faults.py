@@ -52,10 +52,14 @@ SAFE_TARGET_MS = 50.0
 # IK network's 0.56 ms. (The staging ran the network while the tracker cost 7 ms a period, more
 # than an HLC gets beside a CPU hog on a loaded machine.) HLC_SETS: what the staging would set.
 HLC_SETS: tuple[str, ...] = ()
-FAULT_AFTER_S = 2.0
+# A second of commands drives the valves (the stand's rise); a silence of 0.5 s is ten watchdog
+# timeouts (4 periods, 50 ms) and more than twice the 0.2 s gap `safe_after_last_command` looks
+# for, so a watchdog that failed to fire would leave the valves driven ten times too long.
+FAULT_AFTER_S = 1.0
 SESSION_TIMEOUT_S = 90.0  # a generous deadline: on a loaded machine a start-up alone took > 4 s
-CUT_S = 1.5
-HLC_ABSENT_S = 1.5
+CUT_S = 0.5
+HLC_ABSENT_S = 0.5
+POLL_S = 0.25  # how often the staging reads the LLC's log for a driven valve
 
 
 def free_port() -> int:
@@ -83,10 +87,11 @@ def wait_listening(port: int, proc: subprocess.Popen[str], timeout: float = 20.0
     raise RuntimeError("the LLC never listened")
 
 
-def _frame_ticks(run: Path) -> list[tuple[int, int]]:
-    """(log time of the tick, valve mask) of every logged tick (a frame is logged at its end)."""
+def _frame_ticks(run: Path, since_ns: int | None = None) -> list[tuple[int, int]]:
+    """(log time of the tick, valve mask) of every logged tick (a frame is logged at its end),
+    or of the frames logged from `since_ns` on (those that hold every tick after it)."""
     out = []
-    for m in iter_run(run, topics=["/llc/ticks"]):
+    for m in iter_run(run, topics=["/llc/ticks"], start_ns=since_ns):
         fr = T.decode(T.BY_NAME["/llc/ticks"], m.data)
         hz = fr["tick_hz"]
         period_ns = len(fr["valve_mask"]) * 1_000_000_000 // hz
@@ -128,7 +133,7 @@ def safe_after_last_command(run: Path, min_gap_s: float = 0.2) -> list[dict[str,
 
 
 def _driven_after(run: Path, t_ns: int) -> bool:
-    return any(mask for at, mask in _frame_ticks(run) if at > t_ns)
+    return any(mask for at, mask in _frame_ticks(run, since_ns=t_ns) if at > t_ns)
 
 
 def wait_driven_after(run: Path, t_ns: int, procs: list[subprocess.Popen[str]],
@@ -144,7 +149,7 @@ def wait_driven_after(run: Path, t_ns: int, procs: list[subprocess.Popen[str]],
         for p in procs:
             if p.poll() is not None:
                 raise RuntimeError(f"{p.args!r} exited {p.returncode} before the valves were driven again")
-        time.sleep(0.5)
+        time.sleep(POLL_S)
     raise RuntimeError(f"no valve driven within {timeout:g} s after the fault")
 
 

@@ -28,8 +28,8 @@ from hlc.posture_scenarios import POSTURE_SCENARIOS, PostureScenario, build_post
 from hlc.scenarios import SCENARIOS, OpenLoopScenario, Scenario, ValveSweepScenario
 from protocol.transport import open_port
 from tools.common import add_live_arguments, add_log_root_arguments, config_from, log_dir_from, report
+from tools.daemon_shell import check_duration, check_port_url, stop_on_signals
 from tools.errors import UsageError
-from tools.llc_cmd import check_duration, check_port_url, stop_on_signals
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:

@@ -11,16 +11,9 @@ device that cannot be opened.
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import math
-import pkgutil
 import secrets
-import signal
 import sys
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from deploy.sdnotify import LivenessPinger, SystemdNotifier
@@ -30,7 +23,7 @@ from llc.rtsetup import RealtimeSetup
 from protocol.transport import open_port
 from timeline.lockstep import plant_summary
 from tools.common import add_live_arguments, add_log_root_arguments, config_from, log_dir_from, report
-from tools.errors import UsageError
+from tools.daemon_shell import check_duration, check_port_url, stop_on_signals
 
 # The tick waits for the GIL at most this long when the link thread holds it (CPython's
 # default, 5 ms, is 40 ticks). Lower costs the link thread more forced switches.
@@ -53,48 +46,6 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help="report how ready this machine is for the 8 kHz tick (preemption model, "
                         "isolated CPUs, governor, RT limits) and exit")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-
-
-def check_duration(duration: float | None) -> float | None:
-    if duration is not None and not (math.isfinite(duration) and 0 < duration <= 7 * 24 * 3600):
-        raise UsageError(f"--duration {duration}: must be > 0 s and at most a week")
-    return duration
-
-
-def check_port_url(url: str) -> None:
-    """A URL whose scheme pyserial has no handler for is a usage error (exit 2); whether a
-    device or host can be opened is only known by trying (exit 1 when it cannot)."""
-    if "://" not in url:
-        return
-    scheme = url.split("://", 1)[0].lower()
-    if scheme in ("tcp-listen", "tcp"):  # ours (protocol.transport), not pyserial's
-        return
-    try:
-        found = scheme.isidentifier() and importlib.util.find_spec(
-            f"serial.urlhandler.protocol_{scheme}") is not None
-    except (ImportError, ValueError):
-        found = False
-    if not found:
-        import serial.urlhandler
-
-        handlers = pkgutil.iter_modules(serial.urlhandler.__path__)
-        known = sorted(m.name.removeprefix("protocol_") for m in handlers)
-        raise UsageError(f"--port {url}: unknown URL scheme {scheme!r} (pyserial knows {', '.join(known)}; "
-                         "or give a device path)")
-
-
-@contextmanager
-def stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
-    """SIGINT and SIGTERM call `stop` (again and again: a daemon's stop is idempotent)."""
-    def handler(signum: int, frame: FrameType | None) -> None:
-        stop()
-
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
 
 
 def run(args: argparse.Namespace) -> int:
