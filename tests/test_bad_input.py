@@ -32,6 +32,7 @@ from protocol import catalog as cat
 from protocol.catalog import PROTOCOL_VERSION
 from protocol.cobs import encode as cobs_encode
 from protocol.codec import SCHEMA_BYTES, frame_crc, payload_of
+from tests.marks import WALL_CLOCK_DAEMONS
 from tools.cli import main
 
 REPO = Path(__file__).resolve().parent.parent
@@ -126,6 +127,7 @@ def _never_driven(run: Path) -> None:
     assert masks and not any(masks), "a valve was driven"
 
 
+@WALL_CLOCK_DAEMONS
 def test_peers_the_llc_must_not_obey_are_refused_or_dropped_and_counted(tmp_path: Path) -> None:
     key, wrong = tmp_path / "k", tmp_path / "w"
     key.write_bytes(os.urandom(24).hex().encode())
@@ -148,6 +150,7 @@ def test_peers_the_llc_must_not_obey_are_refused_or_dropped_and_counted(tmp_path
     _never_driven(run)
 
 
+@WALL_CLOCK_DAEMONS
 def test_random_bytes_and_another_protocol_version_on_the_port_are_counted_and_drive_nothing(
         tmp_path: Path) -> None:
     port, run = _free_port(), tmp_path / "run"

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.marks import REALTIME_PLANT
+from tests.marks import WALL_CLOCK_DAEMONS
 from tools.bench_soak import RssSampler, rss_kb
 
 REPO = Path(__file__).resolve().parents[1]
@@ -64,7 +64,7 @@ def test_bench_soak_is_run_by_name_only() -> None:
     assert "all but soak" in summary()
 
 
-@REALTIME_PLANT
+@WALL_CLOCK_DAEMONS
 def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory(tmp_path: Path) -> None:
     run = tmp_path / "run"
     done = subprocess.run([sys.executable, "-m", "tools.cli", "bench", "soak", "--minutes", "0.1",
@@ -108,7 +108,7 @@ def test_a_short_soak_reports_the_walk_its_baseline_and_every_processs_memory(tm
     assert again.returncode != 0 and "exists already" in again.stderr
 
 
-@REALTIME_PLANT
+@WALL_CLOCK_DAEMONS
 def test_the_two_host_soak_walks_over_authenticated_tcp_between_two_namespaces() -> None:
     if os.geteuid() != 0 or shutil.which("ip") is None:
         pytest.skip("needs root and iproute2 for network namespaces")

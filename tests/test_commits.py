@@ -18,7 +18,7 @@ from llc.clock import VirtualClock
 from llc.commits import Commits, CommitsFull
 from llc.core import LlcCore
 from protocol import catalog as cat
-from tests.marks import REALTIME_PLANT
+from tests.marks import WALL_CLOCK_DAEMONS
 from tools.cli import main
 
 # a program: ("stage", value), ("commit",) or ("adopt", tick)
@@ -154,7 +154,7 @@ def test_the_law_changes_nothing_the_tick_reads_until_the_tick_adopts_the_hand_o
     assert law.safe and all(law.duty(j, 6, 0, raw) is None for j in range(joints))
 
 
-@REALTIME_PLANT
+@WALL_CLOCK_DAEMONS
 def test_a_two_process_real_time_walk_replays_into_the_llc_without_a_difference(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Whatever the machine's load did to the run (late ticks, watchdog trips), the replay

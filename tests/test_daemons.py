@@ -30,7 +30,7 @@ from protocol import catalog as cat
 from protocol.session import HlcSession, LinkState
 from protocol.transport import FdTransport, Transport, set_raw
 from protocol.writer import LinkWriter
-from tests.marks import REALTIME_PLANT
+from tests.marks import WALL_CLOCK_DAEMONS
 from tools.cli import main
 
 REPO = Path(__file__).resolve().parent.parent
@@ -360,7 +360,7 @@ def test_llc_and_hlc_cores_handshake_command_trip_the_watchdog_and_recover() -> 
 
 # ---- (c) two processes through the relay ---------------------------------------------------
 
-@REALTIME_PLANT
+@WALL_CLOCK_DAEMONS
 def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
     done = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "2", "--json",
                            "--scenario", "valve-sweep"],
@@ -378,10 +378,14 @@ def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
     # the virtual robot in its own process, reached as hardware is: the LLC on the plant HAL
     assert s["processes"] == "llc + hlc + plant + relay" and llc["hal"] == "plant"
     assert s["plant"]["ended"] == "llc closed" and s["plant"]["error"] is None
-    assert s["plant"]["served_tick"] == llc["ticks"] - 1  # the LLC's last tick was served
+    # the LLC's last tick was served; past it only by the ticks the plant went on through a
+    # stall of the LLC's (a loaded machine: seen 621 ticks between its last tick and its
+    # safe-state write), which it counts as held
+    beyond = s["plant"]["served_tick"] - (llc["ticks"] - 1)
+    assert 0 <= beyond <= s["plant"]["held_ticks"], (beyond, s["plant"])
 
 
-@REALTIME_PLANT
+@WALL_CLOCK_DAEMONS
 def test_sim_at_realtime_speed_judges_a_posture_scenario_on_the_plants_truth() -> None:
     """The HLC reads the plant process's truth (`--judge`) as lockstep's judge reads the sim
     HAL's: the scenario's figures in the summary, the body where the plant says it is."""

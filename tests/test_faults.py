@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from tests.marks import WALL_CLOCK_DAEMONS
 from tools.bench_faults import kill9_hlc, link_cut, noisy_line, serial_cut
 
 # The watchdog's 4 PWM periods (50 ms) run on the LLC's tick clock; on a loaded machine the
@@ -22,6 +23,7 @@ from tools.bench_faults import kill9_hlc, link_cut, noisy_line, serial_cut
 SAFE_BOUND_MS = 250.0
 
 
+@WALL_CLOCK_DAEMONS
 def test_kill_9_of_the_hlc_makes_the_llc_safe_and_a_new_hlc_takes_over(tmp_path: Path) -> None:
     f = kill9_hlc(tmp_path)
     print(f"kill -9 of the HLC: every valve safe {f['safe_ms']:.1f} ms after the last good command")
@@ -32,6 +34,7 @@ def test_kill_9_of_the_hlc_makes_the_llc_safe_and_a_new_hlc_takes_over(tmp_path:
     assert f["new_hlc_handshakes"] >= 1 and f["driven_again"] and f["valves_safe_at_end"]
 
 
+@WALL_CLOCK_DAEMONS
 def test_a_cut_link_makes_the_llc_safe_and_both_daemons_resume_when_it_is_restored(tmp_path: Path) -> None:
     f = link_cut(tmp_path)
     print(f"link cut: every valve safe {f['safe_ms']:.1f} ms after the last good command")
@@ -52,6 +55,7 @@ def test_the_posture_loop_over_a_noisy_line_never_trips_the_watchdog_nor_loses_a
     assert f["log_ok"] and f["log_gaps"] == 0 and f["log_ticks"] == 12 * 8000
 
 
+@WALL_CLOCK_DAEMONS
 def test_a_cut_serial_line_makes_the_llc_safe_and_both_resume(tmp_path: Path) -> None:
     f = serial_cut(tmp_path)
     print(f"serial line cut: every valve safe {f['safe_ms']:.1f} ms after the last good command")

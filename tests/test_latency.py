@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from config.schema import Robot3Config
 from hal.null import NullHal
 from llc.latency import LatencyHistogram
-from tests.marks import REALTIME_PLANT
+from tests.marks import WALL_CLOCK_DAEMONS
 from tools import latency_cmd
 from tools.cli import main
 
@@ -189,7 +189,7 @@ def test_bad_arguments_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
-@REALTIME_PLANT
+@WALL_CLOCK_DAEMONS
 def test_the_default_measures_the_deployed_llc_with_its_session_and_baseline(
         capsys: pytest.CaptureFixture[str]) -> None:
     """The LLC daemon with its law, link thread and log, a session with the HLC daemon over the

@@ -15,7 +15,7 @@ import pytest
 
 from mcaplog import topics as T
 from mcaplog.reader import iter_run, scan_file
-from tests.marks import REALTIME_PLANT
+from tests.marks import WALL_CLOCK_DAEMONS
 from tools.cli import main
 
 
@@ -78,7 +78,7 @@ def test_a_run_directory_is_never_overwritten(lockstep_run: Path, capsys: pytest
     assert "already holds" in capsys.readouterr().err
 
 
-@REALTIME_PLANT
+@WALL_CLOCK_DAEMONS
 def test_two_processes_each_write_their_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     run = tmp_path / "rt"
     assert main(["sim", "--duration", "1.5", "--log", str(run), "--json", "--scenario", "valve-sweep"]) == 0
@@ -123,6 +123,7 @@ def _last_tick_time(path: Path) -> int:
     return max(m.log_time_ns for m in msgs if m.topic == "/llc/ticks")
 
 
+@WALL_CLOCK_DAEMONS
 @pytest.mark.parametrize("group", [False, True])
 def test_kill_9_of_the_llc_loses_at_most_250_ms(tmp_path: Path, group: bool) -> None:
     """kill -9 of the LLC alone: its writer finishes the file; of the LLC and its writer

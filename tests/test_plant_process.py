@@ -26,7 +26,7 @@ from hal.plant_shm import PLANT_FAILED, W_PLANT_STATE, W_PLANT_TICK, PlantMemory
 from llc.clock import VirtualClock
 from sim_backend.plant_server import PlantServer, PlantServerError
 from sim_backend.sim_hal import SimHal
-from tests.marks import REALTIME_PLANT
+from tests.marks import WALL_CLOCK_DAEMONS
 
 SUSPENDED = ["sim.suspended=true"]
 
@@ -207,7 +207,7 @@ def test_a_stopped_plant_is_a_failed_device(tmp_path: Path) -> None:
     server.close()
 
 
-@REALTIME_PLANT
+@WALL_CLOCK_DAEMONS
 def test_robot3_plant_serves_an_llc_in_another_process(tmp_path: Path) -> None:
     """The `robot3 plant` process: ready once its file is there, ends when the LLC closes."""
     path = tmp_path / "plant"

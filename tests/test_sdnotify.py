@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from deploy.sdnotify import LivenessPinger, SystemdNotifier
+from tests.marks import WALL_CLOCK_DAEMONS
 
 
 @pytest.fixture
@@ -122,6 +123,7 @@ def _daemon(args: list[str], path: str) -> subprocess.Popen[bytes]:
                             stderr=subprocess.PIPE)
 
 
+@WALL_CLOCK_DAEMONS
 @pytest.mark.parametrize("args", [["llc", "--hal", "null", "--port", "loop://", "--json"],
                                   ["hlc", "--port", "loop://", "--json"]], ids=["llc", "hlc"])
 def test_a_daemon_under_systemd_says_ready_pings_and_says_stopping_on_sigterm(

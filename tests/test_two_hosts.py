@@ -23,6 +23,7 @@ import pytest
 
 from mcaplog import topics as T
 from mcaplog.reader import iter_run
+from tests.marks import WALL_CLOCK_DAEMONS
 from tools.bench_faults import StatusLines, hlc_argv
 from tools.cli import main
 from tools.netns import NamespacesUnavailable, two_hosts
@@ -51,6 +52,7 @@ def _listening(ns: str, port: int) -> bool:
     return any(f":{port:04X} " in line and line.split()[3] == "0A" for line in out.splitlines()[1:])
 
 
+@WALL_CLOCK_DAEMONS
 def test_the_llc_and_the_hlc_on_two_hosts_authenticated(hosts: tuple[str, str, str], tmp_path: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
     llc_ns, hlc_ns, llc_addr = hosts
