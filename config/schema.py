@@ -1037,6 +1037,60 @@ class AirwalkConfig:
 
 
 @dataclass(frozen=True)
+class CommandConfig:
+    """The velocity command's limits (`hlc.command`): what the HLC takes from a scenario's plan
+    or (later) a teleop source, body frame: forward and sideways speed (m/s), yaw rate (rad/s,
+    positive turning left). A command beyond a limit is clamped, a non-finite one refused; the
+    gait follows the limiter's output, which moves towards the newest command at most at the
+    accelerations below. Reasons for each number: hlc/command.py."""
+
+    max_forward_m_s: float = 0.12  # |vx|: the fastest foot's limit below at a straight walk
+    max_sideways_m_s: float = 0.06  # |vy|: half of it (sideways the femur/tibia reach is shorter)
+    max_yaw_rate_rad_s: float = 0.35  # the front feet (0.28 m out) at 0.1 m/s turning in place
+    max_foot_speed_m_s: float = 0.12  # the fastest stance foot: a full stride's stance >= two swings
+    max_accel_m_s2: float = 0.05  # per axis: 0 -> the walk's 0.08 m/s in 1.6 s, about one stride
+    max_yaw_accel_rad_s2: float = 0.2  # 0 -> 0.25 rad/s in 1.25 s
+    timeout_s: float = 0.5  # no command for this long: the limiter ramps to a stop (teleop's rule)
+    full_stride_speed_m_s: float = 0.08  # from this fastest-foot speed up, strides are gait.stance_length_m
+    min_stride_fraction: float = 0.5  # below it strides shorten with the speed down to this fraction
+
+    def __post_init__(self) -> None:
+        for name in ("max_forward_m_s", "max_sideways_m_s", "max_foot_speed_m_s", "full_stride_speed_m_s"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and 0.0 < value <= 1.0, f"command.{name} must be 0..1 m/s, got {value}")
+        _require(math.isfinite(self.max_yaw_rate_rad_s) and 0.0 < self.max_yaw_rate_rad_s <= 2.0,
+                 "command.max_yaw_rate_rad_s must be 0..2 rad/s")
+        _require(math.isfinite(self.max_accel_m_s2) and 0.0 < self.max_accel_m_s2 <= 10.0,
+                 "command.max_accel_m_s2 must be 0..10 m/s^2")
+        _require(math.isfinite(self.max_yaw_accel_rad_s2) and 0.0 < self.max_yaw_accel_rad_s2 <= 20.0,
+                 "command.max_yaw_accel_rad_s2 must be 0..20 rad/s^2")
+        _require(math.isfinite(self.timeout_s) and 0.0 < self.timeout_s <= 60.0, "command.timeout_s must be 0..60 s")
+        _require(math.isfinite(self.min_stride_fraction) and 0.0 < self.min_stride_fraction <= 1.0,
+                 "command.min_stride_fraction must be 0..1")
+
+
+@dataclass(frozen=True)
+class SteerConfig:
+    """The steering scenarios' plans (`turn`, `square`, `terrain`; hlc/missions.py): how the plan
+    turns its heading and position errors (from the HLC's estimate) into velocity commands."""
+
+    walk_speed_m_s: float = 0.08  # a side's (and the terrain's) forward command: the walk's
+    turn_rate_rad_s: float = 0.25  # the largest yaw rate a plan asks for
+    heading_gain_per_s: float = 1.5  # yaw rate = this x the heading error, clamped to turn_rate_rad_s
+    position_gain_per_s: float = 1.0  # sideways speed = this x the cross-track error (and the slow-down)
+    heading_tolerance_rad: float = 0.0175  # a turn is done within 1 deg of its heading (by the estimate)
+    position_tolerance_m: float = 0.01  # a side is done within this of its corner's along-track distance
+    settle_s: float = 2.0  # zero command after each turn: the gait stops, the body settles
+
+    def __post_init__(self) -> None:
+        for name in ("walk_speed_m_s", "turn_rate_rad_s", "heading_gain_per_s", "position_gain_per_s",
+                     "heading_tolerance_rad", "position_tolerance_m"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and 0.0 < value <= 10.0, f"steer.{name} must be 0..10, got {value}")
+        _require(math.isfinite(self.settle_s) and 0.0 <= self.settle_s <= 60.0, "steer.settle_s must be 0..60 s")
+
+
+@dataclass(frozen=True)
 class HlcConfig:
     """The HLC's controllers (one sub-section each)."""
 
@@ -1047,6 +1101,8 @@ class HlcConfig:
     stand: StandConfig = field(default_factory=StandConfig)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     airwalk: AirwalkConfig = field(default_factory=AirwalkConfig)
+    command: CommandConfig = field(default_factory=CommandConfig)
+    steer: SteerConfig = field(default_factory=SteerConfig)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""What the robot is asked to do, period by period: stand up, push-ups, air-walk, walk.
+"""What the robot is asked to do, period by period: stand up, push-ups, air-walk, walk, steer.
 
 A behaviour is a deterministic function of time (and, for walking, of the body estimate): at
 each HLC period it returns a `Plan` — the posture target of the virtual model (seed 3.3),
@@ -23,10 +23,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from config.schema import GaitConfig
+from config.schema import CommandConfig, GaitConfig
+from hlc.command import STOP, CommandLimiter, VelocityCommand
 from hlc.gait.cruse import CruseNetwork, LegCommand
-from hlc.gait.trajectory import StepFrame, foot_position
+from hlc.gait.steering import strides_for, through
+from hlc.gait.trajectory import arc_point, foot_position, swing_between
+from hlc.missions import Cruise, Pilot
 from hlc.posture.estimate import BodyEstimate
+from hlc.posture.moving_target import MovingTarget
 from hlc.posture.virtual_model import Target
 
 Array = npt.NDArray[np.float64]
@@ -117,25 +121,28 @@ class PushupBehaviour(StandBehaviour):
 
 class GaitBehaviour:
     """The Cruse network's step cycles through the foot trajectories of `hlc.gait.trajectory`,
-    each leg stepping on a line through its reference foothold at `height` below the
-    shoulders, the body moving at `speed_m_s` relative to the stance feet (after `start_s`
-    of standing). `posture=False`: air-walking, positions only. The posture target runs
-    ahead at the same speed (the seed's "dog-track bunny"), from where the body was when the
-    gait started; the estimate tracks the footholds (`walks`)."""
+    the legs stepping on the strides of a velocity command (`hlc.gait.steering`: each foot's
+    stance stroke the body's motion at that foot, v + omega x r, the AEP placed along it), at
+    `height` below the shoulders, after `start_s` of standing. The command comes from `pilot`
+    (`hlc.missions`: a scenario's plan, from the time since the gait started and the estimate)
+    through the limiter (`hlc.command`: clamped, refused, ramped; `limits`); without a pilot it
+    is `speed_m_s` straight ahead, and the gait starts stepping at it (the limiter starts
+    there: the `walk` and `airwalk` scenarios step from their first period at their speed, as
+    they did before commands were ramped). `posture=False`: air-walking, positions only. The
+    posture target runs ahead on the command (`hlc.posture.moving_target`, the seed's "dog-track
+    bunny"), from where the body was when the gait started; the estimate tracks the footholds
+    (`walks`)."""
 
     walks = True
 
     def __init__(self, reference_xy: Array, gait: GaitConfig, speed_m_s: float, *, height: float = 0.20,
                  posture: bool, start_s: float = 0.0, rise_s: float = 0.0, name: str = "walk",
                  positions: tuple[float, ...] | None = None, lead_m: float = 0.02,
-                 heading_rad: float = 0.0) -> None:
+                 heading_rad: float = 0.0, pilot: Pilot | None = None,
+                 limits: CommandConfig | None = None) -> None:
         self.name = name
-        # the heading the posture target holds (reference foothold frame; 0: the one the robot
-        # started with); a value, so a commanded heading or yaw rate can move it
-        self.heading_rad = heading_rad
         self.reference_xy = np.asarray(reference_xy, dtype=np.float64)
         self.gait = gait
-        self.speed = speed_m_s
         self.height = height
         self.posture = posture
         self.start_s = start_s
@@ -144,34 +151,88 @@ class GaitBehaviour:
         # sort out the order (the lowest index first on a tie, then mechanism 1 holds its
         # neighbours down)
         self.network = CruseNetwork(gait, positions=positions or (0.5,) * LEGS)
-        self.frames = [StepFrame((float(x), float(y), -height), gait.stance_length_m, gait.lift_height_m)
-                       for x, y in self.reference_xy]
+        self.centres = tuple((float(x), float(y), -height) for x, y in self.reference_xy)
+        cruise = VelocityCommand(speed_m_s)
+        self.pilot: Pilot = pilot if pilot is not None else Cruise(cruise)
+        footholds = [(x, y) for x, y, _ in self.centres]
+        self.limiter = CommandLimiter(limits if limits is not None else CommandConfig(), footholds,
+                                      initial=cruise if pilot is None else STOP)
+        self.command = self.limiter.current
+        self.strides = strides_for(self.command, self.centres, gait, self.limiter.limits)
+        # each leg's frame: its stance stroke, or (swinging) the one it lifted off from
+        self.frames = list(self.strides.frames)
+        self._liftoff_points: list[tuple[float, float, float]] = [f.centre for f in self.frames]
+        self._last_feet: list[list[float]] = [list(f.centre) for f in self.frames]
         self.commands: tuple[LegCommand, ...] = self.network.commands()
         self._t = -math.inf
-        self.distance_m = 0.0  # stance travel commanded so far
-        self._x0: tuple[float, float] | None = None
-        self.lead_m = lead_m
+        self.target = MovingTarget(heading_rad, lead_m)
+
+    @property
+    def lead_m(self) -> float:
+        return self.target.lead_m
 
     def feet(self) -> Array:
-        """(legs, 3) foot set-points: `foot_target`'s positions (`foot_position`, the same bits)."""
+        """(legs, 3) foot set-points: a stance foot on its frame; a swinging one along its
+        lift-off frame's own swing while the command has not changed since it lifted off
+        (`foot_position`: a walk's, bit for bit), else from where it lifted off to the
+        command's AEP."""
         duration = self.gait.swing_duration_s
-        return np.array([foot_position(f, c, duration)
-                         for f, c in zip(self.frames, self.commands, strict=True)])
+        nominal = self.strides.frames
+        feet = []
+        for i, (frame, c) in enumerate(zip(self.frames, self.commands, strict=True)):
+            if not c.swing or frame is nominal[i]:
+                feet.append(foot_position(frame, c, duration))
+            else:
+                feet.append(swing_between(self._liftoff_points[i], self.strides.aep(i), frame.up,
+                                          frame.lift_height_m, c.swing_progress))
+        return np.array(feet)
+
+    def _follow(self, command: VelocityCommand) -> None:
+        """A new command: its strides, and every stance leg re-anchored where its foot is."""
+        before = self.commands
+        self.strides = strides_for(command, self.centres, self.gait, self.limiter.limits, self.strides)
+        for i, c in enumerate(before):
+            if not c.swing:
+                frame = self.frames[i]
+                self.frames[i] = through(arc_point(frame, c.position), c.position, self.strides, frame)
+        self.command = command
+
+    def _step_legs(self, dt: float) -> None:
+        before = self.commands
+        self.commands = self.network.step(dt, self.strides.stance_speed)
+        for i, (was, now) in enumerate(zip(before, self.commands, strict=True)):
+            if now.swing and not was.swing:  # lift-off: remember where, on the frame it left
+                self._liftoff_points[i] = arc_point(self.frames[i], now.liftoff)
+            elif was.swing and not now.swing:  # touch-down
+                nominal = self.strides.frames[i]
+                if now.position == 1.0:  # on time: at the command's AEP, on its stroke
+                    self.frames[i] = nominal
+                else:  # early (a reported contact): from where the foot's set-point was
+                    x, y, z = self._last_feet[i]
+                    self.frames[i] = through((x, y, z), now.position, self.strides, nominal)
 
     def plan(self, t: float, est: BodyEstimate) -> Plan:
         if t < self.start_s:
             return replace(self.stand.plan(t, est), posture=self.posture)
         dt = t - self._t if self._t >= self.start_s else 0.0
         self._t = t
+        self.limiter.submit(self.pilot.command(t - self.start_s, est), t)
+        command = self.limiter.output(t)
+        changed = command != self.command
+        if changed:
+            self._follow(command)
         if dt > 0.0:
-            self.commands = self.network.step(dt, self.speed)
-            self.distance_m += self.speed * dt
+            self._step_legs(dt)
         stance = tuple(not c.swing for c in self.commands)
-        if self._x0 is None:
-            self._x0 = (est.x, est.y)
-        # the bunny runs at most `lead_m` ahead of the body: a body held back (a slipping foot,
-        # a stall) must not wind up the fore-aft spring into forces the feet cannot hold
-        ahead = min(max(self._x0[0] + self.distance_m - est.x, -self.lead_m), self.lead_m)
-        target = Target(x=est.x + ahead, y=self._x0[1], height=self.height, yaw=self.heading_rad,
-                        vx=self.speed)
-        return Plan(target, stance, self.feet(), self.posture, "walking" if self.posture else "air-walking")
+        target = self.target.step(command, changed, dt, est, self.height)
+        feet = self.feet()
+        self._last_feet = feet.tolist()
+        return Plan(target, stance, feet, self.posture, "walking" if self.posture else "air-walking")
+
+    def log_fields(self) -> dict[str, object]:
+        """For the log (a plan's, not a cruise's: the walk's log is as it was): the pilot's
+        segment and the command the gait follows."""
+        if isinstance(self.pilot, Cruise):
+            return {}
+        c = self.command
+        return {"segment": self.pilot.segment, "command": [c.vx, c.vy, c.yaw_rate], **self.limiter.summary()}

@@ -1,5 +1,5 @@
 """The posture-controlled scenarios of `robot3 sim|hlc --scenario`: stand, shove, payload,
-airwalk, walk (the contract's names).
+airwalk, walk, and the steering ones, turn, square, terrain (the contract's names).
 
 Each is an `hlc.controller.HlcController` running one behaviour (`hlc.behaviours`), plus what
 the LLC must be told at every new session, in this order: GAINS for every joint (K, B from
@@ -29,6 +29,13 @@ ENABLE is still in flight). Past the budget the joints stay disabled and a row s
 (shoves, a payload, the body suspended: on hardware the world's business) and of the HLC (the
 payload's weight in the posture feed-forward); `robot3 sim` applies them to both processes,
 before the user's --set. Pure: no I/O, no clock.
+
+The steering scenarios are the walk's gait under a plan of velocity commands (`hlc.missions`,
+from the HLC's estimate: its heading is the gyro's when the robot has one): `turn` (+90 deg in
+place, then -90), `square` (a 1 m square: four sides, four +90 deg turns), `terrain` (straight
+ahead over `sim.terrain_steps`: the scenario lays two 2 cm steps up and one down unless the
+user's --set lays others; the key's own default is no steps). The terrain plan walks until the
+rear feet are `TERRAIN_MARGIN_M` past the last step (the course it is asked to cross).
 """
 
 from __future__ import annotations
@@ -41,11 +48,13 @@ from typing import Any
 from config.schema import GaitConfig, JointGainsConfig, Robot3Config
 from hlc.behaviours import GaitBehaviour, PushupBehaviour, StandBehaviour
 from hlc.controller import Behaviour, HlcController
+from hlc.missions import Mission, Segment, square_plan, terrain_plan, turn_plan
 from protocol import catalog as cat
 from protocol.params import COACTIVATION_BASE, FF_LEAD_BASE, INTEGRAL_BASE, VELOCITY_FF_BASE
 from protocol.session import HlcSession
 
-POSTURE_SCENARIOS = ("stand", "shove", "payload", "airwalk", "walk")
+STEER_SCENARIOS = ("turn", "square", "terrain")
+POSTURE_SCENARIOS = ("stand", "shove", "payload", "airwalk", "walk", *STEER_SCENARIOS)
 FROM_REST = "sim.rest_s=2.0"  # the robot starts lying on the ground, valves vented
 PAYLOAD_KG = 13.6  # 30 lb (seed Figure 10)
 SHOVE_N = 40.0  # lateral shove on the body (seed Figure 8: a push by hand; 6 N s, 0.45 m/s)
@@ -57,6 +66,11 @@ SHOVE_FIRST_S = 4.0
 # in 12 s of walking).
 SWING_S = 0.5
 WALK_SPEED_M_S = 0.08
+# the terrain scenario's course (x of the step's edge, the ground's height beyond it): 2 cm up,
+# 2 cm up, 2 cm down, 30 cm apart (a stride and a half at the walk's speed: every leg's stroke
+# meets at most one edge), the first 13 cm ahead of the front feet (0.22 m ahead of the body)
+TERRAIN_STEPS = ((0.35, 0.02), (0.65, 0.04), (0.95, 0.02))
+TERRAIN_MARGIN_M = 0.10
 # Two LLC_STATUS intervals (8 periods each) and an ENABLE's round trip are under 0.3 s at 115200
 # bps: a second later the bit is from a new fault, not the one already re-armed.
 REARM_SPACING_S = 1.0
@@ -216,6 +230,9 @@ class PostureScenario:
         if last.posture is not None:
             out["fz"] = float(last.posture.force[2])
             out["cop"] = list(last.posture.cop)
+        log_fields = getattr(self.behaviour, "log_fields", None)
+        if callable(log_fields):
+            out.update(log_fields())
         return out
 
 
@@ -228,6 +245,9 @@ def scenario_overrides(name: str) -> tuple[str, ...]:
         return (FROM_REST, f"sim.payload_kg={PAYLOAD_KG}", f"hlc.posture.payload_kg={PAYLOAD_KG}")
     if name == "airwalk":
         return ("sim.suspended=true",)
+    if name == "terrain":
+        rows = ",".join(f"[{x:g},{h:g}]" for x, h in TERRAIN_STEPS)
+        return (FROM_REST, f"sim.terrain_steps=[{rows}]")
     if name in POSTURE_SCENARIOS:
         return (FROM_REST,)
     return ()
@@ -250,13 +270,32 @@ def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
         return PostureScenario(cfg, name, lambda: PushupBehaviour(ref, st.height_m, st.rise_s))
     if name == "airwalk":
         return _airwalk(cfg, ref)
-    if name == "walk":
+    if name == "walk" or name in STEER_SCENARIOS:
         gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S)
-        return PostureScenario(with_gait(cfg, gait), name,
-                               lambda: GaitBehaviour(ref, gait, WALK_SPEED_M_S, height=st.height_m,
-                                                     posture=True, start_s=st.rise_s + 1.5,
-                                                     rise_s=st.rise_s, name="walk"))
+        plan = _steer_plan(name, cfg, ref)
+
+        def gait_behaviour() -> GaitBehaviour:
+            return GaitBehaviour(ref, gait, WALK_SPEED_M_S, height=st.height_m, posture=True,
+                                 start_s=st.rise_s + 1.5, rise_s=st.rise_s, name=name,
+                                 pilot=None if plan is None else Mission(cfg.hlc.steer, plan),
+                                 limits=cfg.hlc.command)
+
+        return PostureScenario(with_gait(cfg, gait), name, gait_behaviour)
     raise ValueError(f"unknown posture scenario {name!r}")
+
+
+def _steer_plan(name: str, cfg: Robot3Config, ref: Any) -> tuple[Segment, ...] | None:
+    """The steering scenario's plan (None: the walk's cruise straight ahead)."""
+    steer = cfg.hlc.steer
+    if name == "turn":
+        return turn_plan(steer)
+    if name == "square":
+        return square_plan(steer)
+    if name == "terrain":
+        last = max((x for x, _ in cfg.sim.terrain_steps), default=0.0)
+        rear = -float(min(ref[:, 0]))  # the rear feet behind the body's centre
+        return terrain_plan(steer, max(last + rear + TERRAIN_MARGIN_M, 0.5))
+    return None
 
 
 def _airwalk(cfg: Robot3Config, ref: Any) -> PostureScenario:

@@ -19,8 +19,8 @@ from protocol import catalog as cat
 from protocol.session import HlcSession
 
 Command = cat.FootForces | cat.JointSetpoints | cat.DutyCycles  # the latest-value state messages
-SCENARIOS = ("valve-sweep", "open-loop", "stand", "shove", "payload", "airwalk", "walk")  # the last five:
-# hlc.posture_scenarios (posture control, IK, gait)
+SCENARIOS = ("valve-sweep", "open-loop", "stand", "shove", "payload", "airwalk", "walk", "turn", "square",
+             "terrain")  # from stand on: hlc.posture_scenarios (posture control, IK, gait, steering)
 
 
 class Scenario(Protocol):
