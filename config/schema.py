@@ -1057,14 +1057,16 @@ class CommandConfig:
     def __post_init__(self) -> None:
         for name in ("max_forward_m_s", "max_sideways_m_s", "max_foot_speed_m_s", "full_stride_speed_m_s"):
             value = getattr(self, name)
-            _require(math.isfinite(value) and 0.0 < value <= 1.0, f"command.{name} must be 0..1 m/s, got {value}")
+            _require(math.isfinite(value) and 0.0 < value <= 1.0,
+                     f"command.{name} must be 0..1 m/s, got {value}")
         _require(math.isfinite(self.max_yaw_rate_rad_s) and 0.0 < self.max_yaw_rate_rad_s <= 2.0,
                  "command.max_yaw_rate_rad_s must be 0..2 rad/s")
         _require(math.isfinite(self.max_accel_m_s2) and 0.0 < self.max_accel_m_s2 <= 10.0,
                  "command.max_accel_m_s2 must be 0..10 m/s^2")
         _require(math.isfinite(self.max_yaw_accel_rad_s2) and 0.0 < self.max_yaw_accel_rad_s2 <= 20.0,
                  "command.max_yaw_accel_rad_s2 must be 0..20 rad/s^2")
-        _require(math.isfinite(self.timeout_s) and 0.0 < self.timeout_s <= 60.0, "command.timeout_s must be 0..60 s")
+        _require(math.isfinite(self.timeout_s) and 0.0 < self.timeout_s <= 60.0,
+                 "command.timeout_s must be 0..60 s")
         _require(math.isfinite(self.min_stride_fraction) and 0.0 < self.min_stride_fraction <= 1.0,
                  "command.min_stride_fraction must be 0..1")
 
@@ -1087,7 +1089,8 @@ class SteerConfig:
                      "heading_tolerance_rad", "position_tolerance_m"):
             value = getattr(self, name)
             _require(math.isfinite(value) and 0.0 < value <= 10.0, f"steer.{name} must be 0..10, got {value}")
-        _require(math.isfinite(self.settle_s) and 0.0 <= self.settle_s <= 60.0, "steer.settle_s must be 0..60 s")
+        _require(math.isfinite(self.settle_s) and 0.0 <= self.settle_s <= 60.0,
+                 "steer.settle_s must be 0..60 s")
 
 
 @dataclass(frozen=True)

@@ -90,7 +90,8 @@ class CommandLimiter:
     def admissible(self, command: VelocityCommand) -> VelocityCommand:
         """`command` within the limits: each axis clamped, then scaled to the foot speed."""
         lim = self.limits
-        out = VelocityCommand(_clamp(command.vx, lim.max_forward_m_s), _clamp(command.vy, lim.max_sideways_m_s),
+        out = VelocityCommand(_clamp(command.vx, lim.max_forward_m_s),
+                              _clamp(command.vy, lim.max_sideways_m_s),
                               _clamp(command.yaw_rate, lim.max_yaw_rate_rad_s))
         fastest = out.fastest_foot(self.footholds)
         if fastest > lim.max_foot_speed_m_s:

@@ -20,6 +20,8 @@ them and writes them to the HLC's log (/hlc/events, "figures: {...}").
 - walk: forward travel (target >= 1.5 m in 60 s of walking; a shorter run is reported, not
   judged), the path walked (body x, y once a second) and the heading's change, lowest height
   against half the standing height, largest |roll| and |pitch| (target < 20 deg).
+- turn, square, terrain (steering): `hlc.steer_figures`, which also defines their `fell` and
+  `success`.
 
 Every scenario's figures include `fell` and `success` (bools), at any duration (the contract;
 `robot3 sweep` counts them). `fell`: the body tilted past 20 deg (|roll| or |pitch|) at any
@@ -75,8 +77,10 @@ TILT_DEG = 20.0  # |roll| or |pitch| beyond this: the robot fell (every scenario
 SAG = 0.5  # once risen, the body below this fraction of the standing height: it fell
 # which end of a figure is the worse one: "max" (an error, a tilt), "min" (distance walked);
 # "" for what is not summarised (a verdict, a target, a list, a reason)
-MAX, MIN, NONE = "max", "min", ""
-VERDICTS = {"fell": NONE, "success": NONE, "reached": NONE, "why": NONE}
+MAX: str = "max"
+MIN: str = "min"
+NONE: str = ""
+VERDICTS: dict[str, str] = {"fell": NONE, "success": NONE, "reached": NONE, "why": NONE}
 
 
 def fell_from(a: Array, risen_t: float, standing_m: float | None) -> bool:
@@ -365,8 +369,11 @@ def _heading_figures(walking: Array, yaw: Array, standing_yaw: Array) -> dict[st
             "target_heading_change_deg": 3.0}
 
 
-JUDGES = {"stand": Judge, "shove": ShoveJudge, "payload": PayloadJudge, "airwalk": AirwalkJudge,
-          "walk": WalkJudge}
+# the steering scenarios' judges build on the classes above (hlc/steer_figures.py)
+from hlc.steer_figures import STEER_JUDGES  # noqa: E402
+
+JUDGES: dict[str, type[Judge]] = {"stand": Judge, "shove": ShoveJudge, "payload": PayloadJudge,
+                                  "airwalk": AirwalkJudge, "walk": WalkJudge, **STEER_JUDGES}
 
 
 def judge_for(scenario: PostureScenario, periods: int = 0) -> Judge:

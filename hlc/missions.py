@@ -35,7 +35,10 @@ from hlc.posture.virtual_model import wrap
 
 
 class Pilot(Protocol):
-    segment: str  # what it is doing, for the log and the judges
+    @property
+    def segment(self) -> str:
+        """What it is doing, for the log and the judges."""
+        ...
 
     def command(self, t: float, est: BodyEstimate) -> VelocityCommand:
         """The command at `t` (s since the gait started) for the estimate `est`."""
@@ -142,7 +145,8 @@ class Mission:
         k = self.steer
         return _limit(k.heading_gain_per_s * wrap(heading - est.yaw), k.turn_rate_rad_s)
 
-    def _drive(self, seg: Segment, start: Pose, elapsed: float, est: BodyEstimate) -> tuple[VelocityCommand, bool]:
+    def _drive(self, seg: Segment, start: Pose, elapsed: float,
+               est: BodyEstimate) -> tuple[VelocityCommand, bool]:
         k = self.steer
         goal = seg.goal(start)
         if isinstance(seg, Hold):

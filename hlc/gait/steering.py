@@ -83,8 +83,8 @@ def strides_for(command: VelocityCommand, centres: Sequence[Point], gait: GaitCo
     for i, ((x, y, z), (ux, uy), speed) in enumerate(zip(centres, velocities, speeds, strict=True)):
         before = previous.frames[i].forward if previous is not None else STRAIGHT_AHEAD
         stride = length * fraction * (speed / fastest) if fastest > 0.0 else 0.0
-        frames.append(StepFrame((x, y, z), stride, gait.lift_height_m, forward=_direction(ux, uy, speed, before),
-                                turn=turn))
+        frames.append(StepFrame((x, y, z), stride, gait.lift_height_m,
+                                forward=_direction(ux, uy, speed, before), turn=turn))
     return Strides(command, tuple(frames), stance_speed, rate)
 
 

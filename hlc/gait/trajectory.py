@@ -109,7 +109,8 @@ class StepFrame:
         a = self.turn * (s - self.anchor)
         (fx, fy, fz), (ux, uy, uz) = self.forward, self.up
         side = np.array((uy * fz - uz * fy, uz * fx - ux * fz, ux * fy - uy * fx))  # up x forward
-        return (math.cos(a) * self.forward_vec + math.sin(a) * side) * self.stance_length_m
+        out: Vec = (math.cos(a) * self.forward_vec + math.sin(a) * side) * self.stance_length_m
+        return out
 
 
 def _sinc_cosc(a: float) -> tuple[float, float]:

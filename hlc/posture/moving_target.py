@@ -10,9 +10,13 @@ heading frame:
   back (a slipping foot, a stall) must not wind the fore-aft spring up into forces the feet
   cannot hold;
 - across it, and in yaw, it is the path itself while the command holds that axis still (a
-  walk holds its line and its heading: the springs pull the body back onto them), and on a
-  leash of `lead_m` / `lead_rad` while the command moves it (a turn: the yaw spring then asks
-  for at most k_yaw lead_rad);
+  walk holds its line and its heading: the springs pull the body back onto them); while the
+  command moves that axis the path runs ahead of the body, in the direction it moves, by at
+  most `LEAD_S` of that motion (a turn at 0.25 rad/s: 0.1 rad, so the yaw spring asks for at
+  most 50 N m/rad x 0.1 = 5 N m; the stance strokes do the turning). The lead shrinks with the
+  command, so a turn that ramps to a stop leaves its heading target where the body is, not a
+  lead ahead of it. A body ahead of the path (an overshoot) is not held: the spring brings it
+  back;
 - whenever the command changes the path is put where the target is, so that when an axis
   stops (a turn ends, a ramp reaches zero) the target does not jump to where a path that ran
   ahead had got to.
@@ -29,28 +33,35 @@ from hlc.command import VelocityCommand
 from hlc.posture.estimate import BodyEstimate
 from hlc.posture.virtual_model import Target, wrap
 
-# How far the target's heading may lead the body's while turning: the yaw spring's pull is then
-# at most k_yaw x this (50 N m/rad x 0.1 = 5 N m, about what the stance feet's friction turns
-# the body with at the plans' 0.25 rad/s without slipping — the strokes do the turning)
-LEAD_RAD = 0.1
+LEAD_S = 0.4  # how much of the commanded sideways or turning motion the target may lead by
 
 
 def _leash(error: float, lead: float) -> float:
     return min(max(error, -lead), lead)
 
 
+def _ahead(error: float, rate: float, lead_s: float) -> float:
+    """`error` (the path less the body) limited to `lead_s` of `rate` in `rate`'s direction."""
+    if rate > 0.0:
+        return min(error, rate * lead_s)
+    if rate < 0.0:
+        return max(error, rate * lead_s)
+    return error
+
+
 class MovingTarget:
     """See the module doc. `heading_rad`: the path's heading at the start."""
 
-    def __init__(self, heading_rad: float = 0.0, lead_m: float = 0.02, lead_rad: float = LEAD_RAD) -> None:
+    def __init__(self, heading_rad: float = 0.0, lead_m: float = 0.02, lead_s: float = LEAD_S) -> None:
         self.heading = heading_rad
         self.lead_m = lead_m
-        self.lead_rad = lead_rad
+        self.lead_s = lead_s
         self._start: tuple[float, float] | None = None  # the path's origin (the body's, at first)
         self._dx = 0.0  # the path's travel from its origin
         self._dy = 0.0
 
-    def step(self, command: VelocityCommand, changed: bool, dt: float, est: BodyEstimate, height: float) -> Target:
+    def step(self, command: VelocityCommand, changed: bool, dt: float, est: BodyEstimate,
+             height: float) -> Target:
         """The target for this period: the path advanced by `command` over `dt`, on its leash
         to `est`; `changed`: the command is not last period's (the path is re-based)."""
         c, s = math.cos(self.heading), math.sin(self.heading)
@@ -64,7 +75,7 @@ class MovingTarget:
         px, py = self._start[0] + self._dx, self._start[1] + self._dy
         along = _leash(c * (px - est.x) + s * (py - est.y), self.lead_m)
         across = -s * (px - est.x) + c * (py - est.y)
-        held_back = across - _leash(across, self.lead_m) if command.vy != 0.0 else 0.0
+        held_back = across - _ahead(across, command.vy, self.lead_s) if command.vy != 0.0 else 0.0
         # the along coordinate from the estimate's side (est + leash), the across one from the
         # path's side (the path less what the leash holds back): the same point either way, and
         # so for a straight walk x = est.x + along, y = the path's y, to the bit
@@ -73,7 +84,7 @@ class MovingTarget:
         x, y = c * base - s * side, s * base + c * side
         yaw = self.heading
         if command.yaw_rate != 0.0:
-            yaw = est.yaw + _leash(wrap(self.heading - est.yaw), self.lead_rad)
+            yaw = est.yaw + _ahead(wrap(self.heading - est.yaw), command.yaw_rate, self.lead_s)
         if changed:
             self._start, self._dx, self._dy, self.heading = (x, y), 0.0, 0.0, yaw
         return Target(x=x, y=y, height=height, yaw=yaw, vx=c * command.vx - s * command.vy,
