@@ -1077,7 +1077,10 @@ class SteerConfig:
     turns its heading and position errors (from the HLC's estimate) into velocity commands."""
 
     walk_speed_m_s: float = 0.08  # a side's (and the terrain's) forward command: the walk's
-    turn_rate_rad_s: float = 0.25  # the largest yaw rate a plan asks for
+    # the largest yaw rate a plan asks for: at 0.25 and 0.2 rad/s a right turn from standing
+    # tripped the LLC's pot-jump check (the estimate on the first tripod jumped, and the yaw
+    # damper on its rate jerked the legs); 0.15 did not
+    turn_rate_rad_s: float = 0.15
     heading_gain_per_s: float = 1.5  # yaw rate = this x the heading error, clamped to turn_rate_rad_s
     position_gain_per_s: float = 1.0  # sideways speed = this x the cross-track error (and the slow-down)
     heading_tolerance_rad: float = 0.0175  # a turn is done within 1 deg of its heading (by the estimate)

@@ -28,7 +28,7 @@ the stance runs into its posterior limit; |vx| may use all of it, |vy| half (a f
 reach from its foothold, by the femur and tibia, is about half its fore-aft reach by the
 coxa); 0.35 rad/s turns the front feet (0.28 m from the centre) at 0.10 m/s. The accelerations
 bring the walk's 0.08 m/s from rest in 1.6 s (about one stride: the posture controller's
-moving target then never leads the body by much) and 0.25 rad/s in 1.25 s.
+moving target then never leads the body by much) and the plans' 0.15 rad/s in 0.75 s.
 
 Deterministic and without I/O: the same submissions at the same times give the same outputs.
 """
