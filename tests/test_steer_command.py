@@ -70,7 +70,8 @@ def test_the_output_stays_within_the_limits_and_moves_no_faster_than_the_ramp(
 
 @SETTINGS
 @given(commands)
-def test_an_out_of_range_command_is_clamped_and_counted_a_non_finite_one_refused(command: VelocityCommand) -> None:
+def test_an_out_of_range_command_is_clamped_and_counted_a_non_finite_one_refused(
+        command: VelocityCommand) -> None:
     limiter = CommandLimiter(LIMITS, FOOTHOLDS)
     good = VelocityCommand(0.05, 0.0, 0.1)
     limiter.submit(good, 0.0)
@@ -86,7 +87,8 @@ def test_an_out_of_range_command_is_clamped_and_counted_a_non_finite_one_refused
 
 @SETTINGS
 @given(within, within)
-def test_the_ramp_is_a_straight_line_that_arrives_exactly(start: VelocityCommand, goal: VelocityCommand) -> None:
+def test_the_ramp_is_a_straight_line_that_arrives_exactly(start: VelocityCommand,
+                                                          goal: VelocityCommand) -> None:
     """From one admissible command to another along the line between them (the command's shape
     kept), at the pace of the axis furthest to go, then exactly the goal, held."""
     limiter = CommandLimiter(LIMITS, FOOTHOLDS, initial=start)
@@ -115,7 +117,8 @@ def test_the_ramp_is_a_straight_line_that_arrives_exactly(start: VelocityCommand
 def test_time_that_goes_backwards_is_refused_and_silence_ramps_to_a_stop() -> None:
     limiter = CommandLimiter(LIMITS, FOOTHOLDS)
     assert limiter.submit(VelocityCommand(0.08), 1.0)
-    assert not limiter.submit(VelocityCommand(0.1), 0.5) and not limiter.submit(VelocityCommand(0.1), math.nan)
+    assert not limiter.submit(VelocityCommand(0.1), 0.5)
+    assert not limiter.submit(VelocityCommand(0.1), math.nan)
     assert limiter.refused == 2 and limiter.target == VelocityCommand(0.08)
     for k in range(161):  # 2 s of the same command: at it after 1.6 s (0.08 m/s at 0.05 m/s^2)
         limiter.submit(VelocityCommand(0.08), 1.0 + k * DT)
@@ -204,7 +207,8 @@ finite = st.floats(-0.5, 0.5)
 
 @SETTINGS
 @given(st.lists(st.tuples(finite, finite, st.floats(-0.2, 0.2)), min_size=1, max_size=30))
-def test_a_straight_walk_s_target_is_the_walk_s_bunny_to_the_bit(estimates: list[tuple[float, float, float]]) -> None:
+def test_a_straight_walk_s_target_is_the_walk_s_bunny_to_the_bit(
+        estimates: list[tuple[float, float, float]]) -> None:
     """The walk's target before steering: x = est.x + the lead (+-2 cm) on x0 + travel, y = y0,
     yaw = 0, vx = the speed."""
     target = MovingTarget()
@@ -220,7 +224,8 @@ def test_a_straight_walk_s_target_is_the_walk_s_bunny_to_the_bit(estimates: list
         if x0 is None:
             x0 = (x, y)
         ahead = min(max(x0[0] + travel - x, -0.02), 0.02)
-        assert (got.x, got.y, got.yaw, got.vx, got.vy, got.yaw_rate) == (x + ahead, x0[1] + 0.0, 0.0, 0.08, 0.0, 0.0)
+        want = (x + ahead, x0[1] + 0.0, 0.0, 0.08, 0.0, 0.0)
+        assert (got.x, got.y, got.yaw, got.vx, got.vy, got.yaw_rate) == want
 
 
 def test_the_heading_target_leads_a_turn_by_its_lead_time_and_stops_on_the_body() -> None:

@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
                         help="pyserial URL or device path (default: link.port from the config)")
     parser.add_argument("--scenario", default="valve-sweep",
                         help="sweep (default), open-loop (needs --duty-file), or a posture scenario: "
-                             "stand, shove, payload, airwalk, walk")
+                             "stand, shove, payload, airwalk, walk, turn, square, terrain")
     parser.add_argument("--duty-file", metavar="CSV", default=None,
                         help="open-loop duties per PWM period (scenario open-loop)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",

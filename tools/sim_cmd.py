@@ -6,8 +6,9 @@ processes (`robot3 llc`, `robot3 hlc`) joined by the link emulator's pty relay
 third process as hardware would (`robot3 plant`, reached by the `plant` HAL over shared memory:
 the LLC process runs what it runs on the robot; `--hal` picks another backend). The HLC
 commands the scenario: `walk` (the default) stands the robot up from rest and walks it;
-`stand`, `shove`, `payload`, `airwalk` are the other posture scenarios (the config they need,
-`hlc.posture_scenarios.scenario_overrides`, is set here for both daemons);
+`stand`, `shove`, `payload`, `airwalk`, `turn`, `square`, `terrain` are the other posture
+scenarios (the config they need, `hlc.posture_scenarios.scenario_overrides`, is set here for
+both daemons);
 `valve-sweep` sweeps every valve's duty open-loop; `open-loop` plays a `--duty-file`. On a terminal
 the HLC's status line shows what the robot is doing. The summary combines both daemons' reports.
 
@@ -58,8 +59,9 @@ PR_SET_PDEATHSIG = 1
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--scenario", default="walk",
                         help="walk (the default: stands up from rest, then walks), stand, shove, "
-                             "payload, airwalk (posture control, IK, gait; in lockstep runs their "
-                             "figures are printed at the end), sweep (every valve's duty open-loop) or "
+                             "payload, airwalk, turn, square, terrain (posture control, IK, gait; "
+                             "turn/square/terrain: plans of velocity commands; their figures are "
+                             "printed at the end), sweep (every valve's duty open-loop) or "
                              "open-loop (needs --duty-file)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help=f"simulated seconds (default {DEFAULT_DURATION_S:g})")
