@@ -367,15 +367,3 @@ def _heading_figures(walking: Array, yaw: Array, standing_yaw: Array) -> dict[st
             "lateral_drift_m_per_m": across / along if along > 0.0 else math.nan,
             "heading_drift_deg": math.degrees(float(np.mean(last)) - psi0),
             "target_heading_change_deg": 3.0}
-
-
-# the steering scenarios' judges build on the classes above (hlc/steer_figures.py)
-from hlc.steer_figures import STEER_JUDGES  # noqa: E402
-
-JUDGES: dict[str, type[Judge]] = {"stand": Judge, "shove": ShoveJudge, "payload": PayloadJudge,
-                                  "airwalk": AirwalkJudge, "walk": WalkJudge, **STEER_JUDGES}
-
-
-def judge_for(scenario: PostureScenario, periods: int = 0) -> Judge:
-    """The scenario's judge, its rows allocated for `periods` (more only if the run goes on)."""
-    return JUDGES[scenario.name](scenario, periods)

@@ -154,7 +154,7 @@ def test_the_walk_holds_its_heading_with_the_gyro_on_the_plant_s_truth() -> None
     """12 s of walking in lockstep (without the gyro the true heading was 7.5 deg off by 10 s,
     the feet's estimate within 2 deg of 0): with it the mean heading stays within the target,
     and what the HLC believes is the truth to a degree (its bias learned while standing)."""
-    from hlc.figures import judge_for
+    from hlc.judges import judge_for
     from hlc.posture_scenarios import build_posture_scenario, scenario_overrides
     from timeline.lockstep import run_lockstep
 

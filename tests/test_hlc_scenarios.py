@@ -15,11 +15,12 @@ from hypothesis import strategies as st
 from config import load_config
 from hlc.behaviours import GaitBehaviour, Plan, PushupBehaviour, StandBehaviour
 from hlc.controller import HlcController
-from hlc.figures import JUDGES, ShoveJudge, distance_to_polyline, judge_for
+from hlc.figures import ShoveJudge, distance_to_polyline
 from hlc.gait.cruse import neighbour_pairs
 from hlc.ik.equilibrium import equilibrium_residual
 from hlc.ik.strain_energy import leg_models
 from hlc.ik.tracker import BodyIK, LegTracker
+from hlc.judges import JUDGES, judge_for
 from hlc.posture.estimate import ZERO_ESTIMATE, BodyEstimator, reference_footholds, standing_angles
 from hlc.posture.virtual_model import Target
 from hlc.posture_scenarios import (

@@ -13,7 +13,7 @@ import pytest
 
 from config import load_config
 from hlc.behaviours import GaitBehaviour
-from hlc.figures import JUDGES, judge_for
+from hlc.judges import JUDGES, judge_for
 from hlc.missions import QUARTER, Hold, Mission, Turn
 from hlc.posture.estimate import reference_footholds
 from hlc.posture_scenarios import (

@@ -185,7 +185,7 @@ def walk_run(cfg: Robot3Config, seconds: float, log_dir: Path | None, scenario_n
              pin_cpu: bool = True) -> tuple[float, dict[str, Any]]:
     """One lockstep run of `scenario_name` as `robot3 sim --speed max` runs it: (realtime factor,
     its figures). `pin_cpu`: as `run_lockstep`'s (False for `robot3 sweep`'s workers)."""
-    from hlc.figures import judge_for
+    from hlc.judges import judge_for
     from hlc.posture_scenarios import PostureScenario
     from timeline.lockstep import run_lockstep
     from tools.hlc_cmd import build_scenario

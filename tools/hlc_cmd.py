@@ -23,7 +23,8 @@ from deploy.sdnotify import LivenessPinger, SystemdNotifier
 from hal.errors import HalError
 from hal.plant_shm import PlantMemory, TruthView, plant_shape
 from hlc.daemon import HlcDaemon
-from hlc.figures import Judge, judge_for
+from hlc.figures import Judge
+from hlc.judges import judge_for
 from hlc.posture_scenarios import POSTURE_SCENARIOS, PostureScenario, build_posture_scenario
 from hlc.scenarios import SCENARIOS, OpenLoopScenario, Scenario, ValveSweepScenario
 from protocol.transport import open_port

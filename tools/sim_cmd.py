@@ -36,7 +36,8 @@ from types import FrameType
 from typing import Any
 
 from config import Robot3Config
-from hlc.figures import Judge, judge_for
+from hlc.figures import Judge
+from hlc.judges import judge_for
 from hlc.posture_scenarios import POSTURE_SCENARIOS, PostureScenario, scenario_overrides
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord

@@ -43,7 +43,8 @@ from pathlib import Path
 from typing import Any
 
 from config import ConfigError, Robot3Config, load_config
-from hlc.figures import JUDGES, MAX, MIN
+from hlc.figures import MAX, MIN
+from hlc.judges import JUDGES
 from hlc.posture_scenarios import scenario_overrides
 from tools.errors import UsageError
 

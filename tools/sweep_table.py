@@ -27,7 +27,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from hlc.figures import JUDGES, MAX, MIN
+from hlc.figures import MAX, MIN
+from hlc.judges import JUDGES
 from tools.errors import UsageError
 from tools.sweep_run import RunResult
 from tools.sweep_spec import SweepSpec, toml_value
