@@ -1037,6 +1037,34 @@ class AirwalkConfig:
 
 
 @dataclass(frozen=True)
+class TeleopConfig:
+    """Teleoperation's input (`hlc/teleop/`): how long a velocity command holds, and the
+    keyboard's steps. Clamping to what the gait can do is the velocity command's, not this."""
+
+    # no command for this long and the robot stops: a dead client or link must not leave it
+    # walking (the contract's 0.5 s)
+    timeout_s: float = 0.5
+    key_speed_step_m_s: float = 0.01  # one key press: this much more forward or sideways speed
+    key_yaw_step_rad_s: float = 0.05  # one key press: this much more yaw rate
+    key_max_speed_m_s: float = 0.10  # the keyboard stops adding beyond these
+    key_max_yaw_rad_s: float = 0.50
+
+    def __post_init__(self) -> None:
+        _require(math.isfinite(self.timeout_s) and 0.05 <= self.timeout_s <= 5.0,
+                 "hlc.teleop.timeout_s must be 0.05..5 s")
+        for name, value, top in (("key_speed_step_m_s", self.key_speed_step_m_s, 1.0),
+                                 ("key_max_speed_m_s", self.key_max_speed_m_s, 1.0),
+                                 ("key_yaw_step_rad_s", self.key_yaw_step_rad_s, 2.0),
+                                 ("key_max_yaw_rad_s", self.key_max_yaw_rad_s, 2.0)):
+            _require(math.isfinite(value) and 0.0 < value <= top,
+                     f"hlc.teleop.{name} must be above 0, at most {top:g}")
+        _require(self.key_speed_step_m_s <= self.key_max_speed_m_s,
+                 "hlc.teleop.key_speed_step_m_s must not exceed key_max_speed_m_s")
+        _require(self.key_yaw_step_rad_s <= self.key_max_yaw_rad_s,
+                 "hlc.teleop.key_yaw_step_rad_s must not exceed key_max_yaw_rad_s")
+
+
+@dataclass(frozen=True)
 class HlcConfig:
     """The HLC's controllers (one sub-section each)."""
 
@@ -1047,6 +1075,7 @@ class HlcConfig:
     stand: StandConfig = field(default_factory=StandConfig)
     recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
     airwalk: AirwalkConfig = field(default_factory=AirwalkConfig)
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,11 @@ must share one port, so sinks get theirs from `live_server()` (or are handed a `
 
 `TeeSink` puts every record to several sinks: the file sink first, then the live one.
 
+Clients may also publish to us, when a server is started with `client_topics`: the Foxglove
+app's Teleop panel sends velocity commands that way (hlc/teleop/). Only the topics asked for, in
+the schemas and encodings asked for, reach their handlers; anything else a client publishes is
+counted and dropped (`ClientPublishListener`).
+
 foxglove-sdk is optional (`pip install 'robot3[live]'`); it is imported when a server is
 started, never at import time, so the rest of the package works without it.
 """
@@ -19,7 +24,8 @@ from __future__ import annotations
 
 import importlib
 import threading
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, replace
 from typing import Any, TypeVar
 
 from mcaplog.errors import LogError
@@ -49,20 +55,114 @@ def _sdk() -> Any:
         raise LiveUnavailableError(f"the live view needs foxglove-sdk: {INSTALL_HINT} ({exc})") from exc
 
 
+@dataclass(frozen=True)
+class ClientMessage:
+    """One message a live-view client published on a channel of a `ClientTopic`."""
+
+    topic: str
+    schema_name: str
+    encoding: str
+    data: bytes
+    client_id: int
+
+
+@dataclass(frozen=True)
+class ClientTopic:
+    """A topic the live view's clients may publish on. A client channel advertised with this
+    topic, one of `schema_names` and one of `encodings` has its messages handed to `handler`,
+    on the SDK's thread: it must return at once (decode, hand over; never wait)."""
+
+    topic: str
+    schema_names: frozenset[str]
+    encodings: tuple[str, ...]
+    handler: Callable[[ClientMessage], None]
+
+
+@dataclass
+class ClientPublishCounts:
+    channels: int = 0  # client channels accepted (advertised with a ClientTopic's topic and kind)
+    channels_ignored: int = 0  # advertised otherwise: another topic, schema or encoding
+    messages: int = 0  # handed to a handler
+    messages_ignored: int = 0  # on an ignored or unknown channel
+    handler_errors: int = 0  # a handler raised (the message is lost, the SDK's thread carries on)
+
+
+class ClientPublishListener:
+    """foxglove-sdk's `ServerListener` for client publishing: keeps which client channels
+    belong to which `ClientTopic` (the SDK hands messages over by client and channel id only)
+    and passes their messages on. Called on the SDK's threads; never raises into them."""
+
+    def __init__(self, topics: Sequence[ClientTopic]) -> None:
+        self.topics: dict[str, ClientTopic] = {t.topic: t for t in topics}
+        if len(self.topics) != len(topics):
+            raise LiveError("client topics must have distinct names: "
+                            f"{', '.join(t.topic for t in topics)}")
+        self._lock = threading.Lock()
+        self._channels: dict[tuple[int, int], tuple[ClientTopic, str, str]] = {}
+        self._counts = ClientPublishCounts()
+
+    def on_client_advertise(self, client: Any, channel: Any) -> None:
+        topic = self.topics.get(channel.topic)
+        with self._lock:
+            if (topic is not None and channel.schema_name in topic.schema_names
+                    and channel.encoding in topic.encodings):
+                self._channels[(client.id, channel.id)] = (topic, channel.schema_name, channel.encoding)
+                self._counts.channels += 1
+            else:
+                self._counts.channels_ignored += 1
+
+    def on_client_unadvertise(self, client: Any, client_channel_id: int) -> None:
+        with self._lock:  # also called for each of a client's channels when it disconnects
+            self._channels.pop((client.id, client_channel_id), None)
+
+    def on_message_data(self, client: Any, client_channel_id: int, data: bytes) -> None:
+        with self._lock:
+            found = self._channels.get((client.id, client_channel_id))
+            if found is None:
+                self._counts.messages_ignored += 1
+                return
+            self._counts.messages += 1
+        topic, schema_name, encoding = found
+        try:
+            topic.handler(ClientMessage(topic.topic, schema_name, encoding, bytes(data), client.id))
+        except Exception:  # a handler's bug must not reach the SDK's thread; counted instead
+            with self._lock:
+                self._counts.handler_errors += 1
+
+    def counts(self) -> ClientPublishCounts:
+        """A copy of the counts so far."""
+        with self._lock:
+            return replace(self._counts)
+
+
 class LiveServer:
     """A foxglove-sdk WebSocket server with its own SDK context, and one channel per topic.
 
     The private context keeps our channels apart from anything else in the process that logs
-    to the SDK's global context (and lets tests run several servers side by side)."""
+    to the SDK's global context (and lets tests run several servers side by side).
 
-    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, name: str = "robot3") -> None:
+    `client_topics`: the topics clients may publish on (none: the view is read-only). With any,
+    the server declares the ClientPublish capability and their encodings, and
+    `client_publish` counts what clients sent."""
+
+    def __init__(self, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, name: str = "robot3", *,
+                 client_topics: Sequence[ClientTopic] = ()) -> None:
         fg = _sdk()
         self._fg = fg
         self.host = host
         self.requested_port = port
         self.context: Any = fg.Context()
+        self.client_topics: tuple[ClientTopic, ...] = tuple(client_topics)
+        self.client_publish = ClientPublishListener(self.client_topics) if self.client_topics else None
+        publishing = self.client_publish is not None
+        # the encodings clients may publish in (serverInfo's supportedEncodings)
+        encodings = sorted({e for t in self.client_topics for e in t.encodings})
         try:
-            self._server: Any = fg.start_server(name=name, host=host, port=port, context=self.context)
+            self._server: Any = fg.start_server(
+                name=name, host=host, port=port, context=self.context,
+                capabilities=[fg.Capability.ClientPublish] if publishing else None,
+                supported_encodings=encodings if publishing else None,
+                server_listener=self.client_publish)
         except (RuntimeError, ValueError, OSError) as exc:
             raise LiveError(f"cannot serve the live view on {host}:{port}: {exc}") from exc
         self.port: int = int(self._server.port)
@@ -101,10 +201,13 @@ _shared: LiveServer | None = None
 _shared_lock = threading.Lock()
 
 
-def live_server(port: int = DEFAULT_PORT, host: str = DEFAULT_HOST) -> LiveServer:
+def live_server(port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, *,
+                client_topics: Sequence[ClientTopic] = ()) -> LiveServer:
     """This process's server, started on the first call. Later calls must ask for the same
     address (or for port 0, "any", once one is running): two ports in one process would split
-    the run across two Foxglove connections."""
+    the run across two Foxglove connections. `client_topics` (what clients may publish) are
+    fixed when the server starts, so the first call must give them; a later call that gives
+    others is an error, one that gives none gets the server as it is."""
     global _shared
     with _shared_lock:
         if _shared is not None and not _shared.stopped:
@@ -112,8 +215,13 @@ def live_server(port: int = DEFAULT_PORT, host: str = DEFAULT_HOST) -> LiveServe
             if not same:
                 raise LiveError(f"the live view already runs on {_shared.host}:{_shared.port}, "
                                 f"not {host}:{port}")
+            if client_topics and tuple(client_topics) != _shared.client_topics:
+                running = ", ".join(t.topic for t in _shared.client_topics) or "none"
+                raise LiveError(f"the live view already runs on {_shared.host}:{_shared.port} "
+                                f"accepting client publishing on {running}: start it with "
+                                f"{', '.join(t.topic for t in client_topics)} first")
             return _shared
-        _shared = LiveServer(port, host)
+        _shared = LiveServer(port, host, client_topics=client_topics)
         return _shared
 
 
@@ -241,5 +349,6 @@ class TeeSink:
         return results
 
 
-__all__ = ["DEFAULT_PORT", "LiveError", "LiveServer", "LiveSink", "LiveUnavailableError",
-           "TeeSink", "live_server", "stop_live_server"]
+__all__ = ["DEFAULT_PORT", "ClientMessage", "ClientPublishCounts", "ClientPublishListener", "ClientTopic",
+           "LiveError", "LiveServer", "LiveSink", "LiveUnavailableError", "TeeSink", "live_server",
+           "stop_live_server"]

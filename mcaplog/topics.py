@@ -175,6 +175,22 @@ HLC_COMMAND_SCHEMA = _object("robot3.HlcCommand", {
     "message": ("string", "catalog message name"),
     "fields": ("object", "the decoded fields as sent"),
 })
+HLC_CMD_VEL_SCHEMA = _object("robot3.HlcCmdVel", {
+    "vx_m_s": ("number", "forward speed asked for, body frame (0 when timed out); before the velocity "
+                         "command's limits"),
+    "vy_m_s": ("number", "sideways speed asked for, +y left"),
+    "yaw_rate_rad_s": ("number", "yaw rate asked for, positive turns left"),
+    "source": ("string", "where the newest command came from: live (a Foxglove client on /cmd_vel), "
+                         "keyboard, replay; none before any"),
+    "age_s": ("number", "how old the newest command is (-1: none yet)"),
+    "timed_out": ("boolean", "no command for hlc.teleop.timeout_s (or none yet): the command is stop"),
+    "accepted": ("integer", "commands taken, every source, since start"),
+    "refused": ("integer", "commands refused as malformed: not finite, or beyond 10 m/s or 20 rad/s "
+                           "(hlc/teleop/command.py)"),
+    "bad_messages": ("integer", "/cmd_vel messages that did not decode as a Twist"),
+    "client_ignored": ("integer", "messages live-view clients published that no accepted topic took "
+                                  "(another topic, schema or encoding)"),
+})
 LOG_STATS_SCHEMA = _object("robot3.LogStats", {
     "records": ("integer", "records the writer has written to this file"),
     "dropped": ("integer", "records the producer's hand-off dropped, since start"),
@@ -246,6 +262,9 @@ TOPICS: tuple[Topic, ...] = (
           json_schema=HLC_COMMAND_SCHEMA),
     Topic("/hlc/state", "hlc", "one per period (80 Hz)", "the HLC's estimates and plans as they exist",
           json_schema=HLC_STATE_SCHEMA),
+    Topic("/hlc/cmd_vel", "hlc", "one per period with teleop on (80 Hz)",
+          "the velocity command teleop asks for (the newest from the Foxglove app or the keyboard, stop "
+          "once it is stale), its source and the input's counters", json_schema=HLC_CMD_VEL_SCHEMA),
     _events("hlc"),
     _stats("hlc"),
     Topic("/sim/body", "sim", "sim.truth_hz (100 Hz)", "ground-truth body pose (pinned)", message=BODY_POSE),
