@@ -1097,6 +1097,30 @@ class SteerConfig:
 
 
 @dataclass(frozen=True)
+class TeleopConfig:
+    """Teleoperation's keyboard (`hlc/teleop/`): its steps and its own maximum. How long a
+    command holds (`hlc.command.timeout_s`, the contract's 0.5 s) and the clamping to what the
+    gait can do are the velocity command's, for every source alike."""
+
+    key_speed_step_m_s: float = 0.01  # one key press: this much more forward or sideways speed
+    key_yaw_step_rad_s: float = 0.05  # one key press: this much more yaw rate
+    key_max_speed_m_s: float = 0.10  # the keyboard stops adding beyond these
+    key_max_yaw_rad_s: float = 0.50
+
+    def __post_init__(self) -> None:
+        for name, value, top in (("key_speed_step_m_s", self.key_speed_step_m_s, 1.0),
+                                 ("key_max_speed_m_s", self.key_max_speed_m_s, 1.0),
+                                 ("key_yaw_step_rad_s", self.key_yaw_step_rad_s, 2.0),
+                                 ("key_max_yaw_rad_s", self.key_max_yaw_rad_s, 2.0)):
+            _require(math.isfinite(value) and 0.0 < value <= top,
+                     f"hlc.teleop.{name} must be above 0, at most {top:g}")
+        _require(self.key_speed_step_m_s <= self.key_max_speed_m_s,
+                 "hlc.teleop.key_speed_step_m_s must not exceed key_max_speed_m_s")
+        _require(self.key_yaw_step_rad_s <= self.key_max_yaw_rad_s,
+                 "hlc.teleop.key_yaw_step_rad_s must not exceed key_max_yaw_rad_s")
+
+
+@dataclass(frozen=True)
 class HlcConfig:
     """The HLC's controllers (one sub-section each)."""
 
@@ -1109,6 +1133,7 @@ class HlcConfig:
     airwalk: AirwalkConfig = field(default_factory=AirwalkConfig)
     command: CommandConfig = field(default_factory=CommandConfig)
     steer: SteerConfig = field(default_factory=SteerConfig)
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
 
 
 @dataclass(frozen=True)
