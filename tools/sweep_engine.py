@@ -8,11 +8,12 @@ another, with no engine at all (a debugger can step into a run; the equality tes
 reference). Dask is imported here only, and only for those two: `robot3 --help` and the other
 commands never load it.
 
-Every run is submitted at once (the client's futures; Dask hands them out in submission order as
-workers free up) and yielded as it finishes, with the client's clock at its arrival: with the
-worker's start and end (`RunResult.started/ended`) that gives the engine's own cost per run
-(`overhead`). On Ctrl-C (KeyboardInterrupt in the loop) `close` cancels what has not finished and
-shuts the local cluster's workers down; the caller keeps the rows it has.
+Every run is submitted at once (the client's futures; Dask hands them out as workers free up,
+the calibrated ones first, then in submission order) and yielded as it finishes, with the
+client's clock at its arrival: with the worker's start and end (`RunResult.started/ended`)
+that gives the engine's own cost per run (`overhead`). On Ctrl-C (KeyboardInterrupt in the
+loop) `close` cancels what has not finished and shuts the local cluster's workers down; the
+caller keeps the rows it has.
 """
 
 from __future__ import annotations
@@ -78,8 +79,12 @@ class DaskEngine:
     def results(self, tasks: Sequence[RunTask]) -> Iterator[tuple[RunResult, float]]:
         from distributed import as_completed
 
-        # pure=False: a run is not cached by its arguments; the key names it in the dashboard
-        self._futures = [self.client.submit(run_one, t, pure=False, key=f"robot3-run-{i}-{os.getpid()}")
+        # pure=False: a run is not cached by its arguments; the key names it in the dashboard.
+        # The longer runs first (a calibrated run, 7.1 CPU-s in the shipped example against 4.9:
+        # docs/SCALING.md), so that the last run left on one worker while the others idle is a
+        # short one; Dask hands out higher priorities first, ties in submission order
+        self._futures = [self.client.submit(run_one, t, pure=False, key=f"robot3-run-{i}-{os.getpid()}",
+                                            priority=1 if t.calibrate else 0)
                          for i, t in enumerate(tasks)]
         by_future = {f.key: t for f, t in zip(self._futures, tasks, strict=True)}
         for future in as_completed(self._futures):
