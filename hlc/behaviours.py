@@ -216,7 +216,9 @@ class GaitBehaviour:
             return replace(self.stand.plan(t, est), posture=self.posture)
         dt = t - self._t if self._t >= self.start_s else 0.0
         self._t = t
-        self.limiter.submit(self.pilot.command(t - self.start_s, est), t)
+        asked = self.pilot.command(t - self.start_s, est)
+        if asked is not None:  # nothing new (teleop between arrivals): the limiter's timeout rules
+            self.limiter.submit(asked, t)
         command = self.limiter.output(t)
         changed = command != self.command
         if changed:

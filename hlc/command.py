@@ -2,9 +2,9 @@
 
 A `VelocityCommand` is the body's desired motion in its own frame: `vx` forward, `vy` to the
 left (m/s), `yaw_rate` turning left (rad/s). A scenario's plan (`hlc.missions`) makes one each
-period; a teleop source (Foxglove's /cmd_vel, later) would make one when a message arrives.
-Either hands it to `CommandLimiter.submit(command, t)` — the one entry point — and the gait
-takes `CommandLimiter.output(t)` each period. The limiter:
+period; teleop (`hlc.teleop`: Foxglove's /cmd_vel, the keyboard) one in each period a new one
+has arrived, and none in the others. Either goes to `CommandLimiter.submit(command, t)` — the one
+entry point — and the gait takes `CommandLimiter.output(t)` each period. The limiter:
 
 - **refuses** a command with a component that is not finite (NaN, inf) and keeps the last good
   one (counted: `refused`); a submission at a time that is not finite or goes backwards is
@@ -18,8 +18,9 @@ takes `CommandLimiter.output(t)` each period. The limiter:
   while it changes, and, since the set of commands within the foot-speed limit is convex, the
   output never leaves it;
 - **times out**: no submission for `timeout_s` and the newest command is taken as zero (the
-  robot ramps to a stop; counted once per lapse: `timeouts`). The contract's teleop rule
-  (stop when /cmd_vel has not arrived for 0.5 s) is this.
+  robot ramps to a stop; counted once per lapse: `timeouts`; `timed_out` while it lasts). The
+  contract's teleop rule (stop when /cmd_vel has not arrived for 0.5 s) is this, and nothing else:
+  the teleop input holds the newest command without a clock of its own.
 
 Why the limits are what they are (`config/robot3.toml`, `[hlc.command]`): the fastest foot at
 0.12 m/s makes a full 0.12 m stride's stance last 1 s, two of the walking scenarios' 0.5 s
@@ -125,6 +126,12 @@ class CommandLimiter:
             self.target = STOP
         self.current = self._towards(self.current, self.target, dt)
         return self.current
+
+    @property
+    def timed_out(self) -> bool:
+        """The newest submission lapsed (older than `timeout_s` at the last `output`): the target
+        is stop until the next one."""
+        return self._timed_out
 
     def _towards(self, now: VelocityCommand, goal: VelocityCommand, dt: float) -> VelocityCommand:
         if now == goal:

@@ -293,7 +293,11 @@ class HlcDaemon:
         while self._recoveries_logged < len(recoveries):
             rec.event(now, "warning", recoveries[self._recoveries_logged]["note"])
             self._recoveries_logged += 1
-        plan = getattr(self.scenario, "plan", None)
+        records = getattr(self.scenario, "records", None)  # a scenario's own topics (teleop's /hlc/cmd_vel)
+        if callable(records):
+            for topic, body in records(period):
+                rec.json(topic, now, body)
+        plan = getattr(self.scenario, "plan", None)  # the state record last: it closes the step's records
         rec.state(now, {
             "period": period, "scenario": self.scenario.name, "link_state": LinkState(state).name.lower(),
             "sensor_frames": self.sensors.received,

@@ -1,7 +1,8 @@
 """The steering scenarios' plans: velocity commands from the HLC's estimate, segment by segment.
 
 A pilot gives the gait its command each period (`hlc.behaviours.GaitBehaviour`, through the
-limiter of `hlc.command`) from the time since the gait started and the body estimate — the
+limiter of `hlc.command`; teleop's, `hlc.teleop.TeleopPilot`, only when one has arrived) from
+the time since the gait started and the body estimate — the
 HLC's own belief, never the plant's truth: x, y from leg odometry, the heading from the feet
 or, with `robot.gyro.enabled`, from the rate gyro (`hlc.posture.heading`).
 
@@ -40,8 +41,10 @@ class Pilot(Protocol):
         """What it is doing, for the log and the judges."""
         ...
 
-    def command(self, t: float, est: BodyEstimate) -> VelocityCommand:
-        """The command at `t` (s since the gait started) for the estimate `est`."""
+    def command(self, t: float, est: BodyEstimate) -> VelocityCommand | None:
+        """The command at `t` (s since the gait started) for the estimate `est`; None: nothing
+        new this period (teleop between arrivals: the limiter keeps the last one until its
+        timeout). A plan (`Cruise`, `Mission`) always has one."""
         ...
 
 

@@ -1,5 +1,5 @@
 """The posture-controlled scenarios of `robot3 sim|hlc --scenario`: stand, shove, payload,
-airwalk, walk, and the steering ones, turn, square, terrain (the contract's names).
+airwalk, walk, the steering ones, turn, square, terrain (the contract's names), and teleop.
 
 Each is an `hlc.controller.HlcController` running one behaviour (`hlc.behaviours`), plus what
 the LLC must be told at every new session, in this order: GAINS for every joint (K, B from
@@ -36,6 +36,12 @@ place, then -90), `square` (a 1 m square: four sides, four +90 deg turns), `terr
 ahead over `sim.terrain_steps`: the scenario lays two 2 cm steps up and one down unless the
 user's --set lays others; the key's own default is no steps). The terrain plan walks until the
 rear feet are `TERRAIN_MARGIN_M` past the last step (the course it is asked to cross).
+
+`teleop` stands up as the walk does, then walks as a person says: the gait's pilot is a
+`hlc.teleop.TeleopPilot` over the scenario's `teleop` input (a `TeleopInput` the shell's sources
+offer to: the live view's /cmd_vel, the keyboard, a replayed log), each new arrival taken once,
+at the period it is taken; with nothing new the limiter keeps the last one until its timeout,
+then stops. Its `records(period)` are the period's `/hlc/cmd_vel` record, which the daemon logs.
 """
 
 from __future__ import annotations
@@ -48,13 +54,17 @@ from typing import Any
 from config.schema import GaitConfig, JointGainsConfig, Robot3Config
 from hlc.behaviours import GaitBehaviour, PushupBehaviour, StandBehaviour
 from hlc.controller import Behaviour, HlcController
-from hlc.missions import Mission, Segment, square_plan, terrain_plan, turn_plan
+from hlc.missions import Mission, Pilot, Segment, square_plan, terrain_plan, turn_plan
+from hlc.teleop.holder import TeleopInput
+from hlc.teleop.pilot import TeleopPilot
+from hlc.teleop.record import CMD_VEL_RECORD, cmd_vel_body
 from protocol import catalog as cat
 from protocol.params import COACTIVATION_BASE, FF_LEAD_BASE, INTEGRAL_BASE, VELOCITY_FF_BASE
 from protocol.session import HlcSession
 
 STEER_SCENARIOS = ("turn", "square", "terrain")
-POSTURE_SCENARIOS = ("stand", "shove", "payload", "airwalk", "walk", *STEER_SCENARIOS)
+TELEOP = "teleop"
+POSTURE_SCENARIOS = ("stand", "shove", "payload", "airwalk", "walk", *STEER_SCENARIOS, TELEOP)
 FROM_REST = "sim.rest_s=2.0"  # the robot starts lying on the ground, valves vented
 PAYLOAD_KG = 13.6  # 30 lb (seed Figure 10)
 SHOVE_N = 40.0  # lateral shove on the body (seed Figure 8: a push by hand; 6 N s, 0.45 m/s)
@@ -210,9 +220,14 @@ class PostureScenario:
         p = self.plan(0)
         if "height" not in p:
             return f"{p['phase']:<12}"
-        return (f"{p['phase']:<12} height {p['height']:.3f} m (target {p['target_height']:.3f})  "
+        line = (f"{p['phase']:<12} height {p['height']:.3f} m (target {p['target_height']:.3f})  "
                 f"x {p['x']:+.3f} y {p['y']:+.3f} m  "
                 f"roll {p['roll_deg']:+5.1f} pitch {p['pitch_deg']:+5.1f} deg  stance {p['stance']}")
+        command = p.get("command")  # a pilot's (steering, teleop): what the gait follows
+        if isinstance(command, list):
+            vx, vy, yaw_rate = command
+            line += f"  command vx {vx:+.3f} vy {vy:+.3f} m/s yaw {yaw_rate:+.3f} rad/s"
+        return line
 
     def plan(self, period: int) -> dict[str, object]:
         """For the log: the behaviour's phase, the estimate and the virtual force."""
@@ -234,6 +249,32 @@ class PostureScenario:
         if callable(log_fields):
             out.update(log_fields())
         return out
+
+
+class TeleopScenario(PostureScenario):
+    """`teleop` (module doc): `teleop` is the input its pilot reads, shared by every session's
+    behaviour (a source outlives a lost link)."""
+
+    def __init__(self, cfg: Robot3Config, make_behaviour: Callable[[TeleopInput], GaitBehaviour],
+                 teleop: TeleopInput) -> None:
+        self.teleop = teleop
+        super().__init__(cfg, TELEOP, lambda: make_behaviour(teleop))
+
+    @property
+    def gait(self) -> GaitBehaviour:
+        assert isinstance(self.behaviour, GaitBehaviour)
+        return self.behaviour
+
+    @property
+    def pilot(self) -> TeleopPilot:
+        pilot = self.gait.pilot
+        assert isinstance(pilot, TeleopPilot)
+        return pilot
+
+    def records(self, period: int) -> list[tuple[str, dict[str, Any]]]:
+        """This period's `/hlc/cmd_vel` (after its `commands`): what was taken, what the gait follows."""
+        body = cmd_vel_body(self.pilot.pop_taken(), self.gait.limiter, self.teleop.counters())
+        return [(CMD_VEL_RECORD, body)]
 
 
 def scenario_overrides(name: str) -> tuple[str, ...]:
@@ -270,17 +311,20 @@ def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
         return PostureScenario(cfg, name, lambda: PushupBehaviour(ref, st.height_m, st.rise_s))
     if name == "airwalk":
         return _airwalk(cfg, ref)
-    if name == "walk" or name in STEER_SCENARIOS:
+    if name == "walk" or name in STEER_SCENARIOS or name == TELEOP:
         gait = dataclasses.replace(cfg.hlc.gait, swing_duration_s=SWING_S)
-        plan = _steer_plan(name, cfg, ref)
 
-        def gait_behaviour() -> GaitBehaviour:
+        def gait_behaviour(pilot: Pilot | None) -> GaitBehaviour:
             return GaitBehaviour(ref, gait, WALK_SPEED_M_S, height=st.height_m, posture=True,
-                                 start_s=st.rise_s + 1.5, rise_s=st.rise_s, name=name,
-                                 pilot=None if plan is None else Mission(cfg.hlc.steer, plan),
+                                 start_s=st.rise_s + 1.5, rise_s=st.rise_s, name=name, pilot=pilot,
                                  limits=cfg.hlc.command)
 
-        return PostureScenario(with_gait(cfg, gait), name, gait_behaviour)
+        if name == TELEOP:
+            return TeleopScenario(with_gait(cfg, gait), lambda teleop: gait_behaviour(TeleopPilot(teleop)),
+                                  TeleopInput())
+        plan = _steer_plan(name, cfg, ref)
+        return PostureScenario(with_gait(cfg, gait), name,
+                               lambda: gait_behaviour(None if plan is None else Mission(cfg.hlc.steer, plan)))
     raise ValueError(f"unknown posture scenario {name!r}")
 
 

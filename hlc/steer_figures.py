@@ -1,4 +1,4 @@
-"""The steering scenarios' figures (`turn`, `square`, `terrain`), on the plant's truth.
+"""The steering scenarios' figures (`turn`, `square`, `terrain`, and `teleop`'s), on the plant's truth.
 
 Each judge is a `hlc.figures.Judge` that also notes, every period, which segment of its plan
 (`hlc.missions.Mission`) the HLC is in — the plan runs on the HLC's estimate, the judge reads
@@ -17,16 +17,28 @@ began (the plan's headings are relative to where the robot faced then).
   x at least the edge plus the rear footholds' distance behind the body's centre); the lowest
   height of the body above the ground under it; the largest |roll| and |pitch|.
 
+- teleop: the commanded yaw rate (the limiter's output, what the gait followed) against the
+  truth's, over each stretch of the gait in which the command was steady (unchanged for at least
+  FOLLOW_S + MEASURE_S): the truth's yaw rate is the slope of a straight line fitted to its
+  unwrapped yaw against the plant's time, from FOLLOW_S into the stretch (the gait re-strides at
+  the next touch-downs, the body catches up) to its end. A stretch turning (|commanded| >=
+  TURNING_RAD_S) is right when the measured rate has the commanded sign and is within
+  YAW_RATE_TOLERANCE of it (relative); one not turning when |measured| <= STILL_RAD_S. Also the
+  heading's change over the gait, the commands taken, and for each lapse of the velocity
+  command's timeout how long after the last command taken it came (the 0.5 s rule).
+
 `fell` is every scenario's rule (`hlc.figures.fell_from`), the terrain's with the height taken
 above the ground under the body. `success`, over the part of the plan the run reached, and
 no fall:
 - turn: every judged turn within 5 deg;
 - square: with the plan done, the gap within 0.10 m (before that, not falling is the success);
-- terrain: with the plan done, every step crossed (before that, not falling).
+- terrain: with the plan done, every step crossed (before that, not falling);
+- teleop: every judged steady stretch right (none judged: not falling is the success).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from array import array
 from typing import Any, ClassVar
@@ -38,7 +50,7 @@ from hal import Hal
 from hlc.figures import MAX, MIN, NONE, VERDICTS, Array, Judge, PlantTruth, fell_from
 from hlc.missions import Hold, Mission, Straight, Turn
 from hlc.posture.estimate import reference_footholds
-from hlc.posture_scenarios import PostureScenario
+from hlc.posture_scenarios import PostureScenario, TeleopScenario
 from kinematics.legs import LegKinematics
 
 SETTLED_S = 0.5  # a settling's last this long: where a turn (or the square) ended
@@ -239,4 +251,115 @@ class TerrainJudge(SteerJudge):
         return out
 
 
-STEER_JUDGES: dict[str, type[Judge]] = {"turn": TurnJudge, "square": SquareJudge, "terrain": TerrainJudge}
+FOLLOW_S = 1.0  # into a steady command: the body has picked it up (strides change at touch-downs)
+MEASURE_S = 1.0  # the least of a steady stretch measured after FOLLOW_S (a stride cycle is ~1.5 s)
+TURNING_RAD_S = 0.02  # a command turning slower than this is taken as not turning
+YAW_RATE_TOLERANCE = 0.5  # measured within +-50 % of the commanded rate (relative)
+STILL_RAD_S = 0.02  # not turning: |measured yaw rate| at most this (1.1 deg/s)
+# the teleop judge's own columns, per row: the limiter's output (vx, vy, yaw rate), the gait
+# running (1) or standing (0), arrivals taken this period, the limiter's timeout in force (1)
+_OUT_VX, _OUT_VY, _OUT_YAW, _GAIT, _TAKEN, _TIMED_OUT = range(6)
+
+
+class TeleopJudge(Judge):
+    FIGURES: ClassVar[dict[str, str]] = {
+        "steady": NONE, "steady_judged": NONE, "yaw_rate_ratio_min": MIN, "still_yaw_rate_max_abs_rad_s": MAX,
+        "turned_deg": NONE, "commands_taken": NONE, "command_timeouts": NONE, "timeout_after_last_s": MAX,
+        "target_yaw_rate_tolerance": NONE, "target_still_rad_s": NONE, **VERDICTS}
+    PRIMARY: ClassVar[str] = "yaw_rate_ratio_min"
+
+    def __init__(self, scenario: PostureScenario, periods: int = 0) -> None:
+        super().__init__(scenario, periods)
+        assert isinstance(scenario, TeleopScenario), "the teleop judge judges the teleop scenario"
+        self.teleop_scenario = scenario
+        self._own = array("d")
+        self._pilot: object = None
+        self._taken_before = 0
+
+    def observe(self, period: int, hal: Hal | PlantTruth) -> None:
+        super().observe(period, hal)
+        gait = self.teleop_scenario.gait
+        pilot = self.teleop_scenario.pilot
+        if pilot is not self._pilot:  # a new session's behaviour: its pilot counts from 0
+            self._pilot, self._taken_before = pilot, 0
+        taken, self._taken_before = pilot.taken - self._taken_before, pilot.taken
+        last = self.scenario.controller.last
+        walking = last is not None and last.t >= gait.start_s
+        out = gait.limiter.current
+        self._own.extend((out.vx, out.vy, out.yaw_rate, float(walking), float(taken),
+                          float(gait.limiter.timed_out)))
+
+    def risen_s(self) -> float:
+        return float(self.teleop_scenario.gait.stand.rise_s) + 0.5
+
+    def own(self) -> tuple[Array, Array]:
+        """(the judged rows, their own columns)."""
+        a = self.rows.array()
+        own = np.frombuffer(self._own, dtype=np.float64).reshape(-1, 6)[: len(a)]
+        keep = np.isfinite(a[:, 0])
+        return a[keep], own[keep]
+
+    def figures(self) -> dict[str, Any]:
+        a, own = self.own()
+        fell = self.fell()
+        walking = own[:, _GAIT] > 0.0
+        a, own = a[walking], own[walking]
+        stretches = (self._stretch(a[i:j], own[i]) for i, j in _steady(own[:, _OUT_VX:_OUT_YAW + 1]))
+        judged = [s for s in stretches if s is not None]
+        turning = [s for s in judged if abs(s["commanded_yaw_rate_rad_s"]) >= TURNING_RAD_S]
+        still = [s for s in judged if abs(s["commanded_yaw_rate_rad_s"]) < TURNING_RAD_S]
+        ratios = [s["measured_yaw_rate_rad_s"] / s["commanded_yaw_rate_rad_s"] for s in turning]
+        right = all(abs(r - 1.0) <= YAW_RATE_TOLERANCE for r in ratios) and all(
+            abs(s["measured_yaw_rate_rad_s"]) <= STILL_RAD_S for s in still)
+        yaw = np.unwrap(a[:, 6]) if len(a) else a[:, 6]
+        out: dict[str, Any] = {
+            "steady": judged, "steady_judged": len(judged),
+            "yaw_rate_ratio_min": min(ratios, default=None),
+            "still_yaw_rate_max_abs_rad_s": max((abs(s["measured_yaw_rate_rad_s"]) for s in still),
+                                                default=None),
+            "turned_deg": math.degrees(float(yaw[-1] - yaw[0])) if len(yaw) else 0.0,
+            "commands_taken": int(own[:, _TAKEN].sum()),
+            **self._timeouts(a, own),
+            "target_yaw_rate_tolerance": YAW_RATE_TOLERANCE, "target_still_rad_s": STILL_RAD_S,
+            "fell": fell, "success": not fell and right}
+        if fell or judged:
+            out["reached"] = not fell and right
+        else:
+            out["reached"] = None
+            out["why"] = (f"not judged: no steady command for {FOLLOW_S + MEASURE_S:g} s while the gait ran")
+        return out
+
+    @staticmethod
+    def _stretch(a: Array, command: Array) -> dict[str, Any] | None:
+        """One steady stretch: its command, and the truth's yaw rate after FOLLOW_S (None: too
+        short to judge, a ramp's period among them)."""
+        t0, t_end = float(a[0, 0]), float(a[-1, 0])
+        measured = a[a[:, 0] >= t0 + FOLLOW_S]
+        if len(measured) < 2 or t_end - t0 < FOLLOW_S + MEASURE_S:
+            return None
+        tp = measured[:, 9]
+        rate = float(np.polyfit(tp - tp[0], np.unwrap(measured[:, 6]), 1)[0])
+        return {"start_s": t0, "seconds": t_end - t0, "commanded_vx_m_s": float(command[_OUT_VX]),
+                "commanded_vy_m_s": float(command[_OUT_VY]),
+                "commanded_yaw_rate_rad_s": float(command[_OUT_YAW]), "measured_yaw_rate_rad_s": rate}
+
+    @staticmethod
+    def _timeouts(a: Array, own: Array) -> dict[str, Any]:
+        """Each lapse of the limiter's timeout, and how long after the last command taken it came."""
+        lapsed = np.flatnonzero(np.diff(own[:, _TIMED_OUT], prepend=0.0) > 0.0)
+        taken = np.flatnonzero(own[:, _TAKEN] > 0.0)
+        after = [float(a[i, 0] - a[taken[taken < i][-1], 0]) for i in lapsed if (taken < i).any()]
+        return {"command_timeouts": len(lapsed), "timeout_after_last_s": max(after, default=None)}
+
+
+def _steady(command: Array) -> list[tuple[int, int]]:
+    """[start, end) of each run of rows with the same command."""
+    if not len(command):
+        return []
+    edges = np.flatnonzero(np.any(np.diff(command, axis=0) != 0.0, axis=1)) + 1
+    bounds = [0, *edges.tolist(), len(command)]
+    return list(itertools.pairwise(bounds))
+
+
+STEER_JUDGES: dict[str, type[Judge]] = {"turn": TurnJudge, "square": SquareJudge, "terrain": TerrainJudge,
+                                        "teleop": TeleopJudge}

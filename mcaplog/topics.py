@@ -176,20 +176,28 @@ HLC_COMMAND_SCHEMA = _object("robot3.HlcCommand", {
     "fields": ("object", "the decoded fields as sent"),
 })
 HLC_CMD_VEL_SCHEMA = _object("robot3.HlcCmdVel", {
-    "vx_m_s": ("number", "forward speed asked for, body frame (0 when timed out); before the velocity "
-                         "command's limits"),
-    "vy_m_s": ("number", "sideways speed asked for, +y left"),
-    "yaw_rate_rad_s": ("number", "yaw rate asked for, positive turns left"),
-    "source": ("string", "where the newest command came from: live (a Foxglove client on /cmd_vel), "
-                         "keyboard, replay; none before any"),
-    "age_s": ("number", "how old the newest command is (-1: none yet)"),
-    "timed_out": ("boolean", "no command for hlc.command.timeout_s (or none yet): the command is stop"),
-    "accepted": ("integer", "commands taken, every source, since start"),
-    "refused": ("integer", "commands refused as malformed: not finite, or beyond 10 m/s or 20 rad/s "
-                           "(hlc/teleop/command.py)"),
+    "taken": ("boolean", "a new teleop command was taken this period (it went to the velocity command's "
+                         "limiter at this period's time)"),
+    "seq": ("integer", "the taken command's sequence number at the teleop input (-1: none taken)"),
+    "source": ("string", "where the taken command came from: live (a Foxglove client on /cmd_vel), "
+                         "keyboard, replay; none when none was taken"),
+    "vx": ("number", "the taken command's forward speed, m/s, body frame (0 when none taken); before "
+                     "the limits"),
+    "vy": ("number", "its sideways speed, m/s, +y left"),
+    "yaw_rate": ("number", "its yaw rate, rad/s, positive turns left"),
+    "output_vx": ("number", "what the gait follows this period (the limiter's output: limited, ramped, "
+                            "stop after hlc.command.timeout_s without a new command), m/s"),
+    "output_vy": ("number", "the limiter's output, sideways, m/s"),
+    "output_yaw_rate": ("number", "the limiter's output, yaw rate, rad/s"),
+    "timed_out": ("boolean", "the newest command is older than hlc.command.timeout_s: the limiter ramps "
+                             "to a stop"),
+    "commands_refused": ("integer", "commands the limiter refused (not finite), this session's gait"),
+    "commands_clamped": ("integer", "commands the limiter clamped to its limits, this session's gait"),
+    "command_timeouts": ("integer", "lapses of hlc.command.timeout_s, this session's gait"),
+    "accepted": ("integer", "commands the teleop input accepted, every source, since start"),
+    "refused": ("integer", "commands the teleop input refused as malformed: not finite, or beyond 10 m/s or "
+                           "20 rad/s (hlc/teleop/command.py)"),
     "bad_messages": ("integer", "/cmd_vel messages that did not decode as a Twist"),
-    "client_ignored": ("integer", "messages live-view clients published that no accepted topic took "
-                                  "(another topic, schema or encoding)"),
 })
 LOG_STATS_SCHEMA = _object("robot3.LogStats", {
     "records": ("integer", "records the writer has written to this file"),
@@ -262,9 +270,10 @@ TOPICS: tuple[Topic, ...] = (
           json_schema=HLC_COMMAND_SCHEMA),
     Topic("/hlc/state", "hlc", "one per period (80 Hz)", "the HLC's estimates and plans as they exist",
           json_schema=HLC_STATE_SCHEMA),
-    Topic("/hlc/cmd_vel", "hlc", "one per period with teleop on (80 Hz)",
-          "the velocity command teleop asks for (the newest from the Foxglove app or the keyboard, stop "
-          "once it is stale), its source and the input's counters", json_schema=HLC_CMD_VEL_SCHEMA),
+    Topic("/hlc/cmd_vel", "hlc", "one per period of scenario teleop (80 Hz)",
+          "teleop's velocity command: what the pilot took this period (a new arrival from the Foxglove "
+          "app or the keyboard), what the gait follows (the limiter's output, its counts), the teleop "
+          "input's counters; what `robot3 replay --into hlc` feeds back", json_schema=HLC_CMD_VEL_SCHEMA),
     _events("hlc"),
     _stats("hlc"),
     Topic("/sim/body", "sim", "sim.truth_hz (100 Hz)", "ground-truth body pose (pinned)", message=BODY_POSE),

@@ -5,16 +5,25 @@ the posture loop's traffic beside it; `open-loop` plays the contract's `--duty-f
 SIGINT/SIGTERM or after `--duration`: nothing is sent after that, the port is closed and a
 summary printed. SIGUSR1 sends ESTOP engage, SIGUSR2 ESTOP release and the scenario's ENABLE
 again (`HlcDaemon.estop_on_signals`). Exit status as `robot3 llc`.
+
+`--teleop` (scenario `teleop`): the robot stands up and walks as a person says. The scenario's
+teleop input is fed by the live view's `/cmd_vel` (with `--live`: the server is started with it
+as a client topic before any log sink asks for the server) and by the keyboard on stdin when
+stdin is a terminal or a pipe (`robot3 sim --teleop` forwards its terminal's keys through one).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import secrets
+import stat
 import sys
 import time
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from config.dutyfile import DutyFileError, read_duty_file
@@ -25,7 +34,13 @@ from hal.plant_shm import PlantMemory, TruthView, plant_shape
 from hlc.daemon import HlcDaemon
 from hlc.figures import Judge
 from hlc.judges import judge_for
-from hlc.posture_scenarios import POSTURE_SCENARIOS, PostureScenario, build_posture_scenario
+from hlc.posture_scenarios import (
+    POSTURE_SCENARIOS,
+    TELEOP,
+    PostureScenario,
+    TeleopScenario,
+    build_posture_scenario,
+)
 from hlc.scenarios import SCENARIOS, OpenLoopScenario, Scenario, ValveSweepScenario
 from protocol.transport import open_port
 from tools.common import add_live_arguments, add_log_root_arguments, config_from, log_dir_from, report
@@ -36,9 +51,13 @@ from tools.errors import UsageError
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--port", metavar="URL", default=None,
                         help="pyserial URL or device path (default: link.port from the config)")
-    parser.add_argument("--scenario", default="valve-sweep",
-                        help="sweep (default), open-loop (needs --duty-file), or a posture scenario: "
-                             "stand, shove, payload, airwalk, walk, turn, square, terrain")
+    parser.add_argument("--scenario", default=None,
+                        help="valve-sweep (default), open-loop (needs --duty-file), or a posture scenario: "
+                             "stand, shove, payload, airwalk, walk, turn, square, terrain, teleop")
+    parser.add_argument("--teleop", action="store_true",
+                        help="scenario teleop: stand up, then walk as /cmd_vel (with --live: the "
+                             "Foxglove app's Teleop panel) and the keyboard on stdin say; stop 0.5 s "
+                             "after the last command")
     parser.add_argument("--duty-file", metavar="CSV", default=None,
                         help="open-loop duties per PWM period (scenario open-loop)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
@@ -73,16 +92,28 @@ def build_scenario(name: str, duty_file: str | None, cfg: Robot3Config) -> Scena
     raise UsageError(f"unknown scenario {name!r} ({', '.join(SCENARIOS)})")
 
 
+def scenario_name(scenario: str | None, teleop: bool) -> str:
+    """`--scenario` as given, `--teleop` meaning `--scenario teleop` (and no other)."""
+    if teleop and scenario not in (None, TELEOP):
+        raise UsageError(f"--teleop is scenario {TELEOP}, not {scenario}")
+    return TELEOP if teleop else scenario or "valve-sweep"
+
+
 def run(args: argparse.Namespace) -> int:
     duration = check_duration(args.duration)
     cfg = config_from(args)
     log_dir = log_dir_from(args, "hlc", ("hlc",))
-    scenario = build_scenario(args.scenario, args.duty_file, cfg)
+    scenario = build_scenario(scenario_name(args.scenario, args.teleop), args.duty_file, cfg)
     url = args.port or cfg.link.port
     check_port_url(url)
     transport = open_port(url, cfg.link.baud)
     notifier = SystemdNotifier()
+    sources = contextlib.ExitStack()
     try:
+        teleop_summary = None
+        if isinstance(scenario, TeleopScenario):  # its sources first: the live server before any sink
+            live_port = args.live_port if args.live else None
+            teleop_summary = sources.enter_context(teleop_sources(scenario, cfg, live_port))
         recorder = None
         if log_dir is not None or args.live:
             from mcaplog.recorders import HlcRecorder, make_sink
@@ -129,9 +160,12 @@ def run(args: argparse.Namespace) -> int:
                 recorder.event(time.time_ns(), "info", f"hlc stopped after {daemon.periods} periods")
                 recorder.sink.close()
     finally:
+        sources.close()
         transport.close()
         notifier.stopping("stopped")
         notifier.close()
+    if teleop_summary is not None:
+        summary["teleop"] = teleop_summary()
     summary["systemd"] = {**notifier.summary(), "watchdog_pings": pinger.pings,
                           "watchdog_withheld": pinger.withheld}
     summary["transport_notes"] = transport.notes
@@ -140,6 +174,47 @@ def run(args: argparse.Namespace) -> int:
 
 
 STATUS_PREFIX = "status: "
+
+
+@contextlib.contextmanager
+def teleop_sources(scenario: TeleopScenario, cfg: Robot3Config,
+                   live_port: int | None) -> Iterator[Callable[[], dict[str, Any]]]:
+    """The teleop scenario's sources while the block runs: the live server accepting `/cmd_vel`
+    (`live_port`; started here, so the log's live sink gets this server), the keyboard on stdin
+    (a terminal or a pipe). Yields the summary of what they offered."""
+    from hlc.teleop.keyboard import REPEATS_PER_TIMEOUT, KeyboardTeleop
+    from hlc.teleop.live import cmd_vel_topic
+    from mcaplog.live import live_server
+
+    teleop = scenario.teleop
+    server = live_server(live_port, client_topics=[cmd_vel_topic(teleop)]) if live_port is not None else None
+    keyboard = None
+    if _keys_on_stdin():
+        keyboard = KeyboardTeleop(teleop, cfg.hlc.teleop, sys.stdin.fileno(),
+                                  repeat_s=cfg.hlc.command.timeout_s / REPEATS_PER_TIMEOUT)
+        keyboard.start()
+
+    def summary() -> dict[str, Any]:
+        c = teleop.counters()
+        client = server.client_publish.counts() if server is not None and server.client_publish else None
+        return {"accepted": c.accepted, "refused": c.refused, "bad_messages": c.bad_messages,
+                "last_problem": c.last_problem, "keyboard_keys": None if keyboard is None else keyboard.keys,
+                "client_publish": None if client is None else vars(client)}
+
+    try:
+        yield summary
+    finally:
+        if keyboard is not None:
+            keyboard.stop()
+
+
+def _keys_on_stdin() -> bool:
+    """Is stdin a terminal or a pipe (keys to read), not /dev/null or a file (systemd, a script)?"""
+    try:
+        fd = sys.stdin.fileno()
+        return os.isatty(fd) or stat.S_ISFIFO(os.fstat(fd).st_mode)
+    except (AttributeError, OSError, ValueError):  # no stdin at all
+        return False
 
 
 def _judge(path: str | None, scenario: Scenario, cfg: Robot3Config,

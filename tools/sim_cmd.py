@@ -11,6 +11,9 @@ scenarios (the config they need, `hlc.posture_scenarios.scenario_overrides`, is 
 both daemons);
 `valve-sweep` sweeps every valve's duty open-loop; `open-loop` plays a `--duty-file`. On a terminal
 the HLC's status line shows what the robot is doing. The summary combines both daemons' reports.
+`--teleop` (scenario `teleop`, real-time speed only: a person drives on the wall clock) runs the
+HLC with `--teleop`: it follows `/cmd_vel` on its live server (`--live`: port + 1) and the keys
+this terminal forwards to its stdin (`KeyForwarder`).
 
 `--speed max` or a FACTOR runs LLC, HLC, emulated line and plant in this process on the
 virtual clock (`timeline.lockstep`, deterministic); a posture scenario's figures
@@ -28,7 +31,9 @@ import select
 import signal
 import subprocess
 import sys
+import termios
 import time
+import tty
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,14 +43,14 @@ from typing import Any
 from config import Robot3Config
 from hlc.figures import Judge
 from hlc.judges import judge_for
-from hlc.posture_scenarios import POSTURE_SCENARIOS, PostureScenario, scenario_overrides
+from hlc.posture_scenarios import POSTURE_SCENARIOS, TELEOP, PostureScenario, scenario_overrides
 from hlc.scenarios import Scenario
 from llc.frames import FrameRecord
 from timeline.lockstep import run_lockstep
 from timeline.lockstep import summary as lockstep_summary
 from tools.common import add_live_arguments, check_log_dir, config_from, parse_factor, report
 from tools.errors import UsageError
-from tools.hlc_cmd import STATUS_PREFIX, build_scenario
+from tools.hlc_cmd import STATUS_PREFIX, build_scenario, scenario_name
 from tools.netns import TwoHosts
 
 DEFAULT_DURATION_S = 20.0  # the default scenario: 3 s to stand up, then 17 s of walking
@@ -58,12 +63,16 @@ PR_SET_PDEATHSIG = 1
 
 
 def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
-    parser.add_argument("--scenario", default="walk",
+    parser.add_argument("--scenario", default=None,
                         help="walk (the default: stands up from rest, then walks), stand, shove, "
                              "payload, airwalk, turn, square, terrain (posture control, IK, gait; "
                              "turn/square/terrain: plans of velocity commands; their figures are "
                              "printed at the end), sweep (every valve's duty open-loop) or "
                              "open-loop (needs --duty-file)")
+    parser.add_argument("--teleop", action="store_true",
+                        help="scenario teleop (real-time speed only): stand up, then walk as /cmd_vel "
+                             "on the HLC's live server (--live: port + 1; the Foxglove app's Teleop "
+                             "panel) and this terminal's keys say")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help=f"simulated seconds (default {DEFAULT_DURATION_S:g})")
     parser.add_argument("--speed", default="realtime",
@@ -119,6 +128,11 @@ class FrameTally:
 
 def run(args: argparse.Namespace) -> int:
     speed = Speed.parse(args.speed)
+    name = scenario_name(args.scenario, args.teleop) if args.scenario or args.teleop else "walk"
+    if name == TELEOP and not speed.realtime:
+        raise UsageError(f"scenario {TELEOP} (--teleop) runs at real-time speed only: a person drives it on "
+                         f"the wall clock, not --speed {args.speed}")
+    args = argparse.Namespace(**{**vars(args), "scenario": name})
     log_dir = check_log_dir(args.log)
     duration = DEFAULT_DURATION_S if args.duration is None else args.duration
     if not 0 < duration <= 7 * 24 * 3600:
@@ -287,10 +301,55 @@ def _die_with_parent() -> None:
         prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def _spawn(argv: list[str]) -> subprocess.Popen[str]:
+def _spawn(argv: list[str], stdin: int | None = None) -> subprocess.Popen[str]:
     # Own session: a terminal's Ctrl-C reaches only this process, which forwards it once.
-    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    return subprocess.Popen(argv, stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True, preexec_fn=_die_with_parent)
+
+
+class KeyForwarder:
+    """This terminal's keys to the teleop HLC's stdin (its keyboard reads a pipe as a terminal):
+    the terminal in cbreak mode while it runs (keys as pressed, unechoed; Ctrl-C still a signal,
+    so it still stops the run cleanly), restored on `close`. Without a terminal on stdin it does
+    nothing and the HLC gets no stdin (`stdin`: DEVNULL)."""
+
+    def __init__(self) -> None:
+        fd = _stdin_fd()
+        self.fd = fd if fd is not None and os.isatty(fd) else None
+        self.stdin = subprocess.PIPE if self.fd is not None else subprocess.DEVNULL
+        self.forwarded = 0
+        self._saved: list[Any] | None = None
+        self._to: int | None = None
+
+    def start(self, proc: subprocess.Popen[str]) -> None:
+        if self.fd is None or proc.stdin is None:
+            return
+        self._to = proc.stdin.fileno()
+        self._saved = termios.tcgetattr(self.fd)
+        tty.setcbreak(self.fd, termios.TCSANOW)
+
+    def pump(self) -> None:
+        """Forward what has been typed, without waiting."""
+        if self.fd is None or self._to is None or not select.select([self.fd], [], [], 0.0)[0]:
+            return
+        keys = os.read(self.fd, 64)
+        try:
+            os.write(self._to, keys)
+            self.forwarded += len(keys)
+        except OSError:  # the HLC is gone (or ending): nothing more to tell it
+            self._to = None
+
+    def close(self) -> None:
+        if self._saved is not None and self.fd is not None:
+            termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved)
+            self._saved = None
+
+
+def _stdin_fd() -> int | None:
+    try:
+        return sys.stdin.fileno()
+    except (AttributeError, OSError, ValueError):
+        return None
 
 
 def _relay_ports(relay: subprocess.Popen[str]) -> tuple[str, str]:
@@ -468,6 +527,7 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
              if hosts is None else None)
     llc_in, hlc_in = ([], []) if hosts is None else (hosts.run_in(hosts.llc_ns), hosts.run_in(hosts.hlc_ns))
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    keys = KeyForwarder() if args.scenario == TELEOP else None  # the terminal's keys to the teleop HLC
     outputs: dict[str, tuple[str, str]] = {}
     relay_counters: dict[str, Any] = {}
     try:
@@ -492,10 +552,14 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
             llc_hal = ["--hal", "plant", "--set", f"hal.plant.path={plant_path}"]
             # a posture scenario is judged on the plant's truth, in the HLC as lockstep does
             judge = ["--judge", plant_path] if args.scenario in POSTURE_SCENARIOS else []
-        hlc = daemons["HLC"] = _spawn([*hlc_in, *cli, "hlc", "--port", port_b, "--scenario", args.scenario,
+        scenario = ["--teleop"] if args.scenario == TELEOP else ["--scenario", args.scenario]
+        hlc = daemons["HLC"] = _spawn([*hlc_in, *cli, "hlc", "--port", port_b, *scenario,
                                        *hlc_extra, *log_args, *hlc_live, "--duration", backstop, "--json",
-                                       "--status", *judge, *scenario_sets, *common])
+                                       "--status", *judge, *scenario_sets, *common],
+                                      stdin=None if keys is None else keys.stdin)
         hlc_err = StatusReader(hlc, show=sys.stderr.isatty() and not args.json)
+        if keys is not None:
+            keys.start(hlc)
         if relay is not None:  # a pty: the LLC starts once the HLC listens (a TCP dialler redials)
             _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
@@ -507,6 +571,8 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
             deadline = time.monotonic() + duration + MARGIN_S
             while llc.poll() is None and time.monotonic() < deadline:
                 hlc_err.poll(0.02)
+                if keys is not None:
+                    keys.pump()
                 if watch is not None:
                     watch({**daemons, **({"relay": relay} if relay is not None else {})})
         if hlc.poll() is None:
@@ -537,6 +603,8 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
                 if key in plant_report:
                     reports["LLC"][key] = plant_report[key]
     finally:
+        if keys is not None:
+            keys.close()
         for proc in daemons.values():
             if proc.poll() is None:
                 _stop(proc)

@@ -2,15 +2,17 @@
 command its keys build up (hlc/teleop/keys.py says which key does what).
 
 A key press changes the command and offers it at once. A command other than stop is offered
-again every fifth of the timeout, so it holds while the keyboard is there — a person sets a
-speed and lets go of the keys — and stops `timeout_s` after the keyboard thread is gone. A stop
-is offered once and then the keyboard goes quiet, so an idle keyboard does not talk over the
-Foxglove panel (the newest command wins, whichever source sent it) — but space offers stop
-every time, over whatever the panel sent. At the end of input (EOF) or `stop()` a keyboard that
-was driving offers stop.
+again every `repeat_s` (the shell passes `hlc.command.timeout_s / REPEATS_PER_TIMEOUT`), so it holds while
+the keyboard is there — a person sets a speed and lets go of the keys — and the velocity
+command's timeout stops the robot once the keyboard thread is gone. A stop is offered once and
+then the keyboard goes quiet, so an idle keyboard does not talk over the Foxglove panel (the
+newest command wins, whichever source sent it) — but space offers stop every time, over
+whatever the panel sent. At the end of input (EOF) or `stop()` a keyboard that was driving
+offers stop.
 
 On a terminal it is put in cbreak mode (keys arrive as pressed, unechoed; Ctrl-C still
-interrupts) and restored however the thread ends; anything else (a pipe, a file) is read as it is.
+interrupts) and restored however the thread ends; anything else (a pipe, a file) is read as it
+is: `robot3 sim --teleop` forwards its terminal's keys to the HLC's stdin through a pipe.
 """
 
 from __future__ import annotations
@@ -24,24 +26,29 @@ import tty
 from collections.abc import Callable
 
 from config.schema import TeleopConfig
-from hlc.teleop.command import STOP, TwistCommand
+from hlc.command import STOP, VelocityCommand
 from hlc.teleop.holder import TeleopInput
 from hlc.teleop.keys import STOP_KEYS, key_to_command, parse_keys
 
 _READ_BYTES = 64
+# a held command is offered this many times per hlc.command.timeout_s (the shell passes
+# repeat_s = timeout_s / REPEATS_PER_TIMEOUT): four lost in a row and it still holds
+REPEATS_PER_TIMEOUT = 5
 
 
 class KeyboardTeleop:
     """Keys from `fd` to `teleop`, on a thread of its own (`start`, `stop`)."""
 
-    def __init__(self, teleop: TeleopInput, cfg: TeleopConfig, fd: int,
+    def __init__(self, teleop: TeleopInput, cfg: TeleopConfig, fd: int, *, repeat_s: float,
                  clock: Callable[[], float] = time.monotonic) -> None:
+        if not repeat_s > 0.0:
+            raise ValueError(f"KeyboardTeleop: repeat_s must be positive, got {repeat_s!r}")
         self.teleop = teleop
         self.cfg = cfg
         self.fd = fd
         self.clock = clock
-        self.repeat_s = teleop.timeout_s / 5  # a held command re-offered well within the timeout
-        self.command: TwistCommand = STOP
+        self.repeat_s = repeat_s  # a held command re-offered well within the velocity command's timeout
+        self.command: VelocityCommand = STOP
         self.keys = 0  # keys read
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None

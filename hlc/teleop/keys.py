@@ -14,7 +14,7 @@ hlc/teleop/keyboard.py.
 from __future__ import annotations
 
 from config.schema import TeleopConfig
-from hlc.teleop.command import STOP, TwistCommand
+from hlc.command import STOP, VelocityCommand
 
 ESC = 0x1B
 _ARROWS = {ord("A"): "up", ord("B"): "down", ord("C"): "right", ord("D"): "left"}
@@ -30,7 +30,7 @@ _STEPS: dict[str, tuple[int, int, int]] = {
 STOP_KEYS = frozenset({"space"})
 
 
-def key_to_command(key: str, current: TwistCommand, cfg: TeleopConfig) -> TwistCommand:
+def key_to_command(key: str, current: VelocityCommand, cfg: TeleopConfig) -> VelocityCommand:
     """`current` stepped by one press of `key`, each field held within the keyboard's maximum;
     a key that means nothing leaves it as it is."""
     if key in STOP_KEYS:
@@ -39,10 +39,10 @@ def key_to_command(key: str, current: TwistCommand, cfg: TeleopConfig) -> TwistC
     if steps is None:
         return current
     forward, sideways, yaw = steps
-    return TwistCommand(
-        _stepped(current.vx_m_s, forward, cfg.key_speed_step_m_s, cfg.key_max_speed_m_s),
-        _stepped(current.vy_m_s, sideways, cfg.key_speed_step_m_s, cfg.key_max_speed_m_s),
-        _stepped(current.yaw_rate_rad_s, yaw, cfg.key_yaw_step_rad_s, cfg.key_max_yaw_rad_s))
+    return VelocityCommand(
+        _stepped(current.vx, forward, cfg.key_speed_step_m_s, cfg.key_max_speed_m_s),
+        _stepped(current.vy, sideways, cfg.key_speed_step_m_s, cfg.key_max_speed_m_s),
+        _stepped(current.yaw_rate, yaw, cfg.key_yaw_step_rad_s, cfg.key_max_yaw_rad_s))
 
 
 def _stepped(value: float, steps: int, size: float, top: float) -> float:

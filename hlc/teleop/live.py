@@ -1,7 +1,7 @@
 """The Foxglove app's Teleop panel to `TeleopInput`: the `/cmd_vel` topic the live server
 accepts client publishing on (mcaplog.live), its messages decoded and offered as they arrive.
 
-    teleop = TeleopInput(cfg.hlc.command.timeout_s)
+    teleop = TeleopInput()
     server = live_server(port, client_topics=[cmd_vel_topic(teleop)])   # before any LiveSink
 
 The handler runs on the SDK's thread: it decodes, reads the clock and offers; a message that

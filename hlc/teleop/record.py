@@ -1,28 +1,41 @@
-"""The `/hlc/cmd_vel` record of one period: what teleop asked for and the input's counters.
+"""The `/hlc/cmd_vel` record of one period: what the teleop pilot took, what the gait follows.
 
-One line in the HLC's loop logs it:
-
-    recorder.json("/hlc/cmd_vel", time_ns, cmd_vel_body(teleop.reading(now_s), server))
+The teleop scenario (`hlc.posture_scenarios`) returns one each period from its `records`, which
+the HLC daemon logs beside `/hlc/state`; `robot3 replay --into hlc` feeds the commands it says
+were taken back in at the same periods (`replay.hlc`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from hlc.teleop.holder import TeleopReading
-from mcaplog.live import LiveServer
+from hlc.command import CommandLimiter, VelocityCommand
+from hlc.teleop.holder import Arrival, TeleopCounters
+
+CMD_VEL_RECORD = "/hlc/cmd_vel"
 
 
-def cmd_vel_body(reading: TeleopReading, server: LiveServer | None = None) -> dict[str, Any]:
-    """The record's JSON body (schema `robot3.HlcCmdVel`, mcaplog.topics); `server`: the live
-    server accepting client publishing, whose ignored messages it counts (0 without one)."""
-    client = server.client_publish if server is not None else None
-    cmd = reading.command
+def cmd_vel_body(taken: Arrival | None, limiter: CommandLimiter, counters: TeleopCounters) -> dict[str, Any]:
+    """The record's JSON body (schema `robot3.HlcCmdVel`, mcaplog.topics): `taken`, the arrival
+    the pilot took this period (None: nothing new); the limiter's output and counts; the
+    input's counters."""
+    cmd, out = (taken.command if taken is not None else None), limiter.current
     return {
-        "vx_m_s": cmd.vx_m_s, "vy_m_s": cmd.vy_m_s, "yaw_rate_rad_s": cmd.yaw_rate_rad_s,
-        "source": reading.source,
-        "age_s": -1.0 if reading.age_s is None else reading.age_s,
-        "timed_out": reading.timed_out,
-        "accepted": reading.accepted, "refused": reading.refused, "bad_messages": reading.bad_messages,
-        "client_ignored": client.counts().messages_ignored if client is not None else 0,
+        "taken": taken is not None,
+        "seq": taken.seq if taken is not None else -1,
+        "source": taken.source if taken is not None else "none",
+        "vx": cmd.vx if cmd is not None else 0.0,
+        "vy": cmd.vy if cmd is not None else 0.0,
+        "yaw_rate": cmd.yaw_rate if cmd is not None else 0.0,
+        "output_vx": out.vx, "output_vy": out.vy, "output_yaw_rate": out.yaw_rate,
+        "timed_out": limiter.timed_out,
+        **limiter.summary(),
+        "accepted": counters.accepted, "refused": counters.refused, "bad_messages": counters.bad_messages,
     }
+
+
+def taken_command(body: dict[str, Any]) -> tuple[int, VelocityCommand] | None:
+    """(seq, command) a record says was taken, or None (the inverse of `cmd_vel_body`'s part)."""
+    if not body["taken"]:
+        return None
+    return int(body["seq"]), VelocityCommand(float(body["vx"]), float(body["vy"]), float(body["yaw_rate"]))

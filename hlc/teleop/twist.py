@@ -1,4 +1,4 @@
-"""`geometry_msgs/Twist` off the wire, JSON or ROS 2 CDR, as a `TwistCommand`.
+"""`geometry_msgs/Twist` off the wire, JSON or ROS 2 CDR, as a `VelocityCommand` (hlc.command).
 
 The Foxglove app's Teleop panel publishes Twist in whichever encoding the server offers (we
 offer json and cdr); ROS 1 and ROS 2 name the schema `geometry_msgs/Twist` and
@@ -14,7 +14,7 @@ import json
 import struct
 from typing import Any
 
-from hlc.teleop.command import TwistCommand
+from hlc.command import VelocityCommand
 
 TWIST_SCHEMA_NAMES = frozenset({"geometry_msgs/msg/Twist", "geometry_msgs/Twist"})
 TWIST_ENCODINGS = ("json", "cdr")
@@ -31,7 +31,7 @@ class TwistDecodeError(ValueError):
     """A message that is not a Twist in the encoding it came in."""
 
 
-def decode_twist(encoding: str, data: bytes) -> TwistCommand:
+def decode_twist(encoding: str, data: bytes) -> VelocityCommand:
     """The command in one Twist message of `encoding` ("json" or "cdr")."""
     if encoding == "json":
         return decode_twist_json(data)
@@ -40,7 +40,7 @@ def decode_twist(encoding: str, data: bytes) -> TwistCommand:
     raise TwistDecodeError(f"Twist in encoding {encoding!r}: only {', '.join(TWIST_ENCODINGS)}")
 
 
-def decode_twist_cdr(data: bytes) -> TwistCommand:
+def decode_twist_cdr(data: bytes) -> VelocityCommand:
     """Six float64s after the encapsulation header, little- or big-endian as it says. Exactly
     that long: a longer message is another type (a TwistStamped) read under the wrong name."""
     if len(data) != CDR_TWIST_BYTES:
@@ -50,10 +50,10 @@ def decode_twist_cdr(data: bytes) -> TwistCommand:
         raise TwistDecodeError(f"CDR encapsulation {bytes(data[:2]).hex()} is neither CDR_BE (0000) "
                                "nor CDR_LE (0001)")
     lx, ly, _lz, _ax, _ay, az = struct.unpack_from(f"{order}6d", data, _CDR_HEADER_BYTES)
-    return TwistCommand(lx, ly, az)
+    return VelocityCommand(lx, ly, az)
 
 
-def decode_twist_json(data: bytes) -> TwistCommand:
+def decode_twist_json(data: bytes) -> VelocityCommand:
     """`{"linear": {"x", "y", "z"}, "angular": {"x", "y", "z"}}`; a missing vector or axis is 0
     (the panel sends only what it was configured with, on some versions)."""
     try:
@@ -64,7 +64,7 @@ def decode_twist_json(data: bytes) -> TwistCommand:
         raise TwistDecodeError(f"JSON Twist is an object, got {type(value).__name__}")
     lx, ly, _lz = _vector(value, "linear")
     _ax, _ay, az = _vector(value, "angular")
-    return TwistCommand(lx, ly, az)
+    return VelocityCommand(lx, ly, az)
 
 
 def _vector(message: dict[str, Any], name: str) -> tuple[float, float, float]:
