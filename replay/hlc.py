@@ -13,6 +13,11 @@ record closes its step: the frames logged before it (since the previous one) are
 the step took and sent. That holds for lockstep and realtime runs alike, where log times
 would need the realtime loop's own rules to be read back.
 
+A teleop run (scenario `teleop`) was driven by commands that are not in the sensor stream: its
+`/hlc/cmd_vel` records say which command the pilot took in which step, and the replay offers
+each to the fresh HLC's teleop input (source "replay") just before that step, so its pilot takes
+it at the same period and the limiter's timeout runs as it ran.
+
 What is compared: the decoded messages (type and fields), not the bytes. The HLC's session
 id is random per start of a realtime run; the replay takes it from the first HELLO the run
 sent (the lockstep's fixed `HLC_SESSION_ID` when there is none), so normally even the HELLO
@@ -30,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from config.schema import Robot3Config
+from hlc.command import VelocityCommand
 from protocol import catalog as cat
 from replay.run import (
     FrameComparison,
@@ -55,6 +61,7 @@ class HlcStep:
     time_ns: int  # log time of the step
     received: list[bytes] = field(default_factory=list)
     sent: list[bytes] = field(default_factory=list)
+    taken: VelocityCommand | None = None  # the teleop command the step's pilot took (/hlc/cmd_vel)
 
 
 @dataclass
@@ -73,10 +80,11 @@ class HlcRecording:
 def load_hlc(log: ProcessLog) -> HlcRecording:
     """The recorded steps of the HLC (frames after the last state record were never stepped)."""
     cfg, clock = log.config, log.clock
+    from hlc.teleop.record import CMD_VEL_RECORD, taken_command
     from mcaplog import topics as T
     from mcaplog.reader import iter_file
 
-    link, state = T.BY_NAME["/hlc/link"], T.BY_NAME["/hlc/state"]
+    link, state, cmd_vel = T.BY_NAME["/hlc/link"], T.BY_NAME["/hlc/state"], T.BY_NAME[CMD_VEL_RECORD]
     steps: list[HlcStep] = []
     current = HlcStep(-1, 0)
     scenario = ""
@@ -94,6 +102,8 @@ def load_hlc(log: ProcessLog) -> HlcRecording:
                         hello = decode_wire(raw)
                         if isinstance(hello, cat.Hello):
                             session_id = hello.session_id
+            elif m.topic == CMD_VEL_RECORD:
+                current.taken = taken_command(T.decode(cmd_vel, m.data))
             elif m.topic == "/hlc/state":
                 body = T.decode(state, m.data)
                 scenario = scenario or str(body["scenario"])
@@ -147,8 +157,11 @@ class HlcReplay:
         self.hlc = HlcDaemon(rec.cfg, self.transport, scenario, session_id=sid, time_ns=self.vt)
         self.schedule = HlcSchedule(self.transport)
         self.timeline = Timeline(self.vt, self.schedule, hlc=self.hlc)
+        self.teleop = getattr(scenario, "teleop", None)  # a teleop scenario's input, fed the run's commands
 
     def step(self, step: HlcStep) -> list[bytes]:
+        if step.taken is not None and self.teleop is not None:
+            self.teleop.offer(step.taken, (step.time_ns - self.rec.clock.time0_ns) / NS, "replay")
         self.schedule.step = step
         self.timeline.hlc_step(step.period, step.time_ns - self.rec.clock.time0_ns)
         return self.transport.take_frames()

@@ -2,7 +2,9 @@
 `client_topics`) and the `/cmd_vel` topic of hlc/teleop: the listener on its own, then the real
 foxglove-sdk server driven by a WebSocket client speaking the Foxglove protocol (advertise, then
 binary client messages: opcode 0x01, the channel id as uint32 LE, the payload), in JSON and in
-CDR, into TeleopInput; and the layout's Teleop panel against all that."""
+CDR, into TeleopInput; and the layout's Teleop panel against all that. (That the robot stops
+when the client goes quiet is the velocity command's timeout: tests/test_teleop.py, and on the
+wall clock tests/test_teleop_realtime.py.)"""
 
 from __future__ import annotations
 
@@ -17,15 +19,8 @@ from typing import Any
 
 import pytest
 
-from hlc.teleop import (
-    CMD_VEL_TOPIC,
-    STOP,
-    TWIST_SCHEMA_NAMES,
-    TeleopInput,
-    TwistCommand,
-    cmd_vel_body,
-    cmd_vel_topic,
-)
+from hlc.command import STOP, VelocityCommand
+from hlc.teleop import CMD_VEL_TOPIC, TWIST_SCHEMA_NAMES, TeleopInput, cmd_vel_topic
 from mcaplog import live
 from mcaplog.live import ClientMessage, ClientPublishListener, ClientTopic, LiveError, LiveServer
 
@@ -82,16 +77,17 @@ def test_client_topics_are_distinct() -> None:
 
 
 def test_the_cmd_vel_handler_decodes_offers_and_counts() -> None:
-    teleop = TeleopInput(0.5)
+    teleop = TeleopInput()
     topic = cmd_vel_topic(teleop, clock=lambda: 42.0)
     assert (topic.topic, set(topic.encodings)) == ("/cmd_vel", {"json", "cdr"})
     assert topic.schema_names == {"geometry_msgs/msg/Twist", "geometry_msgs/Twist"}
     topic.handler(ClientMessage("/cmd_vel", "geometry_msgs/Twist", "json", b'{"linear": {"x": 0.05}}', 1))
     topic.handler(ClientMessage("/cmd_vel", "geometry_msgs/Twist", "json", b"{", 1))
-    reading = teleop.reading(42.1)
-    assert (reading.command, reading.source, reading.accepted, reading.bad_messages) == (
-        TwistCommand(0.05, 0.0, 0.0), "live", 1, 1)
-    assert reading.last_problem.startswith("live: Twist is not JSON")
+    latest, counts = teleop.latest(), teleop.counters()
+    assert latest is not None and (latest.command, latest.source, latest.t_s) == (
+        VelocityCommand(0.05, 0.0, 0.0), "live", 42.0)
+    assert (counts.accepted, counts.bad_messages) == (1, 1)
+    assert counts.last_problem.startswith("live: Twist is not JSON")
 
 
 # ---- the real server -----------------------------------------------------------------------------
@@ -100,7 +96,7 @@ def test_the_cmd_vel_handler_decodes_offers_and_counts() -> None:
 def teleop_server() -> Iterator[tuple[TeleopInput, LiveServer]]:
     pytest.importorskip("foxglove")
     pytest.importorskip("websockets")
-    teleop = TeleopInput(0.5)
+    teleop = TeleopInput()
     server = LiveServer(port=0, client_topics=[cmd_vel_topic(teleop)])
     yield teleop, server
     server.stop()
@@ -130,12 +126,16 @@ async def _wait_until(check: Any, timeout_s: float = 5.0) -> None:
     ("cdr", "geometry_msgs/msg/Twist", _cdr),
     ("json", "geometry_msgs/Twist", _json),  # the ROS 1 name Foxglove's panel uses
 ])
-def test_a_client_drives_teleop_and_silence_stops_it(teleop_server: tuple[TeleopInput, LiveServer],
-                                                    encoding: str, schema_name: str, encode: Any) -> None:
+def test_a_client_drives_teleop(teleop_server: tuple[TeleopInput, LiveServer], encoding: str,
+                                schema_name: str, encode: Any) -> None:
     import websockets
 
     teleop, server = teleop_server
     now = time.monotonic
+
+    def newest() -> VelocityCommand | None:
+        latest = teleop.latest()
+        return None if latest is None else latest.command
 
     async def run() -> dict[str, Any]:
         async with websockets.connect(f"ws://127.0.0.1:{server.port}", subprotocols=SUBPROTOCOLS) as ws:
@@ -147,33 +147,33 @@ def test_a_client_drives_teleop_and_silence_stops_it(teleop_server: tuple[Teleop
             await _wait_until(lambda: server.client_publish is not None
                               and server.client_publish.counts().channels == 1)
             await ws.send(_frame(5, encode(0.05, 0.0, 0.2)))
-            await _wait_until(lambda: teleop.current(now()) == TwistCommand(0.05, 0.0, 0.2))
+            await _wait_until(lambda: newest() == VelocityCommand(0.05, 0.0, 0.2))
             await ws.send(_frame(6, b'{"data": "hello"}'))  # another topic: ignored
             for i in range(8):  # 10 Hz, as the layout's panel: each one restarts the timeout
                 await ws.send(_frame(5, encode(-0.02, 0.01 * i, 0.0)))
                 await asyncio.sleep(0.1)
-            assert teleop.current(now()) == TwistCommand(-0.02, 0.07, 0.0)
+            await _wait_until(lambda: newest() == VelocityCommand(-0.02, 0.07, 0.0))
+            last_good = teleop.latest()
             await ws.send(_frame(5, encode(float("nan"), 0.0, 0.0)) if encoding == "cdr"
                           else _frame(5, b'{"linear": {"x": NaN}}'))
             await ws.send(_frame(5, b"garbage"))
-            last_good = now()
-            await _wait_until(lambda: teleop.reading(now()).bad_messages == 1)
-            assert teleop.current(now()) == TwistCommand(-0.02, 0.07, 0.0)  # neither replaced it
-            await _wait_until(lambda: teleop.current(now()) == STOP, timeout_s=2.0)
-            assert now() - last_good >= 0.4  # stopped by the timeout, not by anything sent
+            await _wait_until(lambda: teleop.counters().bad_messages == 1)
+            assert teleop.latest() == last_good  # neither replaced it
+            await ws.send(_frame(5, encode(0.0, 0.0, 0.0)))  # the panel's stop on release
+            await _wait_until(lambda: newest() == STOP)
             return dict(info)
 
     info = asyncio.run(run())
     assert "clientPublish" in info["capabilities"]
     assert set(info["supportedEncodings"]) == {"json", "cdr"}
-    reading = teleop.reading(now())
-    assert (reading.source, reading.timed_out) == ("live", True)
-    assert (reading.accepted, reading.refused, reading.bad_messages) == (9, 1, 1)
+    latest, counts = teleop.latest(), teleop.counters()
+    assert latest is not None and (latest.source, latest.seq) == ("live", 10)
+    assert latest.t_s <= now()  # arrival times on the HLC's clock
+    assert (counts.accepted, counts.refused, counts.bad_messages) == (10, 1, 1)
     assert server.client_publish is not None
-    counts = server.client_publish.counts()
-    assert (counts.channels, counts.channels_ignored, counts.messages_ignored, counts.handler_errors) == (
+    client = server.client_publish.counts()
+    assert (client.channels, client.channels_ignored, client.messages_ignored, client.handler_errors) == (
         1, 1, 1, 0)
-    assert cmd_vel_body(reading, server)["client_ignored"] == 1
 
 
 def test_a_read_only_server_declares_no_client_publishing() -> None:
@@ -194,14 +194,14 @@ def test_a_read_only_server_declares_no_client_publishing() -> None:
 def test_the_shared_server_takes_client_topics_on_its_first_call(monkeypatch: pytest.MonkeyPatch) -> None:
     pytest.importorskip("foxglove")
     monkeypatch.setattr(live, "_shared", None)
-    teleop = TeleopInput(0.5)
+    teleop = TeleopInput()
     topics = [cmd_vel_topic(teleop)]
     try:
         first = live.live_server(0, client_topics=topics)
         assert live.live_server(0) is first  # a LiveSink's later call, without them: the same server
         assert live.live_server(0, client_topics=topics) is first
         with pytest.raises(LiveError, match="accepting client publishing on /cmd_vel"):
-            live.live_server(0, client_topics=[cmd_vel_topic(TeleopInput(0.5))])
+            live.live_server(0, client_topics=[cmd_vel_topic(TeleopInput())])
     finally:
         live.stop_live_server()
     monkeypatch.setattr(live, "_shared", None)
@@ -227,8 +227,8 @@ def test_the_layout_has_a_teleop_panel_that_keeps_ahead_of_the_timeout() -> None
     # Foxglove's default is 1 Hz: slower than the timeout. At 10 Hz four lost messages in a row
     # still leave the robot walking
     assert panel["publishRate"] >= 10 and 1 / panel["publishRate"] <= timeout_s / 5
-    fields = {"linear-x": "vx_m_s", "linear-y": "vy_m_s", "angular-z": "yaw_rate_rad_s"}
+    fields = {"linear-x": "vx", "linear-y": "vy", "angular-z": "yaw_rate"}
     for button in ("upButton", "downButton", "leftButton", "rightButton"):
         assert panel[button]["field"] in fields, f"{button}: {panel[button]['field']} is not followed"
         value = panel[button]["value"]
-        assert TwistCommand(**{fields[panel[button]["field"]]: value}) != STOP
+        assert VelocityCommand(**{fields[panel[button]["field"]]: value}) != STOP

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import struct
 from typing import Any
 
@@ -14,7 +13,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hlc.teleop import STOP, TeleopInput, TwistCommand, TwistDecodeError, decode_twist, offer_twist_message
+from hlc.command import STOP, VelocityCommand
+from hlc.teleop import TeleopInput, TwistDecodeError, decode_twist, offer_twist_message
 from hlc.teleop.twist import CDR_TWIST_BYTES, decode_twist_cdr, decode_twist_json
 
 # The ROS 2 definition as ROS 2 tools concatenate it (what an MCAP's ros2msg schema holds)
@@ -43,8 +43,8 @@ def _struct_encode(values: tuple[float, ...], big_endian: bool) -> bytes:
     return header + struct.pack(">6d" if big_endian else "<6d", *values)
 
 
-def _expected(values: tuple[float, ...]) -> TwistCommand:
-    return TwistCommand(values[0], values[1], values[5])
+def _expected(values: tuple[float, ...]) -> VelocityCommand:
+    return VelocityCommand(values[0], values[1], values[5])
 
 
 @given(six)
@@ -66,7 +66,7 @@ def test_our_cdr_reading_is_the_independent_decoders(values: tuple[float, ...]) 
 
     data = _struct_encode(values, big_endian=True)
     msg = generate_dynamic("geometry_msgs/msg/Twist", TWIST_MSG)["geometry_msgs/msg/Twist"](data)
-    assert decode_twist_cdr(data) == TwistCommand(msg.linear.x, msg.linear.y, msg.angular.z)
+    assert decode_twist_cdr(data) == VelocityCommand(msg.linear.x, msg.linear.y, msg.angular.z)
 
 
 @pytest.mark.parametrize(("data", "problem"), [
@@ -88,17 +88,17 @@ def _json(lx: float = 0.0, ly: float = 0.0, az: float = 0.0) -> bytes:
 
 @given(floats, floats, floats)
 def test_json_round_trip(lx: float, ly: float, az: float) -> None:
-    assert decode_twist("json", _json(lx, ly, az)) == TwistCommand(lx, ly, az)
+    assert decode_twist("json", _json(lx, ly, az)) == VelocityCommand(lx, ly, az)
 
 
 @pytest.mark.parametrize(("text", "cmd"), [
-    ('{"linear": {"x": 0.05}}', TwistCommand(0.05, 0.0, 0.0)),  # missing fields are 0
-    ('{"angular": {"z": -1}}', TwistCommand(0.0, 0.0, -1.0)),
+    ('{"linear": {"x": 0.05}}', VelocityCommand(0.05, 0.0, 0.0)),  # missing fields are 0
+    ('{"angular": {"z": -1}}', VelocityCommand(0.0, 0.0, -1.0)),
     ("{}", STOP),
     ('{"linear": {"x": 1, "y": 2, "z": 3}, "angular": {"x": 4, "y": 5, "z": 6}, "extra": 1}',
-     TwistCommand(1.0, 2.0, 6.0)),
+     VelocityCommand(1.0, 2.0, 6.0)),
 ])
-def test_json_twists(text: str, cmd: TwistCommand) -> None:
+def test_json_twists(text: str, cmd: VelocityCommand) -> None:
     assert decode_twist_json(text.encode()) == cmd
 
 
@@ -119,12 +119,12 @@ def test_json_that_is_not_a_twist(text: str, problem: str) -> None:
 
 def test_json_non_finite_numbers_decode_and_are_refused_by_the_holder() -> None:
     # Python's json reads NaN, Infinity and 1e999; a huge integer has no float: all infinite
-    teleop = TeleopInput(0.5)
+    teleop = TeleopInput()
     for text in ('{"linear": {"x": NaN}}', '{"linear": {"y": Infinity}}', '{"angular": {"z": -1e999}}',
                  '{"linear": {"x": ' + "9" * 400 + "}}"):
         assert offer_twist_message(teleop, "json", text.encode(), 1.0) is False
-    reading = teleop.reading(1.0)
-    assert (reading.accepted, reading.refused, reading.bad_messages) == (0, 4, 0)
+    counts = teleop.counters()
+    assert (counts.accepted, counts.refused, counts.bad_messages) == (0, 4, 0) and teleop.latest() is None
 
 
 def test_an_unknown_encoding_is_not_a_twist() -> None:
@@ -138,14 +138,14 @@ def test_any_bytes_raise_only_decode_errors_and_the_handler_counts_them(encoding
         cmd: Any = decode_twist(encoding, data)
     except TwistDecodeError:
         cmd = None
-    teleop = TeleopInput(0.5)
+    teleop = TeleopInput()
     taken = offer_twist_message(teleop, encoding, data, 0.0)  # never raises
-    reading = teleop.reading(0.0)
-    assert reading.accepted + reading.refused + reading.bad_messages == 1
-    assert (cmd is None) == (reading.bad_messages == 1)
-    if taken:
-        assert reading.command == cmd and all(math.isfinite(v) for v in (cmd.vx_m_s, cmd.vy_m_s,
-                                                                         cmd.yaw_rate_rad_s))
+    counts, latest = teleop.counters(), teleop.latest()
+    assert counts.accepted + counts.refused + counts.bad_messages == 1
+    assert (cmd is None) == (counts.bad_messages == 1)
+    assert taken == (latest is not None)
+    if latest is not None:
+        assert latest.command == cmd and cmd.finite()
 
 
 @given(st.recursive(st.none() | st.booleans() | st.floats() | st.integers() | st.text(max_size=5),
@@ -164,7 +164,7 @@ def test_cdr_with_a_byte_changed_is_refused_exactly_when_its_header_is_wrong(dat
     changed = data[:at] + bytes([byte]) + data[at + 1:]
     header_wrong = (at == 0 and byte != 0) or (at == 1 and byte not in (0, 1))
     try:
-        cmd: TwistCommand | None = decode_twist("cdr", changed)
+        cmd: VelocityCommand | None = decode_twist("cdr", changed)
     except TwistDecodeError:
         cmd = None
     assert (cmd is None) == header_wrong  # the options bytes and every body byte still decode

@@ -34,8 +34,8 @@ def cmd_vel_body(taken: Arrival | None, limiter: CommandLimiter, counters: Teleo
     }
 
 
-def taken_command(body: dict[str, Any]) -> tuple[int, VelocityCommand] | None:
-    """(seq, command) a record says was taken, or None (the inverse of `cmd_vel_body`'s part)."""
+def taken_command(body: dict[str, Any]) -> VelocityCommand | None:
+    """The command a record says was taken, or None (the inverse of `cmd_vel_body`'s part)."""
     if not body["taken"]:
         return None
-    return int(body["seq"]), VelocityCommand(float(body["vx"]), float(body["vy"]), float(body["yaw_rate"]))
+    return VelocityCommand(float(body["vx"]), float(body["vy"]), float(body["yaw_rate"]))
