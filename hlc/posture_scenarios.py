@@ -273,7 +273,8 @@ class TeleopScenario(PostureScenario):
 
     def records(self, period: int) -> list[tuple[str, dict[str, Any]]]:
         """This period's `/hlc/cmd_vel` (after its `commands`): what was taken, what the gait follows."""
-        body = cmd_vel_body(self.pilot.pop_taken(), self.gait.limiter, self.teleop.counters())
+        pilot = self.pilot
+        body = cmd_vel_body(pilot.started, pilot.pop_taken(), self.gait.limiter, self.teleop.counters())
         return [(CMD_VEL_RECORD, body)]
 
 

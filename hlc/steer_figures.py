@@ -23,9 +23,11 @@ began (the plan's headings are relative to where the robot faced then).
   unwrapped yaw against the plant's time, from FOLLOW_S into the stretch (the gait re-strides at
   the next touch-downs, the body catches up) to its end. A stretch turning (|commanded| >=
   TURNING_RAD_S) is right when the measured rate has the commanded sign and is within
-  YAW_RATE_TOLERANCE of it (relative); one not turning when |measured| <= STILL_RAD_S. Also the
-  heading's change over the gait, the commands taken, and for each lapse of the velocity
-  command's timeout how long after the last command taken it came (the 0.5 s rule).
+  YAW_RATE_TOLERANCE of it (relative); one not turning when |measured| <= STILL_RAD_S. A
+  re-entry (a lost session, a sensor fault: the scenario stands up again with a new gait) ends
+  a stretch. Also the heading's change over the gait, the commands taken, the re-entries, and
+  for each lapse of the velocity command's timeout how long after the last command taken it
+  came (the 0.5 s rule).
 
 `fell` is every scenario's rule (`hlc.figures.fell_from`), the terrain's with the height taken
 above the ground under the body. `success`, over the part of the plan the run reached, and
@@ -256,15 +258,18 @@ MEASURE_S = 1.0  # the least of a steady stretch measured after FOLLOW_S (a stri
 TURNING_RAD_S = 0.02  # a command turning slower than this is taken as not turning
 YAW_RATE_TOLERANCE = 0.5  # measured within +-50 % of the commanded rate (relative)
 STILL_RAD_S = 0.02  # not turning: |measured yaw rate| at most this (1.1 deg/s)
-# the teleop judge's own columns, per row: the limiter's output (vx, vy, yaw rate), the gait
-# running (1) or standing (0), arrivals taken this period, the limiter's timeout in force (1)
-_OUT_VX, _OUT_VY, _OUT_YAW, _GAIT, _TAKEN, _TIMED_OUT = range(6)
+# the teleop judge's own columns, per row: the limiter's output (vx, vy, yaw rate), which
+# behaviour (0, 1, ... : a re-entry after a lost session or a sensor fault builds a new one), the
+# gait running (1) or standing (0), arrivals taken this period, the limiter's timeout in force (1)
+_OUT_VX, _OUT_VY, _OUT_YAW, _BEHAVIOUR, _GAIT, _TAKEN, _TIMED_OUT = range(7)
+_OWN = 7
 
 
 class TeleopJudge(Judge):
     FIGURES: ClassVar[dict[str, str]] = {
         "steady": NONE, "steady_judged": NONE, "yaw_rate_ratio_min": MIN, "still_yaw_rate_max_abs_rad_s": MAX,
-        "turned_deg": NONE, "commands_taken": NONE, "command_timeouts": NONE, "timeout_after_last_s": MAX,
+        "turned_deg": NONE, "commands_taken": NONE, "reentries": NONE, "command_timeouts": NONE,
+        "timeout_after_last_s": MAX,
         "target_yaw_rate_tolerance": NONE, "target_still_rad_s": NONE, **VERDICTS}
     PRIMARY: ClassVar[str] = "yaw_rate_ratio_min"
 
@@ -274,20 +279,22 @@ class TeleopJudge(Judge):
         self.teleop_scenario = scenario
         self._own = array("d")
         self._pilot: object = None
+        self._behaviours = -1
         self._taken_before = 0
 
     def observe(self, period: int, hal: Hal | PlantTruth) -> None:
         super().observe(period, hal)
         gait = self.teleop_scenario.gait
         pilot = self.teleop_scenario.pilot
-        if pilot is not self._pilot:  # a new session's behaviour: its pilot counts from 0
+        if pilot is not self._pilot:  # a re-entry's behaviour: its pilot counts from 0
             self._pilot, self._taken_before = pilot, 0
+            self._behaviours += 1
         taken, self._taken_before = pilot.taken - self._taken_before, pilot.taken
         last = self.scenario.controller.last
         walking = last is not None and last.t >= gait.start_s
         out = gait.limiter.current
-        self._own.extend((out.vx, out.vy, out.yaw_rate, float(walking), float(taken),
-                          float(gait.limiter.timed_out)))
+        self._own.extend((out.vx, out.vy, out.yaw_rate, float(self._behaviours), float(walking),
+                          float(taken), float(gait.limiter.timed_out)))
 
     def risen_s(self) -> float:
         return float(self.teleop_scenario.gait.stand.rise_s) + 0.5
@@ -295,7 +302,7 @@ class TeleopJudge(Judge):
     def own(self) -> tuple[Array, Array]:
         """(the judged rows, their own columns)."""
         a = self.rows.array()
-        own = np.frombuffer(self._own, dtype=np.float64).reshape(-1, 6)[: len(a)]
+        own = np.frombuffer(self._own, dtype=np.float64).reshape(-1, _OWN)[: len(a)]
         keep = np.isfinite(a[:, 0])
         return a[keep], own[keep]
 
@@ -304,7 +311,7 @@ class TeleopJudge(Judge):
         fell = self.fell()
         walking = own[:, _GAIT] > 0.0
         a, own = a[walking], own[walking]
-        stretches = (self._stretch(a[i:j], own[i]) for i, j in _steady(own[:, _OUT_VX:_OUT_YAW + 1]))
+        stretches = (self._stretch(a[i:j], own[i]) for i, j in _steady(own[:, _OUT_VX:_BEHAVIOUR + 1]))
         judged = [s for s in stretches if s is not None]
         turning = [s for s in judged if abs(s["commanded_yaw_rate_rad_s"]) >= TURNING_RAD_S]
         still = [s for s in judged if abs(s["commanded_yaw_rate_rad_s"]) < TURNING_RAD_S]
@@ -319,6 +326,7 @@ class TeleopJudge(Judge):
                                                 default=None),
             "turned_deg": math.degrees(float(yaw[-1] - yaw[0])) if len(yaw) else 0.0,
             "commands_taken": int(own[:, _TAKEN].sum()),
+            "reentries": int(own[-1, _BEHAVIOUR]) if len(own) else 0,
             **self._timeouts(a, own),
             "target_yaw_rate_tolerance": YAW_RATE_TOLERANCE, "target_still_rad_s": STILL_RAD_S,
             "fell": fell, "success": not fell and right}
@@ -353,7 +361,7 @@ class TeleopJudge(Judge):
 
 
 def _steady(command: Array) -> list[tuple[int, int]]:
-    """[start, end) of each run of rows with the same command."""
+    """[start, end) of each run of rows with the same command (and behaviour)."""
     if not len(command):
         return []
     edges = np.flatnonzero(np.any(np.diff(command, axis=0) != 0.0, axis=1)) + 1

@@ -176,6 +176,8 @@ HLC_COMMAND_SCHEMA = _object("robot3.HlcCommand", {
     "fields": ("object", "the decoded fields as sent"),
 })
 HLC_CMD_VEL_SCHEMA = _object("robot3.HlcCmdVel", {
+    "walking": ("boolean", "the gait runs: the robot has stood up and the pilot takes commands (what "
+                           "arrived before is not followed)"),
     "taken": ("boolean", "a new teleop command was taken this period (it went to the velocity command's "
                          "limiter at this period's time)"),
     "seq": ("integer", "the taken command's sequence number at the teleop input (-1: none taken)"),

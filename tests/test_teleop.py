@@ -215,7 +215,7 @@ def test_the_record_fits_its_schema_and_gives_back_the_taken_command() -> None:
     scenario = _teleop_gait()
     [(name, before)] = scenario.records(0)
     assert name == "/hlc/cmd_vel"
-    assert (before["taken"], before["source"], before["seq"]) == (False, "none", -1)
+    assert (before["walking"], before["taken"], before["source"], before["seq"]) == (False, False, "none", -1)
     assert before["timed_out"] is False
     assert taken_command(before) is None
     teleop, gait = scenario.teleop, scenario.gait
@@ -231,7 +231,8 @@ def test_the_record_fits_its_schema_and_gives_back_the_taken_command() -> None:
     assert T.decode(topic, T.encode_json(topic, body)) == body  # validates against the schema
     out = gait.limiter.current
     assert 0.0 < out.yaw_rate < command.yaw_rate  # the limiter ramps towards it
-    assert body == {"taken": True, "seq": 1, "source": "keyboard", "vx": 0.04, "vy": -0.01, "yaw_rate": 0.2,
+    assert body == {"walking": True, "taken": True, "seq": 1, "source": "keyboard",
+                    "vx": 0.04, "vy": -0.01, "yaw_rate": 0.2,
                     "output_vx": out.vx, "output_vy": out.vy, "output_yaw_rate": out.yaw_rate,
                     "timed_out": False, "commands_refused": 0, "commands_clamped": 0, "command_timeouts": 0,
                     "accepted": 1, "refused": 1, "bad_messages": 1}

@@ -40,6 +40,11 @@ class TeleopPilot:
         self._unrecorded = latest
         return latest.command
 
+    @property
+    def started(self) -> bool:
+        """Has the gait begun (its first period noted what had arrived)? Before: standing up."""
+        return self._seen is not None
+
     def pop_taken(self) -> Arrival | None:
         """The arrival taken since the last call (for the period's record, `hlc.teleop.record`)."""
         taken, self._unrecorded = self._unrecorded, None

@@ -15,12 +15,14 @@ from hlc.teleop.holder import Arrival, TeleopCounters
 CMD_VEL_RECORD = "/hlc/cmd_vel"
 
 
-def cmd_vel_body(taken: Arrival | None, limiter: CommandLimiter, counters: TeleopCounters) -> dict[str, Any]:
-    """The record's JSON body (schema `robot3.HlcCmdVel`, mcaplog.topics): `taken`, the arrival
-    the pilot took this period (None: nothing new); the limiter's output and counts; the
-    input's counters."""
+def cmd_vel_body(walking: bool, taken: Arrival | None, limiter: CommandLimiter,
+                 counters: TeleopCounters) -> dict[str, Any]:
+    """The record's JSON body (schema `robot3.HlcCmdVel`, mcaplog.topics): whether the gait runs
+    (`walking`: the pilot takes commands), `taken`, the arrival the pilot took this period (None:
+    nothing new); the limiter's output and counts; the input's counters."""
     cmd, out = (taken.command if taken is not None else None), limiter.current
     return {
+        "walking": walking,
         "taken": taken is not None,
         "seq": taken.seq if taken is not None else -1,
         "source": taken.source if taken is not None else "none",
