@@ -251,3 +251,8 @@ def print_summary(s: dict[str, Any]) -> None:
         f"  CRC failures {s['decoder']['crc_failures']}, sequence gaps {s['link']['seq_gaps']}, "
         f"credit stalls {s['link']['credit_stalls']}, retransmissions {s['link']['retransmissions']}",
     ]))
+    teleop = s.get("teleop")
+    if isinstance(teleop, dict):
+        print(f"  teleop: commands accepted {teleop['accepted']}, refused {teleop['refused']}, "
+              f"messages that were no Twist {teleop['bad_messages']}"
+              + (f", keys {teleop['keyboard_keys']}" if teleop["keyboard_keys"] is not None else ""))
