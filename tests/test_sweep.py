@@ -44,6 +44,7 @@ def rows(path: Path) -> list[dict[str, str]]:
     (TINY + '[grid]\n"sim.pneumatics.seed" = [1, 2]\n', "grid.sim.pneumatics.seed: seeds are derived"),
     (TINY + 'plot_figure = "travel_m"\n', "plot_figure: 'travel_m' is not a figure of stand"),
     ('scenario = "valve-sweep"\nduration_s = 1\nseeds = 1\n', "scenario: 'valve-sweep' has no figures"),
+    ('scenario = "teleop"\nduration_s = 1\nseeds = 1\n', "scenario: 'teleop' has no figures to sweep"),
     ('scenario = "walk"\nseeds = 1\n', "duration_s: missing required key"),
     (TINY + '[set]\n"llc.hal" = "null"\n', "llc.hal: 'null': a sweep judges the simulated plant"),
 ])

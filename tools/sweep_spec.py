@@ -1,6 +1,6 @@
 """`robot3 sweep`'s spec (a TOML file) and the runs it asks for, checked whole before any starts.
 
-    scenario = "walk"            # a scenario with figures (hlc.figures.JUDGES)
+    scenario = "walk"            # a scenario with figures (hlc.judges.JUDGES; not teleop)
     duration_s = 20.0
     seeds = 3                    # runs per grid point: run seeds 0, 1, 2
     calibrate = false            # each run first calibrates its own valves (or a [grid] key)
@@ -49,6 +49,8 @@ from hlc.posture_scenarios import scenario_overrides
 from tools.errors import UsageError
 
 CALIBRATE = "calibrate"  # the one [grid] key that is not a config key
+# scenarios whose commands come from a person at the wheel: in a lockstep run nobody drives them
+DRIVEN_BY_A_PERSON = frozenset({"teleop"})
 TOP_KEYS = ("scenario", "duration_s", "seeds", "grid", "set", CALIBRATE, "plot_figure", "log")
 MAX_RUNS = 100_000
 MAX_DURATION_S = 7 * 24 * 3600.0
@@ -166,8 +168,9 @@ def parse_spec(text: str, source: str) -> SweepSpec:
         if key not in raw:
             raise bad(key, "missing required key")
     scenario = raw["scenario"]
-    if scenario not in JUDGES:
-        raise bad("scenario", f"{scenario!r} has no figures to sweep (one of {', '.join(JUDGES)})")
+    sweepable = [name for name in JUDGES if name not in DRIVEN_BY_A_PERSON]
+    if scenario not in sweepable:
+        raise bad("scenario", f"{scenario!r} has no figures to sweep (one of {', '.join(sweepable)})")
     duration = raw["duration_s"]
     number = isinstance(duration, int | float) and not isinstance(duration, bool)
     if not number or not 0 < duration <= MAX_DURATION_S:
