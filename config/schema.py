@@ -864,6 +864,12 @@ class GaitConfig:
     m3_threshold: float = 0.5  # sender's stance progress (0 at AEP, 1 at PEP) where mechanism 3 starts
     swing_stiffness_n_m: float = 150.0  # Cartesian spring pulling a swinging foot to its set-point
     swing_damping_n_s_m: float = 10.0  # and its damper, both through FOOT_FORCES (tau = -J^T F)
+    # a foot is loaded (its strain gages, `hlc.posture.foot_loads`) from this |f| on: the gait's
+    # early touch-down and the estimate's footholds; 0 = never (no sensing, the plan's timing)
+    touchdown_force_n: float = 10.0
+    # a loaded swinging foot has touched down when its set-point is no more than this above the
+    # foot: it met the ground it was being lowered to, not a drag or a stub on the way
+    touchdown_margin_m: float = 0.01
 
     def __post_init__(self) -> None:
         _require(0.01 <= self.stance_length_m <= 0.5, "gait.stance_length_m must be 0.01..0.5 m")
@@ -881,6 +887,10 @@ class GaitConfig:
                  "gait.swing_stiffness_n_m must be 0..10000")
         _require(math.isfinite(self.swing_damping_n_s_m) and 0.0 <= self.swing_damping_n_s_m <= 1e3,
                  "gait.swing_damping_n_s_m must be 0..1000")
+        _require(math.isfinite(self.touchdown_force_n) and 0.0 <= self.touchdown_force_n <= 1e3,
+                 "gait.touchdown_force_n must be 0..1000 N")
+        _require(math.isfinite(self.touchdown_margin_m) and 0.0 <= self.touchdown_margin_m <= 0.1,
+                 "gait.touchdown_margin_m must be 0..0.1 m")
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,16 @@ class Plan:
     phase: str  # for the log and the status line
 
 
+@dataclass(frozen=True)
+class Senses:
+    """What the HLC measured this period, for a behaviour that reacts to it: each foot's centre
+    where the pots put it (body frame, forward kinematics) and whether its strain gages feel it
+    loaded (`hlc.posture.foot_loads`, from `hlc.gait.touchdown_force_n` on)."""
+
+    feet: Array = field(repr=False)  # (legs, 3)
+    loaded: tuple[bool, ...]
+
+
 def standing_feet(reference_xy: Array, height: float) -> Array:
     feet = np.empty((len(reference_xy), 3))
     feet[:, :2] = reference_xy
@@ -80,7 +90,7 @@ class StandBehaviour:
         start = self.height if self.start_height is None else self.start_height
         return start + (self.height - start) * smooth_ramp(t, self.rise_s)
 
-    def plan(self, t: float, est: BodyEstimate) -> Plan:
+    def plan(self, t: float, est: BodyEstimate, senses: Senses | None = None) -> Plan:
         if self.start_height is None:
             known = math.isfinite(est.height)
             self.start_height = min(max(est.height, 0.05), self.height) if known else self.height
@@ -112,7 +122,7 @@ class PushupBehaviour(StandBehaviour):
             return self.height - 0.5 * self.depth_m * (1.0 - math.cos(2.0 * math.pi * phase))
         return super().target_height(t)
 
-    def plan(self, t: float, est: BodyEstimate) -> Plan:
+    def plan(self, t: float, est: BodyEstimate, senses: Senses | None = None) -> Plan:
         plan = super().plan(t, est)
         if self.start_s <= t < self.end_s:
             return replace(plan, phase=f"push-up {int((t - self.start_s) / self.period_s) + 1}/{self.count}")
@@ -197,9 +207,22 @@ class GaitBehaviour:
                 self.frames[i] = through(arc_point(frame, c.position), c.position, self.strides, frame)
         self.command = command
 
-    def _step_legs(self, dt: float) -> None:
+    def touchdowns(self, senses: Senses | None) -> list[bool] | None:
+        """Which swinging feet have met the ground: loaded, with last period's set-point at most
+        `touchdown_margin_m` above the foot (it was being lowered onto what it met; a foot
+        dragged or stubbed on the way up or across has its set-point well above it). None
+        without senses: the swings end on time. (`CruseNetwork.step` takes a report only past
+        `EARLY_TOUCHDOWN` of the swing.)"""
+        if senses is None:
+            return None
+        margin = self.gait.touchdown_margin_m
+        feet = senses.feet
+        return [c.swing and senses.loaded[i] and self._last_feet[i][2] <= float(feet[i, 2]) + margin
+                for i, c in enumerate(self.commands)]
+
+    def _step_legs(self, dt: float, senses: Senses | None) -> None:
         before = self.commands
-        self.commands = self.network.step(dt, self.strides.stance_speed)
+        self.commands = self.network.step(dt, self.strides.stance_speed, self.touchdowns(senses))
         for i, (was, now) in enumerate(zip(before, self.commands, strict=True)):
             if now.swing and not was.swing:  # lift-off: remember where, on the frame it left
                 self._liftoff_points[i] = arc_point(self.frames[i], now.liftoff)
@@ -207,11 +230,14 @@ class GaitBehaviour:
                 nominal = self.strides.frames[i]
                 if now.position == 1.0:  # on time: at the command's AEP, on its stroke
                     self.frames[i] = nominal
-                else:  # early (a reported contact): from where the foot's set-point was
+                else:  # early (the foot met the ground): along where the set-point was, at the
+                    # height the foot landed at (a step's top, not the stance line below it)
                     x, y, z = self._last_feet[i]
+                    if senses is not None:
+                        z = float(senses.feet[i, 2])
                     self.frames[i] = through((x, y, z), now.position, self.strides, nominal)
 
-    def plan(self, t: float, est: BodyEstimate) -> Plan:
+    def plan(self, t: float, est: BodyEstimate, senses: Senses | None = None) -> Plan:
         if t < self.start_s:
             return replace(self.stand.plan(t, est), posture=self.posture)
         dt = t - self._t if self._t >= self.start_s else 0.0
@@ -222,7 +248,7 @@ class GaitBehaviour:
         if changed:
             self._follow(command)
         if dt > 0.0:
-            self._step_legs(dt)
+            self._step_legs(dt, senses)
         stance = tuple(not c.swing for c in self.commands)
         target = self.target.step(command, changed, dt, est, self.height)
         feet = self.feet()

@@ -1,7 +1,9 @@
 """The HLC's control step: sensor counts -> FOOT_FORCES and JOINT_SETPOINTS, once per PWM period.
 
     q       = the joint angles from the sensor frame's pot counts (`RobotConfig.joint_angles`)
-    plan    = the behaviour's plan at time t (`hlc.behaviours`)
+    senses  = the feet where q puts them (forward kinematics) and which of them the strain gages
+              feel loaded (`hlc.posture.foot_loads`)
+    plan    = the behaviour's plan at time t (`hlc.behaviours`), given the senses
     forces  = the posture controller's foot forces for the plan's stance legs and target
               (`hlc.posture.foot_forces`, seed chapter 3), or none when the plan says so
     q_set   = each foot's set-point through the minimum strain energy IK (`hlc.ik.tracker`,
@@ -26,11 +28,12 @@ import numpy.typing as npt
 
 from config.schema import Robot3Config
 from hlc import scale_kernels
-from hlc.behaviours import Plan
+from hlc.behaviours import Plan, Senses
 from hlc.ik.network_ik import NetworkBodyIK
 from hlc.ik.tracker import BodyIK
 from hlc.posture.estimate import BodyEstimate, reference_footholds, standing_angles
 from hlc.posture.foot_forces import PostureController, PostureOutput
+from hlc.posture.foot_loads import FootLoads
 from hlc.posture.heading import GyroHeading
 from protocol import catalog as cat
 from protocol.setpoints import FULL_SCALE
@@ -42,7 +45,7 @@ class Behaviour(Protocol):
     name: str
     walks: bool  # the feet leave their footholds: the estimate tracks them (leg odometry)
 
-    def plan(self, t: float, est: BodyEstimate) -> Plan:
+    def plan(self, t: float, est: BodyEstimate, senses: Senses | None = None) -> Plan:
         ...
 
 
@@ -125,6 +128,8 @@ class HlcController:
         # the rate gyro's heading (`hlc.posture.heading`), when the robot has one
         self.heading = GyroHeading(robot.gyro, adc.bits) if robot.gyro.enabled else None
         self._gyro_channel = robot.gyro.channel
+        self.foot_loads = FootLoads(robot)
+        self._touchdown_n = cfg.hlc.gait.touchdown_force_n  # 0: no sensing
 
     def setpoint_counts(self, q: Array) -> tuple[int, ...]:
         """`protocol.setpoints.counts_of(q, lo, hi)`, compiled with its range hoisted (the same
@@ -145,16 +150,19 @@ class HlcController:
         """One period at time `t` (s since the behaviour started), `dt` since the last step."""
         q = self.joint_angles(counts)
         est = self.posture.estimator.previous if self.steps else self._estimate(q)[0]
-        plan = self.behaviour.plan(t, est)
+        measured = self.kin.feet_and_jacobians(q)
+        senses = self._senses(counts, measured[0])
+        plan = self.behaviour.plan(t, est, senses)
+        loaded = None if senses is None else senses.loaded
         out: PostureOutput | None = None
         if plan.posture:
             heading = self.heading
             if heading is None:
-                out = self.posture.step(q, plan.stance, plan.target, dt)
+                out = self.posture.step(q, plan.stance, plan.target, dt, None, loaded, measured)
             else:  # the feet's yaw while they are planted, the gyro's while walking
                 planted = all(plan.stance) and not plan.phase.endswith("walking")
                 source = heading.advance(float(counts[self._gyro_channel]), dt, planted)  # type: ignore[index,arg-type]
-                out = self.posture.step(q, plan.stance, plan.target, dt, source)
+                out = self.posture.step(q, plan.stance, plan.target, dt, source, loaded, measured)
                 heading.observe(self.posture.estimator.feet_yaw, out.estimate.yaw,
                                 planted and plan.phase == "standing", dt)
             est, feet = out.estimate, out.feet
@@ -168,6 +176,13 @@ class HlcController:
         self.steps += 1
         self.last = StepRecord(t, q, plan, out, est, q_set, max(r.error_m for r in results))
         return cat.FootForces(force=forces), cat.JointSetpoints(position=self.setpoint_counts(q_set))
+
+    def _senses(self, counts: npt.ArrayLike, feet: Array) -> Senses | None:
+        """This period's senses (module doc); None when `hlc.gait.touchdown_force_n` is 0."""
+        if self._touchdown_n <= 0.0:
+            return None
+        loads = self.foot_loads.loads(counts)
+        return Senses(feet, tuple(bool(f >= self._touchdown_n) for f in loads.tolist()))
 
     def _swing_forces(self, feet: Array, plan: Plan, forces: tuple[float, ...],
                       dt: float) -> tuple[float, ...]:

@@ -30,6 +30,16 @@ feet that were already down; with fewer than two of those, under the last period
 and the rigid fit uses the stance feet only: leg odometry, so x, y and yaw follow the body over
 the ground instead of snapping back with every step.
 
+Where a foot lands. A swinging foot trails its set-point (the joints' pneumatic lag), so at the
+plan's touch-down it is still in the air, short of where it lands (measured on the walk: the
+odometry read 0.70 of the distance the body walked). Given each foot's load (`loaded`, its
+strain gages: `hlc.posture.foot_loads`), a stance foot's foothold is registered again every
+period until its foot is first loaded, and so stays where the forward kinematics put the foot
+when it landed; a foot not yet landed adds nothing of its own to the fit (its reference is
+where the other feet's estimate puts it), and the footholds are placed from the landed feet.
+The plane keeps the plan's stance feet. Without loads a foothold is registered once, at the
+plan's touch-down.
+
 With fewer than 3 stance feet the plane is undetermined: roll, pitch and height are then taken
 from `previous` (zero for the first call) and `plane_ok` is False.
 """
@@ -138,6 +148,8 @@ class BodyEstimator:
         self.previous = ZERO_ESTIMATE
         self.track_footholds = track_footholds
         self._stance: npt.NDArray[np.bool_] | None = None
+        # each stance foot loaded since its touch-down (all, without loads: the plan's timing)
+        self._landed = np.ones(len(kin.legs), dtype=np.bool_)
         self._all_feet = np.ones(len(kin.legs), dtype=np.bool_)  # the fit's feet by default
         self.feet_yaw = 0.0  # the last fit's own yaw, before a `yaw` source replaced it
 
@@ -150,22 +162,31 @@ class BodyEstimator:
         return est, feet, level, jacs
 
     def step_padded(self, joint_angles: npt.ArrayLike, stance: npt.ArrayLike,
-                    yaw: YawSource | None = None) -> tuple[BodyEstimate, Array, Array, Array]:
+                    yaw: YawSource | None = None, loaded: npt.ArrayLike | None = None,
+                    measured: tuple[Array, Array] | None = None) -> tuple[BodyEstimate, Array, Array, Array]:
         """`step` with the Jacobians as the forward kinematics gives them: one (legs, 3,
         max_leg_joints) array, a leg's columns past its joints zero (the posture step's
         distribution takes them so). `yaw`: where the yaw comes from instead of the feet (the
         gyro's heading, `hlc.posture.heading`), for the estimate and for the footholds that
-        touch down (so the reference frame is the gyro's, and odometry's x, y follow it)."""
-        feet, jac = self.kin.feet_and_jacobians(joint_angles)
+        touch down (so the reference frame is the gyro's, and odometry's x, y follow it).
+        `loaded`: each foot's strain-gage verdict (module doc, "Where a foot lands");
+        `measured`: this period's feet and Jacobians if the caller already ran the forward
+        kinematics on `joint_angles`."""
+        feet, jac = self.kin.feet_and_jacobians(joint_angles) if measured is None else measured
         mask = np.ascontiguousarray(stance, dtype=np.bool_)
         fit = None
         if self.track_footholds:
             if self._stance is not None:
-                landed = mask & ~self._stance
+                # the feet to register: new to stance, or in stance and not yet landed (module
+                # doc, "Where a foot lands"); from the landed feet that were already down
+                before = self._landed
+                if loaded is not None:
+                    self._landed = mask & (self._landed | np.asarray(loaded, dtype=np.bool_))
+                landed = mask & (~self._stance | ~before)
                 if landed.any():
                     # where those feet are in the world: by this period's estimate from the feet
                     # that were already down (the last period's would be one period behind)
-                    held = mask & self._stance
+                    held = mask & self._stance & before
                     if held.sum() >= 2:
                         now, held_level = estimate_from_feet(feet, mask, self.reference_xy, self.previous,
                                                              held)

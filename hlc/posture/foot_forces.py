@@ -90,13 +90,15 @@ class PostureController:
         return self.weights
 
     def step(self, joint_angles: npt.ArrayLike, stance_flags: npt.ArrayLike, target: Target,
-             dt: float, yaw: YawSource | None = None) -> PostureOutput:
+             dt: float, yaw: YawSource | None = None, loaded: npt.ArrayLike | None = None,
+             measured: tuple[Array, Array] | None = None) -> PostureOutput:
         """One step: config-order joint angles (rad), per-leg stance flags, the target, the
-        time since the last step (s); `yaw`: the estimate's yaw source other than the feet
-        (`BodyEstimator.step_padded`)."""
+        time since the last step (s); `yaw`, `loaded`, `measured`: the estimate's yaw source
+        other than the feet, each foot's strain-gage verdict, the forward kinematics already run
+        (`BodyEstimator.step_padded`). The distribution's weights follow the plan's stance."""
         mask = np.asarray(stance_flags, dtype=np.float64).reshape(self.legs) > 0.5
         stance = mask.astype(np.float64)
-        est, feet, level, jac = self.estimator.step_padded(joint_angles, mask, yaw)
+        est, feet, level, jac = self.estimator.step_padded(joint_angles, mask, yaw, loaded, measured)
         weights = self.update_weights(stance, dt).copy()
         force, moment = self.model.step(est, target, dt)
         ch = heading_rotation(est.roll, est.pitch)
