@@ -864,9 +864,12 @@ class GaitConfig:
     m3_threshold: float = 0.5  # sender's stance progress (0 at AEP, 1 at PEP) where mechanism 3 starts
     swing_stiffness_n_m: float = 150.0  # Cartesian spring pulling a swinging foot to its set-point
     swing_damping_n_s_m: float = 10.0  # and its damper, both through FOOT_FORCES (tau = -J^T F)
-    # a foot is loaded (its strain gages, `hlc.posture.foot_loads`) from this |f| on: the gait's
-    # early touch-down and the estimate's footholds; 0 = never (no sensing, the plan's timing)
-    touchdown_force_n: float = 10.0
+    # a foot is loaded from this strain-gage force up its coxa on (`hlc.posture.foot_loads`): the
+    # gait's early touch-down and the estimate's footholds. 0 (the default) = no sensing, the
+    # plan's timing alone; on (10 N): the walk's odometry reads 0.95 of the distance, not 0.70,
+    # but a turn's heading under-reads (7-8 deg on a 90) and the terrain fares worse
+    # (docs/ROBOT.md, "Steering": measured, not yet a default)
+    touchdown_force_n: float = 0.0
     # a loaded swinging foot has touched down when its set-point is no more than this above the
     # foot: it met the ground it was being lowered to, not a drag or a stub on the way
     touchdown_margin_m: float = 0.01

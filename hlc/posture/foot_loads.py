@@ -7,8 +7,10 @@ The gages (`robot.strain`, docs/ROBOT.md "Strain calibration") read, per leg,
 f the force the ground (or a step) pushes on the foot, in the leg frame (fixed to the coxa). The
 HLC inverts C once, f = C^-1 (counts - mid), with the robot's calibration — the same numbers
 the LLC's load feedback inverts (`llc.control.strain`), which the HLC may not import (the
-layers: the HLC and the LLC share the config, not code). The load is |f|: a magnitude needs no
-frame, so the body-coxa angles do not enter.
+layers: the HLC and the LLC share the config, not code). The load is f_z, the force up the
+coxa: the support the foot gives (the leg's vertical, as the LLC's load feedback takes it). Not
+|f|: a swinging foot stubbed against a step's riser is pushed back, not up (measured on the
+terrain: 10-34 N backwards, under 9 N up), and must not read as landed.
 
 A foot is *loaded* when its load is at least `hlc.gait.touchdown_force_n`: the gait's early
 touch-down (`hlc.behaviours.GaitBehaviour`) and the estimate's footholds (`hlc.posture.estimate`,
@@ -26,7 +28,7 @@ Array = npt.NDArray[np.float64]
 
 
 class FootLoads:
-    """Counts -> each leg's foot force (leg frame, N) and its magnitude, legs in config order."""
+    """Counts -> each leg's foot force (leg frame, N) and its support load, legs in config order."""
 
     def __init__(self, robot: RobotConfig) -> None:
         self.mid = robot.adc.max_count / 2.0
@@ -42,6 +44,6 @@ class FootLoads:
         return result
 
     def loads(self, counts: npt.ArrayLike) -> Array:
-        """(legs,) |f| per foot (N)."""
-        result: Array = np.linalg.norm(self.forces(counts), axis=1)
+        """(legs,) each foot's support load, f_z up its coxa (N)."""
+        result: Array = self.forces(counts)[:, 2].copy()
         return result
