@@ -313,7 +313,6 @@ class Mechanics:
         self._foot_geoms = [mujoco.mj_name2id(m, obj.mjOBJ_GEOM, f"{n}_foot") for n in self.leg_names]
         self._foot_of_geom = np.full(m.ngeom, -1, dtype=np.intp)
         self._foot_of_geom[self._foot_geoms] = np.arange(len(self._foot_geoms))
-        self._foot_of_geom_list: list[int] = self._foot_of_geom.tolist()
         self._foot_sites = [mujoco.mj_name2id(m, obj.mjOBJ_SITE, f"{n}_foot") for n in self.leg_names]
         self._tibia_bodies = np.array(
             [mujoco.mj_name2id(m, obj.mjOBJ_BODY, f"{n}_tibia") for n in self.leg_names], dtype=np.intp)
@@ -414,6 +413,14 @@ class Mechanics:
     def step(self, joint_torques: npt.ArrayLike, dt: float | None = None) -> None:
         """Advance one mechanics step (or `dt`, a whole number of steps) with the joint torques
         (N m, config order) held."""
+        if (dt is None and not self._shoved and type(joint_torques) is np.ndarray
+                and joint_torques.shape == self._tau_shape):
+            # the plant's step (its own array, once a millisecond): no conversion, no loop, no
+            # shove to look up; the general path below costs it half a microsecond more
+            self._ctrl[:] = joint_torques
+            mujoco.mj_step(self.model, self.data)
+            self._steps += 1
+            return
         n = 1
         if dt is not None:
             ratio = dt / self.timestep_s
@@ -425,10 +432,6 @@ class Mechanics:
             raise ValueError(f"joint_torques must have shape ({self._n_joints},), got {tau.shape}")
         self._ctrl[:] = tau
         model, data = self.model, self.data
-        if not self._shoved and n == 1:  # the plant's step: no loop, no shove to look up
-            mujoco.mj_step(model, data)
-            self._steps += 1
-            return
         for _ in range(n):
             if self._shoved:
                 t = data.time + 1e-9
@@ -456,9 +459,19 @@ class Mechanics:
         return q, qd
 
     def joint_state_into(self, q: FloatArray, qd: FloatArray) -> None:
-        """`joint_state` into the caller's arrays (the plant's, once a step: no allocation)."""
+        """`joint_state` into the caller's arrays (no allocation)."""
         q[:] = self._qpos[self._qsel]
         qd[:] = self._qvel[self._vsel]
+
+    def joint_state_views(self) -> tuple[FloatArray, FloatArray] | None:
+        """The joint angles and velocities (config order) as contiguous views of MjData's own
+        arrays, which every step, reset and settle write in place (the buffers live as long as
+        `data`): the joint state at every instant `joint_state_into` after each step would
+        copy it to, without the copies (the plant's). None when the joints' addresses are not
+        one contiguous run in both (a copy is then the only way to the config's order)."""
+        if not all(isinstance(s, slice) and s.step == 1 for s in (self._qsel, self._vsel)):
+            return None
+        return self._qpos[self._qsel], self._qvel[self._vsel]
 
     def contact_forces(self) -> FloatArray:
         """MuJoCo's `cfrc_ext` (every body's external force, (nbody, 6): torque, then force),
@@ -526,17 +539,16 @@ class Mechanics:
 
     def contacts(self) -> npt.NDArray[np.bool_]:
         """(6,) whether each foot touches the ground or a terrain step."""
-        touch = np.zeros(len(self._foot_geoms), dtype=np.bool_)
-        d = self.data
-        if d.ncon:  # a few contacts: a loop over Python lists beats a dozen numpy calls (10 -> 3 us)
-            con, foot = d.contact, self._foot_of_geom_list
-            for dist, g1, g2 in zip(con.dist.tolist(), con.geom1.tolist(), con.geom2.tolist(),
-                                    strict=True):
-                if dist <= 1e-4:
-                    for leg in (foot[g1], foot[g2]):
-                        if leg >= 0:
-                            touch[leg] = True
+        touch: npt.NDArray[np.bool_] = self.contacts_into(np.zeros(len(self._foot_geoms))) != 0.0
         return touch
+
+    def contacts_into(self, out: FloatArray) -> FloatArray:
+        """`contacts` as 1.0 (touches) or 0.0 per foot into `out` (a float64 view: the truth
+        row's columns, no allocation). Compiled (`_touching`): the contact list's three arrays
+        are a third of a Python loop over them as lists (4.3 us with six contacts)."""
+        con = self.data.contact
+        _touching(con.dist, con.geom1, con.geom2, self._foot_of_geom, out)
+        return out
 
     def ground_height(self, x: float, y: float = 0.0) -> float:
         """Height of the ground or terrain at (x, y), by a ray from above (robot geoms ignored)."""
@@ -554,6 +566,21 @@ class Mechanics:
 
     def info(self) -> dict[str, Any]:
         return {"nq": int(self.model.nq), "nv": int(self.model.nv), "timestep_s": self.timestep_s}
+
+
+# explicit types, layout "A": MuJoCo's contact fields are strided views of its struct array
+# (contiguous only for zero or one contact), so one signature covers every contact count
+@njit("void(float64[:], int32[:], int32[:], intp[:], float64[:])", cache=True)
+def _touching(dist, geom1, geom2, foot_of_geom, out):  # type: ignore[no-untyped-def]
+    """out[leg] = 1.0 if some contact of leg's foot geom is within 1e-4 m (penetrating or
+    about to touch), else 0.0; geoms that are no foot map to -1 in `foot_of_geom`."""
+    out[:] = 0.0
+    for c in range(dist.shape[0]):
+        if dist[c] <= 1e-4:
+            for g in (geom1[c], geom2[c]):
+                leg = foot_of_geom[g]
+                if leg >= 0:
+                    out[leg] = 1.0
 
 
 @njit(cache=True)

@@ -239,14 +239,15 @@ class Pneumatics:
         self._valve_state: Array = self._valves[:kernels.VALVE_STATE_ROWS]
         self._valve_constants: Array = self._valves[kernels.VALVE_STATE_ROWS:]
         self._valve_constants[:] = constants
-        self._last_edge = 0  # the tick of the latest valve edge: edges come in time order
+        self._edge_floor = 0  # no edge before this tick: the latest edge's, or the air's if later
         self._valve_bits = (1 << self.n_valves) - 1
         # valve edges (tick, mask, changed) not yet applied to the valve and chamber state:
         # `set_valves` queues them, `advance` applies them in its one compiled call (a call of
         # their own cost more than the edges' arithmetic), `_apply_edges` before a read
         self._edges: IntArray = np.zeros((EDGE_QUEUE, 3), dtype=np.int64)
-        # a flat view of it for `set_valves`: three scalar stores cost half of a row's from a tuple
-        self._edge_words: IntArray = self._edges.reshape(-1)
+        # a flat view of it for `set_valves`: three scalar stores cost half of a row's from a
+        # tuple, and a memoryview's two thirds of a numpy view's (no numpy scalar machinery)
+        self._edge_words = self._edges.data.cast("B").cast("q")
         self._n_edges = 0
 
         gain = np.array([self.gain_factor[v] for v in chamber_valve])
@@ -266,6 +267,7 @@ class Pneumatics:
         self._force_atm: Array = self.p_atm * (self.a_ext - self.a_flex)
         self.damping = float(pc.damping_n_m_s)  # a float always: the kernels compile for one type
         self.friction_n: Array = pc.friction_n * count
+        self._friction = bool(pc.friction_n)
         self.friction_v = pc.friction_velocity_rad_s
         self.substeps = pc.substeps
 
@@ -398,7 +400,7 @@ class Pneumatics:
         self._n_edges = 0
         self._valve_state.fill(0.0)  # cold, de-energized and shut at tick 0
         self._valve_state[kernels.CHANGE_TIME] = math.inf
-        self._last_edge = 0
+        self._edge_floor = 0
         q = self.transmissions.mid_rad if joint_angles is None else np.asarray(joint_angles, float)
         kernels.chamber_volumes(self.transmissions.piston_position(q), self._vol_x, self._vol_0,
                                 self.volume)
@@ -426,10 +428,10 @@ class Pneumatics:
         changed = (mask ^ self.mask) & self._valve_bits
         if not changed:
             return
-        if tick < self.tick or tick < self._last_edge:
-            raise ValueError(f"valve mask at tick {tick} is before tick {max(self.tick, self._last_edge)}")
+        if tick < self._edge_floor:
+            raise ValueError(f"valve mask at tick {tick} is before tick {self._edge_floor}")
         self.mask = mask
-        self._last_edge = tick
+        self._edge_floor = tick
         n = self._n_edges
         if n == EDGE_QUEUE:
             self._apply_edges()
@@ -476,7 +478,9 @@ class Pneumatics:
             kernels.damped_joint_torques(self.p, self.a_ext, self.a_flex, self._force_atm, self._arm,
                                          self.damping, qd, force, torque)
         self.tick = to_tick
-        if self.config.friction_n:
+        if to_tick > self._edge_floor:
+            self._edge_floor = to_tick
+        if self._friction:
             torque -= self.friction_n * self._arm * np.tanh(qd / self.friction_v)
         self.force = force
         self.torque = torque

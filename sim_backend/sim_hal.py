@@ -86,8 +86,11 @@ class SimHal(PlantHal):
 
     def _reset(self) -> None:
         self.mechanics.reset(self.cfg.sim.seed)
-        # the joint state of the newest step: updated in place at each step (copy to keep it)
-        self.q, self.qd = self.mechanics.joint_state()
+        # the joint state of the newest step: updated in place at each step (copy to keep it);
+        # MuJoCo's own arrays when it can give them in the config's order, else a copy a step
+        views = self.mechanics.joint_state_views()
+        self._copy_joints = views is None
+        self.q, self.qd = self.mechanics.joint_state() if views is None else views
         self.pneumatics.reset(self.q)
         self.sensors.reset()
         if self.gyro is not None:
@@ -130,40 +133,43 @@ class SimHal(PlantHal):
             return
         step = self.ticks_per_step
         while True:
+            boundary = self.plant_tick + step  # where the next air step ends
             truth_at = self._truth_at
             # the truth row waits a few ticks after the rigid-body step (its own tick on the
             # real-time clock, ~80 us); nothing it reads changes before the next boundary
-            if truth_at is not None and (tick >= truth_at or self.plant_tick + step <= tick):
+            if truth_at is not None and (tick >= truth_at or boundary <= tick):
                 self._record_truth()
                 self._truth_at = None
                 continue
             pending = self._pending
-            if pending is not None and (tick >= self._pending_due or self.plant_tick + step <= tick):
-                self.mechanics.step(pending)  # [plant_tick - step, plant_tick) with its torque
+            if pending is not None and (tick >= self._pending_due or boundary <= tick):
+                m = self.mechanics
+                m.step(pending)  # [plant_tick - step, plant_tick) with its torque
                 self.applied_torques = pending
                 self._pending = None
-                self.mechanics.joint_state_into(self.q, self.qd)
+                if self._copy_joints:
+                    m.joint_state_into(self.q, self.qd)
                 self._feet = self._leg_feet = self._leg_feet_rows = None
                 self._sensed = False
                 if self.gyro is not None:
-                    self.gyro.follow(self.mechanics)
-                if self._truth_every and self.mechanics.steps % self._truth_every == 0:
-                    self._truth_at = min(tick + TRUTH_LAG_TICKS, self.plant_tick + step - 1)
+                    self.gyro.follow(m)
+                if self._truth_every and m.steps % self._truth_every == 0:
+                    lag = tick + TRUTH_LAG_TICKS
+                    self._truth_at = lag if lag < boundary else boundary - 1
                 continue
-            if self.plant_tick + step > tick:
-                nxt = self.plant_tick + step
-                if self._pending is not None:
-                    nxt = min(nxt, self._pending_due)
-                self._due = nxt if self._truth_at is None else min(nxt, self._truth_at)
+            if boundary > tick:  # nothing more is due: when something next is
+                due = boundary
+                if pending is not None and self._pending_due < due:
+                    due = self._pending_due
+                self._due = due if truth_at is None or due <= truth_at else truth_at
                 return
-            end = self.plant_tick + step
             turn = self._air_next
             self._air_next = turn + 1 if turn < 2 else 0
-            torques = self.pneumatics.advance(end, self.q, self.qd, self._air_out[turn])
+            torques = self.pneumatics.advance(boundary, self.q, self.qd, self._air_out[turn])
             self._pending = self.torques  # the torque of the step before: explicit coupling
-            self._pending_due = end + self.spread
+            self._pending_due = boundary + self.spread
             self.torques = torques
-            self.plant_tick = end
+            self.plant_tick = boundary
 
     def foot_forces(self) -> np.ndarray:
         """(6, 3) N per foot, world frame (truth)."""
@@ -269,7 +275,7 @@ class SimHal(PlantHal):
                                 m._torso, m.body_velocity_mujoco(), self.q, self.qd,
                                 self.applied_torques, air.p, air.p_atm, m.contact_forces(),
                                 m._tibia_bodies)
-        row[self._contacts_column] = m.contacts()
+        m.contacts_into(row[self._contacts_column])
         rec.commit()
 
     def attachments(self) -> list[Attachment]:

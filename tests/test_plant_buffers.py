@@ -1,6 +1,6 @@
 """The plant's tick path into preallocated buffers, against the allocating code it replaced, to
 the bit: `Pneumatics.advance(out=...)`, `SimHal`'s turn of three air outputs, the joint state
-updated in place."""
+as views of MuJoCo's own arrays."""
 
 from __future__ import annotations
 
@@ -47,10 +47,12 @@ def truth_rows(hal: SimHal, ticks: int) -> np.ndarray:
 
 
 def test_sim_hal_with_buffers_records_what_it_did_allocating() -> None:
-    """One run with the turn of air outputs and the joint state in place, one with a new
-    array every advance and every step (the code before): the same truth rows, every one."""
+    """One run with the turn of air outputs and the joint state as MuJoCo's own arrays, one
+    with a new array every advance and every step (the code before): the same truth rows,
+    every one."""
     fast = SimHal(CFG)
     slow = SimHal(CFG)
+    assert fast.mechanics.joint_state_views() is not None  # else the fast run copies too
     advance, joint_state = slow.pneumatics.advance, slow.mechanics.joint_state
 
     def advance_new(to_tick: int, q: np.ndarray, qd: np.ndarray, out: object = None) -> np.ndarray:
@@ -60,6 +62,26 @@ def test_sim_hal_with_buffers_records_what_it_did_allocating() -> None:
         slow.q, slow.qd = joint_state()
 
     slow.pneumatics.advance = advance_new  # type: ignore[method-assign]
+    slow.mechanics.joint_state_views = lambda: None  # type: ignore[method-assign]
     slow.mechanics.joint_state_into = state_new  # type: ignore[method-assign]
     got, want = truth_rows(fast, 6000), truth_rows(slow, 6000)
     assert len(got) > 500 and np.array_equal(got, want)
+    assert fast.q.base is not None and slow.q.base is None  # views of MuJoCo's; new copies
+
+
+def test_the_joint_state_views_are_what_a_copy_after_each_step_reads() -> None:
+    """`Mechanics.joint_state_views` at every step, a reset and a settle (`rest_s`): what
+    `joint_state` copies then."""
+    cfg = load_config(None, ["llc.hal=sim", "sim.rest_s=0.2"])
+    hal = SimHal(cfg)
+    m = hal.mechanics
+    views = m.joint_state_views()
+    assert views is not None
+    q, qd = views
+    rng = np.random.default_rng(2)
+    for seed in (0, 3):
+        m.reset(seed)
+        for _ in range(300):
+            want_q, want_qd = m.joint_state()
+            assert np.array_equal(q, want_q) and np.array_equal(qd, want_qd)
+            m.step(rng.normal(0.0, 2.0, len(q)))
