@@ -350,8 +350,7 @@ class Pneumatics:
         self.acc_open: Array = self._chamber[kernels.C_ACC_OPEN]  # open ticks since the last advance
         self.acc_from: Array = self._chamber[kernels.C_ACC_FROM]  # the tick acc_open is counted to
         self.open_fraction: Array = self._chamber[kernels.C_OPEN_FRACTION]  # of the last advance
-        self.force: Array = np.zeros(self.n_joints)
-        self.torque: Array = np.zeros(self.n_joints)
+        self._out: Array = np.zeros((2, self.n_joints))  # (force, torque) of the last advance
         self._scalars: Array = np.zeros(kernels.SCALARS)  # `advance_air`'s constants (S_*)
         self._scalars[[kernels.S_K2_PLUS_1, kernels.S_TWO_K, kernels.S_TICK_S, kernels.S_RT,
                        kernels.S_SUBSTEPS, kernels.S_P_LO, kernels.S_P_HI, kernels.S_PSI_SCALE,
@@ -412,8 +411,7 @@ class Pneumatics:
         self.acc_open[:] = 0.0
         self.acc_from[:] = 0.0
         self.open_fraction[:] = 0.0
-        self.force[:] = 0.0
-        self.torque[:] = 0.0
+        self._out[:] = 0.0
 
     def _psi_lookup(self, k: int) -> Array:
         """psi of self._pr[:k] into self._psi[:k] (`air_kernels.psi_at`: np.interp on the
@@ -460,8 +458,8 @@ class Pneumatics:
         span = to_tick - t0
         if span < 0:
             raise ValueError(f"advance to tick {to_tick} is before tick {t0}")
-        q = np.ascontiguousarray(joint_angles, dtype=np.float64)
-        qd = np.ascontiguousarray(joint_velocities, dtype=np.float64)
+        q = np.ascontiguousarray(joint_angles, np.float64)  # (the same array if it is one)
+        qd = np.ascontiguousarray(joint_velocities, np.float64)
         if out is None:
             out = np.empty((2, self.n_joints))  # force, torque: the caller keeps them
         # the queued valve edges, the linkage, the pistons, the open fractions and (no network)
@@ -470,20 +468,30 @@ class Pneumatics:
                             span, to_tick, self._joint, self._chamber, self._psi_rows,
                             self._scalars, out)
         self._n_edges = 0
-        force: Array = out[0]
+        self._out = out  # `force` and `torque` read it (a view each only when asked)
         torque: Array = out[1]
         if self.network:
             if span > 0:
                 self._integrate_network(span, self.open_fraction, self.volume)
             kernels.damped_joint_torques(self.p, self.a_ext, self.a_flex, self._force_atm, self._arm,
-                                         self.damping, qd, force, torque)
+                                         self.damping, qd, out[0], torque)
         self.tick = to_tick
         if to_tick > self._edge_floor:
             self._edge_floor = to_tick
         if self._friction:
             torque -= self.friction_n * self._arm * np.tanh(qd / self.friction_v)
-        self.force = force
-        self.torque = torque
+        return torque
+
+    @property
+    def force(self) -> Array:
+        """Net cylinder force per joint (N, positive extends) at the last `advance` (a view)."""
+        force: Array = self._out[0]
+        return force
+
+    @property
+    def torque(self) -> Array:
+        """Joint torque (N m) at the last `advance`, as it returned it (a view)."""
+        torque: Array = self._out[1]
         return torque
 
     def _integrate_network(self, span: int, f: Array, volume: Array) -> None:

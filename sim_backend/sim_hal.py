@@ -63,10 +63,12 @@ class SimHal(PlantHal):
             self.sensors.attach(self.gyro.channel, self.gyro.value)
         self._strain = frozenset(ch for leg in cfg.robot.legs for ch in leg.strain_channels)
         # the plain channels' counts at the current mechanics state (`sensor_kernels`), taken
-        # at the first read after each step: the channel table, the counts, their list
+        # at the first read after each step: the channel table, the counts, and a memoryview of
+        # them, which reads a count as an int as a list does, without a list of 42 new ints a
+        # step (`tolist` cost more than the reads of a step together)
         self._channel_table = self.sensors.channel_table()
         self._count_array = np.zeros(self.sensors.n_channels, dtype=np.int64)
-        self._counts: list[int] = self._count_array.tolist()
+        self._counts = self._count_array.data
         hz = cfg.sim.truth_hz
         if 0 < hz < cfg.llc.pwm_hz:
             raise HalError(f"sim: sim.truth_hz {hz} is below llc.pwm_hz {cfg.llc.pwm_hz}; "
@@ -231,8 +233,7 @@ class SimHal(PlantHal):
                                            self._channel_table, self.sensors.max_count,
                                            self._count_array):
             return False  # a value that is not finite: `Sensors.sample` says so
-        self._counts = self._count_array.tolist()
-        self._sensed = True
+        self._sensed = True  # `_counts` is read only now (a failed call rewrites part of it)
         return True
 
     def _sample_each(self, tick: int, channels: Sequence[int], out: list[int]) -> None:
