@@ -464,11 +464,10 @@ class Mechanics:
         qd[:] = self._qvel[self._vsel]
 
     def joint_state_views(self) -> tuple[FloatArray, FloatArray] | None:
-        """The joint angles and velocities (config order) as contiguous views of MjData's own
-        arrays, which every step, reset and settle write in place (the buffers live as long as
-        `data`): the joint state at every instant `joint_state_into` after each step would
-        copy it to, without the copies (the plant's). None when the joints' addresses are not
-        one contiguous run in both (a copy is then the only way to the config's order)."""
+        """The joint angles and velocities (config order) as views of MjData's own arrays,
+        which every step, reset and settle write in place (the buffers live as long as `data`):
+        always what `joint_state` would copy, without a copy a step (the plant's). None unless
+        the joints' addresses are one contiguous run in both (a gather is a copy)."""
         if not all(isinstance(s, slice) and s.step == 1 for s in (self._qsel, self._vsel)):
             return None
         return self._qpos[self._qsel], self._qvel[self._vsel]
