@@ -108,7 +108,8 @@ class SimHal(PlantHal):
         self._feet: np.ndarray | None = None  # foot forces of the current step, read lazily
         self._leg_feet: np.ndarray | None = None  # the same in the leg frames
         self._leg_feet_rows: list[list[float]] | None = None  # the same as lists, for the sensors
-        self._sensed = False  # `_counts` holds every channel at the current mechanics state
+        self._sensed = False  # `_counts` holds every channel at the current mechanics state (and
+        # MuJoCo's contact forces are up to date: `_sense` took them)
         self.plant_tick = 0  # the air is at this tick; the rigid body too unless a step is pending
         self._pending: np.ndarray | None = None  # torques of a rigid-body step not yet taken
         self._pending_due = 0
@@ -269,13 +270,16 @@ class SimHal(PlantHal):
     def _record_truth(self) -> None:
         """One truth row of the state at `plant_tick` (the air and the body both are there now):
         MuJoCo's body velocity and contact forces, then the row in one compiled call
-        (`truth_kernels.truth_row`), then the contacts."""
+        (`truth_kernels.truth_row`), then the contacts. The contact forces are brought up to
+        date only if `_sense` has not done it at this state already (the row comes two ticks
+        after the step, most steps' first read at the step's own tick): MuJoCo's pass over
+        every body is a pure function of the state, the same bits a second time."""
         rec, m, air = self.truth_recorder, self.mechanics, self.pneumatics
         row = rec.row()
+        cfrc = m._cfrc_ext if self._sensed else m.contact_forces()
         truth_kernels.truth_row(row, self._truth_starts, float(self.plant_tick), m._xpos, m._xquat,
                                 m._torso, m.body_velocity_mujoco(), self.q, self.qd,
-                                self.applied_torques, air.p, air.p_atm, m.contact_forces(),
-                                m._tibia_bodies)
+                                self.applied_torques, air.p, air.p_atm, cfrc, m._tibia_bodies)
         m.contacts_into(row[self._contacts_column])
         rec.commit()
 

@@ -1,5 +1,6 @@
-"""The plant's compiled helpers against the Python they replace, to the bit: the feet's contacts
-(`mechanics._touching`, `Mechanics.contacts_into`)."""
+"""The plant's compiled helpers and shortcuts against the Python they replace, to the bit: the
+feet's contacts (`mechanics._touching`, `Mechanics.contacts_into`), the truth row on the contact
+forces the sensors brought up to date."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from config import load_config
 from llc.clock import VirtualClock
 from sim_backend.mechanics import Mechanics, _touching
 from sim_backend.sim_hal import SimHal
+from tests.test_truth_kernels import reference_row
 
 
 def contacts_reference(dist: list[float], geom1: list[int], geom2: list[int],
@@ -65,3 +67,25 @@ def test_contacts_into_is_the_loop_through_a_walk_of_the_plant() -> None:
                 seen.add(sum(want))
         hal.close()
         assert seen == {0} if "sim.suspended=true" in overrides else len(seen) > 2
+
+
+def test_truth_rows_after_a_read_are_the_rows_written_piece_by_piece() -> None:
+    """A read every tick, so that most rows come after `_sense` took MuJoCo's contact forces at
+    that state and the row reuses them: every row equals the old code's row of the same state,
+    whose foot forces MuJoCo computes anew."""
+    cfg = load_config(None, ["llc.hal=sim", "sim.rest_s=0.5", "sim.truth_hz=1000"])
+    hal = SimHal(cfg)
+    hal.open(VirtualClock(cfg.llc.tick_hz))
+    rec, raw = hal.truth_recorder, [0] * hal.capabilities.analog_channels
+    rows = reused = 0
+    for k in range(12000):
+        sensed = hal._sensed
+        hal.write_outputs(k, (0x5A5A5A5A5A5A >> (k // 800 % 8)) if k % 2400 < 1600 else 0xFFFFFFFF)
+        if rec.pushed > rows:  # the row just taken: the same state is still there
+            reused += sensed
+            (got,) = rec.drain()
+            assert np.array_equal(got, reference_row(hal)), k
+            rows = rec.pushed
+        hal.read_channels(k, (k % 42, (k + 21) % 42), raw)
+    hal.close()
+    assert rows > 1000 and reused > 0.9 * rows
