@@ -416,7 +416,7 @@ class Mechanics:
         if (dt is None and not self._shoved and type(joint_torques) is np.ndarray
                 and joint_torques.shape == self._tau_shape):
             # the plant's step (its own array, once a millisecond): no conversion, no loop, no
-            # shove to look up; the general path below costs it half a microsecond more
+            # shove to look up (the general path below costs it a third of a microsecond more)
             self._ctrl[:] = joint_torques
             mujoco.mj_step(self.model, self.data)
             self._steps += 1
