@@ -63,10 +63,12 @@ class SimHal(PlantHal):
             self.sensors.attach(self.gyro.channel, self.gyro.value)
         self._strain = frozenset(ch for leg in cfg.robot.legs for ch in leg.strain_channels)
         # the plain channels' counts at the current mechanics state (`sensor_kernels`), taken
-        # at the first read after each step: the channel table, the counts, their list
+        # at the first read after each step: the channel table, the counts, and a memoryview of
+        # them, which reads a count as an int as a list does, without a list of 42 new ints a
+        # step (`tolist` cost more than the reads of a step together)
         self._channel_table = self.sensors.channel_table()
         self._count_array = np.zeros(self.sensors.n_channels, dtype=np.int64)
-        self._counts: list[int] = self._count_array.tolist()
+        self._counts = self._count_array.data
         hz = cfg.sim.truth_hz
         if 0 < hz < cfg.llc.pwm_hz:
             raise HalError(f"sim: sim.truth_hz {hz} is below llc.pwm_hz {cfg.llc.pwm_hz}; "
@@ -86,8 +88,11 @@ class SimHal(PlantHal):
 
     def _reset(self) -> None:
         self.mechanics.reset(self.cfg.sim.seed)
-        # the joint state of the newest step: updated in place at each step (copy to keep it)
-        self.q, self.qd = self.mechanics.joint_state()
+        # the joint state of the newest step: updated in place at each step (copy to keep it);
+        # MuJoCo's own arrays when it can give them in the config's order, else a copy a step
+        views = self.mechanics.joint_state_views()
+        self._copy_joints = views is None
+        self.q, self.qd = self.mechanics.joint_state() if views is None else views
         self.pneumatics.reset(self.q)
         self.sensors.reset()
         if self.gyro is not None:
@@ -103,7 +108,8 @@ class SimHal(PlantHal):
         self._feet: np.ndarray | None = None  # foot forces of the current step, read lazily
         self._leg_feet: np.ndarray | None = None  # the same in the leg frames
         self._leg_feet_rows: list[list[float]] | None = None  # the same as lists, for the sensors
-        self._sensed = False  # `_counts` holds every channel at the current mechanics state
+        self._sensed = False  # `_counts` holds every channel at the current mechanics state (and
+        # MuJoCo's contact forces are up to date: `_sense` took them)
         self.plant_tick = 0  # the air is at this tick; the rigid body too unless a step is pending
         self._pending: np.ndarray | None = None  # torques of a rigid-body step not yet taken
         self._pending_due = 0
@@ -130,40 +136,43 @@ class SimHal(PlantHal):
             return
         step = self.ticks_per_step
         while True:
+            boundary = self.plant_tick + step  # where the next air step ends
             truth_at = self._truth_at
             # the truth row waits a few ticks after the rigid-body step (its own tick on the
             # real-time clock, ~80 us); nothing it reads changes before the next boundary
-            if truth_at is not None and (tick >= truth_at or self.plant_tick + step <= tick):
+            if truth_at is not None and (tick >= truth_at or boundary <= tick):
                 self._record_truth()
                 self._truth_at = None
                 continue
             pending = self._pending
-            if pending is not None and (tick >= self._pending_due or self.plant_tick + step <= tick):
-                self.mechanics.step(pending)  # [plant_tick - step, plant_tick) with its torque
+            if pending is not None and (tick >= self._pending_due or boundary <= tick):
+                m = self.mechanics
+                m.step(pending)  # [plant_tick - step, plant_tick) with its torque
                 self.applied_torques = pending
                 self._pending = None
-                self.mechanics.joint_state_into(self.q, self.qd)
+                if self._copy_joints:
+                    m.joint_state_into(self.q, self.qd)
                 self._feet = self._leg_feet = self._leg_feet_rows = None
                 self._sensed = False
                 if self.gyro is not None:
-                    self.gyro.follow(self.mechanics)
-                if self._truth_every and self.mechanics.steps % self._truth_every == 0:
-                    self._truth_at = min(tick + TRUTH_LAG_TICKS, self.plant_tick + step - 1)
+                    self.gyro.follow(m)
+                if self._truth_every and m.steps % self._truth_every == 0:
+                    lag = tick + TRUTH_LAG_TICKS
+                    self._truth_at = lag if lag < boundary else boundary - 1
                 continue
-            if self.plant_tick + step > tick:
-                nxt = self.plant_tick + step
-                if self._pending is not None:
-                    nxt = min(nxt, self._pending_due)
-                self._due = nxt if self._truth_at is None else min(nxt, self._truth_at)
+            if boundary > tick:  # nothing more is due: when something next is
+                due = boundary
+                if pending is not None and self._pending_due < due:
+                    due = self._pending_due
+                self._due = due if truth_at is None or due <= truth_at else truth_at
                 return
-            end = self.plant_tick + step
             turn = self._air_next
             self._air_next = turn + 1 if turn < 2 else 0
-            torques = self.pneumatics.advance(end, self.q, self.qd, self._air_out[turn])
+            torques = self.pneumatics.advance(boundary, self.q, self.qd, self._air_out[turn])
             self._pending = self.torques  # the torque of the step before: explicit coupling
-            self._pending_due = end + self.spread
+            self._pending_due = boundary + self.spread
             self.torques = torques
-            self.plant_tick = end
+            self.plant_tick = boundary
 
     def foot_forces(self) -> np.ndarray:
         """(6, 3) N per foot, world frame (truth)."""
@@ -225,8 +234,7 @@ class SimHal(PlantHal):
                                            self._channel_table, self.sensors.max_count,
                                            self._count_array):
             return False  # a value that is not finite: `Sensors.sample` says so
-        self._counts = self._count_array.tolist()
-        self._sensed = True
+        self._sensed = True  # `_counts` is read only now (a failed call rewrites part of it)
         return True
 
     def _sample_each(self, tick: int, channels: Sequence[int], out: list[int]) -> None:
@@ -262,14 +270,17 @@ class SimHal(PlantHal):
     def _record_truth(self) -> None:
         """One truth row of the state at `plant_tick` (the air and the body both are there now):
         MuJoCo's body velocity and contact forces, then the row in one compiled call
-        (`truth_kernels.truth_row`), then the contacts."""
+        (`truth_kernels.truth_row`), then the contacts. The contact forces are brought up to
+        date only if `_sense` has not done it at this state already (the row comes two ticks
+        after the step, most steps' first read at the step's own tick): MuJoCo's pass over
+        every body is a pure function of the state, the same bits a second time."""
         rec, m, air = self.truth_recorder, self.mechanics, self.pneumatics
         row = rec.row()
+        cfrc = m._cfrc_ext if self._sensed else m.contact_forces()
         truth_kernels.truth_row(row, self._truth_starts, float(self.plant_tick), m._xpos, m._xquat,
                                 m._torso, m.body_velocity_mujoco(), self.q, self.qd,
-                                self.applied_torques, air.p, air.p_atm, m.contact_forces(),
-                                m._tibia_bodies)
-        row[self._contacts_column] = m.contacts()
+                                self.applied_torques, air.p, air.p_atm, cfrc, m._tibia_bodies)
+        m.contacts_into(row[self._contacts_column])
         rec.commit()
 
     def attachments(self) -> list[Attachment]:
