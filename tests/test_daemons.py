@@ -293,6 +293,7 @@ class FixedDuty:
         return [self.message]
 
 
+@WALL_CLOCK_DAEMONS  # both daemons in this process's threads, on the wall clock
 def test_llc_and_hlc_cores_handshake_command_trip_the_watchdog_and_recover() -> None:
     cfg = _cfg()
     joint0 = cfg.robot.joints[0]
@@ -427,6 +428,7 @@ def test_daemon_errors_are_one_line_with_the_contracts_exit_code(
     assert len(err) == 1 and fragment in err[0] and "Traceback" not in err[0]
 
 
+@WALL_CLOCK_DAEMONS  # both daemons in this process's threads, on the wall clock
 def test_sustained_overruns_make_the_llc_safe_and_refuse_sessions_until_it_recovers() -> None:
     cfg = _cfg()
     duties = [0] * cfg.robot.valves
