@@ -973,8 +973,14 @@ class JointGainsConfig:
     stiffness_n_m_rad: float = 10.0  # K of the joint springs about the IK's set-points
     damping_n_m_s: float = 0.5  # B: damps the body's sway after a shove
     coactivation_pct: float = 40.0  # both valves' base duty (seed 7.1.1: stiffness and damping)
+    # a swinging leg's joints (the walking scenarios): K_j = max(K, this x (B_p + B)), B_p the
+    # joint's measured pneumatic damping (`hlc.airwalk.pneumatic_damping_n_m_s`), so that none
+    # trails its set-point by more than 1 / this in the air; stance keeps K. 0 = K throughout
+    swing_bandwidth_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
+        _require(math.isfinite(self.swing_bandwidth_rad_s) and 0.0 <= self.swing_bandwidth_rad_s <= 100.0,
+                 "joints.swing_bandwidth_rad_s must be 0..100")
         _require(math.isfinite(self.stiffness_n_m_rad) and 0.0 <= self.stiffness_n_m_rad <= 1e3,
                  "joints.stiffness_n_m_rad must be 0..1000")
         _require(math.isfinite(self.damping_n_m_s) and 0.0 <= self.damping_n_m_s <= 1e3,

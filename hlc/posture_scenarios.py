@@ -35,7 +35,9 @@ from the HLC's estimate: its heading is the gyro's when the robot has one): `tur
 place, then -90), `square` (a 1 m square: four sides, four +90 deg turns), `terrain` (straight
 ahead over `sim.terrain_steps`: the scenario lays two 2 cm steps up and one down unless the
 user's --set lays others; the key's own default is no steps). The terrain plan walks until the
-rear feet are `TERRAIN_MARGIN_M` past the last step (the course it is asked to cross).
+rear feet are `TERRAIN_MARGIN_M` past the last step (the course it is asked to cross); its
+swinging legs get stiffer joints (`SwingGains`, `TERRAIN_SWING_BANDWIDTH_RAD_S`), which lift the
+feet clear of the risers (the walk's soft springs left the rear feet dragging).
 
 `teleop` stands up as the walk does, then walks as a person says: the gait's pilot is a
 `hlc.teleop.TeleopPilot` over the scenario's `teleop` input (a `TeleopInput` the shell's sources
@@ -81,6 +83,14 @@ WALK_SPEED_M_S = 0.08
 # meets at most one edge), the first 13 cm ahead of the front feet (0.22 m ahead of the body)
 TERRAIN_STEPS = ((0.35, 0.02), (0.65, 0.04), (0.95, 0.02))
 TERRAIN_MARGIN_M = 0.10
+# the terrain's swing-phase joint gains (`hlc.joints.swing_bandwidth_rad_s`). Measured over the
+# course in 60 s, 2.5-6 rad/s: every one lifts the rear feet 9-20 mm (1 mm without), but only
+# 3.0, 3.2 and 4.0 cross all three steps (3.2: done in 60 s, the feet clear 26 / 15 / 15 mm, front
+# / middle / rear, against 22 / 9 / 1 without); the others 0 or 1 (3.3 and 3.8 fell): the course
+# is decided by where a front foot lands on a riser, which this does not control. Not the other
+# gaits' default: at 3.2 the walk drifted 0.163 m/m sideways (0.057) and a turn ended 30.7 deg
+# off (docs/ROBOT.md, "Steering")
+TERRAIN_SWING_BANDWIDTH_RAD_S = 3.2
 # Two LLC_STATUS intervals (8 periods each) and an ENABLE's round trip are under 0.3 s at 115200
 # bps: a second later the bit is from a new fault, not the one already re-armed.
 REARM_SPACING_S = 1.0
@@ -103,10 +113,12 @@ class PostureScenario:
 
     def __init__(self, cfg: Robot3Config, name: str, make_behaviour: Callable[[], Behaviour],
                  gains: JointGainsConfig | None = None,
-                 extra_setup: Sequence[cat.Gains | cat.ParamSet] = ()) -> None:
+                 extra_setup: Sequence[cat.Gains | cat.ParamSet] = (),
+                 swing_gains: SwingGains | None = None) -> None:
         self.name = name
         self.cfg = cfg
         self.gains = cfg.hlc.joints if gains is None else gains
+        self.swing_gains = swing_gains
         self.extra_setup = tuple(extra_setup)  # after the coactivation: the scenario's own
         self.make_behaviour = make_behaviour
         self.joints = len(cfg.robot.joints)
@@ -140,6 +152,8 @@ class PostureScenario:
                   for j in range(self.joints)]
         setup += self.extra_setup
         self._session, self._setup = session, setup
+        if self.swing_gains is not None:  # a new session's LLC starts from the set-up's gains
+            self.swing_gains.reset()
         self._feed()
 
     def _feed(self) -> None:
@@ -196,6 +210,9 @@ class PostureScenario:
         if sensor is None:
             return self._last  # latest-value state: the last commands again
         self._last = list(self.controller.step(sensor.counts, self.time_s(period), self.dt))
+        last, session = self.controller.last, self._session
+        if self.swing_gains is not None and session is not None and not self._setup and last is not None:
+            self.swing_gains.follow(last.plan.stance, session)
         if self._recovering is not None and self.controller.last is not None:
             self.recoveries.append(self._recovery(period, self._recovering))
             self._recovering = None
@@ -251,14 +268,55 @@ class PostureScenario:
         return out
 
 
+def bandwidth_stiffness(k_min: float, bandwidth_rad_s: float, b: float, b_p: float) -> float:
+    """A joint's spring for a crossover of `bandwidth_rad_s`: its set-point lag (B_p + B) / K at
+    most 1 / bandwidth, never softer than `k_min`."""
+    return max(k_min, bandwidth_rad_s * (b_p + b))
+
+
+class SwingGains:
+    """A swinging leg's stiffer joints (`hlc.joints.swing_bandwidth_rad_s`): at each lift-off
+    the leg's joints get GAINS for the bandwidth, at each touch-down the stance K again. Why:
+    under the walk's K = 10 N m/rad a rear CTF (B_p 9.6) trails its set-point by ~1 s, twice
+    the 0.5 s swing, so the rear feet rose 1 mm of a 5 cm lift and dragged; stiff throughout
+    (the same K in stance) the walk drifted sideways and a turn ended 41 deg off (docs/ROBOT.md,
+    "Steering"). Driven by the plan's stance flags alone. A message the session's queue has
+    no room for goes the next period."""
+
+    def __init__(self, cfg: Robot3Config, gains: JointGainsConfig, legs: Sequence[str]) -> None:
+        b, k = gains.damping_n_m_s, gains.stiffness_n_m_rad
+        b_p = cfg.hlc.airwalk.pneumatic_damping_n_m_s
+        joints = cfg.robot.joints
+        # per leg: (joint, stance K, swing K) of each joint the bandwidth stiffens
+        self.joints = tuple(
+            tuple((j, k, stiff) for j, joint in enumerate(joints) if joint.name.split(".")[0] == leg
+                  if (stiff := bandwidth_stiffness(k, gains.swing_bandwidth_rad_s, b, b_p[j])) > k)
+            for leg in legs)
+        self.damping = b
+        self.stiff = [False] * len(legs)  # what the LLC was last told, per leg
+
+    def reset(self) -> None:
+        self.stiff = [False] * len(self.joints)
+
+    def follow(self, stance: Sequence[bool], session: HlcSession) -> None:
+        for leg, joints in enumerate(self.joints):
+            swinging = not stance[leg]
+            if swinging == self.stiff[leg] or len(session.transactions) + len(joints) > session.max_pending:
+                continue
+            for j, soft, stiff in joints:
+                session.submit(cat.Gains(txn=0, joint=j, stiffness=stiff if swinging else soft,
+                                         damping=self.damping, feedforward=0.0))
+            self.stiff[leg] = swinging
+
+
 class TeleopScenario(PostureScenario):
     """`teleop` (module doc): `teleop` is the input its pilot reads, shared by every session's
     behaviour (a source outlives a lost link)."""
 
     def __init__(self, cfg: Robot3Config, make_behaviour: Callable[[TeleopInput], GaitBehaviour],
-                 teleop: TeleopInput) -> None:
+                 teleop: TeleopInput, swing_gains: SwingGains | None = None) -> None:
         self.teleop = teleop
-        super().__init__(cfg, TELEOP, lambda: make_behaviour(teleop))
+        super().__init__(cfg, TELEOP, lambda: make_behaviour(teleop), swing_gains=swing_gains)
 
     @property
     def gait(self) -> GaitBehaviour:
@@ -289,7 +347,8 @@ def scenario_overrides(name: str) -> tuple[str, ...]:
         return ("sim.suspended=true",)
     if name == "terrain":
         rows = ",".join(f"[{x:g},{h:g}]" for x, h in TERRAIN_STEPS)
-        return (FROM_REST, f"sim.terrain_steps=[{rows}]")
+        return (FROM_REST, f"sim.terrain_steps=[{rows}]",
+                f"hlc.joints.swing_bandwidth_rad_s={TERRAIN_SWING_BANDWIDTH_RAD_S:g}")
     if name in POSTURE_SCENARIOS:
         return (FROM_REST,)
     return ()
@@ -322,11 +381,21 @@ def build_posture_scenario(name: str, cfg: Robot3Config) -> PostureScenario:
 
         if name == TELEOP:
             return TeleopScenario(with_gait(cfg, gait), lambda teleop: gait_behaviour(TeleopPilot(teleop)),
-                                  TeleopInput())
+                                  TeleopInput(), _swing_gains(cfg))
         plan = _steer_plan(name, cfg, ref)
         return PostureScenario(with_gait(cfg, gait), name,
-                               lambda: gait_behaviour(None if plan is None else Mission(cfg.hlc.steer, plan)))
+                               lambda: gait_behaviour(None if plan is None else Mission(cfg.hlc.steer, plan)),
+                               swing_gains=_swing_gains(cfg))
     raise ValueError(f"unknown posture scenario {name!r}")
+
+
+def _swing_gains(cfg: Robot3Config) -> SwingGains | None:
+    """The walking scenarios' swing-phase joint gains, if `hlc.joints.swing_bandwidth_rad_s` asks."""
+    from kinematics.legs import LegKinematics
+
+    if cfg.hlc.joints.swing_bandwidth_rad_s <= 0.0:
+        return None
+    return SwingGains(cfg, cfg.hlc.joints, LegKinematics(cfg.robot).legs)
 
 
 def _steer_plan(name: str, cfg: Robot3Config, ref: Any) -> tuple[Segment, ...] | None:
@@ -360,7 +429,7 @@ def _airwalk(cfg: Robot3Config, ref: Any) -> PostureScenario:
     b = gains.damping_n_m_s
     extra: list[cat.Gains | cat.ParamSet] = []
     for j, b_p in enumerate(air_cfg.pneumatic_damping_n_m_s):
-        k = max(gains.stiffness_n_m_rad, air_cfg.bandwidth_rad_s * (b_p + b))
+        k = bandwidth_stiffness(gains.stiffness_n_m_rad, air_cfg.bandwidth_rad_s, b, b_p)
         extra.append(cat.Gains(txn=0, joint=j, stiffness=k, damping=b, feedforward=0.0))
         extra.append(cat.ParamSet(txn=0, param_id=VELOCITY_FF_BASE + j, value=b_p + b))
         if air_cfg.ff_lead_s > 0.0:
