@@ -111,6 +111,15 @@ class ClientPublishListener:
             else:
                 self._counts.channels_ignored += 1
 
+    # A client's subscriptions to our channels: nothing to do here (the SDK serves them), but the
+    # SDK calls these on its listener without checking they exist (seen: "Callback failed:
+    # AttributeError ... on_unsubscribe" when a subscribed client went away)
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        pass
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        pass
+
     def on_client_unadvertise(self, client: Any, client_channel_id: int) -> None:
         with self._lock:  # also called for each of a client's channels when it disconnects
             self._channels.pop((client.id, client_channel_id), None)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import signal
 import socket
 import struct
 import subprocess
@@ -36,9 +37,14 @@ SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 YAW_RATE = 0.15  # rad/s, turning left
 PWM_HZ = 80
 TURN_S = FOLLOW_S + MEASURE_S + 0.5  # the gait following the turn this long: a stretch to judge
-# 3 s standing up, 0.75 s of ramp, TURN_S turning, 0.5 s of timeout and 0.75 s of ramp down, a
-# still stretch as long as the turn's to measure that it stopped; room for one re-entry (3 s)
-DURATION_S = 3.0 + 0.75 + TURN_S + 1.25 + TURN_S + 3.0
+# The run ends when the client has seen what it needs (SIGINT: the summary and its figures are
+# printed as at the end of a --duration), not at a fixed time: on a loaded machine the HLC may
+# re-enter the scenario more than once (3 s of standing up each). The --duration is a backstop.
+BACKSTOP_S = 120.0
+# after the turn, the gait still (its command zero) this long before the run ends: the judge's
+# last still stretch, measured after the body has settled (as long as the fixed-duration run
+# this replaced left it: the turn's stretch and 3 s)
+STILL_S = TURN_S + 3.0
 START_S = 120.0  # for the four processes to start on a loaded machine
 
 
@@ -81,38 +87,54 @@ async def _connect(port: int, sim: subprocess.Popen[str]) -> Any:
 
 async def _drive(port: int, sim: subprocess.Popen[str]) -> dict[str, Any]:
     """Subscribe to /hlc/cmd_vel, advertise /cmd_vel; once the gait runs, publish the turn at 10 Hz
-    until the gait has followed it for TURN_S in a row; then go quiet."""
+    until the gait has followed it for TURN_S in a row; then go quiet until the gait has stood
+    still (its command zero) for STILL_S, the judge's still stretch."""
+    import websockets
+
     ws = await _connect(port, sim)
     async with ws:
         subscribed = walking = False
         followed = 0  # consecutive periods whose output is the turn (a re-entry starts it over)
+        still = 0  # then consecutive periods whose output is zero
         sent = 0
         next_send = time.monotonic()
-        deadline = time.monotonic() + START_S + DURATION_S
-        while followed < TURN_S * PWM_HZ:
-            assert time.monotonic() < deadline and sim.poll() is None, f"the gait never followed ({followed})"
+        deadline = time.monotonic() + START_S + BACKSTOP_S
+        while still < STILL_S * PWM_HZ:
+            assert time.monotonic() < deadline and sim.poll() is None, \
+                f"the sim ended, or the gait never followed (followed {followed}, still {still})"
             now = time.monotonic()
-            if walking and now >= next_send:
+            driving = followed < TURN_S * PWM_HZ
+            if walking and driving and now >= next_send:
                 await ws.send(struct.pack("<BI", 0x01, 7) + _twist(YAW_RATE))
                 sent += 1
                 next_send += 0.1
-            with contextlib.suppress(TimeoutError):
-                message = await asyncio.wait_for(ws.recv(), max(0.001, next_send - time.monotonic()))
-                if isinstance(message, str):
-                    op = json.loads(message)
-                    channel = [c["id"] for c in op.get("channels", []) if c["topic"] == "/hlc/cmd_vel"]
-                    if op.get("op") == "advertise" and channel and not subscribed:
-                        await ws.send(json.dumps({"op": "subscribe",
-                                                  "subscriptions": [{"id": 1, "channelId": channel[0]}]}))
-                        await ws.send(json.dumps({"op": "advertise", "channels": [
-                            {"id": 7, "topic": CMD_VEL_TOPIC, "encoding": "json",
-                             "schemaName": "geometry_msgs/msg/Twist"}]}))
-                        subscribed = True
-                elif message[0] == 0x01:  # message data: subscription id, log time, the record
-                    record = json.loads(message[1 + 4 + 8:])
-                    if record["walking"] and not walking:  # stood up: start driving
-                        walking, next_send = True, time.monotonic()
+            try:
+                # until the next send is due while driving; else the next record (it comes at 80 Hz)
+                wait = max(0.001, next_send - time.monotonic()) if walking and driving else 0.1
+                message = await asyncio.wait_for(ws.recv(), wait)
+            except TimeoutError:
+                continue
+            except websockets.exceptions.ConnectionClosed as exc:
+                raise AssertionError(f"the HLC's live server went away (the sim ended? exit {sim.poll()}; "
+                                     f"followed {followed}, still {still}): {exc}") from None
+            if isinstance(message, str):
+                op = json.loads(message)
+                channel = [c["id"] for c in op.get("channels", []) if c["topic"] == "/hlc/cmd_vel"]
+                if op.get("op") == "advertise" and channel and not subscribed:
+                    await ws.send(json.dumps({"op": "subscribe",
+                                              "subscriptions": [{"id": 1, "channelId": channel[0]}]}))
+                    await ws.send(json.dumps({"op": "advertise", "channels": [
+                        {"id": 7, "topic": CMD_VEL_TOPIC, "encoding": "json",
+                         "schemaName": "geometry_msgs/msg/Twist"}]}))
+                    subscribed = True
+            elif message[0] == 0x01:  # message data: subscription id, log time, the record
+                record = json.loads(message[1 + 4 + 8:])
+                if record["walking"] and not walking:  # stood up: start driving
+                    walking, next_send = True, time.monotonic()
+                if driving:
                     followed = followed + 1 if record["output_yaw_rate"] == YAW_RATE else 0
+                else:
+                    still = still + 1 if record["walking"] and record["output_yaw_rate"] == 0.0 else 0
     return {"sent": sent}
 
 
@@ -122,12 +144,13 @@ def test_a_live_client_turns_the_robot_left_and_it_stops_when_the_client_does() 
     pytest.importorskip("websockets")
     base = _free_ports(3)  # the LLC's, the HLC's and the plant's live servers
     sim = subprocess.Popen([sys.executable, "-m", "tools.cli", "sim", "--teleop", "--live", "--live-port",
-                            str(base), "--duration", str(DURATION_S), "--json"],
+                            str(base), "--duration", str(BACKSTOP_S), "--json"],
                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            text=True, cwd=REPO)
     try:
         client = asyncio.run(_drive(base + 1, sim))
-        out, err = sim.communicate(timeout=DURATION_S + START_S + 60)
+        sim.send_signal(signal.SIGINT)  # seen what it needs: the run ends, its figures printed
+        out, err = sim.communicate(timeout=START_S)
     finally:
         if sim.poll() is None:
             sim.kill()

@@ -575,8 +575,11 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
                     keys.pump()
                 if watch is not None:
                     watch({**daemons, **({"relay": relay} if relay is not None else {})})
-        if hlc.poll() is None:
-            hlc.send_signal(signal.SIGTERM)  # the run is over: a clean stop, it still reports
+        # the run is over: a clean stop, it still reports. Not if a signal already asked it to
+        # stop (`on_signal`): a second one, reaching it after its loop had ended and its handlers
+        # were restored, killed it in its own clean stop ("the HLC daemon exited with -15")
+        if hlc.poll() is None and not interrupted:
+            hlc.send_signal(signal.SIGTERM)
         ending = time.monotonic() + MARGIN_S  # for the HLC and the plant to write their logs and end
         while hlc.poll() is None and time.monotonic() < ending:
             hlc_err.poll(0.02)
