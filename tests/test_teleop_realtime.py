@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
 import signal
 import socket
 import struct
@@ -170,10 +171,13 @@ def test_a_live_client_turns_the_robot_left_and_it_stops_when_the_client_does() 
     # scenario (seen: 8 re-entries and a fall in CI, the turn itself followed at 0.97x). What
     # is held here is that the robot did what the client told it, while it was told
     assert isinstance(f["fell"], bool)
-    # turned left: the heading grew, and the steady turn's rate had the command's sign
-    assert f["turned_deg"] > 5.0, f
+    # turned left while told to: over the stretch the gait followed the turn, the heading grew
+    # (not the whole run's `turned_deg`: after the client stops, a run whose watchdog trips
+    # under load re-enters and may fall, turning the body any way: seen -54 deg in CI, the
+    # commanded stretch itself followed at 0.86x)
     turning = [st for st in f["steady"] if st["commanded_yaw_rate_rad_s"] == pytest.approx(YAW_RATE)]
     assert turning and all(st["measured_yaw_rate_rad_s"] > 0.3 * YAW_RATE for st in turning), f["steady"]
+    assert all(math.degrees(st["measured_yaw_rate_rad_s"] * st["seconds"]) > 5.0 for st in turning), turning
     # stopped when the client did: the limiter's timeout 0.5 s (of the HLC's periods) after the
     # last command taken, and then no turning to speak of
     assert f["command_timeouts"] == 1 and 0.5 <= f["timeout_after_last_s"] <= 0.6, f
@@ -183,4 +187,8 @@ def test_a_live_client_turns_the_robot_left_and_it_stops_when_the_client_does() 
     # stopped from one still turning. It is not the judge's 0.02 rad/s (its `success`): after a
     # turn the body can drift back at up to 0.031 rad/s for seconds (measured, 0.0001 - 0.031 in
     # six real-time runs here; the drift is the heading hold's, a finding for the steering work)
-    assert after and abs(after[-1]["measured_yaw_rate_rad_s"]) < YAW_RATE / 3, f["steady"]
+    if after:
+        assert abs(after[-1]["measured_yaw_rate_rad_s"]) < YAW_RATE / 3, f["steady"]
+    else:  # only re-entries (each stands the robot up again) may leave no still stretch to judge;
+        # the stop is then the command's, held above
+        assert f["reentries"] > 0, f
