@@ -351,11 +351,12 @@ def test_keys_on_a_pipe_drive_the_holder_and_a_held_speed_is_offered_again_and_a
         os.write(write_fd, b"Aa")
         _wait_for(lambda: _newest(teleop) == VelocityCommand(0.02, 0.0, 0.05))
         held = teleop.latest()
-        time.sleep(0.8)  # longer than the timeout: re-offered meanwhile (every REPEAT_S), so it holds
+        assert held is not None
+        # re-offered every REPEAT_S without a key: past the timeout (8 offers, 0.8 s) it still holds
+        _wait_for(lambda: (n := teleop.latest()) is not None and n.seq - held.seq >= 8)
         again = teleop.latest()
-        assert held is not None and again is not None
-        assert again.command == held.command and again.source == "keyboard"
-        assert again.seq - held.seq >= 0.8 / REPEAT_S / 2  # many times (loosely: a loaded machine)
+        assert again is not None and again.command == held.command and again.source == "keyboard"
+        assert again.t_s - held.t_s > TIMEOUT_S  # held past the timeout by the re-offers alone
         assert time.monotonic() - again.t_s < TIMEOUT_S  # the newest is always well within the timeout
         os.write(write_fd, b" ")
         _wait_for(lambda: keyboard.command == STOP)
