@@ -14,10 +14,16 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 from dataclasses import dataclass
 from typing import Any
 
-import mujoco
+# No OpenGL: the plant never renders. Importing mujoco otherwise loads its GL backend, whose
+# glfw binding starts a Python subprocess to query library versions: 0.1 s of every plant's
+# start-up, and a process per start (22 of them in one test suite). A user's MUJOCO_GL wins.
+os.environ.setdefault("MUJOCO_GL", "disable")
+
+import mujoco  # after MUJOCO_GL, which it reads at import
 import numpy as np
 import numpy.typing as npt
 from numba import njit

@@ -5,10 +5,13 @@ Neither has a deadline: how long an example takes is the machine's load, not the
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hypothesis import settings
@@ -41,3 +44,29 @@ def pytest_configure(config: pytest.Config) -> None:
     failed = [part for part, job in zip(PARTS, jobs, strict=True) if job.wait() != 0]
     if failed:
         raise pytest.UsageError(f"tools.precompile failed for: {', '.join(failed)}")
+
+
+@dataclass(frozen=True)
+class RealTimeRun:
+    """One `robot3 sim` on the wall clock (`realtime_stand`): its log and its summary."""
+
+    log: Path
+    stdout: str
+    summary: dict[str, Any]
+
+
+@pytest.fixture(scope="session")
+def realtime_stand(tmp_path_factory: pytest.TempPathFactory) -> RealTimeRun:
+    """`robot3 sim --scenario stand --duration 3 --log DIR --json` on the wall clock (relay,
+    plant, LLC and HLC processes), as a user runs it, once for the tests that read what such a
+    run prints and logs (tests/test_daemons.py, test_log_integration.py, test_commits.py). Each
+    of them used to start its own: four runs, 27 s of the suite's serial wall-clock group. The
+    users must be WALL_CLOCK_DAEMONS tests, so they share the one worker that runs the group
+    (a session fixture is per worker) and no other daemons run beside this one."""
+    log = tmp_path_factory.mktemp("realtime") / "stand"
+    argv = [sys.executable, "-m", "tools.cli", "sim", "--duration", "3", "--json", "--scenario", "stand",
+            "--log", str(log)]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert done.returncode == 0, done.stderr
+    return RealTimeRun(log, done.stdout, json.loads(done.stdout.strip().splitlines()[-1]))

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import sys
 import threading
-from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
@@ -18,6 +17,7 @@ from llc.clock import VirtualClock
 from llc.commits import Commits, CommitsFull
 from llc.core import LlcCore
 from protocol import catalog as cat
+from tests.conftest import RealTimeRun
 from tests.marks import WALL_CLOCK_DAEMONS
 from tools.cli import main
 
@@ -155,16 +155,14 @@ def test_the_law_changes_nothing_the_tick_reads_until_the_tick_adopts_the_hand_o
 
 
 @WALL_CLOCK_DAEMONS
-def test_a_two_process_real_time_walk_replays_into_the_llc_without_a_difference(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_two_process_real_time_run_replays_into_the_llc_without_a_difference(
+        realtime_stand: RealTimeRun, capsys: pytest.CaptureFixture[str]) -> None:
     """Whatever the machine's load did to the run (late ticks, watchdog trips), the replay
     repeats each hand-off at the tick the tick thread adopted it, on the pots of the sensor
-    frame it read: every valve mask and every commanded duty the same."""
-    run = tmp_path / "rt"
-    code = main(["sim", "--duration", "3", "--log", str(run), "--json", "--scenario", "walk", "-v"])
-    assert code == 0, f"sim exited {code}: {capsys.readouterr().err}"
+    frame it read: every valve mask and every commanded duty the same. The run stands up
+    under posture control: foot forces and joint set-points every period, as a walk's rise."""
     capsys.readouterr()
-    code = main(["replay", str(run), "--into", "llc", "--json", "-v"])
+    code = main(["replay", str(realtime_stand.log), "--into", "llc", "--json", "-v"])
     out, err = capsys.readouterr()
     assert code in (0, 1) and out.strip(), f"replay exited {code} without a report: {err}"
     report = json.loads(out.strip().splitlines()[-1])

@@ -4,7 +4,6 @@ a generous timeout."""
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -30,6 +29,7 @@ from protocol import catalog as cat
 from protocol.session import HlcSession, LinkState
 from protocol.transport import FdTransport, Transport, set_raw
 from protocol.writer import LinkWriter
+from tests.conftest import RealTimeRun
 from tests.marks import WALL_CLOCK_DAEMONS
 from tools.cli import main
 
@@ -362,20 +362,19 @@ def test_llc_and_hlc_cores_handshake_command_trip_the_watchdog_and_recover() -> 
 # ---- (c) two processes through the relay ---------------------------------------------------
 
 @WALL_CLOCK_DAEMONS
-def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "2", "--json",
-                           "--scenario", "valve-sweep"],
-                          capture_output=True, text=True, timeout=90, cwd=REPO)
-    assert done.returncode == 0, done.stderr
-    lines = done.stdout.strip().splitlines()
+def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes(realtime_stand: RealTimeRun) -> None:
+    lines = realtime_stand.stdout.strip().splitlines()
     assert len(lines) == 1
-    s = json.loads(lines[0])
+    s = realtime_stand.summary
     llc, hlc = s["llc"], s["hlc"]
     assert llc["role"] == "llc" and hlc["role"] == "hlc"
     assert llc["handshakes"] >= 1 and hlc["handshakes"] >= 1
     assert hlc["sensor_frames_received"] >= 0.9 * llc["sensor_frames_sent"] > 0
     assert s["valves_safe_at_end"] is True and llc["valves_safe_at_end"] is True
-    assert hlc["txn_ok"] >= 1 and llc["duty_updates"] >= 1
+    # the HLC's transactions (its enables and parameter sets) done, and the commands of its
+    # posture control applied: foot forces for most periods (238 of 240 quiet; loose for a
+    # loaded machine, whose late periods the HLC skips)
+    assert hlc["txn_ok"] >= 1 and llc["foot_force_updates"] >= 0.5 * llc["sensor_frames_sent"]
     # the virtual robot in its own process, reached as hardware is: the LLC on the plant HAL
     assert s["processes"] == "llc + hlc + plant + relay" and llc["hal"] == "plant"
     assert s["plant"]["ended"] == "llc closed" and s["plant"]["error"] is None
@@ -387,14 +386,11 @@ def test_sim_at_realtime_speed_runs_llc_and_hlc_as_two_processes() -> None:
 
 
 @WALL_CLOCK_DAEMONS
-def test_sim_at_realtime_speed_judges_a_posture_scenario_on_the_plants_truth() -> None:
+def test_sim_at_realtime_speed_judges_a_posture_scenario_on_the_plants_truth(
+        realtime_stand: RealTimeRun) -> None:
     """The HLC reads the plant process's truth (`--judge`) as lockstep's judge reads the sim
     HAL's: the scenario's figures in the summary, the body where the plant says it is."""
-    done = subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--duration", "3", "--json",
-                           "--scenario", "stand"],
-                          capture_output=True, text=True, timeout=120, cwd=REPO)
-    assert done.returncode == 0, done.stderr
-    s = json.loads(done.stdout.strip().splitlines()[-1])
+    s = realtime_stand.summary
     figures = s["figures"]
     assert {"height_end_m", "height_spread_last_2s_mm", "reached"} <= set(figures)
     # the judge's last row is the plant's body at about the end of the run

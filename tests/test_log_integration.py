@@ -15,6 +15,7 @@ import pytest
 
 from mcaplog import topics as T
 from mcaplog.reader import iter_run, scan_file
+from tests.conftest import RealTimeRun
 from tests.marks import WALL_CLOCK_DAEMONS
 from tools.cli import main
 
@@ -79,10 +80,9 @@ def test_a_run_directory_is_never_overwritten(lockstep_run: Path, capsys: pytest
 
 
 @WALL_CLOCK_DAEMONS
-def test_two_processes_each_write_their_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    run = tmp_path / "rt"
-    assert main(["sim", "--duration", "1.5", "--log", str(run), "--json", "--scenario", "valve-sweep"]) == 0
-    capsys.readouterr()
+def test_two_processes_each_write_their_file(realtime_stand: RealTimeRun, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    run = realtime_stand.log
     zero = set()
     for name in ("llc", "hlc", "sim"):
         scan, _ = scan_file(run / f"{name}.mcap")
@@ -93,7 +93,7 @@ def test_two_processes_each_write_their_file(tmp_path: Path, capsys: pytest.Capt
     assert len(zero) == 1 and "0" not in zero  # the plant process logs on the LLC's tick 0
     assert main(["log", "check", str(run), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    assert report["ticks"]["gaps"] == 0 and report["ticks"]["frames"] >= 110
+    assert report["ticks"]["gaps"] == 0 and report["ticks"]["frames"] >= 220
     events = [e["message"] for e in decoded(run, "/llc/events")]
     assert events[0].startswith("llc started") and "valves safe" in events[-1]
     # two processes on one machine share the wall clock: the measured offset must find ~0

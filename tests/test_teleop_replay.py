@@ -24,6 +24,10 @@ from mcaplog.writer import RunLogWriter
 from timeline.lockstep import run_lockstep
 from tools.cli import main
 
+# One worker for the module: its tests share one 10.5 s run (the module fixture), which each
+# pytest-xdist worker would otherwise simulate again (6.5 s of the suite's CPU)
+pytestmark = pytest.mark.xdist_group("teleop_replay")
+
 DURATION_S = 10.5  # a turn long enough to measure (2 s steady), and as long still after it
 TURN = VelocityCommand(0.0, 0.0, 0.15)
 ARC = VelocityCommand(0.04, 0.0, 0.1)
