@@ -8,6 +8,7 @@ applied to the raw TOML tree before validation, so they are checked exactly like
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import tomllib
 import types
@@ -95,12 +96,24 @@ def _index(node: list[Any], part: str, dotted: str, source: str) -> int:
     return index
 
 
+_SCHEMAS: dict[type, tuple[dict[str, Any], dict[str, dataclasses.Field[Any]]]] = {}
+
+
+def _schema_of(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field[Any]]]:
+    """A config class's resolved field types and its fields: once a process. Resolving the
+    string annotations (`typing.get_type_hints`) was half of every config's build (8 CPU-s of
+    one test suite); the classes never change."""
+    schema = _SCHEMAS.get(cls)
+    if schema is None:
+        schema = _SCHEMAS[cls] = (typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)})
+    return schema
+
+
 def build(cls: type[T], data: Any, source: str, key: str = "") -> T:
     """Build the frozen dataclass `cls` from a raw TOML table, checking every field."""
     if not isinstance(data, Mapping):
         raise ConfigError(source, key or "(top)", f"expected a table, got {_kind(data)}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    hints, fields = _schema_of(cls)
     unknown = sorted(set(data) - set(fields))
     if unknown:
         where = _join(key, unknown[0])
@@ -194,23 +207,34 @@ def read_toml(text: str, source: str) -> dict[str, Any]:
         raise ConfigError(source, "(syntax)", str(exc)) from None
 
 
+_PACKAGED_TREE: list[dict[str, Any]] = []
+
+
+def _packaged_tree() -> dict[str, Any]:
+    """The packaged file's tree, its paths resolved: parsed once a process (two thirds of a
+    config's build was the TOML parser's; callers get a deep copy, which overrides then edit)."""
+    if not _PACKAGED_TREE:
+        tree = read_toml(packaged_config_text(), f"<packaged {PACKAGED_CONFIG}>")
+        resolve_paths(tree, packaged_config_dir())
+        _PACKAGED_TREE.append(tree)
+    return _PACKAGED_TREE[0]
+
+
 def load_tree(path: str | Path | None, overrides: Sequence[str]) -> tuple[dict[str, Any], str]:
     """The raw TOML tree of a file (or the packaged default) with overrides applied, and the
     relative paths of `PATH_KEYS` made absolute: a file's from the file's folder, an
     override's from the working directory."""
     if path is None:
         source = f"<packaged {PACKAGED_CONFIG}>"
-        text = packaged_config_text()
-        folder = packaged_config_dir()
+        tree = copy.deepcopy(_packaged_tree())
     else:
         source = str(path)
         try:
             text = Path(path).read_text(encoding="utf-8")
         except OSError as exc:
             raise ConfigError(source, "(file)", f"cannot read: {exc.strerror}") from None
-        folder = Path(path).absolute().parent
-    tree = read_toml(text, source)
-    resolve_paths(tree, folder)
+        tree = read_toml(text, source)
+        resolve_paths(tree, Path(path).absolute().parent)
     for item in overrides:
         where = f"{source} (--set {item})"
         key_path, value = parse_override(item, where)
