@@ -416,6 +416,9 @@ def test_sim_reports_a_failed_daemons_last_stderr_line() -> None:
     (["hlc", "--scenario", "fly"], 2, "unknown scenario 'fly' (valve-sweep, open-loop, stand, shove"),
     (["hlc", "--scenario", "open-loop"], 2, "--duty-file"),
     (["llc", "--duration", "0"], 2, "--duration"),
+    (["hlc", "--scenario", "stand", "--judge", "/nonexistent", "--judge-wait", "nan"], 2, "--judge-wait"),
+    # waited for (as `robot3 sim` asks, beside the plant it starts), then refused all the same
+    (["hlc", "--scenario", "stand", "--judge", "/nonexistent", "--judge-wait", "0.2"], 2, "no plant process"),
 ])
 def test_daemon_errors_are_one_line_with_the_contracts_exit_code(
         argv: list[str], code: int, fragment: str, capsys: pytest.CaptureFixture[str]) -> None:

@@ -69,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     parser.add_argument("--judge", metavar="PATH", default=None,
                         help="judge the posture scenario on the truth of the plant process whose shared "
                              "file is PATH (`robot3 sim` does): its figures in the summary and the log")
+    parser.add_argument("--judge-wait", metavar="S", type=float, default=0.0,
+                        help="wait up to S seconds for the plant's file to appear (default 0: it must be "
+                             "there); `robot3 sim` starts the HLC beside the plant, not after it")
     parser.add_argument("--status", action="store_true",
                         help="a status line (STATUS_PREFIX ...) on stderr four times a second: what the "
                              "robot is doing (posture scenarios); `robot3 sim` shows it")
@@ -125,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
             recorder = HlcRecorder(sink, now, cfg.llc.tick_hz)
             recorder.event(now, "info", f"hlc started: scenario {scenario.name}, port {transport.name}")
         daemon = HlcDaemon(cfg, transport, scenario, session_id=secrets.randbits(32), recorder=recorder)
-        judge, truth = _judge(args.judge, scenario, cfg, duration)
+        judge, truth = _judge(args.judge, args.judge_wait, scenario, cfg, duration)
         with_status = args.status and isinstance(scenario, PostureScenario)
         status_every = max(1, cfg.llc.pwm_hz // 4) if with_status else 0
         pinger = LivenessPinger(notifier, lambda: daemon.periods)  # liveness = periods stepped
@@ -174,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 STATUS_PREFIX = "status: "
+JUDGE_POLL_S = 0.02  # --judge-wait: how often to look for the plant's file
 
 
 @contextlib.contextmanager
@@ -217,14 +221,21 @@ def _keys_on_stdin() -> bool:
         return False
 
 
-def _judge(path: str | None, scenario: Scenario, cfg: Robot3Config,
+def _judge(path: str | None, wait_s: float, scenario: Scenario, cfg: Robot3Config,
            duration: float | None) -> tuple[Judge | None, TruthView | None]:
     """The scenario's judge on the plant process's truth (`--judge PATH`), or nothing; its rows
-    allocated for the whole `--duration` up front (flat memory on the wall clock)."""
+    allocated for the whole `--duration` up front (flat memory on the wall clock). The plant
+    makes its file whole, then renames it into place (`PlantMemory.create`), so waiting for it
+    to exist (`--judge-wait`) never attaches to a half-made one."""
     if path is None:
         return None, None
     if not isinstance(scenario, PostureScenario):
         raise UsageError(f"--judge: scenario {scenario.name} has no figures (a posture scenario has)")
+    if not (math.isfinite(wait_s) and wait_s >= 0.0):
+        raise UsageError(f"--judge-wait must be a finite number of seconds >= 0, got {wait_s}")
+    deadline = time.monotonic() + wait_s
+    while not os.path.exists(path) and time.monotonic() < deadline:
+        time.sleep(JUDGE_POLL_S)
     try:
         memory = PlantMemory.attach(path, plant_shape(cfg))
     except HalError as exc:

@@ -548,10 +548,13 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
             plant_live = ["--live", "--live-port", str(args.live_port + 2)] if args.live else []
             daemons["plant"] = _spawn([*llc_in, *cli, "plant", *log_args, *plant_live, "--duration", backstop,
                                        "--json", *shared])
-            _wait_serving(daemons["plant"])
             llc_hal = ["--hal", "plant", "--set", f"hal.plant.path={plant_path}"]
             # a posture scenario is judged on the plant's truth, in the HLC as lockstep does
-            judge = ["--judge", plant_path] if args.scenario in POSTURE_SCENARIOS else []
+            judge = (["--judge", plant_path, "--judge-wait", repr(PLANT_START_S)]
+                     if args.scenario in POSTURE_SCENARIOS else [])
+        # the HLC starts beside the plant, not after it: their start-ups (imports, kernels, the
+        # model) overlap; it waits for the plant's file only to judge (`--judge-wait`), and the LLC,
+        # which needs both, starts once the plant serves and the HLC's port is open
         scenario = ["--teleop"] if args.scenario == TELEOP else ["--scenario", args.scenario]
         hlc = daemons["HLC"] = _spawn([*hlc_in, *cli, "hlc", "--port", port_b, *scenario,
                                        *hlc_extra, *log_args, *hlc_live, "--duration", backstop, "--json",
@@ -560,6 +563,8 @@ def realtime_run(args: argparse.Namespace, cfg: Robot3Config, duration: float,
         hlc_err = StatusReader(hlc, show=sys.stderr.isatty() and not args.json)
         if keys is not None:
             keys.start(hlc)
+        if "plant" in daemons:
+            _wait_serving(daemons["plant"])
         if relay is not None:  # a pty: the LLC starts once the HLC listens (a TCP dialler redials)
             _wait_port_open(hlc, port_b)
         if not interrupted and hlc.poll() is None:  # an HLC that died is reported below
