@@ -361,8 +361,8 @@ def test_keys_on_a_pipe_drive_the_holder_and_a_held_speed_is_offered_again_and_a
         os.write(write_fd, b" ")
         _wait_for(lambda: keyboard.command == STOP)
         _wait_for(lambda: _newest(teleop) == STOP)
-        stopped_at = teleop.counters().accepted
-        time.sleep(0.35)
+        stopped_at, passes = teleop.counters().accepted, keyboard.passes
+        _wait_for(lambda: keyboard.passes >= passes + 3)  # three repeats without a key
         assert teleop.counters().accepted == stopped_at  # quiet while stopped
         os.write(write_fd, b"w")
         _wait_for(lambda: keyboard.command == VelocityCommand(0.01, 0.0, 0.0))

@@ -50,6 +50,7 @@ class KeyboardTeleop:
         self.repeat_s = repeat_s  # a held command re-offered well within the velocity command's timeout
         self.command: VelocityCommand = STOP
         self.keys = 0  # keys read
+        self.passes = 0  # wake-ups of the loop: a key, or `repeat_s` without one
         self._stopping = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -95,6 +96,7 @@ class KeyboardTeleop:
             else:
                 # nothing more came: an unfinished sequence was the escape key alone
                 keys, pending = parse_keys(pending, final=True)
+            self.passes += 1
             before = self.command
             for key in keys:
                 self.command = key_to_command(key, self.command, self.cfg)
