@@ -149,8 +149,8 @@ class HlcController:
     def step(self, counts: npt.ArrayLike, t: float, dt: float) -> tuple[cat.FootForces, cat.JointSetpoints]:
         """One period at time `t` (s since the behaviour started), `dt` since the last step."""
         q = self.joint_angles(counts)
-        est = self.posture.estimator.previous if self.steps else self._estimate(q)[0]
-        measured = self.kin.feet_and_jacobians(q)
+        measured = self.kin.feet_and_jacobians(q)  # one forward-kinematics pass for the period
+        est = self.posture.estimator.previous if self.steps else self._estimate(q, measured)[0]
         senses = self._senses(counts, measured[0])
         plan = self.behaviour.plan(t, est, senses)
         loaded = None if senses is None else senses.loaded
@@ -169,7 +169,7 @@ class HlcController:
             forces = out.foot_forces
         else:
             forces = self._zero_forces
-            est, feet = self._estimate(q)  # the estimate for the log and the status line only
+            est, feet = self._estimate(q, measured)  # the estimate for the log and the status line only
         forces = self._swing_forces(feet, plan, forces, dt)
         q_set, results = self.ik.solve(plan.feet)
         self.ik_misses.note(plan.phase, [r.reached for r in results])
@@ -214,7 +214,9 @@ class HlcController:
                 out[3 * i + a] = -(k * (p[a] - f[a]) + d * (target_vel - vel))
         return tuple(out)
 
-    def _estimate(self, q: Array) -> tuple[BodyEstimate, Array]:
-        """The estimate with every foot down, and the body-frame feet it came from."""
-        est, feet, _, _ = self.posture.estimator.step(q, np.ones(len(self.kin.legs), dtype=bool))
+    def _estimate(self, q: Array, measured: tuple[Array, Array]) -> tuple[BodyEstimate, Array]:
+        """The estimate with every foot down, and the body-frame feet it came from (`measured`:
+        the period's forward kinematics at `q`)."""
+        every = np.ones(len(self.kin.legs), dtype=bool)
+        est, feet, _, _ = self.posture.estimator.step_padded(q, every, None, None, measured)
         return est, feet
