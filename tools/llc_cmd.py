@@ -26,12 +26,10 @@ from tools.common import add_live_arguments, add_log_root_arguments, config_from
 from tools.daemon_shell import check_duration, check_port_url, stop_on_signals
 
 # The tick waits for the GIL at most this long when the link thread holds it (CPython's
-# default, 5 ms, is 40 ticks). Lower costs the link thread more forced switches: it runs
-# Python about 2 % of the time (py-spy of the deployed LLC), so that is cheap. Measured with
-# `robot3 latency-test --seconds 30 --baseline` (the deployed LLC, 4 runs each, interleaved):
-# 25 us: 455 overruns in 960,000 ticks, late p99 41-58 us, p99.9 98-117 us; 10 us: 165, p99
-# 27-38, p99.9 64-83; 5 us: p99 32-34, p99.9 71-75, but overruns 68-89 a run, as many as at
-# 25 (the forced switches themselves). 100 us doubled the overruns with the log on.
+# default, 5 ms, is 40 ticks). Lower costs the link thread more forced switches, which is cheap
+# (it runs Python about 2 % of the time) down to 10 us; at 5 us the switches themselves cost as
+# many overruns as 25 us did (`robot3 latency-test --baseline`, docs/FIGURES.md "The GIL switch
+# interval"). 100 us doubled the overruns with the log on.
 SWITCH_INTERVAL_S = 10e-6
 
 
